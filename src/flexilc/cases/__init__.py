@@ -1,0 +1,1 @@
+"""Application cases built on the public API of :mod:`flexilc.core`."""

@@ -1,0 +1,31 @@
+"""The airborne-wind-energy case of the paper (Section III), built on :mod:`flexilc.core`."""
+
+from .case import (
+    AWECase,
+    LapMetrics,
+    build_awe_case,
+    ellipse_path,
+    figure_eight_path,
+    lap_metrics,
+    run_awe,
+)
+from .defaults import AWEParameters
+from .fast_simulator import AWESimulator
+from .metrics import (
+    closest_approach,
+    energy_augmentation_ratio,
+    passes_through_box,
+    power_augmentation_ratio,
+    time_average,
+    waypoint_passes,
+)
+from .plant import awe_plant
+from .polar import ParametricPolar, TabulatedPolar
+from .pursuit import PurePursuit
+
+__all__ = [
+    "AWECase", "AWEParameters", "AWESimulator", "LapMetrics", "ParametricPolar", "PurePursuit",
+    "TabulatedPolar", "awe_plant", "build_awe_case", "closest_approach", "ellipse_path",
+    "energy_augmentation_ratio", "figure_eight_path", "lap_metrics", "passes_through_box",
+    "power_augmentation_ratio", "run_awe", "time_average", "waypoint_passes",
+]

@@ -1,0 +1,168 @@
+"""The AWE case assembled from its parts: plant, polar, path, pursuit, LP and simulator."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flexilc.core import (
+    EconomicProblem,
+    FlexibleTimeILC,
+    ILCSettings,
+    LapResult,
+    LinearObjective,
+    LissajousPath,
+    Path,
+    Reference,
+    RunResult,
+    run_laps,
+    terminal_window,
+    waypoint_box,
+)
+
+from .defaults import AWEParameters
+from .fast_simulator import AWESimulator
+from .metrics import energy_augmentation_ratio, time_average, waypoint_passes
+from .plant import awe_plant
+from .polar import ParametricPolar, TabulatedPolar
+from .pursuit import PurePursuit
+
+__all__ = ["AWECase", "build_awe_case", "figure_eight_path", "ellipse_path", "lap_metrics",
+           "LapMetrics", "run_awe"]
+
+V_INDEX, PSI_INDEX = 2, 3
+
+
+def figure_eight_path(width: float = 50.0, height: float = 15.0) -> LissajousPath:
+    """MODEL.md's figure-8: ``[W/2 cos((2 phi + 3/2) pi), H/2 sin(2 (2 phi + 3/2) pi)]``.
+
+    Identical to ``[W/2 sin(2 pi phi), -H/2 sin(4 pi phi)]``: p(0) = p(0.5) = (0, 0) is the
+    crossing, p(0.25) = (W/2, 0), p(0.75) = (-W/2, 0).
+    """
+    return LissajousPath((width / 2, height / 2), (1, 2), (0.0, math.pi))
+
+
+def ellipse_path(width: float = 50.0, height: float = 15.0) -> LissajousPath:
+    """Eq. (28) as printed: ``[W/2 cos((2 phi + 3/2) pi), H/2 sin((2 phi + 3/2) pi)]``."""
+    return LissajousPath((width / 2, height / 2), (1, 1), (0.0, -math.pi / 2))
+
+
+@dataclass
+class AWECase:
+    """Everything needed to run the AWE case; build it with :func:`build_awe_case`."""
+
+    params: AWEParameters
+    polar: ParametricPolar | TabulatedPolar
+    path: Path
+    pursuit: PurePursuit
+    ilc: FlexibleTimeILC
+    simulator: AWESimulator
+    initial_reference: Reference
+    initial_state: NDArray[np.float64]
+    waypoint_centers: NDArray[np.float64]
+    final_heading: float
+
+    @property
+    def plant(self):
+        return self.ilc.plant
+
+
+def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True,
+                   settings: ILCSettings | None = None) -> AWECase:
+    """Assemble the AWE case of Section III from ``params`` (Table I defaults)."""
+    params = params or AWEParameters()
+    if params.polar_csv:
+        polar = TabulatedPolar.from_csv(params.polar_csv)
+    else:
+        polar = ParametricPolar(params.vmax_mps, params.polar_a, params.polar_k)
+    plant = awe_plant(polar, params.tau_v_s, params.tau_psi_s)
+    make_path = figure_eight_path if params.path_kind == "figure8" else ellipse_path
+    path = make_path(params.width_m, params.height_m)
+    pursuit = PurePursuit(params.lead)
+
+    # headings unwrapped along the lap, so the final-heading window (eq. 32) sits on the
+    # nominal tangent at s = 1 in the same branch as the lap's own heading
+    tangent = np.unwrap(path.tangent_heading(np.linspace(0.0, 1.0, 2001)))
+    psi0, psi_end = float(tangent[0]), float(tangent[-1])
+    centers = path.evaluate(np.asarray(params.waypoints))
+    tol = (params.tol_x_m, params.tol_y_m)
+    constraints = [waypoint_box(s, c, tol, (0, 1), name=f"waypoint s={s:g}")
+                   for s, c in zip(params.waypoints, centers, strict=True)]
+    heading_tol = math.radians(params.final_heading_tol_deg)
+    constraints.append(terminal_window(PSI_INDEX, psi_end - heading_tol, psi_end + heading_tol,
+                                       name="final heading"))
+    weights = np.zeros(4)
+    weights[V_INDEX] = 1.0  # Psi_v of eq. (29): sum of dv over the path steps
+    problem = EconomicProblem(LinearObjective(weights, sense="maximize"), constraints,
+                              du_limit=math.radians(params.du_lim_deg))
+    ilc = FlexibleTimeILC(plant, problem, settings or ILCSettings(ds=params.ds))
+    simulator = AWESimulator(plant, pursuit, polar, params.tau_v_s, params.tau_psi_s,
+                             compiled=compiled, dt=params.dt_s,
+                             max_lap_time=params.max_lap_time_s,
+                             max_path_distance=params.max_path_distance_m)
+    reference = Reference(path, ilc.initial_feedforward(pursuit.initial_feedforward(path)))
+    p0 = path.evaluate(0.0)
+    initial_state = np.array([p0[0], p0[1], float(polar.speed(psi0)), psi0])
+    return AWECase(params, polar, path, pursuit, ilc, simulator, reference, initial_state,
+                   centers, psi_end)
+
+
+@dataclass(frozen=True)
+class LapMetrics:
+    """The per-lap numbers of ``laps.csv`` (see the README's output schema)."""
+
+    lap: int
+    lap_time_s: float
+    mean_speed_mps: float
+    performance_index: float
+    ear: float
+    max_waypoint_miss_m: float
+    final_heading_error_deg: float
+    lp_status: str
+    update_ms: float
+    waypoints_inside: int
+    predicted_performance_index: float
+    max_path_distance_m: float
+
+
+def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
+    """Metrics of one lap of the AWE case."""
+    tr = lap.trajectory
+    rows = slice(tr.n_lead_in, None)  # the lap proper plus its boundary sample
+    t, v = tr.time[rows], tr.state[rows, V_INDEX]
+    passes = waypoint_passes(tr.state[:, :2], tr.path_position, case.params.waypoints,
+                             case.waypoint_centers, (case.params.tol_x_m, case.params.tol_y_m))
+    s = tr.path_position
+    psi_end = float(np.interp(1.0, s, tr.state[:, PSI_INDEX]))
+    path_points = lap.reference.path.evaluate(s[rows])
+    n_steps = case.ilc.settings.n_steps
+    upd = lap.update
+    return LapMetrics(
+        lap=lap.index,
+        lap_time_s=tr.lap_time,
+        mean_speed_mps=time_average(t, v),
+        performance_index=upd.nominal_objective / n_steps if upd else float("nan"),
+        ear=energy_augmentation_ratio(t, v, case.params.wind_mps),
+        max_waypoint_miss_m=max(p.miss_m for p in passes),
+        final_heading_error_deg=math.degrees(psi_end - case.final_heading),
+        lp_status=upd.lp.status if upd else "not solved",
+        update_ms=upd.total_ms if upd else float("nan"),
+        waypoints_inside=sum(p.inside_box for p in passes),
+        predicted_performance_index=upd.predicted_objective / n_steps if upd else float("nan"),
+        max_path_distance_m=float(np.max(np.linalg.norm(tr.state[rows, :2] - path_points,
+                                                        axis=1))),
+    )
+
+
+def run_awe(params: AWEParameters | None = None, laps: int = 25, mode: str = "discrete",
+            on_lap: Callable[[LapResult], None] | None = None, *,
+            compiled: bool = True) -> tuple[AWECase, RunResult]:
+    """Build the AWE case and run ``laps`` iterations of flexible-time ILC."""
+    case = build_awe_case(params, compiled=compiled)
+    result = run_laps(case.simulator, case.ilc, case.initial_reference, case.initial_state,
+                      laps, mode, on_lap)
+    return case, result

@@ -1,0 +1,113 @@
+"""Energy and waypoint metrics of the AWE case (eq. 34, eq. 3).
+
+MODEL.md: the wind is perpendicular to the flight plane, so ``|v_wind - v|^2 = v_wind^2 + v^2``,
+
+    PAR(t) = ((v_wind^2 + v(t)^2) / v_wind^2)^(3/2),     EAR = (1/T) int_lap PAR dt.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "power_augmentation_ratio",
+    "energy_augmentation_ratio",
+    "time_average",
+    "closest_approach",
+    "passes_through_box",
+    "WaypointPass",
+    "waypoint_passes",
+]
+
+
+def power_augmentation_ratio(speed: ArrayLike, wind: float) -> NDArray[np.float64]:
+    """Instantaneous PAR ``((v_w^2 + v^2) / v_w^2)^(3/2)`` (Fig. 9)."""
+    v = np.asarray(speed, dtype=float)
+    return ((wind**2 + v**2) / wind**2) ** 1.5
+
+
+def time_average(time: ArrayLike, values: ArrayLike) -> float:
+    """``(1/T) int values dt`` by the trapezoidal rule."""
+    t = np.asarray(time, dtype=float)
+    y = np.asarray(values, dtype=float)
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)) / (t[-1] - t[0]))
+
+
+def energy_augmentation_ratio(time: ArrayLike, speed: ArrayLike, wind: float) -> float:
+    """EAR of eq. (34): the lap average of PAR (the wind is constant)."""
+    return time_average(time, power_augmentation_ratio(speed, wind))
+
+
+def closest_approach(points: ArrayLike, target: ArrayLike) -> float:
+    """Smallest distance from ``target`` to the polyline through ``points`` (eq. 3's min_t d)."""
+    P = np.asarray(points, dtype=float)
+    c = np.asarray(target, dtype=float)
+    if len(P) == 1:
+        return float(np.linalg.norm(P[0] - c))
+    a, d = P[:-1], np.diff(P, axis=0)
+    dd = np.sum(d * d, axis=1)
+    t = np.clip(np.sum((c - a) * d, axis=1) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a + t[:, None] * d - c, axis=1)))
+
+
+def passes_through_box(points: ArrayLike, lower: ArrayLike, upper: ArrayLike) -> bool:
+    """Whether the polyline through ``points`` enters the box ``[lower, upper]`` (Liang-Barsky)."""
+    P = np.asarray(points, dtype=float)
+    lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+    if np.any(np.all((P >= lo) & (P <= hi), axis=1)):
+        return True
+    a, d = P[:-1], np.diff(P, axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (lo - a) / d
+        t2 = (hi - a) / d
+    moving = d != 0
+    inside_slab = (a >= lo) & (a <= hi)
+    t_enter = np.where(moving, np.minimum(t1, t2), np.where(inside_slab, -np.inf, np.inf))
+    t_exit = np.where(moving, np.maximum(t1, t2), np.where(inside_slab, np.inf, -np.inf))
+    start = np.maximum(np.max(t_enter, axis=1), 0.0)
+    end = np.minimum(np.min(t_exit, axis=1), 1.0)
+    return bool(np.any(start <= end))
+
+
+@dataclass(frozen=True)
+class WaypointPass:
+    """How a lap passed one waypoint."""
+
+    s: float
+    center: tuple[float, float]
+    miss_m: float
+    inside_box: bool
+
+
+def waypoint_passes(
+    positions: ArrayLike,
+    path_position: ArrayLike,
+    waypoints: ArrayLike,
+    centers: ArrayLike,
+    tolerance: ArrayLike,
+    window: float = 0.05,
+) -> list[WaypointPass]:
+    """Closest approach to each waypoint and whether its box was entered.
+
+    Only samples with ``|s - s_w| <= window`` count, so that waypoints at the figure-8's
+    crossing (s = 0.5 and s = 1 share a point) are each judged on their own pass.
+    """
+    r = np.asarray(positions, dtype=float)
+    s = np.asarray(path_position, dtype=float)
+    tol = np.asarray(tolerance, dtype=float)
+    out = []
+    for s_w, c in zip(np.asarray(waypoints, dtype=float), np.asarray(centers, dtype=float),
+                      strict=True):
+        near = np.abs(s - s_w) <= window
+        if not np.any(near):
+            out.append(WaypointPass(float(s_w), tuple(c), float("inf"), False))
+            continue
+        idx = np.flatnonzero(near)
+        segment = r[max(idx[0] - 1, 0): idx[-1] + 2]
+        out.append(WaypointPass(float(s_w), (float(c[0]), float(c[1])),
+                                closest_approach(segment, c),
+                                passes_through_box(segment, c - tol, c + tol)))
+    return out

@@ -1,0 +1,47 @@
+"""The 4-state AWE model of eq. (27): x = [r_x, r_y, v, psi], u = heading set-point (rad).
+
+    r_x' = v cos psi        v'   = (V_ss(psi) - v) / tau_v
+    r_y' = v sin psi        psi' = (u - psi) / tau_psi
+
++x is azimuth, +y elevation, both arc lengths on the sphere (m). Jacobians are analytic
+(the tabulated polar cannot be complex-stepped); tests hold them to finite differences.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flexilc.core import Plant
+
+__all__ = ["awe_plant", "STATE_NAMES"]
+
+STATE_NAMES = ("rx_m", "ry_m", "v_mps", "psi_rad")
+
+
+def awe_plant(polar, tau_v: float = 1.0, tau_psi: float = 0.1) -> Plant:
+    """The plant of eq. (27) with velocity polar ``polar`` (``speed`` and ``derivative``)."""
+
+    def dynamics(x, u):
+        v, psi = x[..., 2], x[..., 3]
+        return np.stack(
+            [v * np.cos(psi), v * np.sin(psi), (polar.speed(psi) - v) / tau_v,
+             (u[..., 0] - psi) / tau_psi],
+            axis=-1,
+        )
+
+    def jacobians(x, u):
+        v, psi = x[..., 2], x[..., 3]
+        cs, sn = np.cos(psi), np.sin(psi)
+        dfdx = np.zeros(x.shape + (4,))
+        dfdx[..., 0, 2] = cs
+        dfdx[..., 0, 3] = -v * sn
+        dfdx[..., 1, 2] = sn
+        dfdx[..., 1, 3] = v * cs
+        dfdx[..., 2, 2] = -1.0 / tau_v
+        dfdx[..., 2, 3] = polar.derivative(psi) / tau_v
+        dfdx[..., 3, 3] = -1.0 / tau_psi
+        dfdu = np.zeros(x.shape + (1,))
+        dfdu[..., 3, 0] = 1.0 / tau_psi
+        return dfdx, dfdu
+
+    return Plant(dynamics, 4, 1, (0, 1), jacobians, STATE_NAMES, ("u_rad",))

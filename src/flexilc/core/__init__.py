@@ -1,0 +1,44 @@
+"""The general flexible-time economic ILC method (paper Section II). Knows nothing of kites."""
+
+from .discretization import expm_batch, zoh_discretize
+from .economic_lp import (
+    EconomicLP,
+    EconomicProblem,
+    LinearObjective,
+    LPResult,
+    RegionConstraint,
+    grid_index,
+    terminal_window,
+    waypoint_box,
+    waypoint_selector,
+)
+from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathLostError
+from .ilc import FlexibleTimeILC, ILCSettings, ILCUpdate
+from .lap import LapRecord, reparameterize
+from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
+from .loop import MODES, LapResult, RunResult, run_laps
+from .path_dynamics import path_dynamics, path_jacobians
+from .paths import LissajousPath, Path, SplinePath, periodic_spline_coefficients
+from .plant import Plant, complex_step_jacobians
+from .projection import (
+    golden_section_position,
+    newton_position,
+    path_position,
+    path_rate,
+    track_path_positions,
+)
+from .reference import Feedforward, Reference, path_through_prediction
+from .simulate import ClosedLoopSimulator, FeedbackLaw, LapTrajectory, rk4_step, wrap_angle
+
+__all__ = [
+    "ClosedLoopSimulator", "ConfigurationError", "EconomicLP", "EconomicProblem",
+    "FeedbackLaw", "Feedforward", "FlexILCError", "FlexibleTimeILC", "ILCSettings", "ILCUpdate",
+    "InfeasibleUpdateError", "LPResult", "LapRecord", "LapResult", "LapTrajectory",
+    "LinearObjective", "LissajousPath", "MODES", "Path", "PathLostError", "Plant", "Reference",
+    "RegionConstraint", "RunResult", "SplinePath", "adjoint_functionals", "path_through_prediction",
+    "complex_step_jacobians", "expm_batch", "free_response_matrix", "golden_section_position",
+    "grid_index", "lifted_matrix", "newton_position", "path_dynamics", "path_jacobians",
+    "path_position", "path_rate", "periodic_spline_coefficients", "propagate", "reparameterize",
+    "rk4_step", "run_laps", "terminal_window", "track_path_positions", "waypoint_box",
+    "waypoint_selector", "wrap_angle", "zoh_discretize",
+]

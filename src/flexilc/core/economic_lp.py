@@ -1,0 +1,429 @@
+"""The economic LP of the ILC update (eqs. 21-26), solved with HiGHS.
+
+Decision variables are the input corrections ``du_j`` on the N path steps. The predicted state
+deviation is ``dx = G du + Phi dx_0`` (:mod:`flexilc.core.lifting`) and the LP is
+
+    maximise (or minimise)   Psi_x dx + Psi_u du                       (eqs. 21, 24)
+    subject to               lower <= x^k(s_w) + dx(s_w) <= upper       (eq. 25, region constraints)
+                             b_lo  <= du <= b_hi                          (eq. 26)
+
+**Region constraints on the absolute state.** Eq. (25) bounds ``Psi_w dx`` alone. A box on the
+deviation lets the path walk by up to the tolerance every lap; the boxes here bound the
+*predicted absolute* state ``x^k + dx`` around fixed (nominal) waypoints, which is what eq. (3)
+asks for. Terminal windows (eq. 32) are region constraints at s = 1.
+
+**The waypoint selector.** Eq. (33) prints a 3x4 block. Its consistent shape: for
+``n_w`` waypoints, each selecting ``l`` states (the position), ``Psi_w`` has ``n_w l`` rows and
+``(N + 1) n`` columns; block (i, j) is the ``l x n`` selector ``C`` (ones at the position
+states) when ``s_j`` is waypoint i, zero otherwise. :func:`waypoint_selector` builds it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import highspy
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import ConfigurationError
+from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
+
+__all__ = [
+    "RegionConstraint",
+    "waypoint_box",
+    "terminal_window",
+    "LinearObjective",
+    "EconomicProblem",
+    "EconomicLP",
+    "LPResult",
+    "waypoint_selector",
+    "grid_index",
+]
+
+
+def grid_index(s: float, n_steps: int, what: str = "path position") -> int:
+    """Index q with ``s = q / N``; raises if ``s`` is not on the grid to 1e-9."""
+    q = round(s * n_steps)
+    if not 0 <= q <= n_steps or abs(q - s * n_steps) > 1e-9 * n_steps:
+        raise ConfigurationError(
+            f"{what} s={s} is not on the path grid (N={n_steps} steps of {1 / n_steps:g}); "
+            f"choose ds so that it is a multiple"
+        )
+    return q
+
+
+@dataclass(frozen=True)
+class RegionConstraint:
+    """``lower <= x_states(s) + dx_states(s) <= upper`` on the predicted absolute state.
+
+    Parameters
+    ----------
+    s : float
+        Path position (must lie on the path grid).
+    states : sequence of int
+        Constrained state indices.
+    lower, upper : sequence of float
+        Absolute bounds, one per state (use +-inf for one-sided).
+    name : str
+        Label used in :class:`LPResult.active_constraints`.
+    """
+
+    s: float
+    states: tuple[int, ...]
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if not (len(self.states) == len(self.lower) == len(self.upper)) or not self.states:
+            raise ConfigurationError("a region constraint needs one lower and upper per state")
+        if any(lo > hi for lo, hi in zip(self.lower, self.upper, strict=True)):
+            raise ConfigurationError(f"region constraint {self.name!r}: lower > upper")
+
+
+def waypoint_box(
+    s: float,
+    center: ArrayLike,
+    tolerance: ArrayLike,
+    position_indices: Sequence[int],
+    name: str = "",
+) -> RegionConstraint:
+    """A waypoint box (eq. 30): position within ``center +- tolerance`` at path position s."""
+    center = np.asarray(center, dtype=float)
+    tol = np.broadcast_to(np.asarray(tolerance, dtype=float), center.shape)
+    if np.any(tol < 0):
+        raise ConfigurationError(f"waypoint tolerance must be non-negative, got {tol}")
+    return RegionConstraint(
+        s=float(s),
+        states=tuple(int(i) for i in position_indices),
+        lower=tuple(center - tol),
+        upper=tuple(center + tol),
+        name=name or f"waypoint s={s:g}",
+    )
+
+
+def terminal_window(state: int, lower: float, upper: float, name: str = "") -> RegionConstraint:
+    """A window on one state at the end of the iteration, s = 1 (eq. 32)."""
+    return RegionConstraint(1.0, (int(state),), (float(lower),), (float(upper),),
+                            name or f"terminal x{state}")
+
+
+@dataclass(frozen=True)
+class LinearObjective:
+    """A linear economic objective ``Psi_x dx + Psi_u du`` (eq. 21).
+
+    Parameters
+    ----------
+    state_weights : array_like, shape (n,) or (N+1, n)
+        Weights on ``dx_q``. A vector of length n applies to every step q = 1..N
+        (the initial state is not influenced by the inputs).
+    input_weights : array_like, shape (m,) or (N, m), optional
+        Weights on ``du_q``.
+    sense : {'maximize', 'minimize'}
+    """
+
+    state_weights: ArrayLike
+    input_weights: ArrayLike | None = None
+    sense: str = "maximize"
+
+    def __post_init__(self) -> None:
+        if self.sense not in ("maximize", "minimize"):
+            raise ConfigurationError(f"objective sense must be 'maximize' or 'minimize', "
+                                     f"got {self.sense!r}")
+
+    def weights(self, n_steps: int, n_states: int, n_inputs: int
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(Psi_x, Psi_u)`` with shapes (N+1, n) and (N, m)."""
+        wx = np.asarray(self.state_weights, dtype=float)
+        if wx.shape == (n_states,):
+            full = np.zeros((n_steps + 1, n_states))
+            full[1:] = wx
+            wx = full
+        elif wx.shape != (n_steps + 1, n_states):
+            raise ConfigurationError(f"state_weights must have shape ({n_states},) or "
+                                     f"({n_steps + 1}, {n_states}), got {wx.shape}")
+        if self.input_weights is None:
+            wu = np.zeros((n_steps, n_inputs))
+        else:
+            wu = np.broadcast_to(np.asarray(self.input_weights, dtype=float),
+                                 (n_steps, n_inputs)).copy()
+        return wx, wu
+
+
+@dataclass(frozen=True)
+class EconomicProblem:
+    """What the LP optimises and what it must respect.
+
+    Parameters
+    ----------
+    objective : LinearObjective
+    constraints : sequence of RegionConstraint
+        Waypoint boxes and terminal windows.
+    du_limit : float or array_like, shape (m,)
+        Symmetric bound ``|du| <= du_limit`` at every step (eq. 26, Table I: 1 deg).
+    input_lower, input_upper : array_like, shape (m,), optional
+        Absolute bounds on the updated input ``u^k + du``.
+    """
+
+    objective: LinearObjective
+    constraints: Sequence[RegionConstraint] = ()
+    du_limit: float | ArrayLike = np.inf
+    input_lower: ArrayLike | None = None
+    input_upper: ArrayLike | None = None
+
+    def __post_init__(self) -> None:
+        if np.any(np.asarray(self.du_limit, dtype=float) < 0):
+            raise ConfigurationError(f"du_limit must be non-negative, got {self.du_limit}")
+        object.__setattr__(self, "constraints", tuple(self.constraints))
+
+
+@dataclass
+class LPResult:
+    """Outcome of one economic LP.
+
+    Attributes
+    ----------
+    status : str
+        HiGHS model status, e.g. ``'Optimal'`` or ``'Infeasible'``.
+    success : bool
+        True when the LP was solved to optimality.
+    objective : float
+        Predicted change of the objective, ``Psi_x dx + Psi_u du``.
+    du : ndarray, shape (N, m)
+        Optimal input correction (zeros when not solved).
+    dx : ndarray, shape (N+1, n)
+        Predicted state deviation ``G du + Phi dx_0`` on the path grid.
+    row_names : list of str
+        One per constrained state: ``'<constraint name> x<i>'``.
+    row_values, row_lower, row_upper : ndarray
+        Predicted absolute constrained states and their bounds.
+    active_constraints : list of str
+        Rows at a bound (within 1e-7 absolute + relative), with ``' lower'``/``' upper'``.
+    inputs_at_bound : int
+        Number of ``du`` entries at their bound (an LP solution is mostly bang-bang).
+    row_duals : ndarray
+        Dual values of the constraint rows (HiGHS sign convention).
+    solve_ms : float
+        Wall time of the HiGHS call.
+    """
+
+    status: str
+    success: bool
+    objective: float
+    du: NDArray[np.float64]
+    dx: NDArray[np.float64]
+    row_names: list[str]
+    row_values: NDArray[np.float64]
+    row_lower: NDArray[np.float64]
+    row_upper: NDArray[np.float64]
+    active_constraints: list[str] = field(default_factory=list)
+    inputs_at_bound: int = 0
+    row_duals: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    solve_ms: float = 0.0
+
+    def max_violation(self) -> float:
+        """Largest predicted violation of a region constraint (0 when all hold)."""
+        if self.row_values.size == 0:
+            return 0.0
+        return float(np.max(np.maximum(self.row_lower - self.row_values,
+                                       self.row_values - self.row_upper).clip(min=0.0)))
+
+
+def waypoint_selector(
+    indices: Sequence[int], selected_states: Sequence[int], n_states: int, n_steps: int
+) -> NDArray[np.float64]:
+    """The selector Psi_w of eq. (33): shape ``(len(indices) l, (N+1) n)``.
+
+    Block (i, j) is the ``l x n`` matrix picking ``selected_states`` when ``j = indices[i]``.
+    """
+    sel = list(selected_states)
+    W = np.zeros((len(indices) * len(sel), (n_steps + 1) * n_states))
+    for i, q in enumerate(indices):
+        for a, state in enumerate(sel):
+            W[i * len(sel) + a, q * n_states + state] = 1.0
+    return W
+
+
+class EconomicLP:
+    """The economic LP for a fixed grid, kept alive in HiGHS between laps.
+
+    The first solve passes the whole model; later solves change only the costs, the column
+    and row bounds and the row coefficients (rows replaced in bulk), and HiGHS starts from the
+    previous basis.
+
+    Parameters
+    ----------
+    problem : EconomicProblem
+    n_steps, n_states, n_inputs : int
+        N, n and m.
+    """
+
+    def __init__(self, problem: EconomicProblem, n_steps: int, n_states: int, n_inputs: int):
+        self.problem = problem
+        self.n_steps, self.n_states, self.n_inputs = n_steps, n_states, n_inputs
+        N, n, m = n_steps, n_states, n_inputs
+        wx, self._wu = problem.objective.weights(N, n, m)
+        rows: list[tuple[int, int]] = []  # (grid index, state)
+        self.row_names: list[str] = []
+        lower, upper = [], []
+        for c in problem.constraints:
+            q = grid_index(c.s, N, f"constraint {c.name!r}")
+            for state, lo, hi in zip(c.states, c.lower, c.upper, strict=True):
+                if not 0 <= state < n:
+                    raise ConfigurationError(f"constraint {c.name!r}: state {state} not in 0..{n - 1}")
+                rows.append((q, state))
+                self.row_names.append(f"{c.name} x{state}")
+                lower.append(lo)
+                upper.append(hi)
+        self._rows = rows
+        self._row_lower = np.asarray(lower, dtype=float)
+        self._row_upper = np.asarray(upper, dtype=float)
+        R = len(rows)
+        # functional 0 is the objective, 1..R the constrained states
+        self._weights = np.zeros((N + 1, n, R + 1))
+        self._weights[:, :, 0] = wx
+        for r, (q, state) in enumerate(rows):
+            self._weights[q, state, r + 1] = 1.0
+        self._sign = -1.0 if problem.objective.sense == "maximize" else 1.0
+        self._highs: highspy.Highs | None = None
+        self._col_index = np.arange(N * m, dtype=np.int32)
+        self._row_index = np.arange(R, dtype=np.int32)
+
+    @property
+    def n_rows(self) -> int:
+        return len(self._rows)
+
+    def functional_coefficients(self, Ad, Bd, method: str = "adjoint"
+                                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Coefficients of the objective and constraint rows on ``du`` and ``dx_0``.
+
+        ``method='adjoint'`` uses one backward sweep (O(N)); ``'full'`` forms the lifted
+        matrix G and the selector explicitly (O(N^2), for checking and for users who want G).
+
+        Returns
+        -------
+        input_coefficients : ndarray, shape (R+1, N m)
+        initial_coefficients : ndarray, shape (R+1, n)
+        """
+        N, n, m = self.n_steps, self.n_states, self.n_inputs
+        if method == "adjoint":
+            cu, c0 = adjoint_functionals(Ad, Bd, self._weights)
+            return cu.reshape(-1, N * m), c0
+        if method == "full":
+            G = lifted_matrix(Ad, Bd)
+            Phi = free_response_matrix(Ad)
+            W = self._weights.transpose(2, 0, 1).reshape(-1, (N + 1) * n)
+            return W[:, n:] @ G, W[:, :n] + W[:, n:] @ Phi
+        raise ValueError(f"unknown LP build method {method!r}; use 'adjoint' or 'full'")
+
+    def solve(
+        self,
+        Ad: NDArray[np.float64],
+        Bd: NDArray[np.float64],
+        x_nominal: NDArray[np.float64],
+        u_nominal: NDArray[np.float64],
+        dx0: NDArray[np.float64] | None = None,
+        method: str = "adjoint",
+    ) -> LPResult:
+        """Solve the LP about a nominal lap.
+
+        Parameters
+        ----------
+        Ad, Bd : ndarrays, shapes (N, n, n), (N, n, m)
+            Discrete path-domain model (eqs. 13-15).
+        x_nominal : ndarray, shape (N+1, n)
+            Nominal states ``x^k`` on the path grid.
+        u_nominal : ndarray, shape (N, m)
+            Nominal inputs on the path steps (for absolute input bounds).
+        dx0 : ndarray, shape (n,), optional
+            Deviation of the next lap's start state; zero as in the paper if omitted.
+        method : {'adjoint', 'full'}
+        """
+        N, n, m = self.n_steps, self.n_states, self.n_inputs
+        dx0 = np.zeros(n) if dx0 is None else np.asarray(dx0, dtype=float)
+        coeff_u, coeff_0 = self.functional_coefficients(Ad, Bd, method)
+        free = coeff_0 @ dx0  # effect of dx_0 on every functional
+        cost = self._sign * (coeff_u[0] + self._wu.ravel())
+        A_rows = coeff_u[1:]
+        nominal_rows = np.array([x_nominal[q, state] for q, state in self._rows])
+        offset = nominal_rows + free[1:]
+        row_lo = self._row_lower - offset
+        row_hi = self._row_upper - offset
+        col_lo, col_hi = self._column_bounds(u_nominal)
+
+        t0 = time.perf_counter()
+        h = self._load(cost, col_lo, col_hi, A_rows, row_lo, row_hi)
+        h.run()
+        solve_ms = (time.perf_counter() - t0) * 1e3
+        status = h.modelStatusToString(h.getModelStatus())
+        success = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
+        R = self.n_rows
+        if success:
+            sol = h.getSolution()
+            du = np.asarray(sol.col_value, dtype=float)
+            duals = np.asarray(sol.row_dual, dtype=float)
+        else:
+            du = np.zeros(N * m)
+            duals = np.zeros(R)
+        activity = A_rows @ du if R else np.zeros(0)
+        row_values = activity + offset
+        scale = 1e-7 * (1.0 + np.abs(self._row_upper - self._row_lower))
+        active = []
+        for r in range(R):
+            if abs(activity[r] - row_lo[r]) <= scale[r]:
+                active.append(self.row_names[r] + " lower")
+            elif abs(activity[r] - row_hi[r]) <= scale[r]:
+                active.append(self.row_names[r] + " upper")
+        at_bound = int(np.sum((np.abs(du - col_lo) <= 1e-9) | (np.abs(du - col_hi) <= 1e-9)))
+        dx = propagate(Ad, Bd, du.reshape(N, m), dx0)
+        objective = float(coeff_u[0] @ du + self._wu.ravel() @ du + free[0])
+        return LPResult(
+            status=status, success=success, objective=objective, du=du.reshape(N, m), dx=dx,
+            row_names=list(self.row_names), row_values=row_values,
+            row_lower=self._row_lower.copy(), row_upper=self._row_upper.copy(),
+            active_constraints=active, inputs_at_bound=at_bound if success else 0,
+            row_duals=duals, solve_ms=solve_ms,
+        )
+
+    def _column_bounds(self, u_nominal: NDArray[np.float64]
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        N, m = self.n_steps, self.n_inputs
+        lim = np.broadcast_to(np.asarray(self.problem.du_limit, dtype=float), (m,))
+        lo = np.broadcast_to(-lim, (N, m)).copy()
+        hi = np.broadcast_to(lim, (N, m)).copy()
+        if self.problem.input_lower is not None:
+            lo = np.maximum(lo, np.asarray(self.problem.input_lower, dtype=float) - u_nominal)
+        if self.problem.input_upper is not None:
+            hi = np.minimum(hi, np.asarray(self.problem.input_upper, dtype=float) - u_nominal)
+        return lo.ravel(), hi.ravel()
+
+    def _load(self, cost, col_lo, col_hi, A_rows, row_lo, row_hi) -> highspy.Highs:
+        n_cols, R = cost.size, A_rows.shape[0]
+        inf = highspy.kHighsInf
+        col_lo = np.where(np.isfinite(col_lo), col_lo, -inf)
+        col_hi = np.where(np.isfinite(col_hi), col_hi, inf)
+        row_lo = np.where(np.isfinite(row_lo), row_lo, -inf)
+        row_hi = np.where(np.isfinite(row_hi), row_hi, inf)
+        starts = np.arange(0, R * n_cols, n_cols, dtype=np.int32)
+        index = np.tile(np.arange(n_cols, dtype=np.int32), R)
+        if self._highs is None:
+            h = highspy.Highs()
+            h.setOptionValue("output_flag", False)
+            h.setOptionValue("presolve", "off")  # tiny dense LP: presolve only costs time
+            h.setOptionValue("solver", "simplex")
+            h.addCols(n_cols, cost, col_lo, col_hi, 0, np.zeros(0, np.int32),
+                      np.zeros(0, np.int32), np.zeros(0))
+            if R:
+                h.addRows(R, row_lo, row_hi, R * n_cols, starts, index, A_rows.ravel())
+            self._highs = h
+            return h
+        h = self._highs
+        h.changeColsCost(n_cols, self._col_index, cost)
+        h.changeColsBounds(n_cols, self._col_index, col_lo, col_hi)
+        if R:
+            h.deleteRows(R, self._row_index)
+            h.addRows(R, row_lo, row_hi, R * n_cols, starts, index, A_rows.ravel())
+        return h

@@ -1,0 +1,312 @@
+"""The flexible-time economic ILC update (Section II.B, Fig. 2), usable without a simulator.
+
+``FlexibleTimeILC.update(lap, reference)`` takes one recorded repetition and the reference it
+was flown with, and returns the next reference:
+
+1. re-parameterise the lap by path position on the path grid ``s_q = q ds``;
+2. linearise the path-domain dynamics about it (eqs. 5-12);
+3. discretise with a zero-order hold (eqs. 13-14);
+4. build and solve the economic LP through adjoint sweeps of the lifted model (eqs. 18-26);
+5. apply the update law (eq. 20) and build the next reference path from the prediction.
+
+**Which input is updated.** The plant is linearised about the *applied* input of the lap,
+``u^k(s)`` (feedforward plus feedback), and the next feedforward is ``u^k(s) + du*(s)``.
+The feedback law must vanish on its reference path; the next reference path is the
+predicted one, so a lap that follows the prediction receives exactly ``u^k + du*`` -- the
+update law (eq. 20) with the feedback folded into the previous iteration.
+
+**Where the model is linearised.** ``linearization='midpoint'`` (default) evaluates A and B
+at the middle of each path step, where the step's input value sits; ``'node'`` evaluates them
+at ``s_q`` as eq. (13) prints. Both are first-order holds of the same model; the midpoint rule
+is second-order accurate in ds and predicted the next lap better in our measurements (README).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from threadpoolctl import ThreadpoolController
+
+from .discretization import zoh_discretize
+from .economic_lp import EconomicLP, EconomicProblem, LPResult
+from .errors import ConfigurationError, InfeasibleUpdateError
+from .lap import LapRecord, reparameterize
+from .path_dynamics import path_jacobians
+from .paths import Path
+from .plant import Plant
+from .projection import project_points
+from .reference import FEEDFORWARD_INTERPOLATIONS, Feedforward, Reference, path_through_prediction
+
+__all__ = ["ILCSettings", "ILCUpdate", "FlexibleTimeILC"]
+
+_THREADPOOLS = ThreadpoolController()
+
+
+@dataclass(frozen=True)
+class ILCSettings:
+    """Settings of the ILC update.
+
+    Parameters
+    ----------
+    ds : float
+        Path discretisation Delta_s (Table I: 0.005, so N = 200). ``1 / ds`` must be an integer.
+    linearization : {'midpoint', 'node'}
+        Where in each path step A(s), B(s) are evaluated (see module docstring).
+    lp_method : {'adjoint', 'full'}
+        Build the LP rows by O(N) adjoint sweeps or from the full lifted matrix G.
+    feedforward_interpolation : {'linear', 'zoh'}
+        How the time-domain lookup interpolates the feedforward (Section II.C).
+    path_parameterization : {'previous', 'nominal', 'predicted'}
+        How the next reference path is parameterised. 'previous' (default): its point at
+        path variable s lies on the normal of the path the lap was flown on, at s (the
+        predicted points are re-gridded along that path and the tangential remainder of each
+        offset is dropped), so the meaning of s carries over from lap to lap and tangential
+        slips cannot accumulate. 'nominal': the same in the coordinates of the nominal path
+        (breaks down once the path has moved by a large fraction of the nominal's radius of
+        curvature: we saw it fold the path after 24 continuous laps, 5 m inside a 6.7 m
+        turn). 'predicted': the predicted point at s_q is the path's point at s_q, as is.
+    use_start_deviation : bool
+        Use the actual deviation of the next lap's start state (``dx_0``) when one is given to
+        :meth:`FlexibleTimeILC.update`; False forces ``dx_0 = 0`` as printed in the paper.
+    single_thread : bool
+        Limit BLAS/OpenMP to one thread during the update (multi-threaded BLAS on tiny batched
+        matrices has been seen to take 500-1000 times longer).
+    """
+
+    ds: float = 0.005
+    linearization: str = "midpoint"
+    lp_method: str = "adjoint"
+    feedforward_interpolation: str = "linear"
+    path_parameterization: str = "previous"
+    use_start_deviation: bool = True
+    single_thread: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.ds > 0:
+            raise ConfigurationError(f"ds must be positive, got {self.ds}")
+        n = round(1.0 / self.ds)
+        if abs(n * self.ds - 1.0) > 1e-9 or n < 4:
+            raise ConfigurationError(f"1/ds must be an integer >= 4, got ds={self.ds}")
+        if self.linearization not in ("midpoint", "node"):
+            raise ConfigurationError(f"linearization must be 'midpoint' or 'node', "
+                                     f"got {self.linearization!r}")
+        if self.lp_method not in ("adjoint", "full"):
+            raise ConfigurationError(f"lp_method must be 'adjoint' or 'full', "
+                                     f"got {self.lp_method!r}")
+        if self.path_parameterization not in ("previous", "nominal", "predicted"):
+            raise ConfigurationError(f"path_parameterization must be 'previous', 'nominal' or "
+                                     f"'predicted', got {self.path_parameterization!r}")
+        if self.feedforward_interpolation not in FEEDFORWARD_INTERPOLATIONS:
+            raise ConfigurationError(f"feedforward_interpolation must be one of "
+                                     f"{FEEDFORWARD_INTERPOLATIONS}")
+
+    @property
+    def n_steps(self) -> int:
+        """N, the number of path steps."""
+        return round(1.0 / self.ds)
+
+
+@dataclass
+class ILCUpdate:
+    """Result of one ILC update.
+
+    Attributes
+    ----------
+    reference : Reference
+        Path and feedforward for the next iteration.
+    lp : LPResult
+        The economic LP (status, objective, active constraints, du, predicted dx).
+    s_nodes : ndarray, shape (N+1,)
+        Path grid ``q ds``.
+    state_nominal : ndarray, shape (N+1, n)
+        The lap re-parameterised on the grid, ``x^k(s_q)``.
+    input_nominal : ndarray, shape (N, m)
+        The applied input on the path steps, ``u^k``.
+    state_predicted : ndarray, shape (N+1, n)
+        ``x^k + dx``: the linear model's prediction of the next lap on the grid.
+    nominal_objective, predicted_objective : float
+        ``Psi_x x + Psi_u u`` of this lap and predicted for the next.
+    timings_ms : dict
+        Wall time of each part of the update.
+    """
+
+    reference: Reference
+    lp: LPResult
+    s_nodes: NDArray[np.float64]
+    state_nominal: NDArray[np.float64]
+    input_nominal: NDArray[np.float64]
+    state_predicted: NDArray[np.float64]
+    nominal_objective: float
+    predicted_objective: float
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def total_ms(self) -> float:
+        """Wall time of the whole update."""
+        return self.timings_ms.get("total", float("nan"))
+
+
+class FlexibleTimeILC:
+    """Flexible-time economic ILC updater (``init`` once, then ``update`` after each lap).
+
+    Parameters
+    ----------
+    plant : Plant
+        The time-domain model ``f`` (eq. 2).
+    problem : EconomicProblem
+        Objective, region constraints and input-change bounds (eqs. 21-26).
+    settings : ILCSettings, optional
+    nominal_path : Path, optional
+        The path whose curvilinear coordinates parameterise every updated reference path
+        with ``path_parameterization='nominal'``. Defaults to the path of the first reference
+        passed to :meth:`update`.
+
+    Examples
+    --------
+    >>> ilc = FlexibleTimeILC(plant, problem)                      # doctest: +SKIP
+    >>> result = ilc.update(lap_record, reference)                 # doctest: +SKIP
+    >>> next_reference = result.reference                          # doctest: +SKIP
+    """
+
+    def __init__(self, plant: Plant, problem: EconomicProblem, settings: ILCSettings | None = None,
+                 nominal_path: Path | None = None):
+        self.plant = plant
+        self.nominal_path = nominal_path
+        self.problem = problem
+        self.settings = settings or ILCSettings()
+        N = self.settings.n_steps
+        self.lp = EconomicLP(problem, N, plant.n_states, plant.n_inputs)
+        ds = self.settings.ds
+        self.s_nodes = np.arange(N + 1) * ds
+        if self.settings.linearization == "midpoint":
+            self.s_steps = (np.arange(N) + 0.5) * ds
+        else:
+            self.s_steps = np.arange(N) * ds
+        wx, wu = problem.objective.weights(N, plant.n_states, plant.n_inputs)
+        self._objective_weights = (wx, wu)
+
+    def objective_value(self, state_nodes: NDArray, input_steps: NDArray) -> float:
+        """``Psi_x x + Psi_u u`` of a lap on the grid."""
+        wx, wu = self._objective_weights
+        return float(np.sum(wx * state_nodes) + np.sum(wu * input_steps))
+
+    def initial_feedforward(self, function) -> Feedforward:
+        """A feedforward on this updater's grid from a function ``u_ff(s) -> (..., m)``."""
+        values = np.asarray(function((np.arange(self.settings.n_steps) + 0.5) * self.settings.ds),
+                            dtype=float).reshape(len(self.s_steps), -1)
+        return Feedforward(values, 0.5 * self.settings.ds, self.settings.ds,
+                           self.settings.feedforward_interpolation)
+
+    def update(
+        self,
+        lap: LapRecord,
+        reference: Reference,
+        next_initial_state: NDArray[np.float64] | None = None,
+    ) -> ILCUpdate:
+        """Compute the next reference from one recorded lap.
+
+        Parameters
+        ----------
+        lap : LapRecord
+            The lap as flown (with ``path_position`` on ``reference.path``; computed by
+            projection if missing, which is slower).
+        reference : Reference
+            The reference the lap was flown with.
+        next_initial_state : ndarray, shape (n,), optional
+            State at which the next lap will start (continuous operation: where this lap
+            ended; discrete: the fixed initial state). Gives ``dx_0``; zero when omitted.
+
+        Raises
+        ------
+        InfeasibleUpdateError
+            If the LP has no optimal solution; its ``result`` holds the LP outcome.
+        """
+        if self.settings.single_thread:
+            with _THREADPOOLS.limit(limits=1):
+                return self._update(lap, reference, next_initial_state)
+        return self._update(lap, reference, next_initial_state)
+
+    def _update(self, lap, reference, next_initial_state) -> ILCUpdate:
+        settings, plant = self.settings, self.plant
+        timings: dict[str, float] = {}
+        t_start = tick = time.perf_counter()
+
+        def lap_time(name: str) -> None:
+            nonlocal tick
+            now = time.perf_counter()
+            timings[name] = (now - tick) * 1e3
+            tick = now
+
+        if lap.path_position is None:
+            lap = lap.with_path_positions(reference.path, plant.position_indices)
+        n = plant.n_states
+        samples = np.concatenate([lap.state, lap.input], axis=1)
+        x_nodes = reparameterize(lap.path_position, lap.state, self.s_nodes)
+        steps = reparameterize(lap.path_position, samples, self.s_steps)
+        x_steps, u_steps = steps[:, :n], steps[:, n:]
+        lap_time("reparameterize")
+
+        A, B = path_jacobians(plant, reference.path, x_steps, u_steps, self.s_steps)
+        lap_time("linearize")
+        Ad, Bd = zoh_discretize(A, B, settings.ds)
+        lap_time("discretize")
+
+        dx0 = None
+        if next_initial_state is not None and settings.use_start_deviation:
+            dx0 = np.asarray(next_initial_state, dtype=float) - x_nodes[0]
+        lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method)
+        timings["lp_solve"] = lp.solve_ms
+        lap_time("lp_total")
+        timings["lp_build"] = timings["lp_total"] - lp.solve_ms
+        if not lp.success:
+            raise InfeasibleUpdateError(
+                f"economic LP not solved: HiGHS status {lp.status!r}. The recorded lap is "
+                f"too far from a region constraint for the input-change limit to bring it "
+                f"back (constraints: {', '.join(self.lp.row_names) or 'none'})", lp)
+
+        predicted = x_nodes + lp.dx
+        u_next = u_steps + lp.du
+        if self.nominal_path is None:
+            self.nominal_path = reference.path
+        if settings.path_parameterization != "predicted":
+            anchor = (self.nominal_path if settings.path_parameterization == "nominal"
+                      else reference.path)
+            predicted, u_next = self._to_path_coordinates(anchor, predicted, u_next)
+        path_next = path_through_prediction(predicted[:, list(plant.position_indices)])
+        # step q's input value belongs to [s_q, s_q+1): stored at its middle
+        feedforward = Feedforward(u_next, 0.5 * settings.ds, settings.ds,
+                                  settings.feedforward_interpolation)
+        lap_time("next_reference")
+        timings["total"] = (time.perf_counter() - t_start) * 1e3
+        return ILCUpdate(
+            reference=Reference(path_next, feedforward), lp=lp, s_nodes=self.s_nodes,
+            state_nominal=x_nodes, input_nominal=u_steps, state_predicted=predicted,
+            nominal_objective=self.objective_value(x_nodes, u_steps),
+            predicted_objective=self.objective_value(x_nodes + lp.dx, u_steps + lp.du),
+            timings_ms=timings,
+        )
+
+    def _to_path_coordinates(self, path: Path, predicted: NDArray, u_next: NDArray
+                             ) -> tuple[NDArray, NDArray]:
+        """Re-grid the prediction so that its point at s_q lies on ``path``'s normal at s_q.
+
+        Each predicted position is projected onto ``path`` (its path variable phi_q, close
+        to s_q); states and inputs are then interpolated from phi to the grid, and the
+        tangential remainder of each position offset is removed.
+        """
+        pos = list(self.plant.position_indices)
+        phi = project_points(path, predicted[:, pos], self.s_nodes)
+        on_grid = reparameterize(phi, predicted, self.s_nodes)
+        phi_steps = 0.5 * (phi[:-1] + phi[1:])
+        s_steps = 0.5 * (self.s_nodes[:-1] + self.s_nodes[1:])
+        u_grid = reparameterize(phi_steps, u_next, s_steps)
+        base = path.evaluate(self.s_nodes)
+        tangent = path.evaluate(self.s_nodes, 1)
+        tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+        offset = on_grid[:, pos] - base
+        offset -= np.sum(offset * tangent, axis=1, keepdims=True) * tangent
+        on_grid[:, pos] = base + offset
+        return on_grid, u_grid

@@ -1,0 +1,154 @@
+"""Compiled (numba) building blocks for fast closed-loop simulation.
+
+A plug-in that wants a compiled lap kernel composes these with its own compiled dynamics and
+feedback (the AWE case does, in ``flexilc.cases.awe.fast_simulator``). They mirror the
+pure-Python functions of :mod:`flexilc.core.paths`, :mod:`flexilc.core.projection` and
+:mod:`flexilc.core.reference` operation for operation, and the tests hold them to those.
+
+All functions are compiled with ``cache=True``: the first run in a fresh environment compiles
+(a few seconds), later runs load the machine code from ``__pycache__``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "path_eval",
+    "project_on_path",
+    "golden_on_path",
+    "feedforward_eval",
+    "wrap_angle",
+    "INTERP_LINEAR",
+    "INTERP_ZOH",
+]
+
+INTERP_LINEAR = 0
+INTERP_ZOH = 1
+_INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0
+
+
+@njit(cache=True)
+def path_eval(kind, params, coef, phi, p, d1, d2):  # pragma: no cover - compiled
+    """Point and first two derivatives of a path given by its ``Path.kernel_spec()``."""
+    dim = p.shape[0]
+    if kind == 0:  # spline on uniform knots, periodic up to the drift in params
+        K = coef.shape[0]
+        ph = phi - math.floor(phi)
+        k = int(ph * K)
+        if k >= K:
+            k = K - 1
+        t = ph - k / K
+        for i in range(dim):
+            c0 = coef[k, 0, i]
+            c1 = coef[k, 1, i]
+            c2 = coef[k, 2, i]
+            c3 = coef[k, 3, i]
+            p[i] = c0 + t * (c1 + t * (c2 + t * c3)) + phi * params[i]
+            d1[i] = c1 + t * (2.0 * c2 + 3.0 * t * c3) + params[i]
+            d2[i] = 2.0 * c2 + 6.0 * t * c3
+    else:  # Lissajous: params = amplitude, frequency, phase, center
+        for i in range(dim):
+            a = params[i]
+            w = 2.0 * math.pi * params[dim + i]
+            th = w * phi + params[2 * dim + i]
+            sn = math.sin(th)
+            p[i] = params[3 * dim + i] + a * sn
+            d1[i] = a * w * math.cos(th)
+            d2[i] = -a * w * w * sn
+
+
+@njit(cache=True)
+def _sq_dist(kind, params, coef, r, phi, p, d1, d2):  # pragma: no cover - compiled
+    path_eval(kind, params, coef, phi, p, d1, d2)
+    acc = 0.0
+    for i in range(r.shape[0]):
+        d = r[i] - p[i]
+        acc += d * d
+    return acc
+
+
+@njit(cache=True)
+def golden_on_path(kind, params, coef, r, s_guess, window, tol):  # pragma: no cover
+    """Golden-section projection on ``[s_guess - window, s_guess + window]`` (eq. 4)."""
+    dim = r.shape[0]
+    p = np.empty(dim)
+    d1 = np.empty(dim)
+    d2 = np.empty(dim)
+    a = s_guess - window
+    b = s_guess + window
+    c = b - _INV_PHI * (b - a)
+    d = a + _INV_PHI * (b - a)
+    fc = _sq_dist(kind, params, coef, r, c, p, d1, d2)
+    fd = _sq_dist(kind, params, coef, r, d, p, d1, d2)
+    while b - a > tol:
+        if fc < fd:
+            b = d
+            d = c
+            fd = fc
+            c = b - _INV_PHI * (b - a)
+            fc = _sq_dist(kind, params, coef, r, c, p, d1, d2)
+        else:
+            a = c
+            c = d
+            fc = fd
+            d = a + _INV_PHI * (b - a)
+            fd = _sq_dist(kind, params, coef, r, d, p, d1, d2)
+    return 0.5 * (a + b)
+
+
+@njit(cache=True)
+def project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2):  # pragma: no cover
+    """Warm-started, bracket-guarded Newton projection; golden section as fallback.
+
+    Leaves ``p, d1, d2`` evaluated at the returned path position.
+    """
+    dim = r.shape[0]
+    phi = s_guess
+    for _ in range(8):
+        path_eval(kind, params, coef, phi, p, d1, d2)
+        grad = 0.0
+        curv = 0.0
+        for i in range(dim):
+            e = r[i] - p[i]
+            grad -= e * d1[i]
+            curv += d1[i] * d1[i] - e * d2[i]
+        if curv <= 0.0:
+            break
+        step = grad / curv
+        phi -= step
+        if abs(phi - s_guess) > window:
+            break
+        if abs(step) < 1e-13:
+            path_eval(kind, params, coef, phi, p, d1, d2)
+            return phi
+    phi = golden_on_path(kind, params, coef, r, s_guess, window, 1e-12)
+    path_eval(kind, params, coef, phi, p, d1, d2)
+    return phi
+
+
+@njit(cache=True)
+def feedforward_eval(values, s0, ds, mode, s, out):  # pragma: no cover - compiled
+    """``u_ff(s)`` exactly as :class:`flexilc.core.reference.Feedforward` computes it."""
+    K = values.shape[0]
+    pos = (s - s0) / ds
+    if mode == 1:
+        k = int(math.floor(pos + 0.5))
+        k = min(max(k, 0), K - 1)
+        for j in range(values.shape[1]):
+            out[j] = values[k, j]
+        return
+    pos = min(max(pos, 0.0), K - 1.0)
+    k = min(int(pos), K - 2)
+    w = pos - k
+    for j in range(values.shape[1]):
+        out[j] = values[k, j] * (1.0 - w) + values[k + 1, j] * w
+
+
+@njit(cache=True)
+def wrap_angle(a):  # pragma: no cover - compiled
+    """Angle wrapped to [-pi, pi)."""
+    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))

@@ -1,0 +1,96 @@
+"""A recorded lap and its re-parameterisation by path position (Section II.B.1)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import FlexILCError
+from .paths import Path
+from .projection import track_path_positions
+
+__all__ = ["LapRecord", "reparameterize"]
+
+
+@dataclass
+class LapRecord:
+    """One repetition as logged: the input to an ILC update.
+
+    Parameters
+    ----------
+    time : ndarray, shape (M,)
+        Sample times (s), increasing.
+    state : ndarray, shape (M, n)
+        States ``x(t)``.
+    input : ndarray, shape (M, m)
+        Applied inputs ``u(t)`` (feedforward plus feedback).
+    path_position : ndarray, shape (M,), optional
+        Path position ``s(t)`` on the reference path the lap was flown on, continuous
+        (unwrapped). It must cover [0, 1]: include one sample before the lap start and the
+        first sample past its end where you have them. When omitted, it is computed by
+        :meth:`with_path_positions`.
+    """
+
+    time: NDArray[np.float64]
+    state: NDArray[np.float64]
+    input: NDArray[np.float64]
+    path_position: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        self.time = np.asarray(self.time, dtype=float)
+        self.state = np.atleast_2d(np.asarray(self.state, dtype=float))
+        self.input = np.asarray(self.input, dtype=float)
+        if self.input.ndim == 1:
+            self.input = self.input[:, None]
+        M = self.time.shape[0]
+        if self.state.shape[0] != M or self.input.shape[0] != M:
+            raise FlexILCError(
+                f"lap record: time has {M} samples, state {self.state.shape[0]}, "
+                f"input {self.input.shape[0]}"
+            )
+        if self.path_position is not None:
+            self.path_position = np.asarray(self.path_position, dtype=float)
+            if self.path_position.shape != (M,):
+                raise FlexILCError("lap record: path_position must have one value per sample")
+
+    def with_path_positions(
+        self, path: Path, position_indices, s_start: float = 0.0, window: float = 0.02
+    ) -> LapRecord:
+        """A copy with ``path_position`` computed by tracking the projection (eq. 4)."""
+        s = track_path_positions(path, self.state[:, list(position_indices)], s_start, window)
+        return LapRecord(self.time, self.state, self.input, s)
+
+
+def reparameterize(
+    path_position: NDArray[np.float64], values: NDArray[np.float64], s_query: ArrayLike
+) -> NDArray[np.float64]:
+    """Values of a time series at given path positions, by linear interpolation in s.
+
+    Queries outside the recorded range are extrapolated linearly from the two end samples
+    (a lap that starts a hair after s = 0 must still give a value at s = 0).
+
+    Parameters
+    ----------
+    path_position : ndarray, shape (M,)
+        Strictly increasing path positions of the samples.
+    values : ndarray, shape (M, k)
+    s_query : array_like, shape (Q,)
+
+    Returns
+    -------
+    ndarray, shape (Q, k)
+    """
+    s = path_position
+    if np.any(np.diff(s) <= 0):
+        bad = int(np.argmax(np.diff(s) <= 0))
+        raise FlexILCError(
+            f"path position is not increasing at sample {bad} (s={s[bad]:.6f} -> "
+            f"{s[bad + 1]:.6f}): the system moved backwards along the path, so the lap "
+            f"cannot be re-parameterised by s"
+        )
+    sq = np.asarray(s_query, dtype=float)
+    i = np.clip(np.searchsorted(s, sq) - 1, 0, len(s) - 2)
+    w = ((sq - s[i]) / (s[i + 1] - s[i]))[:, None]
+    return values[i] * (1.0 - w) + values[i + 1] * w
