@@ -89,7 +89,8 @@ def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True
     tangent = np.unwrap(path.tangent_heading(np.linspace(0.0, 1.0, 2001)))
     psi0, psi_end = float(tangent[0]), float(tangent[-1])
     centers = path.evaluate(np.asarray(params.waypoints))
-    tol = (params.tol_x_m, params.tol_y_m)
+    tol = (max(params.tol_x_m - params.waypoint_margin_m, 0.0),
+           max(params.tol_y_m - params.waypoint_margin_m, 0.0))
     constraints = [waypoint_box(s, c, tol, (0, 1), name=f"waypoint s={s:g}")
                    for s, c in zip(params.waypoints, centers, strict=True)]
     heading_tol = math.radians(params.final_heading_tol_deg)

@@ -24,7 +24,10 @@ class AWEParameters:
     ``polar_a`` 0.5 and ``polar_k`` 0 (MODEL.md), or a table ``polar_csv``; ``wind_mps`` 4.
 
     ILC (Table I): waypoints {0.25, 0.5, 0.75, 1}, boxes +-0.25 m, final heading within
-    +-25 deg of the nominal tangent, ``du_lim_deg`` 1, ``ds`` 0.005.
+    +-25 deg of the nominal tangent, ``du_lim_deg`` 1, ``ds`` 0.005. ``waypoint_margin_m``
+    (not in the paper, default 0.01 m) shrinks each box inside the LP only: the LP drives
+    waypoints onto their box edges, and the linear prediction misses the next lap by up to
+    a few millimetres, so without a margin about one lap in two ended a hair outside a box.
 
     Control: pure-pursuit ``lead`` s_t = 0.02, integration step ``dt_s`` 0.005 s.
 
@@ -45,6 +48,7 @@ class AWEParameters:
     waypoints: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
     tol_x_m: float = 0.25
     tol_y_m: float = 0.25
+    waypoint_margin_m: float = 0.01
     final_heading_tol_deg: float = 25.0
     du_lim_deg: float = 1.0
     ds: float = 0.005
@@ -61,7 +65,8 @@ class AWEParameters:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ConfigurationError(f"{name} must be a positive number, got {value!r}")
-        non_negative = ("tol_x_m", "tol_y_m", "final_heading_tol_deg", "du_lim_deg")
+        non_negative = ("tol_x_m", "tol_y_m", "waypoint_margin_m", "final_heading_tol_deg",
+                        "du_lim_deg")
         for name in non_negative:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -74,6 +79,9 @@ class AWEParameters:
                                      f"got {self.polar_a}")
         if not 0.0 <= self.polar_k < 1.0:
             raise ConfigurationError(f"polar_k must be in [0, 1), got {self.polar_k}")
+        if self.waypoint_margin_m >= min(self.tol_x_m, self.tol_y_m) > 0:
+            raise ConfigurationError(f"waypoint_margin_m ({self.waypoint_margin_m}) must be "
+                                     f"smaller than the box tolerances tol_x_m, tol_y_m")
         if not self.lead < 0.25:
             raise ConfigurationError(f"lead must be below 0.25 of the path, got {self.lead}")
         for w in self.waypoints:

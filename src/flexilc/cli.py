@@ -1,0 +1,121 @@
+"""Command line: ``flexilc run``, ``flexilc plot``, ``flexilc bench``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def _new_run_dir() -> Path:
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path("runs") / stamp
+    out, k = base, 1
+    while out.exists():
+        out = Path(f"{base}-{k}")
+        k += 1
+    return out
+
+
+def _cmd_run(args) -> int:
+    from tqdm import tqdm
+
+    from .cases.awe import build_awe_case, lap_metrics
+    from .config import load_config
+    from .core import run_laps
+    from .plots import plot_run
+    from .results import write_results
+
+    config = load_config(args.config, args.set, args.laps, args.mode)
+    out = Path(args.out) if args.out else _new_run_dir()
+    case = build_awe_case(config.params, settings=config.ilc)
+    print(f"flexilc: AWE case, {config.laps} laps, {config.mode} operation -> {out}")
+    header = (f"{'lap':>4} {'time s':>8} {'EAR':>8} {'perf m/s':>9} {'miss m':>7} "
+              f"{'boxes':>5} {'hdg err':>8} {'LP':>8} {'upd ms':>7}")
+    bar = tqdm(total=config.laps, unit="lap", file=sys.stderr, leave=False,
+               disable=args.quiet)
+    tqdm.write(header)
+
+    def on_lap(lap):
+        m = lap_metrics(case, lap)
+        tqdm.write(f"{m.lap:>4} {m.lap_time_s:8.3f} {m.ear:8.4f} {m.performance_index:9.4f} "
+                   f"{m.max_waypoint_miss_m:7.3f} {m.waypoints_inside:>3}/{len(case.params.waypoints)} "
+                   f"{m.final_heading_error_deg:8.2f} {m.lp_status:>8} {m.update_ms:7.2f}")
+        bar.update(1)
+
+    result = run_laps(case.simulator, case.ilc, case.initial_reference, case.initial_state,
+                      config.laps, config.mode, on_lap)
+    bar.close()
+    if not result.laps:
+        print(f"flexilc: stopped before completing a lap: {result.error}", file=sys.stderr)
+        return 2
+    rows, summary = write_results(out, case, result, config)
+    plot_run(out)
+    print(f"EAR {summary['ear_first']:.3f} -> {summary['ear_last']:.3f} "
+          f"({summary['ear_gain_percent']:+.1f}%), lap time ratio last/first "
+          f"{summary['lap_time_ratio_last_first']:.3f}, worst waypoint miss "
+          f"{summary['worst_waypoint_miss_m']:.3f} m, all waypoints inside their boxes: "
+          f"{summary['all_waypoints_inside']}, converged: {summary['converged']}")
+    print(f"results and figures written to {out}")
+    if result.error is not None:
+        print(f"flexilc: stopped after lap {len(result.laps)} of {config.laps}: {result.error}",
+              file=sys.stderr)
+        return 2
+    return 0
+
+
+def _cmd_plot(args) -> int:
+    from .plots import plot_run
+
+    for path in plot_run(args.dir):
+        print(path)
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from .bench import run_benchmarks
+
+    run_benchmarks(out=Path(args.out) if args.out else None, quick=args.quick)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``flexilc`` command."""
+    parser = argparse.ArgumentParser(prog="flexilc", description=(
+        "Flexible-time economic ILC: run the paper's airborne-wind-energy case, redraw its "
+        "figures, or benchmark the update and the simulator."))
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run the AWE case end to end (results and figures)")
+    run.add_argument("config", nargs="?", help="configuration TOML (every key optional)")
+    run.add_argument("--laps", type=int, help="number of laps (default 25)")
+    run.add_argument("--out", help="output directory (default: a new folder under runs/)")
+    run.add_argument("--mode", choices=("discrete", "continuous"), help="operation mode")
+    run.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                     help="override one configuration key (repeatable)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    plot = sub.add_parser("plot", help="redraw the figures of a run directory")
+    plot.add_argument("dir")
+    bench = sub.add_parser("bench", help="time the ILC update and the simulator")
+    bench.add_argument("--out", help="directory for bench.csv")
+    bench.add_argument("--quick", action="store_true", help="fewer repeats (for tests)")
+    args = parser.parse_args(argv)
+
+    from .core import FlexILCError
+
+    started = time.perf_counter()
+    try:
+        code = {"run": _cmd_run, "plot": _cmd_plot, "bench": _cmd_bench}[args.command](args)
+    except FlexILCError as error:
+        print(f"flexilc: error: {error}", file=sys.stderr)
+        return 2
+    if args.command == "run":
+        print(f"done in {time.perf_counter() - started:.2f} s")
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
