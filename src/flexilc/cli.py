@@ -40,10 +40,12 @@ def _cmd_run(args) -> int:
                disable=args.quiet)
     tqdm.write(header)
 
+    n_waypoints = len(case.params.waypoints)
+
     def on_lap(lap):
         m = lap_metrics(case, lap)
         tqdm.write(f"{m.lap:>4} {m.lap_time_s:8.3f} {m.ear:8.4f} {m.performance_index:9.4f} "
-                   f"{m.max_waypoint_miss_m:7.3f} {m.waypoints_inside:>3}/{len(case.params.waypoints)} "
+                   f"{m.max_waypoint_miss_m:7.3f} {m.waypoints_inside:>3}/{n_waypoints} "
                    f"{m.final_heading_error_deg:8.2f} {m.lp_status:>8} {m.update_ms:7.2f}")
         bar.update(1)
 

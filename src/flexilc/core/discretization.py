@@ -5,14 +5,17 @@ the exponential of the augmented matrix ``[[A, B], [0, 0]] ds`` (Van Loan). All 
 exponentiated in one vectorised call of :func:`expm_batch`.
 
 Why not ``scipy.linalg.expm``: on a stack of 200 5x5 matrices it took 1.3-1.6 ms on the
-development machine, most of the ILC update budget; this vectorised scaling-and-squaring
-Pade implementation (Higham 2005, the algorithm SciPy itself uses) does the same stack in
-about a tenth of that and agrees with SciPy to ~1e-15 relative (tests).
+development machine, most of the ILC update budget. This is the same algorithm (scaling and
+squaring with a Pade approximant, Higham 2005), vectorised over the stack; the one step numpy
+does slowly on small stacks -- ``np.linalg.solve`` took 146 us for 200 5x5 systems -- is a
+compiled Gaussian elimination with partial pivoting. The stack takes about 0.1 ms and agrees
+with SciPy to ~1e-14 relative (tests).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 __all__ = ["expm_batch", "zoh_discretize"]
@@ -57,6 +60,50 @@ def _pade13(A: NDArray) -> tuple[NDArray, NDArray]:
     return U, V
 
 
+@njit(cache=True)
+def _solve_batch(Q, R):  # pragma: no cover - compiled
+    """``Q[b]^-1 R[b]`` for each b, Gaussian elimination with partial pivoting."""
+    batch, k, _ = Q.shape
+    X = np.empty_like(R)
+    A = np.empty((k, k))
+    Y = np.empty((k, R.shape[2]))
+    for b in range(batch):
+        A[:, :] = Q[b]
+        Y[:, :] = R[b]
+        for col in range(k):
+            piv = col
+            big = abs(A[col, col])
+            for row in range(col + 1, k):
+                if abs(A[row, col]) > big:
+                    big = abs(A[row, col])
+                    piv = row
+            if piv != col:
+                for j in range(k):
+                    A[col, j], A[piv, j] = A[piv, j], A[col, j]
+                for j in range(Y.shape[1]):
+                    Y[col, j], Y[piv, j] = Y[piv, j], Y[col, j]
+            for row in range(col + 1, k):
+                factor = A[row, col] / A[col, col]
+                if factor != 0.0:
+                    for j in range(col, k):
+                        A[row, j] -= factor * A[col, j]
+                    for j in range(Y.shape[1]):
+                        Y[row, j] -= factor * Y[col, j]
+        for col in range(k - 1, -1, -1):
+            for j in range(Y.shape[1]):
+                acc = Y[col, j]
+                for i in range(col + 1, k):
+                    acc -= A[col, i] * X[b, i, j]
+                X[b, col, j] = acc / A[col, col]
+    return X
+
+
+def _pade_solve(U: NDArray, V: NDArray) -> NDArray:
+    Q = np.ascontiguousarray((V - U).reshape((-1,) + U.shape[-2:]))
+    R = np.ascontiguousarray((V + U).reshape((-1,) + U.shape[-2:]))
+    return _solve_batch(Q, R).reshape(U.shape)
+
+
 def expm_batch(M: NDArray[np.float64]) -> NDArray[np.float64]:
     """Matrix exponential of each matrix in a stack ``M`` of shape ``(..., k, k)``.
 
@@ -70,12 +117,12 @@ def expm_batch(M: NDArray[np.float64]) -> NDArray[np.float64]:
     for degree in (3, 5, 7, 9):
         if largest <= _THETA[degree]:
             U, V = _pade_low(M, _PADE[degree])
-            return np.linalg.solve(V - U, V + U)
+            return _pade_solve(U, V)
     with np.errstate(divide="ignore"):
         squarings = np.maximum(0, np.ceil(np.log2(norms / _THETA[13]))).astype(int)
     scaled = M * (2.0 ** -squarings)[..., None, None]
     U, V = _pade13(scaled)
-    E = np.linalg.solve(V - U, V + U)
+    E = _pade_solve(U, V)
     for level in range(int(squarings.max())):
         todo = squarings > level
         E = np.where(todo[..., None, None], E @ E, E)

@@ -273,7 +273,8 @@ class EconomicLP:
             q = grid_index(c.s, N, f"constraint {c.name!r}")
             for state, lo, hi in zip(c.states, c.lower, c.upper, strict=True):
                 if not 0 <= state < n:
-                    raise ConfigurationError(f"constraint {c.name!r}: state {state} not in 0..{n - 1}")
+                    raise ConfigurationError(f"constraint {c.name!r}: state {state} "
+                                             f"not in 0..{n - 1}")
                 rows.append((q, state))
                 self.row_names.append(f"{c.name} x{state}")
                 lower.append(lo)

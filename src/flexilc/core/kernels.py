@@ -19,6 +19,7 @@ from numba import njit
 __all__ = [
     "path_eval",
     "project_on_path",
+    "project_points_on_path",
     "golden_on_path",
     "feedforward_eval",
     "wrap_angle",
@@ -152,3 +153,16 @@ def feedforward_eval(values, s0, ds, mode, s, out):  # pragma: no cover - compil
 def wrap_angle(a):  # pragma: no cover - compiled
     """Angle wrapped to [-pi, pi)."""
     return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
+
+
+@njit(cache=True)
+def project_points_on_path(kind, params, coef, points, guesses, window):  # pragma: no cover
+    """:func:`project_on_path` for many points, each near its own guess."""
+    dim = points.shape[1]
+    p = np.empty(dim)
+    d1 = np.empty(dim)
+    d2 = np.empty(dim)
+    out = np.empty(points.shape[0])
+    for i in range(points.shape[0]):
+        out[i] = project_on_path(kind, params, coef, points[i], guesses[i], window, p, d1, d2)
+    return out

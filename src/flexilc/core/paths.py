@@ -102,7 +102,8 @@ class LissajousPath(Path):
         if not (len(self.frequency) == len(self.phase) == len(self.center) == dim):
             raise ValueError("amplitude, frequency, phase and center must have the same length")
         if any(int(f) != f for f in self.frequency):
-            raise ValueError(f"frequencies must be integers for a closed path, got {self.frequency}")
+            raise ValueError(f"frequencies must be integers for a closed path, "
+                             f"got {self.frequency}")
         object.__setattr__(self, "dim", dim)
 
     def evaluate(self, phi: ArrayLike, derivative: int = 0) -> NDArray[np.float64]:

@@ -1,0 +1,148 @@
+"""``flexilc bench``: time the ILC update (by part, O(N) versus full G), the simulator and the
+default run, and write ``bench.csv`` (name, n_steps, median_ms, min_ms, max_ms, repeats)."""
+
+from __future__ import annotations
+
+import csv
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+from .cases.awe import AWEParameters, build_awe_case
+from .core import ILCSettings
+
+__all__ = ["run_benchmarks", "BENCH_COLUMNS"]
+
+BENCH_COLUMNS = ("name", "n_steps", "median_ms", "min_ms", "max_ms", "repeats")
+PARTS = ("reparameterize", "linearize", "discretize", "lp_build", "lp_solve", "next_reference")
+
+
+def _stats(name: str, n_steps: int, samples: list[float]) -> dict:
+    a = np.asarray(samples)
+    return {"name": name, "n_steps": n_steps, "median_ms": float(np.median(a)),
+            "min_ms": float(a.min()), "max_ms": float(a.max()), "repeats": len(a)}
+
+
+def _update_rows(n_steps: int, method: str, repeats: int) -> list[dict]:
+    params = AWEParameters(ds=1.0 / n_steps)
+    case = build_awe_case(params, settings=ILCSettings(ds=params.ds, lp_method=method))
+    lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
+    ilc, ref, x0 = case.ilc, case.initial_reference, case.initial_state
+    for _ in range(3):  # warm-up: compiled kernels, HiGHS model creation
+        ilc.update(lap, ref, x0)
+    totals, parts = [], {p: [] for p in PARTS}
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = ilc.update(lap, ref, x0)
+        totals.append((time.perf_counter() - t0) * 1e3)
+        for p in PARTS:
+            parts[p].append(result.timings_ms[p])
+    name = "update" if method == "adjoint" else "update_full_g"
+    rows = [_stats(name, n_steps, totals)]
+    if method == "adjoint":
+        rows += [_stats(f"update.{p}", n_steps, parts[p]) for p in PARTS]
+    return rows
+
+
+def _peak_memory_mb(n_steps: int, method: str) -> float:
+    params = AWEParameters(ds=1.0 / n_steps)
+    case = build_awe_case(params, settings=ILCSettings(ds=params.ds, lp_method=method))
+    lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
+    case.ilc.update(lap, case.initial_reference, case.initial_state)
+    tracemalloc.start()
+    case.ilc.update(lap, case.initial_reference, case.initial_state)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak / 2**20
+
+
+def _simulate_rows(repeats: int) -> list[dict]:
+    case = build_awe_case()
+    sim, ref, x0 = case.simulator, case.initial_reference, case.initial_state
+    lap = sim.simulate_lap(x0, ref)
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sim.simulate_lap(x0, ref)
+        samples.append((time.perf_counter() - t0) * 1e3)
+    python_sim = replace_simulator(case)
+    t0 = time.perf_counter()
+    python_sim.simulate_lap(x0, ref)
+    python_ms = (time.perf_counter() - t0) * 1e3
+    rows = [_stats("simulate_lap", len(lap.time) - 1, samples),
+            _stats("simulate_lap_python", len(lap.time) - 1, [python_ms])]
+    rows[0]["real_time_factor"] = lap.lap_time * 1e3 / rows[0]["median_ms"]
+    return rows
+
+
+def replace_simulator(case):
+    """The pure-Python simulator of the same case (for comparison)."""
+    sim = case.simulator
+    python = type(sim).__new__(type(sim))
+    python.__dict__.update(sim.__dict__)
+    python.compiled = False
+    return python
+
+
+def _default_run_rows(repeats: int) -> list[dict]:
+    samples = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as out:
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "flexilc", "run", "--quiet", "--out", out],
+                           check=True, capture_output=True)
+            samples.append((time.perf_counter() - t0) * 1e3)
+    return [_stats("default_run", 200, samples)]
+
+
+def run_benchmarks(out: Path | None = None, quick: bool = False) -> list[dict]:
+    """Run all benchmarks, print the table, and write ``out/bench.csv`` if ``out`` is given."""
+    repeats = 5 if quick else 50
+    sizes = (200, 400) if quick else (200, 400, 800, 1600)
+    rows: list[dict] = []
+    for n in sizes:
+        rows += _update_rows(n, "adjoint", repeats)
+        rows += _update_rows(n, "full", max(3, repeats // 5))
+    rows += _simulate_rows(3 if quick else 20)
+    rows += _default_run_rows(1 if quick else 3)
+    memory = {n: (_peak_memory_mb(n, "adjoint"), _peak_memory_mb(n, "full")) for n in sizes}
+
+    cpu = platform.processor() or platform.machine()
+    print(f"machine: {platform.system()} {platform.machine()} {cpu}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}, numpy {np.__version__}")
+    print(f"{'name':<28}{'N':>6}{'median ms':>12}{'min ms':>10}{'max ms':>10}{'repeats':>9}")
+    for r in rows:
+        print(f"{r['name']:<28}{r['n_steps']:>6}{r['median_ms']:>12.3f}{r['min_ms']:>10.3f}"
+              f"{r['max_ms']:>10.3f}{r['repeats']:>9}")
+    by = {(r["name"], r["n_steps"]): r["median_ms"] for r in rows}
+    print("\nO(N) update versus full G, and growth from N=200:")
+    for n in sizes:
+        print(f"  N={n:<5} full-G / O(N) = {by[('update_full_g', n)] / by[('update', n)]:6.2f}   "
+              f"O(N) update vs N=200: {by[('update', n)] / by[('update', sizes[0])]:5.2f}x   "
+              f"peak memory O(N) {memory[n][0]:.2f} MB, full G {memory[n][1]:.2f} MB")
+    sim = next(r for r in rows if r["name"] == "simulate_lap")
+    print(f"simulate_lap: {sim['median_ms']:.2f} ms a lap, {sim['real_time_factor']:.0f} x real "
+          f"time; default 25-lap run (process start to last figure) "
+          f"{by[('default_run', 200)] / 1e3:.2f} s")
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        with open(out / "bench.csv", "w", newline="") as handle:
+            writer = csv.writer(handle, lineterminator="\n")
+            writer.writerow(BENCH_COLUMNS)
+            for r in rows:
+                writer.writerow([r[c] for c in BENCH_COLUMNS])
+            for n in sizes:
+                for label, value in zip(("peak_memory_update_mb", "peak_memory_update_full_g_mb"),
+                                        memory[n], strict=True):
+                    writer.writerow([label, n, value, value, value, 1])
+        print(f"written {out / 'bench.csv'}")
+    return rows
+
+
