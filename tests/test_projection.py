@@ -8,6 +8,7 @@ from numpy.testing import assert_allclose
 
 from flexilc.core import (
     LissajousPath,
+    Path,
     SplinePath,
     golden_section_position,
     newton_position,
@@ -16,6 +17,18 @@ from flexilc.core import (
     track_path_positions,
 )
 from flexilc.core.projection import project_points
+
+
+class PythonOnlyPath(Path):
+    """Delegates to a path but has no compiled representation (``kernel_spec`` raises), so
+    ``project_points`` takes its pure-Python (vectorised Newton) branch."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.dim = inner.dim
+
+    def evaluate(self, phi, derivative=0):
+        return self.inner.evaluate(phi, derivative)
 
 
 def _points_near(path, rng, count, offset=0.5, along=0.3):
@@ -103,21 +116,27 @@ def test_bracket_is_respected_far_from_minimum(fig8):
     assert_allclose(s, 0.22, atol=1e-9)
 
 
-def test_project_points_equals_scalar_version(fig8, rng):
+@pytest.mark.parametrize("compiled", [True, False])
+def test_project_points_equals_scalar_version(fig8, rng, compiled):
     r, guess = _points_near(fig8, rng, 60)
-    batch = project_points(fig8, r, guess)
+    batch = project_points(fig8 if compiled else PythonOnlyPath(fig8), r, guess)
     scalar = np.array([newton_position(fig8, ri, g) for ri, g in zip(r, guess, strict=True)])
     # both are converged Newton iterations (steps < 1e-12): agree to ~1e-12 in phi
     assert_allclose(batch, scalar, rtol=0, atol=1e-11)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="project_points marks a point 'done' when the curvature d2D/dphi2 <= 0 (step set "
-    "to 0 < tol), so it returns the guess instead of falling back to golden section like "
-    "newton_position does",
+@pytest.mark.parametrize(
+    "compiled",
+    [
+        True,
+        pytest.param(False, marks=pytest.mark.xfail(
+            strict=True,
+            reason="pure-Python project_points marks a point 'done' when the curvature "
+            "d2D/dphi2 <= 0 (step set to 0 < tol), so it returns the guess instead of "
+            "falling back to golden section like newton_position does")),
+    ],
 )
-def test_project_points_negative_curvature_falls_back_like_scalar(fig8):
+def test_project_points_negative_curvature_falls_back_like_scalar(fig8, compiled):
     # (14, 0.5) lies inside the right lobe, 11 m from the tip p(0.25) = (25, 0), beyond the
     # tip's centre of curvature (radius |p'|^2/|p''| = 9 m): at the guess 0.25 the curvature
     # |p'|^2 - (r - p).p'' is negative, phi = 0.25 is not even stationary, and the local
@@ -127,7 +146,8 @@ def test_project_points_negative_curvature_falls_back_like_scalar(fig8):
     golden = golden_section_position(fig8, r[0], 0.25)
     assert abs(scalar - golden) < 1e-9
     assert _sqdist(fig8, r[0], golden) < _sqdist(fig8, r[0], 0.25)
-    assert_allclose(project_points(fig8, r, [0.25]), [scalar], atol=1e-9)
+    path = fig8 if compiled else PythonOnlyPath(fig8)
+    assert_allclose(project_points(path, r, [0.25]), [scalar], atol=1e-9)
 
 
 def test_track_path_positions_is_continuous_over_a_lap(fig8):

@@ -1,0 +1,187 @@
+"""The unicycle example (examples/unicycle): a non-kite plant learned through the general API.
+
+Measured with the defaults of ``examples/unicycle/main.py`` (6 discrete laps, N = 100,
+dt = 0.01 s, speed set-point 2.0 m/s rising by at most 0.2 m/s a lap to the 3.0 m/s cap):
+
+* LP objective per step (mean speed in path position): 1.980, 2.170, 2.358, 2.543, 2.726,
+  2.907 m/s; lap time 19.54, 18.21, 17.02, 15.85, 14.86, 14.02 s;
+* worst waypoint offset 0.2812 m per axis (LP box 0.28 m = 0.3 m tolerance - 0.02 m margin);
+* prediction of update k vs lap k+1 on the path grid, worst over laps 1-5: position
+  1.8 mm, speed 3.2 mm/s, heading 2.4 mrad, objective per step 1.2e-3 m/s -- against a lap-to-lap
+  change of about 0.28 m at the waypoints, 0.2 m/s in speed and 0.18 m/s in the objective.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+import sys
+from pathlib import Path as FilePath
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+sys.path.insert(0, str(FilePath(__file__).resolve().parents[1]))  # repository root
+
+from examples.unicycle import main as unicycle  # noqa: E402
+from examples.unicycle.controller import PathFollower, path_curvature  # noqa: E402
+from examples.unicycle.model import unicycle_plant  # noqa: E402
+
+N_LAPS = 6
+
+
+@pytest.fixture(scope="module")
+def run():
+    result, setup = unicycle.run(laps=N_LAPS)
+    return result, setup
+
+
+def test_example_uses_only_the_general_api():
+    """Every flexilc import of the example is from ``flexilc`` or ``flexilc.core``."""
+    folder = FilePath(unicycle.__file__).parent
+    seen = set()
+    for source in folder.glob("*.py"):
+        for node in ast.walk(ast.parse(source.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            else:
+                continue
+            for name in names:
+                if name.split(".")[0] == "flexilc":
+                    seen.add(name)
+                    assert name in ("flexilc", "flexilc.core"), (source.name, name)
+    assert seen == {"flexilc"}
+
+
+def test_plant_is_complex_step_differentiable():
+    """No Jacobians are supplied: the complex-step ones must match central differences.
+
+    Central differences with h = 1e-6 on values of order 10: truncation ~h^2 |f'''| ~ 1e-11,
+    round-off ~eps |f| / h ~ 1e-9; measured worst 2e-9, so atol 1e-6 leaves a wide margin
+    while still catching any wrong term (those are O(0.1) or larger).
+    """
+    plant = unicycle_plant()
+    assert plant.jacobians is None
+    rng = np.random.default_rng(1)
+    x = np.column_stack([rng.normal(size=20), rng.normal(size=20),
+                         rng.uniform(0.5, 4.0, 20), rng.uniform(-7, 7, 20)])
+    u = np.column_stack([rng.uniform(0.0, 4.0, 20), rng.uniform(-0.5, 0.5, 20)])
+    dfdx, dfdu = plant.evaluate_jacobians(x, u)
+    h = 1e-6
+    fd_x = np.stack([(plant.dynamics(x + h * e, u) - plant.dynamics(x - h * e, u)) / (2 * h)
+                     for e in np.eye(4)], axis=-1)
+    fd_u = np.stack([(plant.dynamics(x, u + h * e) - plant.dynamics(x, u - h * e)) / (2 * h)
+                     for e in np.eye(2)], axis=-1)
+    assert dfdx.shape == (20, 4, 4) and dfdu.shape == (20, 4, 2)
+    assert_allclose(dfdx, fd_x, rtol=0, atol=1e-6)
+    assert_allclose(dfdu, fd_u, rtol=0, atol=1e-6)
+
+
+def test_feedback_vanishes_on_the_reference_path(run):
+    """On p(s), heading along the tangent (in any branch of 2 pi), u_fb = 0 to round-off."""
+    _, setup = run
+    follower, path = PathFollower(), setup.path
+    for s in np.linspace(0.0, 1.0, 17):
+        p = path.evaluate(s)
+        theta = float(path.tangent_heading(s))
+        for branch in (-2 * math.pi, 0.0, 2 * math.pi):
+            u_fb = follower(np.array([p[0], p[1], 2.0, theta + branch]), float(s), path)
+            assert_allclose(u_fb, 0.0, atol=1e-12)
+    # and it steers back: left of the path (lateral > 0) gives a right turn (kappa_fb < 0)
+    s = 0.1
+    d1 = path.evaluate(s, 1)
+    normal = np.array([-d1[1], d1[0]]) / np.linalg.norm(d1)
+    p = path.evaluate(s) + 0.2 * normal
+    assert follower(np.array([p[0], p[1], 2.0, float(path.tangent_heading(s))]), s, path)[1] < 0
+
+
+def test_initial_feedforward_is_the_path_curvature(run):
+    _, setup = run
+    ff = setup.initial_reference.feedforward
+    a, b = setup.settings.semi_axis_x_m, setup.settings.semi_axis_y_m
+    # curvature of the ellipse at the ends of its axes: a/b^2 (x ends) and b/a^2 (y ends)
+    assert_allclose(path_curvature(setup.path, np.array([0.0, 0.25])), [b / a**2, a / b**2],
+                    rtol=1e-12)
+    assert ff.values.shape == (setup.ilc.settings.n_steps, 2)
+    assert_allclose(ff.values[:, 0], setup.settings.initial_speed_mps)
+
+
+def test_every_lp_optimal_and_run_complete(run):
+    result, _ = run
+    assert result.completed, result.error
+    assert len(result.laps) == N_LAPS
+    assert [lap.update.lp.status for lap in result.laps] == ["Optimal"] * N_LAPS
+
+
+def test_mean_speed_rises_and_lap_time_falls(run):
+    result, setup = run
+    n_steps = setup.ilc.settings.n_steps
+    objective = np.array([lap.update.nominal_objective / n_steps for lap in result.laps])
+    lap_time = np.array([lap.trajectory.lap_time for lap in result.laps])
+    assert np.all(np.diff(objective) > 0), objective
+    assert np.all(np.diff(lap_time) < 0), lap_time
+    # substantial: measured +0.93 m/s (1.98 -> 2.91) and -5.5 s (19.5 -> 14.0)
+    assert objective[-1] - objective[0] > 0.8
+    assert lap_time[0] - lap_time[-1] > 4.0
+    # the time-averaged speed of the laps agrees
+    table = unicycle.lap_table(result, setup)
+    assert np.all(np.diff([row["mean_speed_mps"] for row in table]) > 0)
+
+
+def test_speed_set_point_saturates_at_its_absolute_bound(run):
+    result, setup = run
+    v_max = setup.settings.v_max_mps
+    for lap in result.laps:
+        v_sp = lap.update.reference.feedforward.values[:, 0]
+        assert np.all(v_sp <= v_max + 1e-9)
+    # 2.0 m/s + 5 updates of at most 0.2 m/s reach the 3.0 m/s cap for the last lap
+    assert_allclose(result.laps[-2].update.reference.feedforward.values[:, 0], v_max, atol=1e-9)
+    assert_allclose(result.laps[-1].update.reference.feedforward.values[:, 0], v_max, atol=1e-9)
+
+
+def test_every_lap_passes_every_waypoint_box(run):
+    """The position where the lap crosses s_w lies inside the nominal box (+-0.3 m).
+
+    The LP aims at the box shrunk by the 0.02 m margin; measured worst 0.2812 m.
+    """
+    result, setup = run
+    tol = setup.settings.tolerance_m
+    for lap in result.laps:
+        at_waypoints = unicycle.waypoint_positions(lap, setup.settings.waypoints)
+        offset = np.abs(at_waypoints - setup.waypoint_centers)
+        assert np.all(offset <= tol), (lap.index, offset)
+    # the LP does use the boxes: after the first update the waypoints sit near their edges
+    last = unicycle.waypoint_positions(result.laps[-1], setup.settings.waypoints)
+    assert np.max(np.abs(last - setup.waypoint_centers)) > 0.25
+
+
+def test_linear_prediction_matches_the_next_lap(run):
+    """``state_predicted`` of update k against ``state_nominal`` of update k + 1.
+
+    Tolerances (about 3x the measured worst, see the module docstring): 5 mm in position,
+    0.01 m/s in speed, 0.01 rad in heading, 5e-3 m/s in the objective per step. Each is
+    well under 5 % of what the update changes from lap to lap, so a prediction that
+    ignored the update (dx = 0) would fail.
+    """
+    result, setup = run
+    n_steps = setup.ilc.settings.n_steps
+    for before, after in zip(result.laps[:-1], result.laps[1:], strict=True):
+        predicted = before.update.state_predicted
+        flown = after.update.state_nominal
+        assert_allclose(predicted[:, :2], flown[:, :2], rtol=0, atol=5e-3)
+        assert_allclose(predicted[:, 2], flown[:, 2], rtol=0, atol=1e-2)
+        assert_allclose(predicted[:, 3], flown[:, 3], rtol=0, atol=1e-2)
+        assert_allclose(before.update.predicted_objective / n_steps,
+                        after.update.nominal_objective / n_steps, rtol=0, atol=5e-3)
+        # and the change itself was not small
+        assert np.max(np.abs(predicted[:, 2] - before.update.state_nominal[:, 2])) > 0.1
+
+
+def test_main_prints_a_lap_table(capsys):
+    assert unicycle.main(["2"]) == 0
+    out = capsys.readouterr().out
+    assert "Optimal" in out and len(out.strip().splitlines()) >= 3
+
