@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathLostError
 from .ilc import FlexibleTimeILC, ILCUpdate
+from .lap import reparameterize
 from .reference import Reference
 from .simulate import ClosedLoopSimulator, LapTrajectory
 
@@ -99,7 +100,12 @@ def run_laps(
         except PathLostError as error:
             result.error = error
             break
-        next_start = trajectory.state[-1] if mode == "continuous" else x_init
+        if mode == "continuous":
+            # the next lap's state at s = 0 is this lap's state at s = 1 (the boundary sample
+            # lies a step past it; using it would bias dx_0 by up to a step of motion)
+            next_start = reparameterize(trajectory.path_position, trajectory.state, [1.0])[0]
+        else:
+            next_start = x_init
         try:
             update = ilc.update(trajectory, reference, next_start)
         except InfeasibleUpdateError as error:
