@@ -109,8 +109,11 @@ def run_laps(
         try:
             update = ilc.update(trajectory, reference, next_start)
         except InfeasibleUpdateError as error:
-            result.laps.append(LapResult(index, trajectory, reference, None))
+            lap = LapResult(index, trajectory, reference, None)
+            result.laps.append(lap)
             result.error = error
+            if on_lap is not None:
+                on_lap(lap)
             break
         lap = LapResult(index, trajectory, reference, update)
         result.laps.append(lap)

@@ -186,7 +186,7 @@ def project_points(
         curv = np.sum(d1 * d1, axis=1) - np.sum(d * d2, axis=1)
         step = np.where(curv > 0, grad / np.where(curv > 0, curv, 1.0), 0.0)
         phi = np.where(done, phi, phi - step)
-        done |= np.abs(step) < tol
+        done |= (np.abs(step) < tol) & (curv > 0)  # not a minimum where curvature <= 0
         if done.all():
             break
     bad = ~done | (np.abs(phi - guess) > window)
