@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import kite_dynamics, kite_jacobians, kite_plant, states_near_path
 from numpy.testing import assert_allclose
 
+from conftest import kite_dynamics, kite_jacobians, kite_plant, states_near_path
 from flexilc.core import (
     Plant,
     SplinePath,

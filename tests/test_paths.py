@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import figure_eight
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from numpy.testing import assert_allclose
 from scipy.interpolate import CubicSpline
 
+from conftest import figure_eight
 from flexilc.core import LissajousPath, SplinePath, periodic_spline_coefficients
 
 PHI = np.linspace(-0.7, 1.8, 53)  # includes values outside [0, 1) (evaluate wraps them)

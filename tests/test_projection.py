@@ -125,18 +125,10 @@ def test_project_points_equals_scalar_version(fig8, rng, compiled):
     assert_allclose(batch, scalar, rtol=0, atol=1e-11)
 
 
-@pytest.mark.parametrize(
-    "compiled",
-    [
-        True,
-        pytest.param(False, marks=pytest.mark.xfail(
-            strict=True,
-            reason="pure-Python project_points marks a point 'done' when the curvature "
-            "d2D/dphi2 <= 0 (step set to 0 < tol), so it returns the guess instead of "
-            "falling back to golden section like newton_position does")),
-    ],
-)
+@pytest.mark.parametrize("compiled", [True, False])
 def test_project_points_negative_curvature_falls_back_like_scalar(fig8, compiled):
+    # (Caught a bug in the pure-Python branch: a point with curvature <= 0 got step 0 and was
+    # marked converged, returning the guess instead of falling back to golden section.)
     # (14, 0.5) lies inside the right lobe, 11 m from the tip p(0.25) = (25, 0), beyond the
     # tip's centre of curvature (radius |p'|^2/|p''| = 9 m): at the guess 0.25 the curvature
     # |p'|^2 - (r - p).p'' is negative, phi = 0.25 is not even stationary, and the local

@@ -28,6 +28,8 @@ from examples.unicycle import main as unicycle  # noqa: E402
 from examples.unicycle.controller import PathFollower, path_curvature  # noqa: E402
 from examples.unicycle.model import unicycle_plant  # noqa: E402
 
+import flexilc  # noqa: E402
+
 N_LAPS = 6
 
 
@@ -185,3 +187,39 @@ def test_main_prints_a_lap_table(capsys):
     out = capsys.readouterr().out
     assert "Optimal" in out and len(out.strip().splitlines()) >= 3
 
+
+
+def test_continuous_operation_learns():
+    """Continuous laps (each starts where the last ended; dx_0 = 0, see ``build``).
+
+    Measured: objective per step 1.980, 2.170, 2.361, 2.550; lap time 19.54, 18.20, 17.01,
+    15.80 s; worst waypoint offset 0.2829 m (< 0.3 m).
+    """
+    result, setup = unicycle.run(laps=4, mode="continuous")
+    assert result.completed, result.error
+    assert [lap.update.lp.status for lap in result.laps] == ["Optimal"] * 4
+    n_steps = setup.ilc.settings.n_steps
+    objective = [lap.update.nominal_objective / n_steps for lap in result.laps]
+    assert np.all(np.diff(objective) > 0)
+    assert np.all(np.diff([lap.trajectory.lap_time for lap in result.laps]) < 0)
+    assert [lap.trajectory.n_lead_in for lap in result.laps] == [0, 1, 1, 1]
+    for lap in result.laps:
+        offset = unicycle.waypoint_positions(lap, setup.settings.waypoints) - setup.waypoint_centers
+        assert np.all(np.abs(offset) <= setup.settings.tolerance_m)
+
+
+def test_heading_branch_is_all_that_breaks_the_start_deviation():
+    """Why ``build`` drops dx_0 in continuous mode: after a lap the heading is 2 pi higher.
+
+    Taken literally, that 2 pi enters dx_0 and no admissible input change can undo it
+    (infeasible); the same physical state in the lap's own branch gives an optimal update.
+    """
+    setup = unicycle.build()
+    lap1 = setup.simulator.simulate_lap(setup.initial_state, setup.initial_reference)
+    end = lap1.state[-1]
+    assert end[3] == pytest.approx(setup.initial_state[3] + 2 * math.pi, abs=0.01)
+    same_branch = end - np.array([0.0, 0.0, 0.0, 2 * math.pi])
+    update = setup.ilc.update(lap1, setup.initial_reference, same_branch)
+    assert update.lp.status == "Optimal"
+    with pytest.raises(flexilc.InfeasibleUpdateError):
+        setup.ilc.update(lap1, setup.initial_reference, end)

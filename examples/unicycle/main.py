@@ -10,8 +10,8 @@ Nothing here comes from :mod:`flexilc.cases`: the plant (:mod:`model`), its feed
   by N it is the mean speed in path position), with ``|dv_sp| <= du_speed`` and
   ``|dkappa| <= du_curvature`` per lap, and the speed set-point capped at ``v_max``.
 
-Run ``python examples/unicycle/main.py`` (or ``python -m examples.unicycle.main`` from the
-repository root) to print a lap table.
+Run ``python examples/unicycle/main.py [laps] [mode]`` (or ``python -m examples.unicycle.main``
+from the repository root) to print a lap table.
 """
 
 from __future__ import annotations
@@ -45,7 +45,8 @@ except ImportError:  # run as a script from its own directory
     from controller import PathFollower, initial_feedforward
     from model import V_INDEX, VehicleParameters, unicycle_plant
 
-__all__ = ["CircuitSettings", "UnicycleSetup", "build", "run", "lap_table", "main"]
+__all__ = ["CircuitSettings", "UnicycleSetup", "build", "run", "lap_table", "main",
+           "waypoint_positions"]
 
 
 @dataclass(frozen=True)
@@ -83,8 +84,16 @@ class UnicycleSetup:
 
 
 def build(settings: CircuitSettings | None = None,
-          vehicle: VehicleParameters | None = None) -> UnicycleSetup:
-    """Assemble plant, circuit, LP, updater and simulator."""
+          vehicle: VehicleParameters | None = None, mode: str = "discrete") -> UnicycleSetup:
+    """Assemble plant, circuit, LP, updater and simulator for ``mode`` operation.
+
+    In continuous operation the heading winds up by 2 pi every lap (the circuit is flown in
+    one sense), so the literal start deviation ``dx_0 = x_next(0) - x^k(0)`` the updater would
+    use carries a spurious 2 pi in theta and makes the LP infeasible: ``flexilc`` does not know
+    that theta is an angle. That option is therefore switched off for continuous operation
+    (``dx_0 = 0``, as the paper prints it); in discrete operation every lap starts from the
+    same state and ``dx_0`` is a few micrometres anyway.
+    """
     cfg = settings or CircuitSettings()
     plant = unicycle_plant(vehicle)
     a, b = cfg.semi_axis_x_m, cfg.semi_axis_y_m
@@ -104,7 +113,8 @@ def build(settings: CircuitSettings | None = None,
         du_limit=np.array([cfg.du_speed_mps, cfg.du_curvature_per_m]),
         input_upper=np.array([cfg.v_max_mps, np.inf]),
     )
-    ilc = FlexibleTimeILC(plant, problem, ILCSettings(ds=cfg.ds))
+    ilc = FlexibleTimeILC(plant, problem,
+                          ILCSettings(ds=cfg.ds, use_start_deviation=mode != "continuous"))
     feedback = PathFollower()
     simulator = ClosedLoopSimulator(plant, feedback, dt=cfg.dt_s,
                                     max_path_distance=cfg.max_path_distance_m)
@@ -119,8 +129,11 @@ def build(settings: CircuitSettings | None = None,
 
 def run(laps: int = 6, mode: str = "discrete", settings: CircuitSettings | None = None,
         vehicle: VehicleParameters | None = None) -> tuple[RunResult, UnicycleSetup]:
-    """Build the example and run ``laps`` iterations of flexible-time economic ILC."""
-    setup = build(settings, vehicle)
+    """Build the example and run ``laps`` iterations of flexible-time economic ILC.
+
+    Returns the :class:`flexilc.RunResult` and the :class:`UnicycleSetup` it was run with.
+    """
+    setup = build(settings, vehicle, mode)
     result = run_laps(setup.simulator, setup.ilc, setup.initial_reference,
                       setup.initial_state, laps, mode)
     return result, setup
@@ -153,9 +166,11 @@ def lap_table(result: RunResult, setup: UnicycleSetup) -> list[dict[str, float |
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``main.py [laps] [discrete|continuous]``: run and print the lap table."""
     argv = sys.argv[1:] if argv is None else argv
     laps = int(argv[0]) if argv else 6
-    result, setup = run(laps)
+    mode = argv[1] if len(argv) > 1 else "discrete"
+    result, setup = run(laps, mode)
     print(f"{'lap':>3} {'time s':>8} {'mean v':>8} {'LP obj/N':>9} {'pred next':>9} "
           f"{'wp off m':>9}  LP")
     for row in lap_table(result, setup):
