@@ -169,8 +169,8 @@ def test_path_rate_matches_finite_difference_of_projection(fig8, rng, which):
         normal = np.array([-t[1], t[0]]) / np.linalg.norm(t)
         r0 = path.evaluate(s0) + rng.uniform(-0.8, 0.8) * normal  # off the path: eq. 6's
         v = rng.normal(size=2) * 8.0                                # curvature term matters
-        s_at = r0_s = newton_position(path, r0, s0)
-        assert abs(s_at - s0) < 1e-10
+        r0_s = newton_position(path, r0, s0)
+        assert abs(r0_s - s0) < 1e-10  # moved along the normal: the foot point stays at s0
 
         def s_of(tau, r0=r0, v=v, r0_s=r0_s, path=path):
             return newton_position(path, r0 + v * tau, r0_s)
