@@ -190,8 +190,9 @@ class AWESimulator(ClosedLoopSimulator):
             n_lead_in=int(has_lead),
         )
         if status != STATUS_OK:
-            where = f"t={trajectory.time[-1]:.3f} s, s={trajectory.path_position[-1]:.4f}" \
-                if rows > has_lead else "at the start"
+            # the kernel stops before recording the failing step: it is one step after the last row
+            where = (f"t={trajectory.time[-1] + self.dt:.3f} s, just after s="
+                     f"{trajectory.path_position[-1]:.4f}" if rows > has_lead else "at the start")
             reason = (f"farther than {self.max_path_distance:g} m from the reference path"
                       if status == STATUS_DISTANCE else
                       f"lap not finished within {self.max_lap_time:g} s")
