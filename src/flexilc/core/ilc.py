@@ -89,7 +89,8 @@ class ILCSettings:
             raise ConfigurationError(f"ds must be positive, got {self.ds}")
         n = round(1.0 / self.ds)
         if abs(n * self.ds - 1.0) > 1e-9 or n < 4:
-            raise ConfigurationError(f"1/ds must be an integer >= 4, got ds={self.ds}")
+            raise ConfigurationError(f"ds must divide 1 into an integer number (>= 4) of "
+                                     f"path steps, got ds={self.ds}")
         if self.linearization not in ("midpoint", "node"):
             raise ConfigurationError(f"linearization must be 'midpoint' or 'node', "
                                      f"got {self.linearization!r}")

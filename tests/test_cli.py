@@ -1,0 +1,92 @@
+"""Configuration validation, the command line, and the result files' interface."""
+
+import csv
+import json
+
+import pytest
+
+from flexilc.cli import main
+from flexilc.config import load_config
+from flexilc.core import ConfigurationError
+from flexilc.results import ITERATION_COLUMNS, LAPS_COLUMNS, TRAJECTORY_COLUMNS
+
+
+def test_defaults_are_table_one():
+    config = load_config()
+    p = config.params
+    assert (p.width_m, p.height_m, p.vmax_mps, p.tau_v_s, p.tau_psi_s) == (50, 15, 10, 1, 0.1)
+    assert p.waypoints == (0.25, 0.5, 0.75, 1.0) and p.du_lim_deg == 1 and p.ds == 0.005
+    assert (config.laps, config.mode) == (25, "discrete")
+
+
+def test_unknown_key_and_section_are_named(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[ilc]\ntol_z_m = 0.3\n")
+    with pytest.raises(ConfigurationError, match=r"ilc\.tol_z_m"):
+        load_config(bad)
+    bad.write_text("[kite]\nwidth_m = 3\n")
+    with pytest.raises(ConfigurationError, match=r"\[kite\]"):
+        load_config(bad)
+
+
+@pytest.mark.parametrize("item, key", [("ilc.tol_x_m=-0.1", "ilc.tol_x_m"),
+                                       ("control.dt_s=0", "control.dt_s"),
+                                       ("path.kind=circle", "path.kind"),
+                                       ("ilc.ds=0.003", "ilc.ds"),
+                                       ("plant.vmax_mps='fast'", "plant.vmax_mps")])
+def test_out_of_range_values_name_the_key(item, key):
+    with pytest.raises(ConfigurationError, match=key.replace(".", r"\.")):
+        load_config(overrides=[item])
+
+
+def test_set_overrides_file_and_flags_override_all(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[run]\nlaps = 7\nmode = 'continuous'\n[ilc]\ndu_lim_deg = 0.5\n")
+    config = load_config(cfg, ["ilc.du_lim_deg=2", "run.mode=discrete"], laps=3)
+    assert config.params.du_lim_deg == 2.0 and config.mode == "discrete" and config.laps == 3
+    # the resolved configuration round-trips through config.toml
+    out = tmp_path / "resolved.toml"
+    out.write_text(config.to_toml())
+    assert load_config(out) == config
+
+
+def test_bad_config_stops_before_running(tmp_path, capsys):
+    code = main(["run", "--out", str(tmp_path / "x"), "--set", "ilc.tol_y_m=-1"])
+    assert code == 2
+    assert "ilc.tol_y_m" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_run_writes_the_interface(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "--laps", "3", "--out", str(out), "--quiet"]) == 0
+    with open(out / "laps.csv") as handle:
+        reader = csv.reader(handle)
+        header = next(reader)
+        rows = list(reader)
+    assert tuple(header) == LAPS_COLUMNS and len(rows) == 3
+    assert header[:9] == ["lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear",
+                          "max_waypoint_miss_m", "final_heading_error_deg", "lp_status",
+                          "update_ms"]
+    ears = [float(r[4]) for r in rows]
+    assert ears[0] < ears[1] < ears[2]
+    assert (out / "trajectories.csv").read_text().splitlines()[0].split(",") == \
+        list(TRAJECTORY_COLUMNS)
+    assert (out / "iterations.csv").read_text().splitlines()[0].split(",") == \
+        list(ITERATION_COLUMNS)
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("ear_gain_percent", "lap_time_ratio_last_first", "converged",
+                "worst_waypoint_miss_m"):
+        assert key in summary
+    assert summary["ear_gain_percent"] > 0 and summary["lap_time_ratio_last_first"] < 1
+    for name in ("polar.png", "performance.png", "ear.png", "paths.png", "par.png"):
+        assert (out / name).stat().st_size > 1000
+    # t_s restarts at 0 each lap
+    with open(out / "trajectories.csv") as handle:
+        traj = list(csv.DictReader(handle))
+    starts = [float(r["t_s"]) for i, r in enumerate(traj)
+              if i == 0 or r["lap"] != traj[i - 1]["lap"]]
+    assert starts == [0.0, 0.0, 0.0]
+    # plot redraws from the files alone
+    (out / "ear.png").unlink()
+    assert main(["plot", str(out)]) == 0 and (out / "ear.png").exists()
