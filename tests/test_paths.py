@@ -11,7 +11,7 @@ from numpy.testing import assert_allclose
 from scipy.interpolate import CubicSpline
 
 from conftest import figure_eight
-from flexilc.core import LissajousPath, SplinePath, periodic_spline_coefficients
+from flexilc.core import LissajousPath, Path, SplinePath, periodic_spline_coefficients
 
 PHI = np.linspace(-0.7, 1.8, 53)  # includes values outside [0, 1) (evaluate wraps them)
 
@@ -206,3 +206,34 @@ def test_spline_property_random_points(K, dim, data):
     # evaluating both at the knots must differ by exactly 0 there.
     assert_allclose(drifting.evaluate(knots[:-1]) - periodic.evaluate(knots[:-1]), 0.0,
                     atol=1e-11 * scale)
+
+
+# ---------------------------------------------------------------- evaluate_all
+
+
+class _PlainPath(Path):  # a Path with only evaluate(): the base-class evaluate_all
+    dim = 2
+
+    def evaluate(self, phi, derivative=0):
+        return figure_eight().evaluate(phi, derivative)
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        figure_eight(),
+        LissajousPath((2.0, 1.0, 0.5), (1, 3, 2), (0.1, 0.2, 0.3), (1.0, 2.0, 3.0)),
+        SplinePath(_random_closed_points(np.random.default_rng(3), 40)),
+        SplinePath(_random_closed_points(np.random.default_rng(4), 40), drift=[0.7, -1.2]),
+        _PlainPath(),
+    ],
+    ids=["fig8", "lissajous3d", "spline", "spline-drift", "base-class"],
+)
+def test_evaluate_all_is_evaluate_of_each_order(path):
+    # evaluate_all shares the segment lookup / trigonometry of the three evaluate() calls;
+    # it must reproduce them to rounding (same operations, reordered by at most a product).
+    p, d1, d2 = path.evaluate_all(PHI)
+    for k, got in enumerate((p, d1, d2)):
+        want = path.evaluate(PHI, k)
+        assert got.shape == want.shape
+        assert_allclose(got, want, rtol=1e-14, atol=1e-14 * np.abs(want).max())

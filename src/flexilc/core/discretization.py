@@ -2,17 +2,19 @@
 
 ``A_q = exp(A(s_q) ds)`` and ``B_q = int_0^ds exp(A(s_q) tau) dtau B(s_q)`` are the blocks of
 the exponential of the augmented matrix ``[[A, B], [0, 0]] ds`` (Van Loan). All N steps are
-exponentiated in one vectorised call of :func:`expm_batch`.
+exponentiated in one call of :func:`expm_batch`.
 
 Why not ``scipy.linalg.expm``: on a stack of 200 5x5 matrices it took 1.3-1.6 ms on the
-development machine, most of the ILC update budget. This is the same algorithm (scaling and
-squaring with a Pade approximant, Higham 2005), vectorised over the stack; the one step numpy
-does slowly on small stacks -- ``np.linalg.solve`` took 146 us for 200 5x5 systems -- is a
-compiled Gaussian elimination with partial pivoting. The stack takes about 0.1 ms and agrees
-with SciPy to ~1e-14 relative (tests).
+development machine, most of the ILC update budget. :func:`expm_batch` is the same algorithm
+(scaling and squaring with a Pade approximant, Higham 2005) in one compiled loop over the
+stack; a numpy version vectorised over the stack took 0.27 ms, mostly the overhead of ~40
+array operations on 5x5 slices, the compiled loop 0.18 ms (about 6 matrix products and one
+5x5 solve per matrix). It agrees with SciPy to ~1e-14 relative (tests).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numba import njit
@@ -35,98 +37,166 @@ _PADE = {
 }
 
 
-def _pade_low(A: NDArray, b: tuple[float, ...]) -> tuple[NDArray, NDArray]:
-    eye = np.broadcast_to(np.eye(A.shape[-1]), A.shape)
-    A2 = A @ A
-    power = eye
-    U_inner = b[1] * eye
-    V = b[0] * eye
-    for j in range(2, len(b), 2):
-        power = power @ A2
-        V = V + b[j] * power
-        U_inner = U_inner + b[j + 1] * power
-    return A @ U_inner, V
-
-
-def _pade13(A: NDArray) -> tuple[NDArray, NDArray]:
-    b = _PADE[13]
-    eye = np.broadcast_to(np.eye(A.shape[-1]), A.shape)
-    A2 = A @ A
-    A4 = A2 @ A2
-    A6 = A4 @ A2
-    U = A @ (A6 @ (b[13] * A6 + b[11] * A4 + b[9] * A2)
-             + b[7] * A6 + b[5] * A4 + b[3] * A2 + b[1] * eye)
-    V = A6 @ (b[12] * A6 + b[10] * A4 + b[8] * A2) + b[6] * A6 + b[4] * A4 + b[2] * A2 + b[0] * eye
-    return U, V
+_THETA_TABLE = np.array([_THETA[d] for d in (3, 5, 7, 9, 13)])
+_PADE_TABLE = np.zeros((5, 14))
+for _row, _degree in enumerate((3, 5, 7, 9, 13)):
+    _PADE_TABLE[_row, : _degree + 1] = _PADE[_degree]
 
 
 @njit(cache=True)
-def _solve_batch(Q, R):  # pragma: no cover - compiled
-    """``Q[b]^-1 R[b]`` for each b, Gaussian elimination with partial pivoting."""
-    batch, k, _ = Q.shape
-    X = np.empty_like(R)
-    A = np.empty((k, k))
-    Y = np.empty((k, R.shape[2]))
-    for b in range(batch):
-        A[:, :] = Q[b]
-        Y[:, :] = R[b]
-        for col in range(k):
-            piv = col
-            big = abs(A[col, col])
-            for row in range(col + 1, k):
-                if abs(A[row, col]) > big:
-                    big = abs(A[row, col])
-                    piv = row
-            if piv != col:
+def _matmul(X, Y, out):  # pragma: no cover - compiled
+    """``out = X @ Y`` for small square matrices (``out`` must not alias X or Y)."""
+    k = X.shape[0]
+    for i in range(k):
+        for j in range(k):
+            out[i, j] = 0.0
+        for c in range(k):
+            x = X[i, c]
+            if x != 0.0:
                 for j in range(k):
-                    A[col, j], A[piv, j] = A[piv, j], A[col, j]
-                for j in range(Y.shape[1]):
-                    Y[col, j], Y[piv, j] = Y[piv, j], Y[col, j]
-            for row in range(col + 1, k):
-                factor = A[row, col] / A[col, col]
-                if factor != 0.0:
-                    for j in range(col, k):
-                        A[row, j] -= factor * A[col, j]
-                    for j in range(Y.shape[1]):
-                        Y[row, j] -= factor * Y[col, j]
-        for col in range(k - 1, -1, -1):
-            for j in range(Y.shape[1]):
-                acc = Y[col, j]
-                for i in range(col + 1, k):
-                    acc -= A[col, i] * X[b, i, j]
-                X[b, col, j] = acc / A[col, col]
-    return X
+                    out[i, j] += x * Y[c, j]
 
 
-def _pade_solve(U: NDArray, V: NDArray) -> NDArray:
-    Q = np.ascontiguousarray((V - U).reshape((-1,) + U.shape[-2:]))
-    R = np.ascontiguousarray((V + U).reshape((-1,) + U.shape[-2:]))
-    return _solve_batch(Q, R).reshape(U.shape)
+@njit(cache=True)
+def _solve(Q, R, X, work):  # pragma: no cover - compiled
+    """``X = Q^-1 R`` by Gaussian elimination with partial pivoting (Q and R are overwritten)."""
+    k = Q.shape[0]
+    for col in range(k):
+        piv = col
+        big = abs(Q[col, col])
+        for row in range(col + 1, k):
+            if abs(Q[row, col]) > big:
+                big = abs(Q[row, col])
+                piv = row
+        if piv != col:
+            for j in range(k):
+                work[j] = Q[col, j]
+                Q[col, j] = Q[piv, j]
+                Q[piv, j] = work[j]
+                work[j] = R[col, j]
+                R[col, j] = R[piv, j]
+                R[piv, j] = work[j]
+        for row in range(col + 1, k):
+            factor = Q[row, col] / Q[col, col]
+            if factor != 0.0:
+                for j in range(col, k):
+                    Q[row, j] -= factor * Q[col, j]
+                for j in range(k):
+                    R[row, j] -= factor * R[col, j]
+    for col in range(k - 1, -1, -1):
+        for j in range(k):
+            acc = R[col, j]
+            for i in range(col + 1, k):
+                acc -= Q[col, i] * X[i, j]
+            X[col, j] = acc / Q[col, col]
+
+
+@njit(cache=True)
+def _expm_stack(M, theta, pade):  # pragma: no cover - compiled
+    """``exp(M[b])`` for each b: scaling and squaring with a Pade approximant (Higham 2005).
+
+    Each matrix gets the lowest Pade degree accurate to unit roundoff for its own 1-norm,
+    and, at degree 13, its own number of squarings.
+    """
+    batch, k, _ = M.shape
+    E = np.empty_like(M)
+    A = np.empty((k, k))
+    A2 = np.empty((k, k))
+    A4 = np.empty((k, k))
+    A6 = np.empty((k, k))
+    P = np.empty((k, k))
+    T = np.empty((k, k))
+    U = np.empty((k, k))
+    V = np.empty((k, k))
+    Q = np.empty((k, k))
+    R = np.empty((k, k))
+    X = np.empty((k, k))
+    work = np.empty(k)
+    for b in range(batch):
+        norm = 0.0
+        for j in range(k):
+            col = 0.0
+            for i in range(k):
+                col += abs(M[b, i, j])
+            norm = max(norm, col)
+        row = 4
+        for d in range(4):
+            if norm <= theta[d]:
+                row = d
+                break
+        squarings = 0
+        if row == 4 and norm > theta[4]:
+            squarings = int(math.ceil(math.log2(norm / theta[4])))
+        scale = 2.0 ** -squarings
+        for i in range(k):
+            for j in range(k):
+                A[i, j] = M[b, i, j] * scale
+        _matmul(A, A, A2)
+        c = pade[row]
+        if row < 4:
+            # V = sum c_2j A^2j, U = A sum c_2j+1 A^2j
+            for i in range(k):
+                for j in range(k):
+                    one = 1.0 if i == j else 0.0
+                    P[i, j] = one
+                    V[i, j] = c[0] * one
+                    T[i, j] = c[1] * one
+            for j2 in range(2, 2 * row + 4, 2):
+                _matmul(P, A2, A4)  # A4 is scratch here: the next even power
+                for i in range(k):
+                    for j in range(k):
+                        P[i, j] = A4[i, j]
+                        V[i, j] += c[j2] * P[i, j]
+                        T[i, j] += c[j2 + 1] * P[i, j]
+            _matmul(A, T, U)
+        else:
+            _matmul(A2, A2, A4)
+            _matmul(A4, A2, A6)
+            for i in range(k):
+                for j in range(k):
+                    P[i, j] = c[13] * A6[i, j] + c[11] * A4[i, j] + c[9] * A2[i, j]
+            _matmul(A6, P, T)
+            for i in range(k):
+                for j in range(k):
+                    one = 1.0 if i == j else 0.0
+                    T[i, j] += c[7] * A6[i, j] + c[5] * A4[i, j] + c[3] * A2[i, j] + c[1] * one
+            _matmul(A, T, U)
+            for i in range(k):
+                for j in range(k):
+                    P[i, j] = c[12] * A6[i, j] + c[10] * A4[i, j] + c[8] * A2[i, j]
+            _matmul(A6, P, V)
+            for i in range(k):
+                for j in range(k):
+                    one = 1.0 if i == j else 0.0
+                    V[i, j] += c[6] * A6[i, j] + c[4] * A4[i, j] + c[2] * A2[i, j] + c[0] * one
+        for i in range(k):
+            for j in range(k):
+                Q[i, j] = V[i, j] - U[i, j]
+                R[i, j] = V[i, j] + U[i, j]
+        _solve(Q, R, X, work)
+        for _ in range(squarings):
+            _matmul(X, X, T)
+            for i in range(k):
+                for j in range(k):
+                    X[i, j] = T[i, j]
+        for i in range(k):
+            for j in range(k):
+                E[b, i, j] = X[i, j]
+    return E
 
 
 def expm_batch(M: NDArray[np.float64]) -> NDArray[np.float64]:
     """Matrix exponential of each matrix in a stack ``M`` of shape ``(..., k, k)``.
 
-    Scaling and squaring with a Pade approximant whose degree is chosen from the largest
-    1-norm in the stack (Higham 2005); each matrix gets its own scaling when degree 13 is
-    needed, so a few large matrices do not over-scale the rest.
+    Scaling and squaring with a Pade approximant (Higham 2005): each matrix gets the lowest
+    degree in {3, 5, 7, 9, 13} that is accurate to unit roundoff for its 1-norm, and at
+    degree 13 its own number of squarings, so a few large matrices do not over-scale the rest.
     """
     M = np.asarray(M, dtype=float)
-    norms = np.abs(M).sum(axis=-2).max(axis=-1)  # 1-norm of each matrix
-    largest = float(norms.max()) if norms.size else 0.0
-    for degree in (3, 5, 7, 9):
-        if largest <= _THETA[degree]:
-            U, V = _pade_low(M, _PADE[degree])
-            return _pade_solve(U, V)
-    with np.errstate(divide="ignore"):
-        squarings = np.maximum(0, np.ceil(np.log2(norms / _THETA[13]))).astype(int)
-    scaled = M * (2.0 ** -squarings)[..., None, None]
-    U, V = _pade13(scaled)
-    E = _pade_solve(U, V)
-    for level in range(int(squarings.max())):
-        todo = squarings > level
-        E = np.where(todo[..., None, None], E @ E, E)
-    return E
+    if M.ndim < 2 or M.shape[-1] != M.shape[-2]:
+        raise ValueError(f"expm_batch needs a stack of square matrices, got shape {M.shape}")
+    flat = np.ascontiguousarray(M.reshape((-1,) + M.shape[-2:]))
+    return _expm_stack(flat, _THETA_TABLE, _PADE_TABLE).reshape(M.shape)
 
 
 def zoh_discretize(

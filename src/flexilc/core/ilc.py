@@ -304,8 +304,7 @@ class FlexibleTimeILC:
         phi_steps = 0.5 * (phi[:-1] + phi[1:])
         s_steps = 0.5 * (self.s_nodes[:-1] + self.s_nodes[1:])
         u_grid = reparameterize(phi_steps, u_next, s_steps)
-        base = path.evaluate(self.s_nodes)
-        tangent = path.evaluate(self.s_nodes, 1)
+        base, tangent, _ = path.evaluate_all(self.s_nodes)
         tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
         offset = on_grid[:, pos] - base
         offset -= np.sum(offset * tangent, axis=1, keepdims=True) * tangent

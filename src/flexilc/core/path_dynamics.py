@@ -30,7 +30,7 @@ __all__ = ["path_dynamics", "path_jacobians"]
 def _path_terms(plant: Plant, path: Path, x: NDArray, f: NDArray, s: NDArray):
     idx = list(plant.position_indices)
     r = x[..., idx]
-    p, t, k = path.evaluate(s), path.evaluate(s, 1), path.evaluate(s, 2)
+    p, t, k = path.evaluate_all(s)
     a = np.sum(f[..., idx] * t, axis=-1)  # r_dot . p'
     den = np.sum(t * t, axis=-1) - np.sum((r - p) * k, axis=-1)
     return idx, t, k, a, den

@@ -54,6 +54,14 @@ class Path(ABC):
         ndarray, shape ``phi.shape + (dim,)``
         """
 
+    def evaluate_all(self, phi: ArrayLike
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Point and first two derivatives at ``phi`` (what eqs. 5-12 need together).
+
+        The default calls :meth:`evaluate` three times; the built-in paths share the work.
+        """
+        return self.evaluate(phi), self.evaluate(phi, 1), self.evaluate(phi, 2)
+
     def kernel_spec(self) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
         """``(kind, params, coefficients)`` for the compiled kernels.
 
@@ -118,6 +126,15 @@ class LissajousPath(Path):
         if derivative == 2:
             return -a * w**2 * np.sin(theta)
         raise ValueError(f"derivative must be 0, 1 or 2, got {derivative}")
+
+    def evaluate_all(self, phi: ArrayLike
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        phi = np.asarray(phi, dtype=float)[..., None]
+        a = np.asarray(self.amplitude, dtype=float)
+        w = 2.0 * np.pi * np.asarray(self.frequency, dtype=float)
+        theta = w * phi + np.asarray(self.phase, dtype=float)
+        a_sin = a * np.sin(theta)
+        return np.asarray(self.center) + a_sin, a * w * np.cos(theta), -(w**2) * a_sin
 
     def kernel_spec(self) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
         params = np.concatenate(
@@ -188,13 +205,17 @@ class SplinePath(Path):
         phi = np.arange(self.n_knots) / self.n_knots
         self.coefficients = periodic_spline_coefficients(self.points - phi[:, None] * self.drift)
 
-    def evaluate(self, phi: ArrayLike, derivative: int = 0) -> NDArray[np.float64]:
-        phi = np.asarray(phi, dtype=float)
+    def _segments(self, phi: NDArray) -> tuple[NDArray, NDArray]:
+        """Polynomial coefficients ``(..., 4, dim)`` of the segment holding each phi, and the
+        offset ``t`` (``(..., 1)``) of phi into it."""
         frac = phi - np.floor(phi)
         K = self.n_knots
         k = np.minimum((frac * K).astype(np.intp), K - 1)
-        t = (frac - k / K)[..., None]
-        c = self.coefficients[k]  # (..., 4, dim)
+        return self.coefficients[k], (frac - k / K)[..., None]
+
+    def evaluate(self, phi: ArrayLike, derivative: int = 0) -> NDArray[np.float64]:
+        phi = np.asarray(phi, dtype=float)
+        c, t = self._segments(phi)
         c0, c1, c2, c3 = c[..., 0, :], c[..., 1, :], c[..., 2, :], c[..., 3, :]
         if derivative == 0:
             return c0 + t * (c1 + t * (c2 + t * c3)) + phi[..., None] * self.drift
@@ -203,6 +224,14 @@ class SplinePath(Path):
         if derivative == 2:
             return 2.0 * c2 + 6.0 * t * c3
         raise ValueError(f"derivative must be 0, 1 or 2, got {derivative}")
+
+    def evaluate_all(self, phi: ArrayLike
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        phi = np.asarray(phi, dtype=float)
+        c, t = self._segments(phi)
+        c0, c1, c2, c3 = c[..., 0, :], c[..., 1, :], c[..., 2, :], c[..., 3, :]
+        p = c0 + t * (c1 + t * (c2 + t * c3)) + phi[..., None] * self.drift
+        return p, c1 + t * (2.0 * c2 + 3.0 * t * c3) + self.drift, 2.0 * c2 + 6.0 * t * c3
 
     def kernel_spec(self) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
         return PATH_KIND_SPLINE, self.drift.copy(), self.coefficients

@@ -99,9 +99,8 @@ def newton_position(
     r = np.asarray(r, dtype=float)
     phi = float(s_guess)
     for _ in range(max_iter):
-        d = r - path.evaluate(phi)
-        d1 = path.evaluate(phi, 1)
-        d2 = path.evaluate(phi, 2)
+        p, d1, d2 = path.evaluate_all(phi)
+        d = r - p
         grad = -float(d @ d1)
         curv = float(d1 @ d1 - d @ d2)
         if curv <= 0.0:
@@ -180,8 +179,8 @@ def project_points(
     phi = guess.copy()
     done = np.zeros(len(phi), dtype=bool)
     for _ in range(max_iter):
-        d = P - path.evaluate(phi)
-        d1, d2 = path.evaluate(phi, 1), path.evaluate(phi, 2)
+        p, d1, d2 = path.evaluate_all(phi)
+        d = P - p
         grad = -np.sum(d * d1, axis=1)
         curv = np.sum(d1 * d1, axis=1) - np.sum(d * d2, axis=1)
         step = np.where(curv > 0, grad / np.where(curv > 0, curv, 1.0), 0.0)
@@ -202,7 +201,7 @@ def path_rate(path: Path, r: ArrayLike, r_dot: ArrayLike, s: ArrayLike) -> NDArr
     position of ``r`` (the stationarity condition is used in the derivation).
     """
     r = np.asarray(r, dtype=float)
-    p, d1, d2 = path.evaluate(s), path.evaluate(s, 1), path.evaluate(s, 2)
+    p, d1, d2 = path.evaluate_all(s)
     numerator = np.sum(np.asarray(r_dot) * d1, axis=-1)
     curvature = np.sum(d1 * d1, axis=-1) - np.sum((r - p) * d2, axis=-1)
     return numerator / curvature
