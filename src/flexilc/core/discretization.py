@@ -43,7 +43,7 @@ for _row, _degree in enumerate((3, 5, 7, 9, 13)):
     _PADE_TABLE[_row, : _degree + 1] = _PADE[_degree]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _matmul(X, Y, out):  # pragma: no cover - compiled
     """``out = X @ Y`` for small square matrices (``out`` must not alias X or Y)."""
     k = X.shape[0]
@@ -57,7 +57,7 @@ def _matmul(X, Y, out):  # pragma: no cover - compiled
                     out[i, j] += x * Y[c, j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _solve(Q, R, X, work):  # pragma: no cover - compiled
     """``X = Q^-1 R`` by Gaussian elimination with partial pivoting (Q and R are overwritten)."""
     k = Q.shape[0]

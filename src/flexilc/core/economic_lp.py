@@ -290,8 +290,14 @@ class EconomicLP:
             self._weights[q, state, r + 1] = 1.0
         self._sign = -1.0 if problem.objective.sense == "maximize" else 1.0
         self._highs: highspy.Highs | None = None
+        self._row_q = np.array([q for q, _ in rows], dtype=np.intp)
+        self._row_state = np.array([state for _, state in rows], dtype=np.intp)
         self._col_index = np.arange(N * m, dtype=np.int32)
         self._row_index = np.arange(R, dtype=np.int32)
+        # the rows are dense: row r holds every column
+        self._row_starts = np.arange(0, R * N * m, N * m, dtype=np.int32)
+        self._row_columns = np.tile(np.arange(N * m, dtype=np.int32), R)
+        self._basis: highspy.HighsBasis | None = None
 
     @property
     def n_rows(self) -> int:
@@ -349,7 +355,7 @@ class EconomicLP:
         free = coeff_0 @ dx0  # effect of dx_0 on every functional
         cost = self._sign * (coeff_u[0] + self._wu.ravel())
         A_rows = coeff_u[1:]
-        nominal_rows = np.array([x_nominal[q, state] for q, state in self._rows])
+        nominal_rows = x_nominal[self._row_q, self._row_state]
         offset = nominal_rows + free[1:]
         row_lo = self._row_lower - offset
         row_hi = self._row_upper - offset
@@ -363,6 +369,7 @@ class EconomicLP:
         success = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
         R = self.n_rows
         if success:
+            self._basis = h.getBasis()
             sol = h.getSolution()
             du = np.asarray(sol.col_value, dtype=float)
             duals = np.asarray(sol.row_dual, dtype=float)
@@ -408,8 +415,7 @@ class EconomicLP:
         col_hi = np.where(np.isfinite(col_hi), col_hi, inf)
         row_lo = np.where(np.isfinite(row_lo), row_lo, -inf)
         row_hi = np.where(np.isfinite(row_hi), row_hi, inf)
-        starts = np.arange(0, R * n_cols, n_cols, dtype=np.int32)
-        index = np.tile(np.arange(n_cols, dtype=np.int32), R)
+        starts, index = self._row_starts, self._row_columns
         if self._highs is None:
             h = highspy.Highs()
             h.setOptionValue("output_flag", False)
@@ -427,4 +433,8 @@ class EconomicLP:
         if R:
             h.deleteRows(R, self._row_index)
             h.addRows(R, row_lo, row_hi, R * n_cols, starts, index, A_rows.ravel())
+        if self._basis is not None:
+            # re-added rows come back basic; the last optimal basis (which constraints were
+            # active) is usually a few pivots from the next one
+            h.setBasis(self._basis)
         return h

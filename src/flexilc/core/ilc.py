@@ -33,7 +33,7 @@ from threadpoolctl import ThreadpoolController
 from .discretization import zoh_discretize
 from .economic_lp import EconomicLP, EconomicProblem, LPResult
 from .errors import ConfigurationError, InfeasibleUpdateError
-from .lap import LapRecord, reparameterize
+from .lap import LapRecord, interpolate, interpolation_weights, reparameterize
 from .path_dynamics import path_jacobians
 from .paths import Path
 from .plant import Plant
@@ -186,6 +186,7 @@ class FlexibleTimeILC:
             self.s_steps = (np.arange(N) + 0.5) * ds
         else:
             self.s_steps = np.arange(N) * ds
+        self._s_query = np.concatenate([self.s_nodes, self.s_steps])
         wx, wu = problem.objective.weights(N, plant.n_states, plant.n_inputs)
         self._objective_weights = (wx, wu)
 
@@ -243,11 +244,12 @@ class FlexibleTimeILC:
 
         if lap.path_position is None:
             lap = lap.with_path_positions(reference.path, plant.position_indices)
-        n = plant.n_states
-        samples = np.concatenate([lap.state, lap.input], axis=1)
-        x_nodes = reparameterize(lap.path_position, lap.state, self.s_nodes)
-        steps = reparameterize(lap.path_position, samples, self.s_steps)
-        x_steps, u_steps = steps[:, :n], steps[:, n:]
+        # one search for the grid nodes (states) and the step points (states and inputs)
+        i, w = interpolation_weights(lap.path_position, self._s_query)
+        N1 = len(self.s_nodes)
+        states = interpolate(lap.state, i, w)
+        x_nodes, x_steps = states[:N1], states[N1:]
+        u_steps = interpolate(lap.input, i[N1:], w[N1:])
         lap_time("reparameterize")
 
         A, B = path_jacobians(plant, reference.path, x_steps, u_steps, self.s_steps)

@@ -32,7 +32,7 @@ INTERP_ZOH = 1
 _INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def path_eval(kind, params, coef, phi, p, d1, d2):  # pragma: no cover - compiled
     """Point and first two derivatives of a path given by its ``Path.kernel_spec()``."""
     dim = p.shape[0]
@@ -62,7 +62,7 @@ def path_eval(kind, params, coef, phi, p, d1, d2):  # pragma: no cover - compile
             d2[i] = -a * w * w * sn
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _sq_dist(kind, params, coef, r, phi, p, d1, d2):  # pragma: no cover - compiled
     path_eval(kind, params, coef, phi, p, d1, d2)
     acc = 0.0
@@ -101,7 +101,7 @@ def golden_on_path(kind, params, coef, r, s_guess, window, tol):  # pragma: no c
     return 0.5 * (a + b)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2):  # pragma: no cover
     """Warm-started, bracket-guarded Newton projection; golden section as fallback.
 
@@ -131,7 +131,7 @@ def project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2):  # pragm
     return phi
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def feedforward_eval(values, s0, ds, mode, s, out):  # pragma: no cover - compiled
     """``u_ff(s)`` exactly as :class:`flexilc.core.reference.Feedforward` computes it."""
     K = values.shape[0]
@@ -149,7 +149,7 @@ def feedforward_eval(values, s0, ds, mode, s, out):  # pragma: no cover - compil
         out[j] = values[k, j] * (1.0 - w) + values[k + 1, j] * w
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def wrap_angle(a):  # pragma: no cover - compiled
     """Angle wrapped to [-pi, pi)."""
     return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
@@ -162,7 +162,10 @@ def project_points_on_path(kind, params, coef, points, guesses, window):  # prag
     p = np.empty(dim)
     d1 = np.empty(dim)
     d2 = np.empty(dim)
+    r = np.empty(dim)
     out = np.empty(points.shape[0])
     for i in range(points.shape[0]):
-        out[i] = project_on_path(kind, params, coef, points[i], guesses[i], window, p, d1, d2)
+        for j in range(dim):  # a copy, not a view: a view costs reference counting
+            r[j] = points[i, j]
+        out[i] = project_on_path(kind, params, coef, r, guesses[i], window, p, d1, d2)
     return out

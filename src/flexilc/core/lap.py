@@ -63,6 +63,33 @@ class LapRecord:
         return LapRecord(self.time, self.state, self.input, s)
 
 
+def interpolation_weights(
+    path_position: NDArray[np.float64], s_query: ArrayLike
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """Sample indices ``i`` and weights ``w`` with ``value(s_query) = (1-w) v[i] + w v[i+1]``.
+
+    The linear interpolation (and end extrapolation) of :func:`reparameterize`, split off so
+    that several series sampled at the same path positions share one search.
+
+    Raises
+    ------
+    FlexILCError
+        If ``path_position`` is not strictly increasing.
+    """
+    s = path_position
+    step = np.diff(s)
+    if not np.all(step > 0):
+        bad = int(np.argmax(~(step > 0)))
+        raise FlexILCError(
+            f"path position is not increasing at sample {bad} (s={s[bad]:.6f} -> "
+            f"{s[bad + 1]:.6f}): the system moved backwards along the path, so the lap "
+            f"cannot be re-parameterised by s"
+        )
+    sq = np.asarray(s_query, dtype=float)
+    i = np.clip(np.searchsorted(s, sq) - 1, 0, len(s) - 2)
+    return i, (sq - s[i]) / step[i]
+
+
 def reparameterize(
     path_position: NDArray[np.float64], values: NDArray[np.float64], s_query: ArrayLike
 ) -> NDArray[np.float64]:
@@ -82,15 +109,13 @@ def reparameterize(
     -------
     ndarray, shape (Q, k)
     """
-    s = path_position
-    if np.any(np.diff(s) <= 0):
-        bad = int(np.argmax(np.diff(s) <= 0))
-        raise FlexILCError(
-            f"path position is not increasing at sample {bad} (s={s[bad]:.6f} -> "
-            f"{s[bad + 1]:.6f}): the system moved backwards along the path, so the lap "
-            f"cannot be re-parameterised by s"
-        )
-    sq = np.asarray(s_query, dtype=float)
-    i = np.clip(np.searchsorted(s, sq) - 1, 0, len(s) - 2)
-    w = ((sq - s[i]) / (s[i + 1] - s[i]))[:, None]
+    i, w = interpolation_weights(path_position, s_query)
+    return interpolate(values, i, w)
+
+
+def interpolate(values: NDArray[np.float64], i: NDArray[np.intp], w: NDArray[np.float64]
+                ) -> NDArray[np.float64]:
+    """``(1 - w) values[i] + w values[i + 1]`` row-wise (weights from
+    :func:`interpolation_weights`)."""
+    w = w[:, None]
     return values[i] * (1.0 - w) + values[i + 1] * w

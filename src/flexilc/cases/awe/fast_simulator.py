@@ -28,7 +28,7 @@ __all__ = ["AWESimulator"]
 STATUS_OK, STATUS_DISTANCE, STATUS_TIME = 0, 1, 2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _polar_speed(psi, kind, params, coef):  # pragma: no cover - compiled
     if kind == 0:
         sn = math.sin(psi)
@@ -43,7 +43,7 @@ def _polar_speed(psi, kind, params, coef):  # pragma: no cover - compiled
     return coef[k, 0, 0] + t * (coef[k, 1, 0] + t * (coef[k, 2, 0] + t * coef[k, 3, 0]))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rhs(x, u, polar_kind, polar_params, polar_coef, tau_v, tau_psi, out):  # pragma: no cover
     v = x[2]
     psi = x[3]
@@ -53,7 +53,7 @@ def _rhs(x, u, polar_kind, polar_params, polar_coef, tau_v, tau_psi, out):  # pr
     out[3] = (u - psi) / tau_psi
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _pursuit(kind, params, coef, rx, ry, s, px, py, lead, q, d1, d2):  # pragma: no cover
     path_eval(kind, params, coef, s + lead, q, d1, d2)
     return wrap_angle(math.atan2(q[1] - ry, q[0] - rx) - math.atan2(q[1] - py, q[0] - px))
