@@ -5,29 +5,34 @@
 They are not part of the test suite (tests/) and make no timed assertions.
 """
 
+import itertools
+
 import pytest
 
-from flexilc.cases.awe import AWEParameters, build_awe_case
-from flexilc.core import ILCSettings
+from flexilc.bench import learning_sequence
+from flexilc.cases.awe import build_awe_case
 
 
-def _setup(n_steps: int, method: str = "adjoint"):
-    params = AWEParameters(ds=1.0 / n_steps)
-    case = build_awe_case(params, settings=ILCSettings(ds=params.ds, lp_method=method))
-    lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
-    return case, lap
+def _cycling_update(n_steps: int, method: str = "adjoint"):
+    """One ILC update per call, on the laps of a learning run in turn (as ``flexilc bench``)."""
+    case, sequence = learning_sequence(n_steps, method)
+    laps = itertools.cycle(sequence)
+
+    def update():
+        lap, ref = next(laps)
+        return case.ilc.update(lap, ref, case.initial_state)
+
+    return update
 
 
 @pytest.mark.parametrize("n_steps", [200, 400, 800, 1600])
 def test_update(benchmark, n_steps):
-    case, lap = _setup(n_steps)
-    benchmark(case.ilc.update, lap, case.initial_reference, case.initial_state)
+    benchmark(_cycling_update(n_steps))
 
 
 @pytest.mark.parametrize("n_steps", [200, 400])
 def test_update_full_g(benchmark, n_steps):
-    case, lap = _setup(n_steps, "full")
-    benchmark(case.ilc.update, lap, case.initial_reference, case.initial_state)
+    benchmark(_cycling_update(n_steps, "full"))
 
 
 def test_simulate_lap(benchmark):

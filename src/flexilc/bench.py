@@ -18,7 +18,7 @@ import numpy as np
 from .cases.awe import AWEParameters, build_awe_case
 from .core import ILCSettings
 
-__all__ = ["run_benchmarks", "BENCH_COLUMNS"]
+__all__ = ["run_benchmarks", "learning_sequence", "BENCH_COLUMNS"]
 
 BENCH_COLUMNS = ("name", "n_steps", "median_ms", "min_ms", "max_ms", "repeats")
 PARTS = ("reparameterize", "linearize", "discretize", "lp_build", "lp_solve", "next_reference")
@@ -30,15 +30,29 @@ def _stats(name: str, n_steps: int, samples: list[float]) -> dict:
             "min_ms": float(a.min()), "max_ms": float(a.max()), "repeats": len(a)}
 
 
-def _update_rows(n_steps: int, method: str, repeats: int) -> list[dict]:
+def learning_sequence(n_steps: int, method: str, n_laps: int = 8):
+    """An updater and ``n_laps`` consecutive (lap, reference) pairs of a learning run.
+
+    Timing updates on different laps, in the order they were flown, gives the LP the
+    pivots it needs in operation (re-solving one lap would restart HiGHS at its optimum).
+    """
     params = AWEParameters(ds=1.0 / n_steps)
     case = build_awe_case(params, settings=ILCSettings(ds=params.ds, lp_method=method))
-    lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
-    ilc, ref, x0 = case.ilc, case.initial_reference, case.initial_state
-    for _ in range(3):  # warm-up: compiled kernels, HiGHS model creation
-        ilc.update(lap, ref, x0)
+    ref, x0 = case.initial_reference, case.initial_state
+    sequence = []
+    for _ in range(n_laps):
+        lap = case.simulator.simulate_lap(x0, ref)
+        sequence.append((lap, ref))
+        ref = case.ilc.update(lap, ref, x0).reference
+    return case, sequence
+
+
+def _update_rows(n_steps: int, method: str, repeats: int) -> list[dict]:
+    case, sequence = learning_sequence(n_steps, method)
+    ilc, x0 = case.ilc, case.initial_state
     totals, parts = [], {p: [] for p in PARTS}
-    for _ in range(repeats):
+    for i in range(repeats):
+        lap, ref = sequence[i % len(sequence)]
         t0 = time.perf_counter()
         result = ilc.update(lap, ref, x0)
         totals.append((time.perf_counter() - t0) * 1e3)
@@ -72,7 +86,7 @@ def _simulate_rows(repeats: int) -> list[dict]:
         t0 = time.perf_counter()
         sim.simulate_lap(x0, ref)
         samples.append((time.perf_counter() - t0) * 1e3)
-    python_sim = replace_simulator(case)
+    python_sim = build_awe_case(compiled=False).simulator
     t0 = time.perf_counter()
     python_sim.simulate_lap(x0, ref)
     python_ms = (time.perf_counter() - t0) * 1e3
@@ -80,15 +94,6 @@ def _simulate_rows(repeats: int) -> list[dict]:
             _stats("simulate_lap_python", len(lap.time) - 1, [python_ms])]
     rows[0]["real_time_factor"] = lap.lap_time * 1e3 / rows[0]["median_ms"]
     return rows
-
-
-def replace_simulator(case):
-    """The pure-Python simulator of the same case (for comparison)."""
-    sim = case.simulator
-    python = type(sim).__new__(type(sim))
-    python.__dict__.update(sim.__dict__)
-    python.compiled = False
-    return python
 
 
 def _default_run_rows(repeats: int) -> list[dict]:

@@ -20,6 +20,9 @@ __all__ = [
     "path_eval",
     "project_on_path",
     "project_points_on_path",
+    "evaluate_path_points",
+    "interpolation_indices",
+    "interpolate_rows",
     "golden_on_path",
     "feedforward_eval",
     "wrap_angle",
@@ -168,4 +171,59 @@ def project_points_on_path(kind, params, coef, points, guesses, window):  # prag
         for j in range(dim):  # a copy, not a view: a view costs reference counting
             r[j] = points[i, j]
         out[i] = project_on_path(kind, params, coef, r, guesses[i], window, p, d1, d2)
+    return out
+
+
+@njit(cache=True)
+def evaluate_path_points(kind, params, coef, phi, dim):  # pragma: no cover - compiled
+    """:func:`path_eval` at each of ``phi`` (1-D): point and derivatives, each ``(len, dim)``."""
+    count = phi.shape[0]
+    P = np.empty((count, dim))
+    D1 = np.empty((count, dim))
+    D2 = np.empty((count, dim))
+    p = np.empty(dim)
+    d1 = np.empty(dim)
+    d2 = np.empty(dim)
+    for i in range(count):
+        path_eval(kind, params, coef, phi[i], p, d1, d2)
+        for j in range(dim):
+            P[i, j] = p[j]
+            D1[i, j] = d1[j]
+            D2[i, j] = d2[j]
+    return P, D1, D2
+
+
+@njit(cache=True)
+def interpolation_indices(s, s_query):  # pragma: no cover - compiled
+    """Linear-interpolation segments and weights of ``s_query`` in increasing samples ``s``.
+
+    Returns ``(bad, i, w)``: ``bad`` is the first sample where ``s`` does not increase (-1
+    when it increases throughout); ``value(s_query) = (1 - w) v[i] + w v[i + 1]``, with the
+    end segments extended for queries outside ``[s[0], s[-1]]``.
+    """
+    M = s.shape[0]
+    Q = s_query.shape[0]
+    i = np.empty(Q, dtype=np.intp)
+    w = np.empty(Q)
+    for k in range(M - 1):
+        if not s[k + 1] > s[k]:
+            return k, i, w
+    for q in range(Q):
+        j = np.searchsorted(s, s_query[q]) - 1
+        j = min(max(j, 0), M - 2)
+        i[q] = j
+        w[q] = (s_query[q] - s[j]) / (s[j + 1] - s[j])
+    return -1, i, w
+
+
+@njit(cache=True)
+def interpolate_rows(values, i, w):  # pragma: no cover - compiled
+    """``(1 - w) values[i] + w values[i + 1]`` row by row."""
+    Q = i.shape[0]
+    k = values.shape[1]
+    out = np.empty((Q, k))
+    for q in range(Q):
+        a = i[q]
+        for j in range(k):
+            out[q, j] = values[a, j] * (1.0 - w[q]) + values[a + 1, j] * w[q]
     return out

@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import FlexILCError
+from .kernels import interpolate_rows, interpolation_indices
 from .paths import Path
 from .projection import track_path_positions
 
@@ -76,18 +77,18 @@ def interpolation_weights(
     FlexILCError
         If ``path_position`` is not strictly increasing.
     """
-    s = path_position
-    step = np.diff(s)
-    if not np.all(step > 0):
-        bad = int(np.argmax(~(step > 0)))
+    s = np.ascontiguousarray(path_position, dtype=float)
+    sq = np.ascontiguousarray(s_query, dtype=float).reshape(-1)
+    if s.ndim != 1 or s.shape[0] < 2:
+        raise FlexILCError(f"need at least 2 path positions to interpolate, got shape {s.shape}")
+    bad, i, w = interpolation_indices(s, sq)
+    if bad >= 0:
         raise FlexILCError(
             f"path position is not increasing at sample {bad} (s={s[bad]:.6f} -> "
             f"{s[bad + 1]:.6f}): the system moved backwards along the path, so the lap "
             f"cannot be re-parameterised by s"
         )
-    sq = np.asarray(s_query, dtype=float)
-    i = np.clip(np.searchsorted(s, sq) - 1, 0, len(s) - 2)
-    return i, (sq - s[i]) / step[i]
+    return i, w
 
 
 def reparameterize(
@@ -117,5 +118,7 @@ def interpolate(values: NDArray[np.float64], i: NDArray[np.intp], w: NDArray[np.
                 ) -> NDArray[np.float64]:
     """``(1 - w) values[i] + w values[i + 1]`` row-wise (weights from
     :func:`interpolation_weights`)."""
-    w = w[:, None]
-    return values[i] * (1.0 - w) + values[i + 1] * w
+    values = np.asarray(values, dtype=float)
+    if values.ndim == 1:
+        return interpolate_rows(values[:, None], i, w)[:, 0]
+    return interpolate_rows(values, i, w)

@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .kernels import evaluate_path_points
+
 __all__ = [
     "Path",
     "LissajousPath",
@@ -129,18 +131,24 @@ class LissajousPath(Path):
 
     def evaluate_all(self, phi: ArrayLike
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        phi = np.asarray(phi, dtype=float)[..., None]
-        a = np.asarray(self.amplitude, dtype=float)
-        w = 2.0 * np.pi * np.asarray(self.frequency, dtype=float)
-        theta = w * phi + np.asarray(self.phase, dtype=float)
-        a_sin = a * np.sin(theta)
-        return np.asarray(self.center) + a_sin, a * w * np.cos(theta), -(w**2) * a_sin
+        return _evaluate_all_compiled(self, phi)
 
     def kernel_spec(self) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
         params = np.concatenate(
             [self.amplitude, self.frequency, self.phase, self.center]
         ).astype(float)
         return PATH_KIND_LISSAJOUS, params, np.zeros((1, 4, self.dim))
+
+
+def _evaluate_all_compiled(path: Path, phi: ArrayLike):
+    """``evaluate_all`` by the compiled kernel (the same arithmetic as ``evaluate``, without
+    the ~10 numpy temporaries per call that dominate at a few hundred points)."""
+    phi = np.asarray(phi, dtype=float)
+    kind, params, coef = path.kernel_spec()
+    P, D1, D2 = evaluate_path_points(kind, params, np.ascontiguousarray(coef),
+                                     np.ascontiguousarray(phi.reshape(-1)), path.dim)
+    shape = phi.shape + (path.dim,)
+    return P.reshape(shape), D1.reshape(shape), D2.reshape(shape)
 
 
 def periodic_spline_coefficients(points: ArrayLike) -> NDArray[np.float64]:
@@ -163,11 +171,12 @@ def periodic_spline_coefficients(points: ArrayLike) -> NDArray[np.float64]:
     if K < 4:
         raise ValueError(f"a periodic spline needs at least 4 points, got {K}")
     h = 1.0 / K
-    y_next = np.roll(y, -1, axis=0)
-    rhs = 6.0 / h**2 * (y_next - 2.0 * y + np.roll(y, 1, axis=0))
-    eig = 4.0 + 2.0 * np.cos(2.0 * np.pi * np.arange(K) / K)
-    M = np.fft.ifft(np.fft.fft(rhs, axis=0) / eig[:, None], axis=0).real
-    M_next = np.roll(M, -1, axis=0)
+    y_next = np.concatenate((y[1:], y[:1]))  # y_{k+1}, cyclic
+    rhs = 6.0 / h**2 * (y_next - 2.0 * y + np.concatenate((y[-1:], y[:-1])))
+    # eigenvalues of the circulant [1 4 1] for the real FFT's frequencies 0..K/2
+    eig = 4.0 + 2.0 * np.cos(2.0 * np.pi * np.arange(K // 2 + 1) / K)
+    M = np.fft.irfft(np.fft.rfft(rhs, axis=0) / eig[:, None], n=K, axis=0)
+    M_next = np.concatenate((M[1:], M[:1]))
     coef = np.empty((K, 4, y.shape[1]))
     coef[:, 0] = y
     coef[:, 1] = (y_next - y) / h - h * (2.0 * M + M_next) / 6.0
@@ -227,11 +236,7 @@ class SplinePath(Path):
 
     def evaluate_all(self, phi: ArrayLike
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        phi = np.asarray(phi, dtype=float)
-        c, t = self._segments(phi)
-        c0, c1, c2, c3 = c[..., 0, :], c[..., 1, :], c[..., 2, :], c[..., 3, :]
-        p = c0 + t * (c1 + t * (c2 + t * c3)) + phi[..., None] * self.drift
-        return p, c1 + t * (2.0 * c2 + 3.0 * t * c3) + self.drift, 2.0 * c2 + 6.0 * t * c3
+        return _evaluate_all_compiled(self, phi)
 
     def kernel_spec(self) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
         return PATH_KIND_SPLINE, self.drift.copy(), self.coefficients
