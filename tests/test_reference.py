@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from numpy.testing import assert_allclose
 
 from flexilc.core import (
@@ -108,3 +111,26 @@ def test_reparameterize_interpolates_nonlinear_data_between_samples():
 def test_reparameterize_raises_on_non_increasing_s(s):
     with pytest.raises(FlexILCError):
         reparameterize(np.array(s), np.zeros((4, 1)), [0.1])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    gaps=arrays(np.float64, st.integers(2, 40), elements=st.floats(1e-3, 1.0)),
+    data=st.data(),
+)
+def test_reparameterize_matches_numpy_interp_inside_the_samples(gaps, data):
+    # independent computation: np.interp, column by column, for queries inside [s0, s_end]
+    # (np.interp clamps outside, where reparameterize extrapolates, so those are excluded)
+    s = np.concatenate([[0.0], np.cumsum(gaps)])
+    values = data.draw(arrays(np.float64, (len(s), 3), elements=st.floats(-1e3, 1e3)))
+    q = data.draw(arrays(np.float64, st.integers(1, 30),
+                         elements=st.floats(0.0, float(s[-1]))))
+    got = reparameterize(s, values, q)
+    want = np.stack([np.interp(q, s, values[:, j]) for j in range(3)], axis=-1)
+    # both are (1-w) v_i + w v_i+1 up to the order of operations: a few ulp of max |v|
+    assert_allclose(got, want, rtol=0, atol=1e-12 * (1.0 + np.abs(values).max()))
+
+
+def test_reparameterize_raises_on_nan_path_position():
+    with pytest.raises(FlexILCError, match="not increasing at sample 1"):
+        reparameterize(np.array([0.0, 0.2, np.nan, 0.5]), np.zeros((4, 1)), [0.1])
