@@ -6,10 +6,11 @@ exponentiated in one call of :func:`expm_batch`.
 
 Why not ``scipy.linalg.expm``: on a stack of 200 5x5 matrices it took 1.3-1.6 ms on the
 development machine, most of the ILC update budget. :func:`expm_batch` is the same algorithm
-(scaling and squaring with a Pade approximant, Higham 2005) in one compiled loop over the
-stack; a numpy version vectorised over the stack took 0.27 ms, mostly the overhead of ~40
-array operations on 5x5 slices, the compiled loop 0.18 ms (about 6 matrix products and one
-5x5 solve per matrix). It agrees with SciPy to ~1e-14 relative (tests).
+(scaling and squaring with a Pade approximant, Higham 2005), compiled, with the batch index
+innermost so that each step of the algorithm is one vectorisable loop over the whole stack.
+Measured on 200 5x5 matrices: numpy vectorised over the stack 0.27 ms (the overhead of ~40
+array operations), a compiled loop matrix by matrix 0.17 ms, batch-innermost 0.07 ms. It
+agrees with SciPy to ~1e-14 relative (tests).
 """
 
 from __future__ import annotations
@@ -44,74 +45,73 @@ for _row, _degree in enumerate((3, 5, 7, 9, 13)):
 
 
 @njit(cache=True, inline="always")
-def _matmul(X, Y, out):  # pragma: no cover - compiled
-    """``out = X @ Y`` for small square matrices (``out`` must not alias X or Y)."""
+def _mm(X, Y, out):  # pragma: no cover - compiled
+    """``out[:, :, b] = X[:, :, b] @ Y[:, :, b]`` for every b (batch innermost, contiguous)."""
     k = X.shape[0]
+    B = X.shape[2]
     for i in range(k):
         for j in range(k):
-            out[i, j] = 0.0
+            for b in range(B):
+                out[i, j, b] = 0.0
         for c in range(k):
-            x = X[i, c]
-            if x != 0.0:
-                for j in range(k):
-                    out[i, j] += x * Y[c, j]
+            for j in range(k):
+                for b in range(B):
+                    out[i, j, b] += X[i, c, b] * Y[c, j, b]
 
 
 @njit(cache=True, inline="always")
-def _solve(Q, R, X, work):  # pragma: no cover - compiled
-    """``X = Q^-1 R`` by Gaussian elimination with partial pivoting (Q and R are overwritten)."""
+def _solve(Q, R, X, f):  # pragma: no cover - compiled
+    """``X[:, :, b] = Q[:, :, b]^-1 R[:, :, b]``, partial pivoting per b (Q, R overwritten)."""
     k = Q.shape[0]
+    B = Q.shape[2]
     for col in range(k):
-        piv = col
-        big = abs(Q[col, col])
-        for row in range(col + 1, k):
-            if abs(Q[row, col]) > big:
-                big = abs(Q[row, col])
-                piv = row
-        if piv != col:
-            for j in range(k):
-                work[j] = Q[col, j]
-                Q[col, j] = Q[piv, j]
-                Q[piv, j] = work[j]
-                work[j] = R[col, j]
-                R[col, j] = R[piv, j]
-                R[piv, j] = work[j]
-        for row in range(col + 1, k):
-            factor = Q[row, col] / Q[col, col]
-            if factor != 0.0:
-                for j in range(col, k):
-                    Q[row, j] -= factor * Q[col, j]
+        for b in range(B):
+            piv = col
+            big = abs(Q[col, col, b])
+            for row in range(col + 1, k):
+                if abs(Q[row, col, b]) > big:
+                    big = abs(Q[row, col, b])
+                    piv = row
+            if piv != col:
                 for j in range(k):
-                    R[row, j] -= factor * R[col, j]
+                    tmp = Q[col, j, b]
+                    Q[col, j, b] = Q[piv, j, b]
+                    Q[piv, j, b] = tmp
+                    tmp = R[col, j, b]
+                    R[col, j, b] = R[piv, j, b]
+                    R[piv, j, b] = tmp
+        for row in range(col + 1, k):
+            for b in range(B):
+                f[b] = Q[row, col, b] / Q[col, col, b]
+            for j in range(col, k):
+                for b in range(B):
+                    Q[row, j, b] -= f[b] * Q[col, j, b]
+            for j in range(k):
+                for b in range(B):
+                    R[row, j, b] -= f[b] * R[col, j, b]
     for col in range(k - 1, -1, -1):
         for j in range(k):
-            acc = R[col, j]
+            for b in range(B):
+                X[col, j, b] = R[col, j, b]
             for i in range(col + 1, k):
-                acc -= Q[col, i] * X[i, j]
-            X[col, j] = acc / Q[col, col]
+                for b in range(B):
+                    X[col, j, b] -= Q[col, i, b] * X[i, j, b]
+            for b in range(B):
+                X[col, j, b] /= Q[col, col, b]
 
 
 @njit(cache=True)
 def _expm_stack(M, theta, pade):  # pragma: no cover - compiled
     """``exp(M[b])`` for each b: scaling and squaring with a Pade approximant (Higham 2005).
 
-    Each matrix gets the lowest Pade degree accurate to unit roundoff for its own 1-norm,
-    and, at degree 13, its own number of squarings.
+    The degree is the lowest accurate to unit roundoff for the largest 1-norm in the stack
+    (a higher degree than a matrix needs is only more accurate); at degree 13 each matrix
+    gets its own number of squarings. Work arrays hold the batch index innermost, so every
+    elementary operation runs over a contiguous vector of the batch.
     """
     batch, k, _ = M.shape
-    E = np.empty_like(M)
-    A = np.empty((k, k))
-    A2 = np.empty((k, k))
-    A4 = np.empty((k, k))
-    A6 = np.empty((k, k))
-    P = np.empty((k, k))
-    T = np.empty((k, k))
-    U = np.empty((k, k))
-    V = np.empty((k, k))
-    Q = np.empty((k, k))
-    R = np.empty((k, k))
-    X = np.empty((k, k))
-    work = np.empty(k)
+    norms = np.empty(batch)
+    largest = 0.0
     for b in range(batch):
         norm = 0.0
         for j in range(k):
@@ -119,78 +119,106 @@ def _expm_stack(M, theta, pade):  # pragma: no cover - compiled
             for i in range(k):
                 col += abs(M[b, i, j])
             norm = max(norm, col)
-        row = 4
-        for d in range(4):
-            if norm <= theta[d]:
-                row = d
-                break
-        squarings = 0
-        if row == 4 and norm > theta[4]:
-            squarings = int(math.ceil(math.log2(norm / theta[4])))
-        scale = 2.0 ** -squarings
+        norms[b] = norm
+        largest = max(largest, norm)
+    row = 4
+    for d in range(4):
+        if largest <= theta[d]:
+            row = d
+            break
+    squarings = np.zeros(batch, dtype=np.int64)
+    most = 0
+    A = np.empty((k, k, batch))
+    for b in range(batch):
+        if row == 4 and norms[b] > theta[4]:
+            squarings[b] = int(math.ceil(math.log2(norms[b] / theta[4])))
+            most = max(most, squarings[b])
+        scale = 2.0 ** -squarings[b]
         for i in range(k):
             for j in range(k):
-                A[i, j] = M[b, i, j] * scale
-        _matmul(A, A, A2)
-        c = pade[row]
-        if row < 4:
-            # V = sum c_2j A^2j, U = A sum c_2j+1 A^2j
-            for i in range(k):
-                for j in range(k):
-                    one = 1.0 if i == j else 0.0
-                    P[i, j] = one
-                    V[i, j] = c[0] * one
-                    T[i, j] = c[1] * one
-            for j2 in range(2, 2 * row + 4, 2):
-                _matmul(P, A2, A4)  # A4 is scratch here: the next even power
-                for i in range(k):
-                    for j in range(k):
-                        P[i, j] = A4[i, j]
-                        V[i, j] += c[j2] * P[i, j]
-                        T[i, j] += c[j2 + 1] * P[i, j]
-            _matmul(A, T, U)
-        else:
-            _matmul(A2, A2, A4)
-            _matmul(A4, A2, A6)
-            for i in range(k):
-                for j in range(k):
-                    P[i, j] = c[13] * A6[i, j] + c[11] * A4[i, j] + c[9] * A2[i, j]
-            _matmul(A6, P, T)
-            for i in range(k):
-                for j in range(k):
-                    one = 1.0 if i == j else 0.0
-                    T[i, j] += c[7] * A6[i, j] + c[5] * A4[i, j] + c[3] * A2[i, j] + c[1] * one
-            _matmul(A, T, U)
-            for i in range(k):
-                for j in range(k):
-                    P[i, j] = c[12] * A6[i, j] + c[10] * A4[i, j] + c[8] * A2[i, j]
-            _matmul(A6, P, V)
-            for i in range(k):
-                for j in range(k):
-                    one = 1.0 if i == j else 0.0
-                    V[i, j] += c[6] * A6[i, j] + c[4] * A4[i, j] + c[2] * A2[i, j] + c[0] * one
+                A[i, j, b] = M[b, i, j] * scale
+    A2 = np.empty((k, k, batch))
+    A4 = np.empty((k, k, batch))
+    A6 = np.empty((k, k, batch))
+    P = np.empty((k, k, batch))
+    T = np.empty((k, k, batch))
+    U = np.empty((k, k, batch))
+    V = np.empty((k, k, batch))
+    _mm(A, A, A2)
+    c = pade[row]
+    if row < 4:
         for i in range(k):
             for j in range(k):
-                Q[i, j] = V[i, j] - U[i, j]
-                R[i, j] = V[i, j] + U[i, j]
-        _solve(Q, R, X, work)
-        for _ in range(squarings):
-            _matmul(X, X, T)
+                one = 1.0 if i == j else 0.0
+                for b in range(batch):
+                    P[i, j, b] = one
+                    V[i, j, b] = c[0] * one
+                    T[i, j, b] = c[1] * one
+        for j2 in range(2, 2 * row + 4, 2):
+            _mm(P, A2, A4)  # A4 is scratch: the next even power
             for i in range(k):
                 for j in range(k):
-                    X[i, j] = T[i, j]
+                    for b in range(batch):
+                        P[i, j, b] = A4[i, j, b]
+                        V[i, j, b] += c[j2] * A4[i, j, b]
+                        T[i, j, b] += c[j2 + 1] * A4[i, j, b]
+        _mm(A, T, U)
+    else:
+        _mm(A2, A2, A4)
+        _mm(A4, A2, A6)
         for i in range(k):
             for j in range(k):
-                E[b, i, j] = X[i, j]
+                for b in range(batch):
+                    P[i, j, b] = c[13] * A6[i, j, b] + c[11] * A4[i, j, b] + c[9] * A2[i, j, b]
+        _mm(A6, P, T)
+        for i in range(k):
+            for j in range(k):
+                one = 1.0 if i == j else 0.0
+                for b in range(batch):
+                    T[i, j, b] += (c[7] * A6[i, j, b] + c[5] * A4[i, j, b] + c[3] * A2[i, j, b]
+                                   + c[1] * one)
+        _mm(A, T, U)
+        for i in range(k):
+            for j in range(k):
+                for b in range(batch):
+                    P[i, j, b] = c[12] * A6[i, j, b] + c[10] * A4[i, j, b] + c[8] * A2[i, j, b]
+        _mm(A6, P, V)
+        for i in range(k):
+            for j in range(k):
+                one = 1.0 if i == j else 0.0
+                for b in range(batch):
+                    V[i, j, b] += (c[6] * A6[i, j, b] + c[4] * A4[i, j, b] + c[2] * A2[i, j, b]
+                                   + c[0] * one)
+    # Q = V - U into A2, R = V + U into A4 (scratch no longer needed)
+    for i in range(k):
+        for j in range(k):
+            for b in range(batch):
+                A2[i, j, b] = V[i, j, b] - U[i, j, b]
+                A4[i, j, b] = V[i, j, b] + U[i, j, b]
+    f = np.empty(batch)
+    _solve(A2, A4, P, f)
+    for level in range(most):
+        _mm(P, P, T)
+        for i in range(k):
+            for j in range(k):
+                for b in range(batch):
+                    if squarings[b] > level:
+                        P[i, j, b] = T[i, j, b]
+    E = np.empty((batch, k, k))
+    for b in range(batch):
+        for i in range(k):
+            for j in range(k):
+                E[b, i, j] = P[i, j, b]
     return E
 
 
 def expm_batch(M: NDArray[np.float64]) -> NDArray[np.float64]:
     """Matrix exponential of each matrix in a stack ``M`` of shape ``(..., k, k)``.
 
-    Scaling and squaring with a Pade approximant (Higham 2005): each matrix gets the lowest
-    degree in {3, 5, 7, 9, 13} that is accurate to unit roundoff for its 1-norm, and at
-    degree 13 its own number of squarings, so a few large matrices do not over-scale the rest.
+    Scaling and squaring with a Pade approximant (Higham 2005): the lowest degree in
+    {3, 5, 7, 9, 13} that is accurate to unit roundoff for the largest 1-norm in the stack,
+    and at degree 13 each matrix's own number of squarings, so a few large matrices do not
+    over-scale the rest.
     """
     M = np.asarray(M, dtype=float)
     if M.ndim < 2 or M.shape[-1] != M.shape[-2]:
@@ -225,4 +253,5 @@ def zoh_discretize(
     augmented[:, :n, :n] = A * ds
     augmented[:, :n, n:] = B * ds
     E = expm_batch(augmented)
-    return E[:, :n, :n], E[:, :n, n:]
+    # contiguous copies: the sweeps that use them want contiguous blocks
+    return np.ascontiguousarray(E[:, :n, :n]), np.ascontiguousarray(E[:, :n, n:])
