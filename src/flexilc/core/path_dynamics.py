@@ -19,8 +19,10 @@ so they inherit the accuracy of ``df/dx`` (analytic or complex step, i.e. machin
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
+from .errors import FlexILCError
 from .paths import Path
 from .plant import Plant
 
@@ -65,19 +67,62 @@ def path_jacobians(
     A : ndarray, shape (N, n, n)
     B : ndarray, shape (N, n, m)
     """
-    x = np.asarray(x, dtype=float)
+    x = np.ascontiguousarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
     s = np.asarray(s, dtype=float)
     f = plant.dynamics(x, u)
     dfdx, dfdu = plant.evaluate_jacobians(x, u)
-    idx, t, k, a, den = _path_terms(plant, path, x, f, s)
-    rho = den / a
-    # t^T C df/dx and t^T C df/du: rows of the position states weighted by the tangent
-    t_dfdx = np.einsum("...l,...lj->...j", t, dfdx[..., idx, :])
-    t_dfdu = np.einsum("...l,...lj->...j", t, dfdu[..., idx, :])
-    drho_dx = -(den / a**2)[..., None] * t_dfdx
-    drho_dx[..., idx] -= k / a[..., None]
-    drho_du = -(den / a**2)[..., None] * t_dfdu
-    A = rho[..., None, None] * dfdx + f[..., :, None] * drho_dx[..., None, :]
-    B = rho[..., None, None] * dfdu + f[..., :, None] * drho_du[..., None, :]
+    idx = np.asarray(plant.position_indices, dtype=np.intp)
+    p, t, k = path.evaluate_all(s)
+    A, B, a = _chain_rule(np.ascontiguousarray(f, dtype=float),
+                          np.ascontiguousarray(dfdx, dtype=float),
+                          np.ascontiguousarray(dfdu, dtype=float), x, p, t, k, idx)
+    if not np.all(a != 0.0):
+        q = int(np.argmax(a == 0.0))
+        raise FlexILCError(f"path-domain Jacobians undefined at s={s[q]:.4f}: the motion is "
+                         f"perpendicular to the path there (r_dot . p'(s) = 0)")
     return A, B
+
+
+@njit(cache=True)
+def _chain_rule(f, dfdx, dfdu, x, p, t, k, idx):  # pragma: no cover - compiled
+    """A = dg/dx and B = dg/du from f, df/dx, df/du and the path terms (module docstring).
+
+    One pass over the steps; the numpy form of the same expressions made ~15 temporaries
+    of shape (N, n, n), which cost more than the arithmetic at N = 200.
+    """
+    N, n = f.shape
+    m = dfdu.shape[2]
+    d = idx.shape[0]
+    A = np.empty((N, n, n))
+    B = np.empty((N, n, m))
+    speed_along = np.empty(N)
+    drho_dx = np.empty(n)
+    drho_du = np.empty(m)
+    for q in range(N):
+        a = 0.0  # r_dot . p'
+        den = 0.0  # |p'|^2 - (r - p) . p''
+        for e in range(d):
+            a += f[q, idx[e]] * t[q, e]
+            den += t[q, e] * t[q, e] - (x[q, idx[e]] - p[q, e]) * k[q, e]
+        speed_along[q] = a
+        rho = den / a
+        c = -den / (a * a)
+        for j in range(n):
+            acc = 0.0
+            for e in range(d):
+                acc += t[q, e] * dfdx[q, idx[e], j]
+            drho_dx[j] = c * acc
+        for e in range(d):
+            drho_dx[idx[e]] -= k[q, e] / a
+        for j in range(m):
+            acc = 0.0
+            for e in range(d):
+                acc += t[q, e] * dfdu[q, idx[e], j]
+            drho_du[j] = c * acc
+        for i in range(n):
+            for j in range(n):
+                A[q, i, j] = rho * dfdx[q, i, j] + f[q, i] * drho_dx[j]
+            for j in range(m):
+                B[q, i, j] = rho * dfdu[q, i, j] + f[q, i] * drho_du[j]
+    return A, B, speed_along
