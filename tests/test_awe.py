@@ -391,3 +391,29 @@ def test_infeasible_update_keeps_the_lap():
     assert result.error.result is not None and result.error.result.status == "Infeasible"
     assert not result.error.result.success
     assert lap_metrics(case, lap).lp_status == "not solved"
+
+
+def test_update_runs_blas_single_threaded_and_restores_the_pools(monkeypatch):
+    # ILCSettings.single_thread: BLAS/OpenMP pools at one thread inside the update only
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    import flexilc.core.ilc as ilc_module
+
+    case = build_awe_case()
+    lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
+    seen = []
+    original = ilc_module.path_jacobians
+
+    def recording(*args):
+        seen.append([pool["num_threads"] for pool in threadpool_info()])
+        return original(*args)
+
+    monkeypatch.setattr(ilc_module, "path_jacobians", recording)
+    with threadpool_limits(limits=2):
+        before = [pool["num_threads"] for pool in threadpool_info()]
+        if not before or max(before) < 2:
+            pytest.skip("no thread pool with more than one thread to limit on this machine")
+        case.ilc.update(lap, case.initial_reference, case.initial_state)
+        after = [pool["num_threads"] for pool in threadpool_info()]
+    assert seen == [[1] * len(before)]
+    assert after == before

@@ -28,7 +28,7 @@ import highspy
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import ConfigurationError
+from .errors import ConfigurationError, FlexILCError
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
 
 __all__ = [
@@ -298,6 +298,15 @@ class EconomicLP:
         self._row_starts = np.arange(0, R * N * m, N * m, dtype=np.int32)
         self._row_columns = np.tile(np.arange(N * m, dtype=np.int32), R)
         self._basis: highspy.HighsBasis | None = None
+        self._wu_flat = self._wu.ravel()
+        self._active_tolerance = 1e-7 * (1.0 + np.abs(self._row_upper - self._row_lower))
+        lim = np.broadcast_to(np.asarray(problem.du_limit, dtype=float), (m,))
+        self._du_lo = np.tile(-lim, N)  # eq. (26), flattened like du
+        self._du_hi = np.tile(lim, N)
+        self._u_lower = (None if problem.input_lower is None else
+                         np.broadcast_to(np.asarray(problem.input_lower, dtype=float), (m,)))
+        self._u_upper = (None if problem.input_upper is None else
+                         np.broadcast_to(np.asarray(problem.input_upper, dtype=float), (m,)))
 
     @property
     def n_rows(self) -> int:
@@ -353,10 +362,15 @@ class EconomicLP:
         dx0 = np.zeros(n) if dx0 is None else np.asarray(dx0, dtype=float)
         coeff_u, coeff_0 = self.functional_coefficients(Ad, Bd, method)
         free = coeff_0 @ dx0  # effect of dx_0 on every functional
-        cost = self._sign * (coeff_u[0] + self._wu.ravel())
+        cost = self._sign * (coeff_u[0] + self._wu_flat)
         A_rows = coeff_u[1:]
         nominal_rows = x_nominal[self._row_q, self._row_state]
         offset = nominal_rows + free[1:]
+        if not (np.isfinite(cost).all() and np.isfinite(A_rows).all()
+                and np.isfinite(offset).all()):
+            raise FlexILCError("economic LP: the linearised model or the nominal lap contains "
+                               "NaN or inf (check the plant's dynamics and Jacobians on this "
+                               "lap, and the start deviation dx_0)")
         row_lo = self._row_lower - offset
         row_hi = self._row_upper - offset
         col_lo, col_hi = self._column_bounds(u_nominal)
@@ -378,7 +392,7 @@ class EconomicLP:
             duals = np.zeros(R)
         activity = A_rows @ du if R else np.zeros(0)
         row_values = activity + offset
-        scale = 1e-7 * (1.0 + np.abs(self._row_upper - self._row_lower))
+        scale = self._active_tolerance
         active = []
         for r in range(R):
             if abs(activity[r] - row_lo[r]) <= scale[r]:
@@ -387,7 +401,7 @@ class EconomicLP:
                 active.append(self.row_names[r] + " upper")
         at_bound = int(np.sum((np.abs(du - col_lo) <= 1e-9) | (np.abs(du - col_hi) <= 1e-9)))
         dx = propagate(Ad, Bd, du.reshape(N, m), dx0)
-        objective = float(coeff_u[0] @ du + self._wu.ravel() @ du + free[0])
+        objective = float(coeff_u[0] @ du + self._wu_flat @ du + free[0])
         return LPResult(
             status=status, success=success, objective=objective, du=du.reshape(N, m), dx=dx,
             row_names=list(self.row_names), row_values=row_values,
@@ -398,23 +412,16 @@ class EconomicLP:
 
     def _column_bounds(self, u_nominal: NDArray[np.float64]
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        N, m = self.n_steps, self.n_inputs
-        lim = np.broadcast_to(np.asarray(self.problem.du_limit, dtype=float), (m,))
-        lo = np.broadcast_to(-lim, (N, m)).copy()
-        hi = np.broadcast_to(lim, (N, m)).copy()
-        if self.problem.input_lower is not None:
-            lo = np.maximum(lo, np.asarray(self.problem.input_lower, dtype=float) - u_nominal)
-        if self.problem.input_upper is not None:
-            hi = np.minimum(hi, np.asarray(self.problem.input_upper, dtype=float) - u_nominal)
-        return lo.ravel(), hi.ravel()
+        lo, hi = self._du_lo, self._du_hi
+        if self._u_lower is not None:
+            lo = np.maximum(lo, (self._u_lower - u_nominal).ravel())
+        if self._u_upper is not None:
+            hi = np.minimum(hi, (self._u_upper - u_nominal).ravel())
+        return lo, hi
 
     def _load(self, cost, col_lo, col_hi, A_rows, row_lo, row_hi) -> highspy.Highs:
+        # numpy's +-inf is HiGHS's infinity (highspy.kHighsInf == inf): bounds pass as they are
         n_cols, R = cost.size, A_rows.shape[0]
-        inf = highspy.kHighsInf
-        col_lo = np.where(np.isfinite(col_lo), col_lo, -inf)
-        col_hi = np.where(np.isfinite(col_hi), col_hi, inf)
-        row_lo = np.where(np.isfinite(row_lo), row_lo, -inf)
-        row_hi = np.where(np.isfinite(row_hi), row_hi, inf)
         starts, index = self._row_starts, self._row_columns
         if self._highs is None:
             h = highspy.Highs()

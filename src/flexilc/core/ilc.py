@@ -23,6 +23,7 @@ is second-order accurate in ds and predicted the next lap better in our measurem
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -42,7 +43,31 @@ from .reference import FEEDFORWARD_INTERPOLATIONS, Feedforward, Reference, path_
 
 __all__ = ["ILCSettings", "ILCUpdate", "FlexibleTimeILC"]
 
-_THREADPOOLS = ThreadpoolController()
+_THREADPOOLS: ThreadpoolController | None = None
+_THREADPOOLS_MODULE_COUNT = -1
+
+
+def _limit_threadpools() -> list[tuple[object, int]]:
+    """Set every BLAS/OpenMP pool that has more than one thread to one; returns what to
+    restore.
+
+    ``ThreadpoolController.limit`` does the same but re-reads every pool's state (~40 us per
+    update). The scan for loaded pools (~0.4 ms) is repeated only when a module has been
+    imported since the last one: native BLAS/OpenMP libraries arrive with imports (scipy
+    brings its own OpenBLAS, for instance), and a pool loaded after the scan would not be
+    limited.
+    """
+    global _THREADPOOLS, _THREADPOOLS_MODULE_COUNT
+    if _THREADPOOLS is None or len(sys.modules) != _THREADPOOLS_MODULE_COUNT:
+        _THREADPOOLS = ThreadpoolController()
+        _THREADPOOLS_MODULE_COUNT = len(sys.modules)
+    restore = []
+    for lib in _THREADPOOLS.lib_controllers:
+        n_threads = lib.get_num_threads()
+        if n_threads is not None and n_threads != 1:
+            lib.set_num_threads(1)
+            restore.append((lib, n_threads))
+    return restore
 
 
 @dataclass(frozen=True)
@@ -226,10 +251,14 @@ class FlexibleTimeILC:
         InfeasibleUpdateError
             If the LP has no optimal solution; its ``result`` holds the LP outcome.
         """
-        if self.settings.single_thread:
-            with _THREADPOOLS.limit(limits=1):
-                return self._update(lap, reference, next_initial_state)
-        return self._update(lap, reference, next_initial_state)
+        if not self.settings.single_thread:
+            return self._update(lap, reference, next_initial_state)
+        restore = _limit_threadpools()
+        try:
+            return self._update(lap, reference, next_initial_state)
+        finally:
+            for lib, n_threads in restore:
+                lib.set_num_threads(n_threads)
 
     def _update(self, lap, reference, next_initial_state) -> ILCUpdate:
         settings, plant = self.settings, self.plant

@@ -109,6 +109,7 @@ def _adjoint(Ad, Bd, weights):  # pragma: no cover - compiled
     R = weights.shape[2]
     cu = np.empty((N, m, R))
     lam = weights[N].copy()  # lambda_N, shape (n, R)
+    new = np.empty((n, R))
     for j in range(N - 1, -1, -1):
         # c_j = B_j^T lambda_{j+1}
         for b in range(m):
@@ -118,14 +119,13 @@ def _adjoint(Ad, Bd, weights):  # pragma: no cover - compiled
                     acc += Bd[j, a, b] * lam[a, r]
                 cu[j, b, r] = acc
         # lambda_j = w_j + A_j^T lambda_{j+1}
-        new = weights[j].copy()
         for b in range(n):
             for r in range(R):
-                acc = 0.0
+                acc = weights[j, b, r]
                 for a in range(n):
                     acc += Ad[j, a, b] * lam[a, r]
-                new[b, r] += acc
-        lam = new
+                new[b, r] = acc
+        lam, new = new, lam  # swap buffers: no allocation per step
     return cu, lam
 
 
