@@ -12,6 +12,7 @@ from flexilc.core import (
     ConfigurationError,
     EconomicLP,
     EconomicProblem,
+    FlexILCError,
     LinearObjective,
     RegionConstraint,
     grid_index,
@@ -275,3 +276,12 @@ def test_bad_inputs_raise_configuration_error(rng):
         EconomicLP(EconomicProblem(objective, [terminal_window(7, -1, 1)]), N, n, 1)
     with pytest.raises(ConfigurationError):  # objective weights of the wrong shape
         EconomicLP(EconomicProblem(LinearObjective([1.0, 2.0])), N, n, 1)
+
+
+def test_nan_in_the_model_is_named_not_passed_to_highs(rng):
+    Ad, Bd, x_nom, u_nom, dx0 = _data(rng, 1)
+    problem = _problem(rng, 1, x_nom)
+    bad = Ad.copy()
+    bad[7, 1, 2] = np.nan  # e.g. a plant Jacobian that overflowed on one step
+    with pytest.raises(FlexILCError, match="NaN or inf"):
+        EconomicLP(problem, N, n, 1).solve(bad, Bd, x_nom, u_nom, dx0)

@@ -8,6 +8,7 @@ from numpy.testing import assert_allclose
 
 from conftest import kite_dynamics, kite_jacobians, kite_plant, states_near_path
 from flexilc.core import (
+    FlexILCError,
     Plant,
     SplinePath,
     complex_step_jacobians,
@@ -137,3 +138,14 @@ def test_path_dynamics_is_f_over_path_rate(fig8, rng, reordered):
         on = on[:, perm]
     g_on = path_dynamics(plant, fig8, on, np.zeros((len(s), 1)), s)  # u: no effect on r'
     assert_allclose(g_on[:, idx], t, rtol=1e-12, atol=1e-12 * np.abs(t).max())
+
+
+def test_motion_perpendicular_to_the_path_is_named(fig8, rng):
+    # ds/dt = 0 where the velocity is normal to p'(s): eq. (5) divides by it
+    s = np.array([0.1, 0.3, 0.6])
+    x = states_near_path(fig8, s, rng)
+    t = fig8.evaluate(s[1], 1)
+    x[1, 3] = np.arctan2(t[1], t[0]) + np.pi / 2  # heading along the normal at s = 0.3
+    plant = kite_plant()
+    with pytest.raises(FlexILCError, match=r"s=0\.3000"):
+        path_jacobians(plant, fig8, x, x[:, 3:4], s)

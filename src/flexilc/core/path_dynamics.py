@@ -18,6 +18,8 @@ so they inherit the accuracy of ``df/dx`` (analytic or complex step, i.e. machin
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
@@ -74,13 +76,16 @@ def path_jacobians(
     dfdx, dfdu = plant.evaluate_jacobians(x, u)
     idx = np.asarray(plant.position_indices, dtype=np.intp)
     p, t, k = path.evaluate_all(s)
-    A, B, a = _chain_rule(np.ascontiguousarray(f, dtype=float),
-                          np.ascontiguousarray(dfdx, dtype=float),
-                          np.ascontiguousarray(dfdu, dtype=float), x, p, t, k, idx)
-    if not np.all(a != 0.0):
-        q = int(np.argmax(a == 0.0))
+    A, B, alignment = _chain_rule(np.ascontiguousarray(f, dtype=float),
+                                  np.ascontiguousarray(dfdx, dtype=float),
+                                  np.ascontiguousarray(dfdu, dtype=float), x, p, t, k, idx)
+    # eq. (5) divides by ds/dt; a velocity normal to the path makes g and its Jacobians blow
+    # up (1e-9: far below any lap that re-parameterises, far above rounding)
+    if not np.all(np.abs(alignment) > 1e-9):
+        q = int(np.argmax(~(np.abs(alignment) > 1e-9)))
         raise FlexILCError(f"path-domain Jacobians undefined at s={s[q]:.4f}: the motion is "
-                         f"perpendicular to the path there (r_dot . p'(s) = 0)")
+                           f"perpendicular to the path there (cosine between r_dot and "
+                           f"p'(s) is {alignment[q]:.2e})")
     return A, B
 
 
@@ -96,7 +101,7 @@ def _chain_rule(f, dfdx, dfdu, x, p, t, k, idx):  # pragma: no cover - compiled
     d = idx.shape[0]
     A = np.empty((N, n, n))
     B = np.empty((N, n, m))
-    speed_along = np.empty(N)
+    alignment = np.empty(N)  # cosine between r_dot and p'
     drho_dx = np.empty(n)
     drho_du = np.empty(m)
     for q in range(N):
@@ -105,7 +110,12 @@ def _chain_rule(f, dfdx, dfdu, x, p, t, k, idx):  # pragma: no cover - compiled
         for e in range(d):
             a += f[q, idx[e]] * t[q, e]
             den += t[q, e] * t[q, e] - (x[q, idx[e]] - p[q, e]) * k[q, e]
-        speed_along[q] = a
+        norm_v = 0.0
+        norm_t = 0.0
+        for e in range(d):
+            norm_v += f[q, idx[e]] * f[q, idx[e]]
+            norm_t += t[q, e] * t[q, e]
+        alignment[q] = a / math.sqrt(norm_v * norm_t) if norm_v * norm_t > 0.0 else 0.0
         rho = den / a
         c = -den / (a * a)
         for j in range(n):
@@ -125,4 +135,4 @@ def _chain_rule(f, dfdx, dfdu, x, p, t, k, idx):  # pragma: no cover - compiled
                 A[q, i, j] = rho * dfdx[q, i, j] + f[q, i] * drho_dx[j]
             for j in range(m):
                 B[q, i, j] = rho * dfdu[q, i, j] + f[q, i] * drho_du[j]
-    return A, B, speed_along
+    return A, B, alignment
