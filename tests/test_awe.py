@@ -417,3 +417,27 @@ def test_update_runs_blas_single_threaded_and_restores_the_pools(monkeypatch):
         after = [pool["num_threads"] for pool in threadpool_info()]
     assert seen == [[1] * len(before)]
     assert after == before
+
+
+def test_building_the_updater_loads_every_kernel_the_update_uses():
+    # FlexibleTimeILC warms its kernels up when built, so the first lap boundary does not
+    # wait for numba. In a fresh process (signatures from other tests would hide a miss):
+    # two updates after construction, on the nominal and on a spline path, add no signature.
+    import subprocess
+    import sys
+
+    script = (
+        "from flexilc.cases.awe import build_awe_case\n"
+        "from flexilc.core.warmup import UPDATE_KERNELS\n"
+        "case = build_awe_case()\n"
+        "before = [len(k.signatures) for k in UPDATE_KERNELS]\n"
+        "ref, x0 = case.initial_reference, case.initial_state\n"
+        "for _ in range(2):\n"
+        "    lap = case.simulator.simulate_lap(x0, ref)\n"
+        "    ref = case.ilc.update(lap, ref, x0).reference\n"
+        "after = [len(k.signatures) for k in UPDATE_KERNELS]\n"
+        "print(before, after)\n"
+        "assert min(before) >= 1 and before == after, (before, after)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr

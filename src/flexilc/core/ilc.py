@@ -40,11 +40,21 @@ from .paths import Path
 from .plant import Plant
 from .projection import project_points
 from .reference import FEEDFORWARD_INTERPOLATIONS, Feedforward, Reference, path_through_prediction
+from .warmup import warm_up_update_kernels
 
 __all__ = ["ILCSettings", "ILCUpdate", "FlexibleTimeILC"]
 
 _THREADPOOLS: ThreadpoolController | None = None
 _THREADPOOLS_MODULE_COUNT = -1
+
+
+def _threadpool_controllers() -> list:
+    """The BLAS/OpenMP pools loaded in this process (rescanned after new imports)."""
+    global _THREADPOOLS, _THREADPOOLS_MODULE_COUNT
+    if _THREADPOOLS is None or len(sys.modules) != _THREADPOOLS_MODULE_COUNT:
+        _THREADPOOLS = ThreadpoolController()
+        _THREADPOOLS_MODULE_COUNT = len(sys.modules)
+    return _THREADPOOLS.lib_controllers
 
 
 def _limit_threadpools() -> list[tuple[object, int]]:
@@ -57,12 +67,8 @@ def _limit_threadpools() -> list[tuple[object, int]]:
     brings its own OpenBLAS, for instance), and a pool loaded after the scan would not be
     limited.
     """
-    global _THREADPOOLS, _THREADPOOLS_MODULE_COUNT
-    if _THREADPOOLS is None or len(sys.modules) != _THREADPOOLS_MODULE_COUNT:
-        _THREADPOOLS = ThreadpoolController()
-        _THREADPOOLS_MODULE_COUNT = len(sys.modules)
     restore = []
-    for lib in _THREADPOOLS.lib_controllers:
+    for lib in _threadpool_controllers():
         n_threads = lib.get_num_threads()
         if n_threads is not None and n_threads != 1:
             lib.set_num_threads(1)
@@ -214,6 +220,10 @@ class FlexibleTimeILC:
         self._s_query = np.concatenate([self.s_nodes, self.s_steps])
         wx, wu = problem.objective.weights(N, plant.n_states, plant.n_inputs)
         self._objective_weights = (wx, wu)
+        # pay for loading compiled kernels and scanning thread pools now, not at the end of
+        # the first lap (~40 ms otherwise)
+        warm_up_update_kernels(plant.n_states, plant.n_inputs)
+        _threadpool_controllers()
 
     def objective_value(self, state_nodes: NDArray, input_steps: NDArray) -> float:
         """``Psi_x x + Psi_u u`` of a lap on the grid."""

@@ -89,7 +89,7 @@ def path_jacobians(
     return A, B
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")  # 0/0 -> nan, named by the caller
 def _chain_rule(f, dfdx, dfdu, x, p, t, k, idx):  # pragma: no cover - compiled
     """A = dg/dx and B = dg/du from f, df/dx, df/du and the path terms (module docstring).
 
