@@ -285,3 +285,12 @@ def test_nan_in_the_model_is_named_not_passed_to_highs(rng):
     bad[7, 1, 2] = np.nan  # e.g. a plant Jacobian that overflowed on one step
     with pytest.raises(FlexILCError, match="NaN or inf"):
         EconomicLP(problem, N, n, 1).solve(bad, Bd, x_nom, u_nom, dx0)
+
+
+def test_highs_prints_nothing(rng, capfd):
+    # HiGHS logs its banner to fd 1 from C++ (not sys.stdout): capfd sees it, capsys would not
+    Ad, Bd, x_nom, u_nom, dx0 = _data(rng, 1)
+    res = EconomicLP(_problem(rng, 1, x_nom), N, n, 1).solve(Ad, Bd, x_nom, u_nom, dx0)
+    assert res.success
+    out, err = capfd.readouterr()
+    assert "HiGHS" not in out + err

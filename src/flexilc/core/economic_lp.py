@@ -247,6 +247,19 @@ def waypoint_selector(
     return W
 
 
+class _QuietHighs(highspy.Highs):
+    """``highspy.Highs`` that prints nothing, not even its banner.
+
+    ``output_flag`` must be off before the first HiGHS call that logs; ``highspy.Highs()``
+    makes one (installing its callbacks) inside its constructor, which printed the banner
+    to stdout once per process however the options were set afterwards.
+    """
+
+    def enableCallbacks(self):  # noqa: N802 - highspy's name
+        self.setOptionValue("output_flag", False)
+        super().enableCallbacks()
+
+
 class EconomicLP:
     """The economic LP for a fixed grid, kept alive in HiGHS between laps.
 
@@ -424,7 +437,7 @@ class EconomicLP:
         n_cols, R = cost.size, A_rows.shape[0]
         starts, index = self._row_starts, self._row_columns
         if self._highs is None:
-            h = highspy.Highs()
+            h = _QuietHighs()
             h.setOptionValue("output_flag", False)
             h.setOptionValue("presolve", "off")  # tiny dense LP: presolve only costs time
             h.setOptionValue("solver", "simplex")
