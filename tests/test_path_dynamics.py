@@ -149,3 +149,16 @@ def test_motion_perpendicular_to_the_path_is_named(fig8, rng):
     plant = kite_plant()
     with pytest.raises(FlexILCError, match=r"s=0\.3000"):
         path_jacobians(plant, fig8, x, x[:, 3:4], s)
+
+
+def test_plant_angle_states():
+    plant = Plant(kite_dynamics, 4, 1, (0, 1), angle_states=(3,))
+    a = np.array([[1.0, 2.0, 3.0, 2 * np.pi + 0.1], [0.0, 0.0, 0.0, -3.0]])
+    b = np.array([[0.5, 2.5, 1.0, 0.0], [0.0, 0.0, 0.0, 3.0]])
+    d = plant.state_difference(a, b)
+    # non-angles subtract as they are; angles land in [-pi, pi): 0.1 and -6 + 2 pi
+    assert_allclose(d, [[0.5, -0.5, 2.0, 0.1], [0.0, 0.0, 0.0, 2 * np.pi - 6.0]], atol=1e-14)
+    assert_allclose(Plant(kite_dynamics, 4, 1, (0, 1)).state_difference(a, b), a - b)
+    for bad in [(4,), (3, 3), (0,)]:  # out of range, repeated, a position state
+        with pytest.raises(ValueError, match="angle_states"):
+            Plant(kite_dynamics, 4, 1, (0, 1), angle_states=bad)

@@ -14,6 +14,7 @@ dt = 0.01 s, speed set-point 2.0 m/s rising by at most 0.2 m/s a lap to the 3.0 
 from __future__ import annotations
 
 import ast
+import dataclasses
 import math
 import sys
 from pathlib import Path as FilePath
@@ -208,18 +209,44 @@ def test_continuous_operation_learns():
         assert np.all(np.abs(offset) <= setup.settings.tolerance_m)
 
 
-def test_heading_branch_is_all_that_breaks_the_start_deviation():
-    """Why ``build`` drops dx_0 in continuous mode: after a lap the heading is 2 pi higher.
-
-    Taken literally, that 2 pi enters dx_0 and no admissible input change can undo it
-    (infeasible); the same physical state in the lap's own branch gives an optimal update.
-    """
+def test_angle_states_take_the_start_deviation_on_the_nearest_branch():
+    """After a lap the heading is 2 pi higher. The plant declares theta an angle, so the
+    literal end state gives the same (optimal) update as that state in the lap's own branch;
+    a plant that does not declare it carries the 2 pi into dx_0, which no admissible input
+    change can undo (infeasible)."""
     setup = unicycle.build()
     lap1 = setup.simulator.simulate_lap(setup.initial_state, setup.initial_reference)
     end = lap1.state[-1]
     assert end[3] == pytest.approx(setup.initial_state[3] + 2 * math.pi, abs=0.01)
     same_branch = end - np.array([0.0, 0.0, 0.0, 2 * math.pi])
-    update = setup.ilc.update(lap1, setup.initial_reference, same_branch)
-    assert update.lp.status == "Optimal"
+    wrapped = setup.ilc.update(lap1, setup.initial_reference, end)
+    reference = setup.ilc.update(lap1, setup.initial_reference, same_branch)
+    assert wrapped.lp.status == "Optimal"
+    # the wrap is (d + pi) mod 2 pi - pi: exact to a few ulp of 2 pi in the theta deviation
+    assert_allclose(wrapped.lp.du, reference.lp.du, rtol=0, atol=1e-9)
+    plant = setup.plant
+    undeclared = dataclasses.replace(plant, angle_states=())
+    ilc = flexilc.FlexibleTimeILC(undeclared, setup.problem, setup.ilc.settings)
     with pytest.raises(flexilc.InfeasibleUpdateError):
-        setup.ilc.update(lap1, setup.initial_reference, end)
+        ilc.update(lap1, setup.initial_reference, end)
+
+
+
+def test_why_continuous_operation_drops_the_start_deviation():
+    """``build`` sets dx_0 = 0 in continuous mode: after one learned lap the circuit ends
+    0.28 m from where it starts (measured: dy = -0.282 m, dv = +0.200 m/s), and the lifted
+    model, open loop in that offset, makes the second update infeasible; with dx_0 = 0 it is
+    optimal (test_continuous_operation_learns)."""
+    settings = flexilc.ILCSettings(ds=unicycle.build().ilc.settings.ds)  # dx_0 used
+    setup = unicycle.build(mode="continuous")
+    ilc = flexilc.FlexibleTimeILC(setup.plant, setup.problem, settings)
+    simulator, reference, x = setup.simulator, setup.initial_reference, setup.initial_state
+    lap = simulator.simulate_lap(x, reference)
+    next_start = flexilc.reparameterize(lap.path_position, lap.state, [1.0])[0]
+    reference_2 = ilc.update(lap, reference, next_start).reference
+    lap_2 = simulator.simulate_lap(lap.state[-1], reference_2, 0.0, (lap.state[-2], lap.input[-2]))
+    start_2, end_2 = flexilc.reparameterize(lap_2.path_position, lap_2.state, [0.0, 1.0])
+    assert abs(end_2[1] - start_2[1]) > 0.2  # the learned circuit does not close
+    with pytest.raises(flexilc.InfeasibleUpdateError):
+        ilc.update(lap_2, reference_2, end_2)
+    assert setup.ilc.update(lap_2, reference_2, end_2).lp.status == "Optimal"

@@ -87,12 +87,15 @@ def build(settings: CircuitSettings | None = None,
           vehicle: VehicleParameters | None = None, mode: str = "discrete") -> UnicycleSetup:
     """Assemble plant, circuit, LP, updater and simulator for ``mode`` operation.
 
-    In continuous operation the heading winds up by 2 pi every lap (the circuit is flown in
-    one sense), so the literal start deviation ``dx_0 = x_next(0) - x^k(0)`` the updater would
-    use carries a spurious 2 pi in theta and makes the LP infeasible: ``flexilc`` does not know
-    that theta is an angle. That option is therefore switched off for continuous operation
-    (``dx_0 = 0``, as the paper prints it); in discrete operation every lap starts from the
-    same state and ``dx_0`` is a few micrometres anyway.
+    In continuous operation each lap starts where the last one ended, and the updater is
+    told so: but ``dx_0`` is switched off (as the paper prints it) for this plant. The heading
+    winding up by 2 pi a lap is not the reason any more (the plant declares theta an angle,
+    ``angle_states``); the reason is that the learned circuit ends up to 0.28 m from where it
+    starts, and the lifted model is linearised about the applied input with the feedback
+    folded in: it propagates such a start offset open loop, where the path follower would
+    correct it, predicts metres of error at the far waypoints, and the LP is infeasible
+    (measured on the second continuous lap; tests). In discrete operation every lap starts
+    from the same state and ``dx_0`` is a few micrometres.
     """
     cfg = settings or CircuitSettings()
     plant = unicycle_plant(vehicle)

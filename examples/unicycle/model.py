@@ -58,5 +58,6 @@ def unicycle_plant(params: VehicleParameters | None = None) -> Plant:
             axis=-1,
         )
 
+    # theta winds up by 2 pi a lap: declared an angle, so dx_0 takes it on the nearest branch
     return Plant(dynamics, n_states=4, n_inputs=2, position_indices=(0, 1),
-                 state_names=STATE_NAMES, input_names=INPUT_NAMES)
+                 state_names=STATE_NAMES, input_names=INPUT_NAMES, angle_states=(THETA_INDEX,))

@@ -101,7 +101,8 @@ class ILCSettings:
         turn). 'predicted': the predicted point at s_q is the path's point at s_q, as is.
     use_start_deviation : bool
         Use the actual deviation of the next lap's start state (``dx_0``) when one is given to
-        :meth:`FlexibleTimeILC.update`; False forces ``dx_0 = 0`` as printed in the paper.
+        :meth:`FlexibleTimeILC.update` (angle states on the nearest branch, see
+        :class:`Plant` ``angle_states``); False forces ``dx_0 = 0`` as printed in the paper.
     single_thread : bool
         Limit BLAS/OpenMP to one thread during the update (multi-threaded BLAS on tiny batched
         matrices has been seen to take 500-1000 times longer).
@@ -298,7 +299,7 @@ class FlexibleTimeILC:
 
         dx0 = None
         if next_initial_state is not None and settings.use_start_deviation:
-            dx0 = np.asarray(next_initial_state, dtype=float) - x_nodes[0]
+            dx0 = plant.state_difference(next_initial_state, x_nodes[0])
         lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method)
         timings["lp_solve"] = lp.solve_ms
         lap_time("lp_total")

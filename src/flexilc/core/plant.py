@@ -63,6 +63,10 @@ class Plant:
         Defaults to complex-step differentiation of ``dynamics``.
     state_names, input_names : sequence of str, optional
         Labels for results and plots.
+    angle_states : sequence of int, optional
+        States that are angles (rad), defined modulo 2 pi. The start deviation ``dx_0`` of
+        such a state is taken on the nearest branch: a heading that has wound up by 2 pi
+        over a lap (a circuit flown in one sense, continuous operation) is the same state.
     """
 
     dynamics: Dynamics
@@ -72,6 +76,7 @@ class Plant:
     jacobians: Jacobians | None = None
     state_names: Sequence[str] = field(default=())
     input_names: Sequence[str] = field(default=())
+    angle_states: Sequence[int] = field(default=())
 
     def __post_init__(self) -> None:
         if self.n_states < 1 or self.n_inputs < 1:
@@ -83,6 +88,13 @@ class Plant:
                 f"in 0..{self.n_states - 1}"
             )
         object.__setattr__(self, "position_indices", idx)
+        angles = tuple(int(i) for i in self.angle_states)
+        if any(not 0 <= i < self.n_states for i in angles) or len(set(angles)) != len(angles):
+            raise ValueError(f"angle_states {self.angle_states} must be distinct state indices "
+                             f"in 0..{self.n_states - 1}")
+        if set(angles) & set(idx):
+            raise ValueError(f"angle_states {angles} overlap position_indices {idx}")
+        object.__setattr__(self, "angle_states", angles)
         if not self.state_names:
             object.__setattr__(self, "state_names", tuple(f"x{i}" for i in range(self.n_states)))
         if not self.input_names:
@@ -95,6 +107,15 @@ class Plant:
         if self.jacobians is not None:
             return self.jacobians(x, u)
         return complex_step_jacobians(self.dynamics, x, u)
+
+    def state_difference(self, a: NDArray[np.float64], b: NDArray[np.float64]
+                         ) -> NDArray[np.float64]:
+        """``a - b``, with angle states wrapped to [-pi, pi)."""
+        d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+        if self.angle_states:
+            angles = list(self.angle_states)
+            d[..., angles] = (d[..., angles] + np.pi) % (2.0 * np.pi) - np.pi
+        return d
 
     def position(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """The spatial position ``r`` of state(s) ``x``."""

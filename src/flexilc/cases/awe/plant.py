@@ -44,4 +44,4 @@ def awe_plant(polar, tau_v: float = 1.0, tau_psi: float = 0.1) -> Plant:
         dfdu[..., 3, 0] = 1.0 / tau_psi
         return dfdx, dfdu
 
-    return Plant(dynamics, 4, 1, (0, 1), jacobians, STATE_NAMES, ("u_rad",))
+    return Plant(dynamics, 4, 1, (0, 1), jacobians, STATE_NAMES, ("u_rad",), angle_states=(3,))
