@@ -41,9 +41,11 @@ def _cmd_run(args) -> int:
     tqdm.write(header)
 
     n_waypoints = len(case.params.waypoints)
+    metrics = []  # kept for the result files
 
     def on_lap(lap):
         m = lap_metrics(case, lap)
+        metrics.append(m)
         tqdm.write(f"{m.lap:>4} {m.lap_time_s:8.3f} {m.ear:8.4f} {m.performance_index:9.4f} "
                    f"{m.max_waypoint_miss_m:7.3f} {m.waypoints_inside:>3}/{n_waypoints} "
                    f"{m.final_heading_error_deg:8.2f} {m.lp_status:>8} {m.update_ms:7.2f}")
@@ -55,7 +57,7 @@ def _cmd_run(args) -> int:
     if not result.laps:
         print(f"flexilc: stopped before completing a lap: {result.error}", file=sys.stderr)
         return 2
-    rows, summary = write_results(out, case, result, config)
+    rows, summary = write_results(out, case, result, config, metrics)
     plot_run(out)
     print(f"EAR {summary['ear_first']:.3f} -> {summary['ear_last']:.3f} "
           f"({summary['ear_gain_percent']:+.1f}%), lap time ratio last/first "

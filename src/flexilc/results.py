@@ -17,6 +17,7 @@ import csv
 import io
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -53,22 +54,28 @@ class LapRow(LapMetrics):
     performance_index_prediction_error: float = math.nan
 
 
-def lap_rows(case: AWECase, result: RunResult) -> list[LapRow]:
-    """Metrics of every lap, with the prediction errors of the update before it."""
+def lap_rows(case: AWECase, result: RunResult,
+             metrics: Sequence[LapMetrics] | None = None) -> list[LapRow]:
+    """Metrics of every lap, with the prediction errors of the update before it.
+
+    ``metrics``: the laps' :func:`lap_metrics` where already computed (one per lap).
+    """
     n_steps = case.ilc.settings.n_steps
     wp_index = [grid_index(s, n_steps) for s in case.params.waypoints]
+    if metrics is None or len(metrics) != len(result.laps):
+        metrics = [lap_metrics(case, lap) for lap in result.laps]
     rows, previous = [], None
-    for lap in result.laps:
-        metrics = asdict(lap_metrics(case, lap))
+    for lap, lap_metric in zip(result.laps, metrics, strict=True):
+        metrics_row = asdict(lap_metric)
         extra = {}
         if previous is not None and lap.update is not None:
             error = np.linalg.norm(lap.update.state_nominal[:, :2]
                                    - previous.state_predicted[:, :2], axis=1)
             extra = dict(prediction_error_m=float(error.max()),
                          prediction_error_waypoint_m=float(error[wp_index].max()),
-                         performance_index_prediction_error=metrics["performance_index"]
+                         performance_index_prediction_error=metrics_row["performance_index"]
                          - previous.predicted_objective / n_steps)
-        rows.append(LapRow(**metrics, **extra))
+        rows.append(LapRow(**metrics_row, **extra))
         previous = lap.update
     return rows
 
@@ -112,11 +119,14 @@ def _format(value) -> str:
     return str(value)
 
 
-def write_results(out: Path, case: AWECase, result: RunResult, config: RunConfig
-                  ) -> tuple[list[LapRow], dict]:
-    """Write laps.csv, trajectories.csv, iterations.csv, config.toml, summary.json."""
+def write_results(out: Path, case: AWECase, result: RunResult, config: RunConfig,
+                  metrics: Sequence[LapMetrics] | None = None) -> tuple[list[LapRow], dict]:
+    """Write laps.csv, trajectories.csv, iterations.csv, config.toml, summary.json.
+
+    ``metrics``: the laps' :func:`lap_metrics` if the caller has them already.
+    """
     out.mkdir(parents=True, exist_ok=True)
-    rows = lap_rows(case, result)
+    rows = lap_rows(case, result, metrics)
     _write_csv(out / "laps.csv", LAPS_COLUMNS,
                ([_format(getattr(r, c)) for c in LAPS_COLUMNS] for r in rows))
 
