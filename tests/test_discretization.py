@@ -170,3 +170,16 @@ def test_zoh_closed_forms():
     assert_allclose(Bd[0, 0, 0], np.expm1(a * 4.0) / a * b, rtol=1e-13)
     with pytest.raises(ValueError):
         zoh_discretize(np.zeros((1, 2, 2)), B, 0.0)
+
+
+def test_expm_non_finite_and_empty_inputs():
+    # inf/NaN give a non-finite result for that matrix only (named later by the LP), never an
+    # exception from the squaring count; empty stacks and 0x0 matrices keep their shape
+    M = np.zeros((3, 2, 2))
+    M[1, 0, 0] = np.inf
+    M[2, 1, 1] = np.nan
+    E = expm_batch(M)
+    assert_allclose(E[0], np.eye(2))
+    assert not np.isfinite(E[1]).all() and not np.isfinite(E[2]).all()
+    assert expm_batch(np.zeros((3, 0, 0))).shape == (3, 0, 0)
+    assert expm_batch(np.zeros((0, 4, 4))).shape == (0, 4, 4)

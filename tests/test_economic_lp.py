@@ -294,3 +294,17 @@ def test_highs_prints_nothing(rng, capfd):
     assert res.success
     out, err = capfd.readouterr()
     assert "HiGHS" not in out + err
+
+
+def test_nan_input_bound_is_named_also_on_a_kept_model(rng):
+    # with absolute input bounds a NaN nominal input makes a NaN column bound; a kept HiGHS
+    # model must not solve with last lap's bound in its place
+    Ad, Bd, x_nom, u_nom, dx0 = _data(rng, 1)
+    problem = _problem(rng, 1, x_nom, input_lower=[-5.0], input_upper=[5.0])
+    lp = EconomicLP(problem, N, n, 1)
+    assert lp.solve(Ad, Bd, x_nom, u_nom, dx0).success
+    bad = u_nom.copy()
+    bad[3, 0] = np.nan
+    with pytest.raises(FlexILCError, match=r"du\[3, 0\] is NaN"):
+        lp.solve(Ad, Bd, x_nom, bad, dx0)
+    assert lp.solve(Ad, Bd, x_nom, u_nom, dx0).success  # and the model is still usable

@@ -162,3 +162,30 @@ def test_plant_angle_states():
     for bad in [(4,), (3, 3), (0,)]:  # out of range, repeated, a position state
         with pytest.raises(ValueError, match="angle_states"):
             Plant(kite_dynamics, 4, 1, (0, 1), angle_states=bad)
+
+
+def test_nan_dynamics_are_named_and_jacobians_do_not_depend_on_the_time_scale(fig8, rng):
+    s = np.array([0.1, 0.3, 0.6])
+    x = states_near_path(fig8, s, rng)
+    u = x[:, 3:4]
+
+    def broken(xx, uu):
+        f = kite_dynamics(xx, uu)
+        return np.where(np.abs(xx[..., :1] - x[1, 0]) < 1e-9, np.nan, f)  # NaN at s = 0.3
+
+    with pytest.raises(FlexILCError, match=r"s=0\.3000: the plant's dynamics"):
+        path_jacobians(Plant(broken, 4, 1, (0, 1)), fig8, x, u, s)
+    # a plant whose f is scaled by c moves along the path c times faster: g = f / (ds/dt) and
+    # its Jacobians are the same (eq. 5); at c = 1e-100 or 1e100 nothing under- or overflows
+    A0, B0 = path_jacobians(kite_plant(), fig8, x, u, s)
+    for scale in (1e-100, 1e100):
+        def scaled(xx, uu, scale=scale):
+            return scale * kite_dynamics(xx, uu)
+
+        def scaled_jac(xx, uu, scale=scale):
+            A, B = kite_jacobians(xx, uu)
+            return scale * A, scale * B
+
+        A, B = path_jacobians(Plant(scaled, 4, 1, (0, 1), scaled_jac), fig8, x, u, s)
+        assert_allclose(A, A0, rtol=1e-12, atol=1e-12 * np.abs(A0).max())
+        assert_allclose(B, B0, rtol=1e-12, atol=1e-12 * np.abs(B0).max())

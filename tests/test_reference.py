@@ -134,3 +134,14 @@ def test_reparameterize_matches_numpy_interp_inside_the_samples(gaps, data):
 def test_reparameterize_raises_on_nan_path_position():
     with pytest.raises(FlexILCError, match="not increasing at sample 1"):
         reparameterize(np.array([0.0, 0.2, np.nan, 0.5]), np.zeros((4, 1)), [0.1])
+
+
+def test_reparameterize_checks_lengths_and_keeps_shapes():
+    s = np.linspace(0.0, 1.0, 5)
+    with pytest.raises(FlexILCError, match="5 path positions"):
+        reparameterize(s, np.zeros((3, 2)), [0.5])  # would read past the values
+    values = np.arange(5 * 2 * 3, dtype=float).reshape(5, 2, 3)  # linear in the sample index
+    q = np.array([[0.1, 0.5], [0.9, 1.0]])
+    out = reparameterize(s, values, q)
+    assert out.shape == (2, 2, 2, 3)
+    assert_allclose(out, values[0] + (q * 4)[..., None, None] * 6.0, rtol=0, atol=1e-12)

@@ -130,7 +130,7 @@ def _expm_stack(M, theta, pade):  # pragma: no cover - compiled
     most = 0
     A = np.empty((k, k, batch))
     for b in range(batch):
-        if row == 4 and norms[b] > theta[4]:
+        if row == 4 and norms[b] > theta[4] and norms[b] < math.inf:  # NaN/inf: no scaling
             squarings[b] = int(math.ceil(math.log2(norms[b] / theta[4])))
             most = max(most, squarings[b])
         scale = 2.0 ** -squarings[b]
@@ -223,7 +223,7 @@ def expm_batch(M: NDArray[np.float64]) -> NDArray[np.float64]:
     M = np.asarray(M, dtype=float)
     if M.ndim < 2 or M.shape[-1] != M.shape[-2]:
         raise ValueError(f"expm_batch needs a stack of square matrices, got shape {M.shape}")
-    flat = np.ascontiguousarray(M.reshape((-1,) + M.shape[-2:]))
+    flat = np.ascontiguousarray(M.reshape((math.prod(M.shape[:-2]),) + M.shape[-2:]))
     return _expm_stack(flat, _THETA_TABLE, _PADE_TABLE).reshape(M.shape)
 
 

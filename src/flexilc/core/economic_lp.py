@@ -387,6 +387,10 @@ class EconomicLP:
         row_lo = self._row_lower - offset
         row_hi = self._row_upper - offset
         col_lo, col_hi = self._column_bounds(u_nominal)
+        if np.isnan(col_lo).any() or np.isnan(col_hi).any():
+            bad = int(np.flatnonzero(np.isnan(col_lo) | np.isnan(col_hi))[0])
+            raise FlexILCError(f"economic LP: the input bound of du[{bad // m}, {bad % m}] is "
+                               f"NaN (the nominal input u^k there is NaN)")
 
         t0 = time.perf_counter()
         h = self._load(cost, col_lo, col_hi, A_rows, row_lo, row_hi)
@@ -448,13 +452,18 @@ class EconomicLP:
             self._highs = h
             return h
         h = self._highs
-        h.changeColsCost(n_cols, self._col_index, cost)
-        h.changeColsBounds(n_cols, self._col_index, col_lo, col_hi)
+        statuses = [h.changeColsCost(n_cols, self._col_index, cost),
+                    h.changeColsBounds(n_cols, self._col_index, col_lo, col_hi)]
         if R:
-            h.deleteRows(R, self._row_index)
-            h.addRows(R, row_lo, row_hi, R * n_cols, starts, index, A_rows.ravel())
+            statuses += [h.deleteRows(R, self._row_index),
+                         h.addRows(R, row_lo, row_hi, R * n_cols, starts, index, A_rows.ravel())]
+        if highspy.HighsStatus.kError in statuses:
+            # a half-changed model would be solved with last lap's data: start afresh
+            self._highs, self._basis = None, None
+            return self._load(cost, col_lo, col_hi, A_rows, row_lo, row_hi)
         if self._basis is not None:
             # re-added rows come back basic; the last optimal basis (which constraints were
             # active) is usually a few pivots from the next one
-            h.setBasis(self._basis)
+            if h.setBasis(self._basis) == highspy.HighsStatus.kError:
+                self._basis = None
         return h

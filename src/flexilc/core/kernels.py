@@ -45,6 +45,8 @@ def path_eval(kind, params, coef, phi, p, d1, d2):  # pragma: no cover - compile
         k = int(ph * K)
         if k >= K:
             k = K - 1
+        elif k < 0:  # NaN phi: int(NaN) is negative; stay inside coef (the result is NaN)
+            k = 0
         t = ph - k / K
         for i in range(dim):
             c0 = coef[k, 0, i]

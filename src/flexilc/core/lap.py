@@ -110,15 +110,22 @@ def reparameterize(
     -------
     ndarray, shape (Q, k)
     """
-    i, w = interpolation_weights(path_position, s_query)
-    return interpolate(values, i, w)
+    values = np.asarray(values, dtype=float)
+    if values.shape[:1] != np.shape(path_position)[:1]:
+        raise FlexILCError(f"reparameterize: {np.shape(path_position)[0]} path positions but "
+                           f"values of shape {values.shape}")
+    sq = np.asarray(s_query, dtype=float)
+    i, w = interpolation_weights(path_position, sq)
+    return interpolate(values, i, w).reshape(sq.shape + values.shape[1:])
 
 
 def interpolate(values: NDArray[np.float64], i: NDArray[np.intp], w: NDArray[np.float64]
                 ) -> NDArray[np.float64]:
-    """``(1 - w) values[i] + w values[i + 1]`` row-wise (weights from
-    :func:`interpolation_weights`)."""
+    """``(1 - w) values[i] + w values[i + 1]`` along the first axis (weights from
+    :func:`interpolation_weights`); ``values`` of shape ``(M, ...)`` gives ``(len(i), ...)``."""
     values = np.asarray(values, dtype=float)
-    if values.ndim == 1:
-        return interpolate_rows(values[:, None], i, w)[:, 0]
-    return interpolate_rows(values, i, w)
+    if values.ndim == 0 or (i.size and int(i.max()) + 1 >= values.shape[0]):
+        raise FlexILCError(f"interpolate: values of shape {values.shape} do not have the "
+                           f"samples the weights refer to (up to index {int(i.max()) + 1})")
+    flat = np.ascontiguousarray(values.reshape(values.shape[0], -1))
+    return interpolate_rows(flat, i, w).reshape((len(i),) + values.shape[1:])

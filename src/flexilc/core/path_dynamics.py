@@ -75,17 +75,21 @@ def path_jacobians(
     f = plant.dynamics(x, u)
     dfdx, dfdu = plant.evaluate_jacobians(x, u)
     idx = np.asarray(plant.position_indices, dtype=np.intp)
-    p, t, k = path.evaluate_all(s)
-    A, B, alignment = _chain_rule(np.ascontiguousarray(f, dtype=float),
+    p, t, k = (np.ascontiguousarray(a, dtype=float) for a in path.evaluate_all(s))
+    A, B, alignment, first_bad = _chain_rule(np.ascontiguousarray(f, dtype=float),
                                   np.ascontiguousarray(dfdx, dtype=float),
                                   np.ascontiguousarray(dfdu, dtype=float), x, p, t, k, idx)
+    if first_bad >= 0:
+        q = first_bad
+        raise FlexILCError(f"path-domain Jacobians undefined at s={s[q]:.4f}: the plant's "
+                           f"dynamics or Jacobians are NaN or inf there")
     # eq. (5) divides by ds/dt; a velocity normal to the path makes g and its Jacobians blow
     # up (1e-9: far below any lap that re-parameterises, far above rounding)
     if not np.all(np.abs(alignment) > 1e-9):
         q = int(np.argmax(~(np.abs(alignment) > 1e-9)))
         raise FlexILCError(f"path-domain Jacobians undefined at s={s[q]:.4f}: the motion is "
-                           f"perpendicular to the path there (cosine between r_dot and "
-                           f"p'(s) is {alignment[q]:.2e})")
+                           f"perpendicular to the path there, or the path has no tangent "
+                           f"(cosine between r_dot and p'(s) is {alignment[q]:.2e})")
     return A, B
 
 
@@ -104,7 +108,18 @@ def _chain_rule(f, dfdx, dfdu, x, p, t, k, idx):  # pragma: no cover - compiled
     alignment = np.empty(N)  # cosine between r_dot and p'
     drho_dx = np.empty(n)
     drho_du = np.empty(m)
+    first_bad = -1  # first step where f or its Jacobians are not finite
     for q in range(N):
+        if first_bad < 0:
+            ok = True
+            for i in range(n):
+                ok = ok and math.isfinite(f[q, i])
+                for j in range(n):
+                    ok = ok and math.isfinite(dfdx[q, i, j])
+                for j in range(m):
+                    ok = ok and math.isfinite(dfdu[q, i, j])
+            if not ok:
+                first_bad = q
         a = 0.0  # r_dot . p'
         den = 0.0  # |p'|^2 - (r - p) . p''
         for e in range(d):
@@ -115,7 +130,8 @@ def _chain_rule(f, dfdx, dfdu, x, p, t, k, idx):  # pragma: no cover - compiled
         for e in range(d):
             norm_v += f[q, idx[e]] * f[q, idx[e]]
             norm_t += t[q, e] * t[q, e]
-        alignment[q] = a / math.sqrt(norm_v * norm_t) if norm_v * norm_t > 0.0 else 0.0
+        # sqrt of each factor: the product under- or overflows for extreme scales; NaN stays
+        alignment[q] = a / (math.sqrt(norm_v) * math.sqrt(norm_t))
         rho = den / a
         c = -den / (a * a)
         for j in range(n):
@@ -135,4 +151,4 @@ def _chain_rule(f, dfdx, dfdu, x, p, t, k, idx):  # pragma: no cover - compiled
                 A[q, i, j] = rho * dfdx[q, i, j] + f[q, i] * drho_dx[j]
             for j in range(m):
                 B[q, i, j] = rho * dfdu[q, i, j] + f[q, i] * drho_du[j]
-    return A, B, alignment
+    return A, B, alignment, first_bad

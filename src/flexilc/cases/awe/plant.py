@@ -44,4 +44,6 @@ def awe_plant(polar, tau_v: float = 1.0, tau_psi: float = 0.1) -> Plant:
         dfdu[..., 3, 0] = 1.0 / tau_psi
         return dfdx, dfdu
 
-    return Plant(dynamics, 4, 1, (0, 1), jacobians, STATE_NAMES, ("u_rad",), angle_states=(3,))
+    # psi is not declared an angle (angle_states): psi' = (u - psi) / tau_psi with an absolute
+    # set-point u is not 2 pi-periodic in psi, so psi and psi + 2 pi are different states
+    return Plant(dynamics, 4, 1, (0, 1), jacobians, STATE_NAMES, ("u_rad",))
