@@ -90,3 +90,24 @@ def test_run_writes_the_interface(tmp_path):
     # plot redraws from the files alone
     (out / "ear.png").unlink()
     assert main(["plot", str(out)]) == 0 and (out / "ear.png").exists()
+
+
+def test_bench_writes_its_csv_interface(tmp_path, capsys):
+    # `flexilc bench --quick`: the table and bench.csv with the columns and names issue 3
+    # specifies (timings themselves are not asserted: no timed tests)
+    assert main(["bench", "--quick", "--out", str(tmp_path)]) == 0
+    with open(tmp_path / "bench.csv", newline="") as handle:
+        rows = list(csv.reader(handle))
+    assert rows[0] == ["name", "n_steps", "median_ms", "min_ms", "max_ms", "repeats"]
+    by_name = {}
+    for name, n_steps, median, low, high, repeats in rows[1:]:
+        by_name.setdefault(name, []).append(int(n_steps))
+        assert 0.0 < float(low) <= float(median) <= float(high)
+        assert int(repeats) >= 1
+    parts = ["reparameterize", "linearize", "discretize", "lp_build", "lp_solve",
+             "next_reference"]
+    for name in ["update", "update_full_g"] + [f"update.{p}" for p in parts]:
+        assert by_name[name] == [200, 400], name
+    for name in ["simulate_lap", "simulate_lap_python", "default_run", "update_in_run"]:
+        assert len(by_name[name]) == 1, name
+    assert "real time" in capsys.readouterr().out

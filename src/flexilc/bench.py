@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .cases.awe import AWEParameters, build_awe_case
-from .core import ILCSettings
+from .core import ILCSettings, run_laps
 
 __all__ = ["run_benchmarks", "learning_sequence", "BENCH_COLUMNS"]
 
@@ -63,6 +63,16 @@ def _update_rows(n_steps: int, method: str, repeats: int) -> list[dict]:
     if method == "adjoint":
         rows += [_stats(f"update.{p}", n_steps, parts[p]) for p in PARTS]
     return rows
+
+
+def _in_run_rows(n_laps: int = 25) -> list[dict]:
+    """The updates of a default run in operation: each right after its lap was simulated
+    (colder caches than back-to-back updates), laps 2..n (lap 1 builds the HiGHS model)."""
+    case = build_awe_case()
+    result = run_laps(case.simulator, case.ilc, case.initial_reference, case.initial_state,
+                      n_laps, "discrete")
+    times = [lap.update.total_ms for lap in result.laps[1:] if lap.update is not None]
+    return [_stats("update_in_run", case.ilc.settings.n_steps, times)]
 
 
 def _peak_memory_mb(n_steps: int, method: str) -> float:
@@ -115,6 +125,7 @@ def run_benchmarks(out: Path | None = None, quick: bool = False) -> list[dict]:
     for n in sizes:
         rows += _update_rows(n, "adjoint", repeats)
         rows += _update_rows(n, "full", max(3, repeats // 5))
+    rows += _in_run_rows(5 if quick else 25)
     rows += _simulate_rows(3 if quick else 20)
     rows += _default_run_rows(1 if quick else 3)
     memory = {n: (_peak_memory_mb(n, "adjoint"), _peak_memory_mb(n, "full")) for n in sizes}
@@ -132,6 +143,9 @@ def run_benchmarks(out: Path | None = None, quick: bool = False) -> list[dict]:
         print(f"  N={n:<5} full-G / O(N) = {by[('update_full_g', n)] / by[('update', n)]:6.2f}   "
               f"O(N) update vs N=200: {by[('update', n)] / by[('update', sizes[0])]:5.2f}x   "
               f"peak memory O(N) {memory[n][0]:.2f} MB, full G {memory[n][1]:.2f} MB")
+    in_run = next(r for r in rows if r["name"] == "update_in_run")
+    print(f"update in a run (each right after its simulated lap, laps 2-{in_run['repeats'] + 1}): "
+          f"median {in_run['median_ms']:.3f} ms, max {in_run['max_ms']:.3f} ms")
     sim = next(r for r in rows if r["name"] == "simulate_lap")
     print(f"simulate_lap: {sim['median_ms']:.2f} ms a lap, {sim['real_time_factor']:.0f} x real "
           f"time; default 25-lap run (process start to last figure) "
