@@ -441,3 +441,39 @@ def test_building_the_updater_loads_every_kernel_the_update_uses():
     )
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+# ----------------------------------------------------------------- stored regression
+
+
+def test_awe_regression_against_stored_reference():
+    """A short default run against ``tests/data/awe_regression.npz`` (regenerate it with
+    ``tests/data/make_awe_regression.py`` only for an intended, explained change).
+
+    Bands: lap 1 is plain pure pursuit (no LP), smooth, so its states are compared raw to
+    1e-9 (compiled and Python simulators agree to 1.2e-14; FMA contraction on another CPU is
+    of that size too). Later laps go through LP vertex solutions, which may jump under
+    rounding, so they are compared by metrics: lap time to one integration step (0.005 s),
+    EAR and performance index to 1e-3 relative (learning 8 % slower -- the +24 % of 25 laps
+    becoming +22 % -- moves lap 6's EAR, +6.7 %, by about 5e-3), waypoint misses to 1 cm,
+    boxes exactly.
+    """
+    import sys
+    from pathlib import Path as FilePath
+
+    data_dir = FilePath(__file__).parent / "data"
+    sys.path.insert(0, str(data_dir))
+    try:
+        from make_awe_regression import regression_data
+    finally:
+        sys.path.remove(str(data_dir))
+    stored = np.load(data_dir / "awe_regression.npz")
+    now = regression_data()
+    assert set(now) == set(stored.files)
+    assert_allclose(now["lap1_time_s"], stored["lap1_time_s"], rtol=0, atol=1e-12)
+    assert_allclose(now["lap1_state"], stored["lap1_state"], rtol=0, atol=1e-9)
+    assert_allclose(now["lap_time_s"], stored["lap_time_s"], rtol=0, atol=0.0051)
+    assert_allclose(now["ear"], stored["ear"], rtol=1e-3)
+    assert_allclose(now["performance_index"], stored["performance_index"], rtol=1e-3)
+    assert_allclose(now["max_waypoint_miss_m"], stored["max_waypoint_miss_m"], rtol=0, atol=0.01)
+    np.testing.assert_array_equal(now["waypoints_inside"], stored["waypoints_inside"])
