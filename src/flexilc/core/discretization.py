@@ -219,6 +219,21 @@ def expm_batch(M: NDArray[np.float64]) -> NDArray[np.float64]:
     {3, 5, 7, 9, 13} that is accurate to unit roundoff for the largest 1-norm in the stack,
     and at degree 13 each matrix's own number of squarings, so a few large matrices do not
     over-scale the rest.
+
+    Parameters
+    ----------
+    M : ndarray, shape (..., k, k)
+        Stack of square matrices (any number of leading axes, possibly none or empty).
+
+    Returns
+    -------
+    ndarray, shape (..., k, k)
+        ``exp(M[...])`` for each matrix of the stack.
+
+    Raises
+    ------
+    ValueError
+        If ``M`` is not a stack of square matrices.
     """
     M = np.asarray(M, dtype=float)
     if M.ndim < 2 or M.shape[-1] != M.shape[-2]:

@@ -45,7 +45,27 @@ __all__ = [
 
 
 def grid_index(s: float, n_steps: int, what: str = "path position") -> int:
-    """Index q with ``s = q / N``; raises if ``s`` is not on the grid to 1e-9."""
+    """Index q with ``s = q / N``; raises if ``s`` is not on the grid to 1e-9.
+
+    Parameters
+    ----------
+    s : float
+        Path position, in [0, 1].
+    n_steps : int
+        Number N of path steps of the grid (``ds = 1 / N``).
+    what : str
+        What ``s`` belongs to, for the error message (e.g. a constraint's name).
+
+    Returns
+    -------
+    int
+        The grid index q, in 0..N.
+
+    Raises
+    ------
+    ConfigurationError
+        If ``s`` is outside [0, 1] or not a multiple of ``1 / N`` (to 1e-9 in s).
+    """
     q = round(s * n_steps)
     if not 0 <= q <= n_steps or abs(q - s * n_steps) > 1e-9 * n_steps:
         raise ConfigurationError(
@@ -91,7 +111,31 @@ def waypoint_box(
     position_indices: Sequence[int],
     name: str = "",
 ) -> RegionConstraint:
-    """A waypoint box (eq. 30): position within ``center +- tolerance`` at path position s."""
+    """A waypoint box (eq. 30): position within ``center +- tolerance`` at path position s.
+
+    Parameters
+    ----------
+    s : float
+        Path position of the waypoint (must lie on the path grid).
+    center : array_like, shape (l,)
+        Nominal waypoint position (m), one value per position state.
+    tolerance : float or array_like, shape (l,)
+        Half-width of the box (m), non-negative; a scalar applies to every coordinate.
+    position_indices : sequence of int
+        The ``l`` state indices of the position (:attr:`Plant.position_indices`).
+    name : str
+        Label of the constraint; ``'waypoint s=<s>'`` if empty.
+
+    Returns
+    -------
+    RegionConstraint
+        On the absolute position states at ``s``.
+
+    Raises
+    ------
+    ConfigurationError
+        If a tolerance is negative.
+    """
     center = np.asarray(center, dtype=float)
     tol = np.broadcast_to(np.asarray(tolerance, dtype=float), center.shape)
     if np.any(tol < 0):
@@ -106,7 +150,27 @@ def waypoint_box(
 
 
 def terminal_window(state: int, lower: float, upper: float, name: str = "") -> RegionConstraint:
-    """A window on one state at the end of the iteration, s = 1 (eq. 32)."""
+    """A window on one state at the end of the iteration, s = 1 (eq. 32).
+
+    Parameters
+    ----------
+    state : int
+        Index of the constrained state.
+    lower, upper : float
+        Absolute bounds on that state at s = 1 (use +-inf for one-sided).
+    name : str
+        Label of the constraint; ``'terminal x<state>'`` if empty.
+
+    Returns
+    -------
+    RegionConstraint
+        On the predicted absolute state at s = 1.
+
+    Raises
+    ------
+    ConfigurationError
+        If ``lower > upper``.
+    """
     return RegionConstraint(1.0, (int(state),), (float(lower),), (float(upper),),
                             name or f"terminal x{state}")
 
@@ -238,6 +302,22 @@ def waypoint_selector(
     """The selector Psi_w of eq. (33): shape ``(len(indices) l, (N+1) n)``.
 
     Block (i, j) is the ``l x n`` matrix picking ``selected_states`` when ``j = indices[i]``.
+
+    Parameters
+    ----------
+    indices : sequence of int
+        Grid indices q (``s_q = q / N``, in 0..N) of the ``n_w`` waypoints.
+    selected_states : sequence of int
+        The ``l`` state indices each waypoint selects (the position).
+    n_states : int
+        Number n of states.
+    n_steps : int
+        Number N of path steps.
+
+    Returns
+    -------
+    ndarray, shape (n_w l, (N+1) n)
+        ``Psi_w``, acting on the stacked ``dx_0 .. dx_N``.
     """
     sel = list(selected_states)
     W = np.zeros((len(indices) * len(sel), (n_steps + 1) * n_states))

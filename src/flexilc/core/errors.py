@@ -18,6 +18,13 @@ class ConfigurationError(FlexILCError, ValueError):
 class InfeasibleUpdateError(FlexILCError):
     """The economic LP of an ILC update has no (optimal) solution.
 
+    Parameters
+    ----------
+    message : str
+        What failed: the HiGHS status and the constraints the LP had to meet.
+    result : LPResult, optional
+        The unsolved LP's outcome, kept so the caller can inspect it.
+
     Attributes
     ----------
     result : LPResult
@@ -31,6 +38,13 @@ class InfeasibleUpdateError(FlexILCError):
 
 class PathLostError(FlexILCError):
     """The closed loop left the reference path (too far from it, or the lap took too long).
+
+    Parameters
+    ----------
+    message : str
+        Where and why the path was lost (time, path position, distance and limits).
+    trajectory : LapTrajectory, optional
+        The samples flown up to that moment, kept so the failed lap can be inspected.
 
     Attributes
     ----------

@@ -64,7 +64,18 @@ def lifted_matrix(Ad: NDArray[np.float64], Bd: NDArray[np.float64]) -> NDArray[n
 
 
 def free_response_matrix(Ad: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``Phi`` with block rows ``Phi_i = A_{i-1} ... A_0`` for i = 1..N, shape (N n, n)."""
+    """``Phi`` with block rows ``Phi_i = A_{i-1} ... A_0`` for i = 1..N, shape (N n, n).
+
+    Parameters
+    ----------
+    Ad : ndarray, shape (N, n, n)
+        Discrete state matrices ``A_q`` (eq. 13).
+
+    Returns
+    -------
+    ndarray, shape (N n, n)
+        Block row ``i - 1`` maps ``dx_0`` to ``dx_i`` for i = 1..N (the free response).
+    """
     N, n, _ = Ad.shape
     Phi = np.empty((N, n, n))
     current = np.eye(n)
@@ -96,7 +107,26 @@ def propagate(
     du: NDArray[np.float64],
     dx0: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
-    """Forward sweep of eq. (15): ``dx`` of shape (N+1, n) from ``du`` (N, m) and ``dx_0``."""
+    """Forward sweep of eq. (15): ``dx`` of shape (N+1, n) from ``du`` (N, m) and ``dx_0``.
+
+    ``G du + Phi dx_0`` without forming G: O(N) time and memory.
+
+    Parameters
+    ----------
+    Ad : ndarray, shape (N, n, n)
+        Discrete state matrices ``A_q`` (eq. 13).
+    Bd : ndarray, shape (N, n, m)
+        Discrete input matrices ``B_q`` (eq. 14).
+    du : array_like, shape (N, m)
+        Input corrections on the N path steps (any shape with N m entries, read row-major).
+    dx0 : array_like, shape (n,), optional
+        Start deviation ``dx_0``; zero (as in the paper) if omitted.
+
+    Returns
+    -------
+    ndarray, shape (N+1, n)
+        ``dx_q`` for q = 0..N; row 0 is ``dx_0``.
+    """
     N, n, m = Bd.shape
     du = np.ascontiguousarray(np.asarray(du, dtype=float).reshape(N, m))
     dx0 = np.zeros(n) if dx0 is None else np.ascontiguousarray(dx0, dtype=float)

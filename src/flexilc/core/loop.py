@@ -51,7 +51,19 @@ class LapResult:
 
 @dataclass
 class RunResult:
-    """Laps of an ILC run, and the error that stopped it early, if any."""
+    """Laps of an ILC run, and the error that stopped it early, if any.
+
+    Attributes
+    ----------
+    laps : list of LapResult
+        The laps flown, in order; a lap whose update was infeasible is included (with
+        ``update=None``), a lap that lost the path is not.
+    mode : {'discrete', 'continuous'}
+        How the laps were chained (module docstring).
+    error : FlexILCError or None
+        The :class:`PathLostError` or :class:`InfeasibleUpdateError` that stopped the run
+        early; None when every requested lap was completed.
+    """
 
     laps: list[LapResult] = field(default_factory=list)
     mode: str = "discrete"

@@ -43,7 +43,27 @@ def _path_terms(plant: Plant, path: Path, x: NDArray, f: NDArray, s: NDArray):
 def path_dynamics(
     plant: Plant, path: Path, x: NDArray, u: NDArray, s: NDArray
 ) -> NDArray[np.float64]:
-    """``g(x, u; s) = f(x, u) (ds/dt)^-1`` of eqs. (5) and (7), vectorised over leading axes."""
+    """``g(x, u; s) = f(x, u) (ds/dt)^-1`` of eqs. (5) and (7), vectorised over leading axes.
+
+    Parameters
+    ----------
+    plant : Plant
+        Supplies ``f`` and the position states ``r = C x``.
+    path : Path
+        The reference path that defines s.
+    x : ndarray, shape (..., n)
+        States.
+    u : ndarray, shape (..., m)
+        Inputs.
+    s : ndarray, shape (...)
+        Path positions at which ``p(s)`` and its derivatives are evaluated (the path
+        position of ``x``, for the foot-point condition to hold).
+
+    Returns
+    -------
+    ndarray, shape (..., n)
+        ``dx/ds``; not finite where the motion is perpendicular to the path.
+    """
     x = np.asarray(x, dtype=float)
     f = plant.dynamics(x, np.asarray(u, dtype=float))
     _, _, _, a, den = _path_terms(plant, path, x, f, np.asarray(s, dtype=float))

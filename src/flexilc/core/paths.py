@@ -159,10 +159,20 @@ def periodic_spline_coefficients(points: ArrayLike) -> NDArray[np.float64]:
     ``M_{k-1} + 4 M_k + M_{k+1} = 6 (y_{k+1} - 2 y_k + y_{k-1}) / h^2``, diagonalised by the
     FFT, so the fit costs O(K log K).
 
+    Parameters
+    ----------
+    points : array_like, shape (K, dim) or (K,)
+        Values ``y_k`` at the knots, K >= 4; a 1-D array is one coordinate (dim = 1).
+
     Returns
     -------
     ndarray, shape (K, 4, dim)
         ``p(phi) = c0 + c1 t + c2 t^2 + c3 t^3`` on segment k, with ``t = phi - phi_k``.
+
+    Raises
+    ------
+    ValueError
+        If there are fewer than 4 points.
     """
     y = np.asarray(points, dtype=float)
     if y.ndim == 1:

@@ -30,6 +30,16 @@ def complex_step_jacobians(
 
     All ``n + m`` perturbations are stacked into one call of ``dynamics``.
 
+    Parameters
+    ----------
+    dynamics : callable
+        ``f(x, u) -> x_dot`` (eq. 2), vectorised over leading axes and written with
+        complex-safe numpy operations (module docstring).
+    x : ndarray, shape (..., n)
+        States at which to differentiate.
+    u : ndarray, shape (..., m)
+        Inputs at which to differentiate, with the same leading shape as ``x``.
+
     Returns
     -------
     dfdx : ndarray, shape (..., n, n)

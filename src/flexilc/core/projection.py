@@ -95,6 +95,27 @@ def newton_position(
 
     Falls back to :func:`golden_section_position` when the curvature ``d2D/dphi2`` is not
     positive or an iterate leaves ``[s_guess - window, s_guess + window]``.
+
+    Parameters
+    ----------
+    path : Path
+        The reference path ``p(phi)``.
+    r : array_like, shape (dim,)
+        Position of the system.
+    s_guess : float
+        Previous path position: the start of the iteration and centre of the bracket. Not
+        wrapped: the result is continuous with it.
+    window : float
+        Half-width of the bracket in path variable.
+    tol : float
+        Newton steps smaller than this (in phi) end the iteration.
+    max_iter : int
+        Newton iterations before falling back to golden section.
+
+    Returns
+    -------
+    float
+        The path position (eq. 4) within ``window`` of ``s_guess``.
     """
     r = np.asarray(r, dtype=float)
     phi = float(s_guess)
@@ -121,7 +142,31 @@ def path_position(
     window: float = 0.02,
     method: str = "newton",
 ) -> float:
-    """Path position of eq. (4) near ``s_guess`` by ``method`` ('newton' or 'golden')."""
+    """Path position of eq. (4) near ``s_guess`` by ``method`` ('newton' or 'golden').
+
+    Parameters
+    ----------
+    path : Path
+        The reference path ``p(phi)``.
+    r : array_like, shape (dim,)
+        Position of the system.
+    s_guess : float
+        Previous path position; centre of the bracket (not wrapped).
+    window : float
+        Half-width of the bracket in path variable.
+    method : {'newton', 'golden'}
+        :func:`newton_position` or :func:`golden_section_position` (the paper's).
+
+    Returns
+    -------
+    float
+        The path position, continuous with ``s_guess``.
+
+    Raises
+    ------
+    ValueError
+        If ``method`` is unknown.
+    """
     if method == "newton":
         return newton_position(path, r, s_guess, window)
     if method == "golden":
@@ -140,6 +185,25 @@ def track_path_positions(
 
     This is what a lab uses for a lap it logged without path positions. The result is
     continuous (unwrapped): it rises past 1 at the end of a lap instead of wrapping to 0.
+
+    Parameters
+    ----------
+    path : Path
+        The reference path the lap was flown on.
+    positions : array_like, shape (M, dim)
+        Positions ``r`` of the samples, in time order.
+    s_start : float
+        Expected path position of the first sample (centre of its bracket).
+    window : float
+        Half-width of each bracket in path variable; the system must move less than this
+        along the path between samples.
+    method : {'newton', 'golden'}
+        Minimiser, as in :func:`path_position`.
+
+    Returns
+    -------
+    ndarray, shape (M,)
+        Path positions of the samples, unwrapped.
     """
     positions = np.asarray(positions, dtype=float)
     out = np.empty(len(positions))
@@ -199,6 +263,22 @@ def path_rate(path: Path, r: ArrayLike, r_dot: ArrayLike, s: ArrayLike) -> NDArr
 
     Vectorised over leading axes of ``r``, ``r_dot`` and ``s``. ``s`` must be the path
     position of ``r`` (the stationarity condition is used in the derivation).
+
+    Parameters
+    ----------
+    path : Path
+        The reference path ``p(phi)``.
+    r : array_like, shape (..., dim)
+        Positions of the system (m).
+    r_dot : array_like, shape (..., dim)
+        Their velocities (m/s).
+    s : array_like, shape (...)
+        Path positions of ``r`` (eq. 4).
+
+    Returns
+    -------
+    ndarray, shape (...)
+        ``ds/dt`` (path variable per second).
     """
     r = np.asarray(r, dtype=float)
     p, d1, d2 = path.evaluate_all(s)

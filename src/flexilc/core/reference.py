@@ -70,7 +70,15 @@ class Feedforward:
 
 @dataclass(frozen=True)
 class Reference:
-    """Reference path ``p^k(s)`` and feedforward ``u_ff^k(s)`` for one iteration."""
+    """Reference path ``p^k(s)`` and feedforward ``u_ff^k(s)`` for one iteration.
+
+    Parameters
+    ----------
+    path : Path
+        Reference path ``p^k``; the controller projects onto it to get ``s`` (eq. 4).
+    feedforward : Feedforward
+        ``u_ff^k(s)``, looked up at that ``s`` (Section II.C).
+    """
 
     path: Path
     feedforward: Feedforward
@@ -86,6 +94,16 @@ def path_through_prediction(points: ArrayLike) -> SplinePath:
     (where the next lap really begins) and the end, and continues smoothly past both ends --
     which is what the pursuit target beyond s = 1 and the projection of the previous lap's
     tail before s = 0 need.
+
+    Parameters
+    ----------
+    points : array_like, shape (N + 1, dim)
+        Predicted positions ``P_q`` at ``s_q = q / N``, q = 0..N (both ends included).
+
+    Returns
+    -------
+    SplinePath
+        Through ``P_0 .. P_{N-1}`` as knots, with ``drift = P_N - P_0``.
     """
     P = np.asarray(points, dtype=float)
     N = P.shape[0] - 1

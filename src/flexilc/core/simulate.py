@@ -30,16 +30,64 @@ from .reference import Reference
 __all__ = ["FeedbackLaw", "LapTrajectory", "ClosedLoopSimulator", "wrap_angle", "rk4_step"]
 
 FeedbackLaw = Callable[[NDArray[np.float64], float, Path], NDArray[np.float64]]
-"""``feedback(x, s, path) -> u_fb``; must vanish when ``x`` is on ``path`` at ``s``."""
+"""``feedback(x, s, path) -> u_fb``; must vanish when ``x`` is on ``path`` at ``s``.
+
+The type of the path-following feedback a :class:`ClosedLoopSimulator` adds to the
+feedforward, ``u = u_ff(s) + u_fb`` (Fig. 2): any callable with this signature (a function,
+or an object with ``__call__`` such as the AWE case's ``PurePursuit``). It must vanish on the
+path so that, on the path, the applied input is the feedforward the ILC optimised.
+
+Parameters
+----------
+x : ndarray, shape (n,)
+    Current state of the plant.
+s : float
+    Its path position on ``path`` (eq. 4), continuous (may leave [0, 1) near the lap ends).
+path : Path
+    The reference path the lap is flown on.
+
+Returns
+-------
+u_fb : ndarray, shape (m,)
+    Feedback input, added to ``u_ff(s)``.
+"""
 
 
 def wrap_angle(angle):
-    """Angle(s) wrapped to [-pi, pi)."""
+    """Angle(s) wrapped to [-pi, pi).
+
+    Parameters
+    ----------
+    angle : float or ndarray
+        Angle(s) (rad), any real value.
+
+    Returns
+    -------
+    float or ndarray
+        ``angle - 2 pi k`` in [-pi, pi), same shape as ``angle``.
+    """
     return angle - 2.0 * np.pi * np.floor((angle + np.pi) / (2.0 * np.pi))
 
 
 def rk4_step(dynamics, x: NDArray, u: NDArray, dt: float) -> NDArray:
-    """One classical Runge-Kutta step of ``x_dot = f(x, u)`` with ``u`` held."""
+    """One classical Runge-Kutta step of ``x_dot = f(x, u)`` with ``u`` held.
+
+    Parameters
+    ----------
+    dynamics : callable
+        ``f(x, u) -> x_dot`` (eq. 2), e.g. :attr:`Plant.dynamics`.
+    x : ndarray, shape (n,)
+        State at the start of the step.
+    u : ndarray, shape (m,)
+        Input, held constant over the step (zero-order hold of the set-point).
+    dt : float
+        Step length (s).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        State after ``dt``.
+    """
     k1 = dynamics(x, u)
     k2 = dynamics(x + 0.5 * dt * k1, u)
     k3 = dynamics(x + 0.5 * dt * k2, u)
@@ -55,6 +103,22 @@ class LapTrajectory(LapRecord):
     ``time[i] + dt``. The last row is the boundary sample (path position >= 1). When the lap
     followed another one (continuous operation), row 0 is the previous lap's last step,
     re-projected onto this lap's path, at ``time = -dt``: ``n_lead_in`` is then 1.
+
+    Parameters
+    ----------
+    time : ndarray, shape (M,)
+        Sample times (s), 0 at the lap's start state (``-dt`` for a lead-in row).
+    state : ndarray, shape (M, n)
+        States ``x(t)``.
+    input : ndarray, shape (M, m)
+        Applied inputs ``u(t) = u_ff(s) + u_fb``, each held until the next sample.
+    path_position : ndarray, shape (M,)
+        Path position ``s(t)`` on the lap's reference path (eq. 4), continuous (unwrapped):
+        the boundary sample has ``s >= 1``; a lead-in row lies just before the start.
+    lap_time : float
+        Time (s) of the boundary sample: the duration of the lap.
+    n_lead_in : int
+        Number of lead-in rows before the lap start (0, or 1 in continuous operation).
     """
 
     lap_time: float = 0.0

@@ -41,19 +41,68 @@ def figure_eight_path(width: float = 50.0, height: float = 15.0) -> LissajousPat
     """MODEL.md's figure-8: ``[W/2 cos((2 phi + 3/2) pi), H/2 sin(2 (2 phi + 3/2) pi)]``.
 
     Identical to ``[W/2 sin(2 pi phi), -H/2 sin(4 pi phi)]``: p(0) = p(0.5) = (0, 0) is the
-    crossing, p(0.25) = (W/2, 0), p(0.75) = (-W/2, 0).
+    crossing, p(0.25) = (W/2, 0), p(0.75) = (-W/2, 0). Eq. (28) as printed traces an ellipse;
+    the text and Fig. 8 say figure-8, so y runs at twice the x frequency.
+
+    Parameters
+    ----------
+    width, height : float
+        Overall width W and height H of the path (m, Table I: 50 m and 15 m).
+
+    Returns
+    -------
+    LissajousPath
+        Positions ``(r_x, r_y)`` (m) against the path variable phi in [0, 1).
     """
     return LissajousPath((width / 2, height / 2), (1, 2), (0.0, math.pi))
 
 
 def ellipse_path(width: float = 50.0, height: float = 15.0) -> LissajousPath:
-    """Eq. (28) as printed: ``[W/2 cos((2 phi + 3/2) pi), H/2 sin((2 phi + 3/2) pi)]``."""
+    """Eq. (28) as printed: ``[W/2 cos((2 phi + 3/2) pi), H/2 sin((2 phi + 3/2) pi)]``.
+
+    Parameters
+    ----------
+    width, height : float
+        Overall width W and height H of the path (m, Table I: 50 m and 15 m).
+
+    Returns
+    -------
+    LissajousPath
+        Positions ``(r_x, r_y)`` (m) against the path variable phi in [0, 1); p(0) is the
+        bottom of the ellipse, (0, -H/2).
+    """
     return LissajousPath((width / 2, height / 2), (1, 1), (0.0, -math.pi / 2))
 
 
 @dataclass
 class AWECase:
-    """Everything needed to run the AWE case; build it with :func:`build_awe_case`."""
+    """Everything needed to run the AWE case; build it with :func:`build_awe_case`.
+
+    Attributes
+    ----------
+    params : AWEParameters
+        The parameters it was built from.
+    polar : ParametricPolar or TabulatedPolar
+        The velocity polar V_ss (Fig. 5).
+    path : Path
+        The nominal path (figure-8, or eq. (28) as printed), in m.
+    pursuit : PurePursuit
+        The feedback (Section III.B).
+    ilc : FlexibleTimeILC
+        The updater: plant of eq. (27) and the LP (29)-(32).
+    simulator : AWESimulator
+        The closed loop, on the compiled kernel unless built with ``compiled=False``.
+    initial_reference : Reference
+        Lap 1's reference: the nominal path and the plain-pursuit feedforward ``u_ff^0``.
+    initial_state : ndarray, shape (4,)
+        Start state ``[r_x, r_y, v, psi]`` (m, m, m/s, rad): at p(0) (the figure-8's
+        crossing), heading along the path's tangent, at the polar's speed for that heading.
+    waypoint_centers : ndarray, shape (n_w, 2)
+        The nominal path at the waypoints S_w (m); the boxes of eq. (30) sit around them.
+    final_heading : float
+        Nominal path's tangent heading at s = 1 (rad), unwrapped along the lap from s = 0:
+        the centre of the final-heading window of eq. (32).
+    """
 
     params: AWEParameters
     polar: ParametricPolar | TabulatedPolar
@@ -68,12 +117,34 @@ class AWECase:
 
     @property
     def plant(self):
+        """The plant of eq. (27) (the ILC's)."""
         return self.ilc.plant
 
 
 def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True,
                    settings: ILCSettings | None = None) -> AWECase:
-    """Assemble the AWE case of Section III from ``params`` (Table I defaults)."""
+    """Assemble the AWE case of Section III from ``params`` (Table I defaults).
+
+    Parameters
+    ----------
+    params : AWEParameters, optional
+        Defaults to ``AWEParameters()``: Table I and MODEL.md.
+    compiled : bool
+        Fly laps on the compiled kernel (default); False forces the pure-Python simulator.
+    settings : ILCSettings, optional
+        Settings of the ILC update. Defaults to ``ILCSettings(ds=params.ds)``; when given,
+        its own ``ds`` is used and ``params.ds`` is ignored.
+
+    Returns
+    -------
+    AWECase
+        Ready for :func:`~flexilc.core.run_laps` (as :func:`run_awe` does).
+
+    Raises
+    ------
+    ConfigurationError
+        ``params.polar_csv`` cannot be read or is not a valid polar table.
+    """
     params = params or AWEParameters()
     if params.polar_csv:
         polar = TabulatedPolar.from_csv(params.polar_csv)
@@ -114,7 +185,41 @@ def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True
 
 @dataclass(frozen=True)
 class LapMetrics:
-    """The per-lap numbers of ``laps.csv`` (see the README's output schema)."""
+    """The per-lap numbers of ``laps.csv`` (see the README's output schema).
+
+    The performance-index fields are NaN, ``lp_status`` is 'not solved' and ``update_ms``
+    is NaN when the lap's update failed.
+
+    Attributes
+    ----------
+    lap : int
+        Lap number, from 1.
+    lap_time_s : float
+        Time from the lap's start to its boundary sample at s >= 1 (s).
+    mean_speed_mps : float
+        Time average of the speed v over the lap (m/s).
+    performance_index : float
+        Mean of v over the N path steps (m/s): the LP's objective Psi_v x (eq. (29),
+        Fig. 6) divided by N.
+    ear : float
+        Energy augmentation ratio of the lap (eq. (34), Fig. 7), dimensionless.
+    max_waypoint_miss_m : float
+        Largest closest approach to a waypoint centre (m, eq. (3)).
+    final_heading_error_deg : float
+        Heading at s = 1 minus the nominal path's tangent there (deg); eq. (32) keeps it
+        within +-25 deg (Table I).
+    lp_status : str
+        HiGHS model status of the update from this lap, e.g. 'Optimal'.
+    update_ms : float
+        Wall time of the update that produced the next lap's reference (ms).
+    waypoints_inside : int
+        Number of waypoint boxes (Table I: +-0.25 m, without the LP's margin) the lap
+        entered.
+    predicted_performance_index : float
+        The LP's prediction of the next lap's ``performance_index`` (m/s).
+    max_path_distance_m : float
+        Largest distance from the kite to its projection on the lap's reference path (m).
+    """
 
     lap: int
     lap_time_s: float
@@ -131,7 +236,23 @@ class LapMetrics:
 
 
 def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
-    """Metrics of one lap of the AWE case."""
+    """Metrics of one lap of the AWE case.
+
+    Time averages (speed, EAR) run over the lap proper plus its boundary sample at s >= 1,
+    not the lead-in row of continuous operation.
+
+    Parameters
+    ----------
+    case : AWECase
+        The case the lap was flown in (waypoints, tolerances, wind, nominal final heading).
+    lap : LapResult
+        The lap, with its update (None if the update failed).
+
+    Returns
+    -------
+    LapMetrics
+        One row of ``laps.csv``.
+    """
     tr = lap.trajectory
     rows = slice(tr.n_lead_in, None)  # the lap proper plus its boundary sample
     t, v = tr.time[rows], tr.state[rows, V_INDEX]
@@ -162,7 +283,30 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
 def run_awe(params: AWEParameters | None = None, laps: int = 25, mode: str = "discrete",
             on_lap: Callable[[LapResult], None] | None = None, *,
             compiled: bool = True) -> tuple[AWECase, RunResult]:
-    """Build the AWE case and run ``laps`` iterations of flexible-time ILC."""
+    """Build the AWE case and run ``laps`` iterations of flexible-time ILC.
+
+    Parameters
+    ----------
+    params : AWEParameters, optional
+        Defaults to ``AWEParameters()``: Table I and MODEL.md.
+    laps : int
+        Number of laps (iterations) to fly, at least 1.
+    mode : {'discrete', 'continuous'}
+        'discrete': every lap starts from ``case.initial_state``; 'continuous': a lap
+        starts where the last one ended.
+    on_lap : callable, optional
+        Called with each :class:`~flexilc.core.LapResult` as soon as it is complete.
+    compiled : bool
+        Fly laps on the compiled kernel (default); False forces the pure-Python simulator.
+
+    Returns
+    -------
+    case : AWECase
+        The case that was run.
+    result : RunResult
+        Every lap flown. A lost path or infeasible LP stops the run early without raising:
+        see ``result.error``.
+    """
     case = build_awe_case(params, compiled=compiled)
     result = run_laps(case.simulator, case.ilc, case.initial_reference, case.initial_state,
                       laps, mode, on_lap)

@@ -16,23 +16,65 @@ PATH_KINDS = ("figure8", "ellipse")
 class AWEParameters:
     """Every parameter of the AWE case, with the paper's values as defaults.
 
-    Path (Table I, MODEL.md): ``path_kind`` 'figure8' (MODEL.md: y at twice the x frequency,
-    as the text and Fig. 8 say) or 'ellipse' (eq. 28 as printed); ``width_m`` W = 50,
-    ``height_m`` H = 15.
+    The defaults are Table I of the paper where it gives a value and the choices of MODEL.md
+    where it leaves one open. Fields marked "not in the paper" are this project's additions.
 
-    Plant (eq. 27, Table I): ``vmax_mps`` 10, ``tau_v_s`` 1, ``tau_psi_s`` 0.1, polar shape
-    ``polar_a`` 0.5 and ``polar_k`` 0 (MODEL.md), or a table ``polar_csv``; ``wind_mps`` 4.
-
-    ILC (Table I): waypoints {0.25, 0.5, 0.75, 1}, boxes +-0.25 m, final heading within
-    +-25 deg of the nominal tangent, ``du_lim_deg`` 1, ``ds`` 0.005. ``waypoint_margin_m``
-    (not in the paper, default 0.01 m) shrinks each box inside the LP only: the LP drives
-    waypoints onto their box edges, and the linear prediction misses the next lap by up to
-    a few millimetres, so without a margin about one lap in two ended a hair outside a box.
-
-    Control: pure-pursuit ``lead`` s_t = 0.02, integration step ``dt_s`` 0.005 s.
-
-    Safety limits (not in the paper): ``max_path_distance_m`` (the path counts as lost
-    beyond it) and ``max_lap_time_s``.
+    Parameters
+    ----------
+    path_kind : {'figure8', 'ellipse'}
+        'figure8' (MODEL.md: y at twice the x frequency, as the text and Fig. 8 say) or
+        'ellipse' (eq. (28) as printed, which traces an ellipse).
+    width_m, height_m : float
+        Overall path width W = 50 m and height H = 15 m (Table I, eq. (28)).
+    vmax_mps : float
+        Steady-state speed in level (crosswind) flight, V_ss = 10 m/s (Table I, Fig. 5).
+    polar_a : float
+        Polar shape in [0, 1) (MODEL.md, default 0.5): speed ``vmax (1 - a)`` straight up
+        or down. A polar that peaks in level flight is what rewards flattening the figure-8.
+    polar_k : float
+        Climb/dive asymmetry in [0, 1) (MODEL.md, default 0): ``k > 0`` makes climbing
+        slower than diving.
+    polar_csv : str
+        CSV table of ``heading_deg, speed_mps`` to use instead of the parametric polar
+        (:class:`~flexilc.cases.awe.polar.TabulatedPolar`); it then replaces ``vmax_mps``,
+        ``polar_a`` and ``polar_k``. Empty (default) for the parametric polar.
+    tau_v_s : float
+        Speed time constant tau_v = 1 s (Table I, eq. (27)).
+    tau_psi_s : float
+        Heading time constant tau_psi = 0.1 s (Table I, eq. (27)).
+    wind_mps : float
+        Wind speed v_wind = 4 m/s (Table I), perpendicular to the flight plane; enters only
+        the EAR and PAR (eq. (34)).
+    waypoints : tuple of float
+        Waypoint path parameters S_w = {0.25, 0.5, 0.75, 1} (Table I, eq. (3)), each in
+        (0, 1].
+    tol_x_m, tol_y_m : float
+        Half-widths Delta_x, Delta_y = 0.25 m of each waypoint box in x and y, around the
+        nominal waypoint positions (Table I, eq. (30)).
+    waypoint_margin_m : float
+        Not in the paper, default 0.01 m: shrinks each box inside the LP only. The LP drives
+        waypoints onto their box edges, and the linear prediction misses the next lap by up
+        to a few millimetres, so without a margin about one lap in two ended a hair outside
+        a box. Must be smaller than ``tol_x_m`` and ``tol_y_m``.
+    final_heading_tol_deg : float
+        Final allowable heading error Delta_psi = 25 deg about the nominal path's tangent at
+        s = 1 (Table I, eq. (32)).
+    du_lim_deg : float
+        Largest change of the input per path step per iteration, delta u_lim = 1 deg
+        (Table I, eq. (31)).
+    ds : float
+        Path discretisation Delta_s = 0.005, so N = 200 path steps (Table I).
+    lead : float
+        Pure-pursuit target lead s_t = 0.02 in path variable (Table I, Section III.B);
+        below 0.25.
+    dt_s : float
+        Integration step of the simulator, 0.005 s (not in the paper).
+    max_path_distance_m : float
+        Not in the paper, default 10 m: the path counts as lost beyond this distance from
+        it (a safety limit).
+    max_lap_time_s : float
+        Not in the paper, default 120 s: a lap taking longer counts as lost (a safety
+        limit).
     """
 
     path_kind: str = "figure8"
@@ -90,4 +132,5 @@ class AWEParameters:
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
+        """Names of all fields, in declaration order."""
         return tuple(f.name for f in fields(cls))

@@ -147,13 +147,19 @@ class AWESimulator(ClosedLoopSimulator):
     plant : Plant
         From :func:`~flexilc.cases.awe.plant.awe_plant` (used by the Python fallback).
     pursuit : PurePursuit
+        The feedback (Section III.B); the kernel reads its ``lead`` s_t.
     polar : ParametricPolar or TabulatedPolar
+        The velocity polar V_ss (Fig. 5) of ``plant``; the kernel reads it through
+        ``kernel_spec``.
     tau_v, tau_psi : float
-        The plant's time constants (the kernel has its own copy of eq. 27).
+        The plant's time constants, s (Table I: 1 s and 0.1 s; the kernel has its own copy
+        of eq. (27), so these must match ``plant``).
     compiled : bool
         False forces the pure-Python simulator (for checking the kernel).
-    **kwargs
-        Passed to :class:`~flexilc.core.ClosedLoopSimulator` (dt, limits).
+    **kwargs : dict
+        Passed to :class:`~flexilc.core.ClosedLoopSimulator`: ``dt`` (s),
+        ``projection_window``, ``projection_method`` (the compiled kernel ignores it: Newton
+        with a golden-section fallback), ``max_lap_time`` (s), ``max_path_distance`` (m).
     """
 
     def __init__(self, plant, pursuit, polar, tau_v, tau_psi, compiled: bool = True, **kwargs):

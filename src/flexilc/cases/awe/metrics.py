@@ -24,25 +24,88 @@ __all__ = [
 
 
 def power_augmentation_ratio(speed: ArrayLike, wind: float) -> NDArray[np.float64]:
-    """Instantaneous PAR ``((v_w^2 + v^2) / v_w^2)^(3/2)`` (Fig. 9)."""
+    """Instantaneous PAR ``((v_w^2 + v^2) / v_w^2)^(3/2)`` (Fig. 9).
+
+    ``|v_wind - v|^3 / |v_wind|^3`` of eq. (34)'s integrands with the wind perpendicular to
+    the flight plane (MODEL.md), so ``|v_wind - v|^2 = v_wind^2 + v^2``.
+
+    Parameters
+    ----------
+    speed : array_like
+        Flight speed(s) v (m/s), any shape.
+    wind : float
+        Wind speed v_wind (m/s, Table I: 4 m/s), nonzero.
+
+    Returns
+    -------
+    ndarray
+        PAR (dimensionless, >= 1), the shape of ``speed``.
+    """
     v = np.asarray(speed, dtype=float)
     return ((wind**2 + v**2) / wind**2) ** 1.5
 
 
 def time_average(time: ArrayLike, values: ArrayLike) -> float:
-    """``(1/T) int values dt`` by the trapezoidal rule."""
+    """``(1/T) int values dt`` by the trapezoidal rule.
+
+    Parameters
+    ----------
+    time : array_like, shape (n,)
+        Increasing sample times (s), n >= 2; ``T = time[-1] - time[0]``.
+    values : array_like, shape (n,)
+        Samples at ``time`` (any unit).
+
+    Returns
+    -------
+    float
+        The time average, in the unit of ``values``.
+    """
     t = np.asarray(time, dtype=float)
     y = np.asarray(values, dtype=float)
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)) / (t[-1] - t[0]))
 
 
 def energy_augmentation_ratio(time: ArrayLike, speed: ArrayLike, wind: float) -> float:
-    """EAR of eq. (34): the lap average of PAR (the wind is constant)."""
+    """EAR of eq. (34): the lap average of PAR (the wind is constant).
+
+    With a constant wind the denominator of eq. (34) is ``T v_wind^3``, so
+    ``EAR = (1/T) int PAR dt`` over the samples given.
+
+    Parameters
+    ----------
+    time : array_like, shape (n,)
+        Increasing sample times of the lap (s), n >= 2.
+    speed : array_like, shape (n,)
+        Flight speed v at ``time`` (m/s).
+    wind : float
+        Wind speed v_wind (m/s, Table I: 4 m/s).
+
+    Returns
+    -------
+    float
+        EAR (dimensionless, >= 1).
+    """
     return time_average(time, power_augmentation_ratio(speed, wind))
 
 
 def closest_approach(points: ArrayLike, target: ArrayLike) -> float:
-    """Smallest distance from ``target`` to the polyline through ``points`` (eq. 3's min_t d)."""
+    """Smallest distance from ``target`` to the polyline through ``points`` (eq. 3's min_t d).
+
+    The samples are joined by straight segments, so a waypoint passed between two samples
+    is measured on the segment, not at the nearer sample (up to half a step farther).
+
+    Parameters
+    ----------
+    points : array_like, shape (n, d)
+        Polyline vertices, e.g. positions ``(r_x, r_y)`` (m), n >= 1.
+    target : array_like, shape (d,)
+        The point, e.g. a waypoint centre (m).
+
+    Returns
+    -------
+    float
+        Distance (m, in the unit of the inputs).
+    """
     P = np.asarray(points, dtype=float)
     c = np.asarray(target, dtype=float)
     if len(P) == 1:
@@ -54,7 +117,24 @@ def closest_approach(points: ArrayLike, target: ArrayLike) -> float:
 
 
 def passes_through_box(points: ArrayLike, lower: ArrayLike, upper: ArrayLike) -> bool:
-    """Whether the polyline through ``points`` enters the box ``[lower, upper]`` (Liang-Barsky)."""
+    """Whether the polyline through ``points`` enters the box ``[lower, upper]`` (Liang-Barsky).
+
+    Each segment is clipped against the box, so a segment crossing a corner of the box
+    counts even when neither end lies inside it.
+
+    Parameters
+    ----------
+    points : array_like, shape (n, d)
+        Polyline vertices, e.g. positions ``(r_x, r_y)`` (m), n >= 1.
+    lower, upper : array_like, shape (d,)
+        Opposite corners of the axis-aligned box (m), ``lower <= upper``; boundaries count
+        as inside.
+
+    Returns
+    -------
+    bool
+        True if any vertex or any segment touches the box.
+    """
     P = np.asarray(points, dtype=float)
     lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
     if np.any(np.all((P >= lo) & (P <= hi), axis=1)):
@@ -74,7 +154,19 @@ def passes_through_box(points: ArrayLike, lower: ArrayLike, upper: ArrayLike) ->
 
 @dataclass(frozen=True)
 class WaypointPass:
-    """How a lap passed one waypoint."""
+    """How a lap passed one waypoint.
+
+    Attributes
+    ----------
+    s : float
+        Waypoint path parameter s_w (Table I).
+    center : tuple of float
+        Waypoint centre ``(x, y)`` (m) on the nominal path.
+    miss_m : float
+        Closest approach to the centre (m, eq. (3)); ``inf`` if no sample was near s_w.
+    inside_box : bool
+        Whether the trajectory entered the waypoint's box.
+    """
 
     s: float
     center: tuple[float, float]
@@ -93,7 +185,28 @@ def waypoint_passes(
     """Closest approach to each waypoint and whether its box was entered.
 
     Only samples with ``|s - s_w| <= window`` count, so that waypoints at the figure-8's
-    crossing (s = 0.5 and s = 1 share a point) are each judged on their own pass.
+    crossing (s = 0.5 and s = 1 share a point) are each judged on their own pass. The
+    polyline judged runs from one sample before the first such sample to one after the last.
+
+    Parameters
+    ----------
+    positions : array_like, shape (n, 2)
+        Positions ``(r_x, r_y)`` of the lap's samples (m).
+    path_position : array_like, shape (n,)
+        Path position s of each sample (eq. (4)), not wrapped: about 0 to 1 over the lap.
+    waypoints : array_like, shape (n_w,)
+        Waypoint path parameters s_w (Table I: 0.25, 0.5, 0.75, 1).
+    centers : array_like, shape (n_w, 2)
+        Waypoint centres (m), e.g. the nominal path at ``waypoints``.
+    tolerance : array_like, shape (2,)
+        Box half-widths ``(Delta_x, Delta_y)`` (m, Table I: 0.25 m each; eq. (30)).
+    window : float
+        Half-width in path variable of the samples counted around each s_w (default 0.05).
+
+    Returns
+    -------
+    list of WaypointPass
+        One per waypoint, in the order of ``waypoints``.
     """
     r = np.asarray(positions, dtype=float)
     s = np.asarray(path_position, dtype=float)

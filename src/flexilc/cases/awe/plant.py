@@ -19,7 +19,25 @@ STATE_NAMES = ("rx_m", "ry_m", "v_mps", "psi_rad")
 
 
 def awe_plant(polar, tau_v: float = 1.0, tau_psi: float = 0.1) -> Plant:
-    """The plant of eq. (27) with velocity polar ``polar`` (``speed`` and ``derivative``)."""
+    """The plant of eq. (27) with velocity polar ``polar`` (``speed`` and ``derivative``).
+
+    Parameters
+    ----------
+    polar : ParametricPolar or TabulatedPolar
+        Any object with ``speed(psi)`` (m/s) and ``derivative(psi)`` (m/s per rad),
+        vectorised over headings psi in rad: the velocity polar V_ss (Fig. 5).
+    tau_v : float
+        Speed time constant tau_v, s (Table I: 1 s).
+    tau_psi : float
+        Heading time constant tau_psi of the closed-loop rotational dynamics, s
+        (Table I: 0.1 s).
+
+    Returns
+    -------
+    Plant
+        States ``[r_x (m), r_y (m), v (m/s), psi (rad)]``, input the heading set-point
+        ``u`` (rad); positions are states 0 and 1, with analytic Jacobians.
+    """
 
     def dynamics(x, u):
         v, psi = x[..., 2], x[..., 3]

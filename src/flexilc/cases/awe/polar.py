@@ -29,24 +29,68 @@ POLAR_KIND_TABLE = 1
 
 @dataclass(frozen=True)
 class ParametricPolar:
-    """The polar of MODEL.md (see module docstring)."""
+    """The polar of MODEL.md (see module docstring).
+
+    Parameters
+    ----------
+    vmax : float
+        Steady-state speed in level (crosswind) flight, m/s (Table I: 10 m/s).
+    a : float
+        Slow-down flying straight up or down: ``V_ss = vmax (1 - a)`` there (MODEL.md: 0.5).
+        Below 1, so the speed stays positive.
+    k : float
+        Climb/dive asymmetry (MODEL.md: 0): ``k > 0`` makes climbing slower than diving.
+    """
 
     vmax: float = 10.0
     a: float = 0.5
     k: float = 0.0
 
     def speed(self, psi: ArrayLike) -> NDArray:
-        """``V_ss(psi)`` (m/s). Complex-safe, so complex-step derivatives work through it."""
+        """``V_ss(psi)`` (m/s). Complex-safe, so complex-step derivatives work through it.
+
+        Parameters
+        ----------
+        psi : array_like
+            Heading (rad), any shape; real or complex.
+
+        Returns
+        -------
+        ndarray
+            Steady-state speed (m/s), the shape of ``psi``.
+        """
         sn = np.sin(psi)
         return self.vmax * (1.0 - self.a * sn * sn) * (1.0 - self.k * (1.0 + sn) / 2.0)
 
     def derivative(self, psi: ArrayLike) -> NDArray:
-        """``dV_ss/dpsi``."""
+        """``dV_ss/dpsi``, analytic (for the plant's Jacobian, eq. (27)).
+
+        Parameters
+        ----------
+        psi : array_like
+            Heading (rad), any shape.
+
+        Returns
+        -------
+        ndarray
+            Slope of the polar (m/s per rad), the shape of ``psi``.
+        """
         sn, cs = np.sin(psi), np.cos(psi)
         return self.vmax * (-2.0 * self.a * sn * cs * (1.0 - self.k * (1.0 + sn) / 2.0)
                             - (1.0 - self.a * sn * sn) * self.k * cs / 2.0)
 
     def kernel_spec(self) -> tuple[int, NDArray, NDArray]:
+        """The polar as the compiled simulator reads it.
+
+        Returns
+        -------
+        kind : int
+            ``POLAR_KIND_PARAMETRIC``.
+        params : ndarray, shape (3,)
+            ``[vmax, a, k]``.
+        coef : ndarray, shape (1, 4, 1)
+            Unused placeholder (zeros), so both polar kinds share one kernel signature.
+        """
         return POLAR_KIND_PARAMETRIC, np.array([self.vmax, self.a, self.k]), np.zeros((1, 4, 1))
 
 
@@ -60,9 +104,24 @@ class TabulatedPolar:
 
     Parameters
     ----------
-    heading_deg, speed_mps : array_like
+    heading_deg, speed_mps : array_like, shape (n,)
         Headings in degrees (any order, any span up to 360, no duplicates modulo 360) and
-        steady-state speeds in m/s (positive).
+        steady-state speeds in m/s (positive); at least 4 rows. Angles are measured as psi
+        in eq. (27): 0 deg is level flight towards +x (azimuth), 90 deg straight up.
+    resolution : int
+        Number of uniformly spaced headings over 360 deg the spline is resampled on
+        (default 1440, i.e. every 0.25 deg).
+
+    Attributes
+    ----------
+    heading_deg, speed_mps : ndarray, shape (n,)
+        The table, headings wrapped to [0, 360) deg and sorted.
+
+    Raises
+    ------
+    ConfigurationError
+        Fewer than 4 rows, mismatched shapes, non-positive or non-finite speeds, or
+        duplicate headings.
     """
 
     def __init__(self, heading_deg: ArrayLike, speed_mps: ArrayLike, resolution: int = 1440):
@@ -85,7 +144,24 @@ class TabulatedPolar:
 
     @classmethod
     def from_csv(cls, filename: str | FilePath) -> TabulatedPolar:
-        """Read columns ``heading_deg, speed_mps`` (a header row is required)."""
+        """Read columns ``heading_deg, speed_mps`` (a header row is required).
+
+        Parameters
+        ----------
+        filename : str or pathlib.Path
+            CSV file with headings in deg and steady-state speeds in m/s; other columns
+            are ignored.
+
+        Returns
+        -------
+        TabulatedPolar
+            With the default ``resolution``.
+
+        Raises
+        ------
+        ConfigurationError
+            The file cannot be read, lacks a column, or holds a non-number.
+        """
         try:
             with open(filename, newline="") as handle:
                 rows = list(csv.DictReader(handle))
@@ -111,12 +187,46 @@ class TabulatedPolar:
         return (c[..., 1] + t * (2.0 * c[..., 2] + 3.0 * t * c[..., 3])) / (2.0 * np.pi)
 
     def speed(self, psi: ArrayLike) -> NDArray:
-        """``V_ss(psi)`` (m/s)."""
+        """``V_ss(psi)`` (m/s).
+
+        Parameters
+        ----------
+        psi : array_like
+            Heading (rad), any shape; periodic with period 2 pi.
+
+        Returns
+        -------
+        ndarray
+            Steady-state speed (m/s), the shape of ``psi``.
+        """
         return self._eval(psi, 0)
 
     def derivative(self, psi: ArrayLike) -> NDArray:
-        """``dV_ss/dpsi``."""
+        """``dV_ss/dpsi`` of the resampled spline.
+
+        Parameters
+        ----------
+        psi : array_like
+            Heading (rad), any shape.
+
+        Returns
+        -------
+        ndarray
+            Slope of the polar (m/s per rad), the shape of ``psi``.
+        """
         return self._eval(psi, 1)
 
     def kernel_spec(self) -> tuple[int, NDArray, NDArray]:
+        """The polar as the compiled simulator reads it.
+
+        Returns
+        -------
+        kind : int
+            ``POLAR_KIND_TABLE``.
+        params : ndarray, shape (3,)
+            Unused placeholder (zeros).
+        coef : ndarray, shape (resolution, 4, 1)
+            Cubic coefficients (m/s) on each of the uniform heading intervals k, in
+            ``t = psi / (2 pi) - k / resolution``.
+        """
         return POLAR_KIND_TABLE, np.zeros(3), self._coef
