@@ -119,7 +119,8 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     c = centers[np.argmax(centers[:, 0])]
     axes[1].set_xlim(c[0] - 3, c[0] + 0.8)
     axes[1].set_ylim(c[1] - 1.5, c[1] + 1.5)
-    axes[1].set_title(f"zoom on the waypoint at ({c[0]:.0f}, {c[1]:.0f})", fontsize=9)
+    cx, cy = (round(v) + 0.0 for v in c)  # + 0.0: no "-0" for a waypoint on an axis
+    axes[1].set_title(f"zoom on the waypoint at ({cx:.0f}, {cy:.0f})", fontsize=9)
     save(fig, "paths.png")
 
     # Fig. 9: instantaneous PAR
