@@ -44,7 +44,7 @@ for _row, _degree in enumerate((3, 5, 7, 9, 13)):
     _PADE_TABLE[_row, : _degree + 1] = _PADE[_degree]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)  # called once per batch operation: inlining buys nothing, compiles 1 s longer
 def _mm(X, Y, out):  # pragma: no cover - compiled
     """``out[:, :, b] = X[:, :, b] @ Y[:, :, b]`` for every b (batch innermost, contiguous)."""
     k = X.shape[0]
@@ -59,7 +59,7 @@ def _mm(X, Y, out):  # pragma: no cover - compiled
                     out[i, j, b] += X[i, c, b] * Y[c, j, b]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _solve(Q, R, X, f):  # pragma: no cover - compiled
     """``X[:, :, b] = Q[:, :, b]^-1 R[:, :, b]``, partial pivoting per b (Q, R overwritten)."""
     k = Q.shape[0]
