@@ -477,3 +477,25 @@ def test_awe_regression_against_stored_reference():
     assert_allclose(now["performance_index"], stored["performance_index"], rtol=1e-3)
     assert_allclose(now["max_waypoint_miss_m"], stored["max_waypoint_miss_m"], rtol=0, atol=0.01)
     np.testing.assert_array_equal(now["waypoints_inside"], stored["waypoints_inside"])
+
+
+def test_overlapping_updates_share_one_thread_limit():
+    # two updates in flight at once (threads): the first to leave must not give the pools
+    # their threads back while the other is still running
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from flexilc.core.ilc import _enter_single_thread, _leave_single_thread
+
+    def threads():
+        return [pool["num_threads"] for pool in threadpool_info()]
+
+    with threadpool_limits(limits=2):
+        before = threads()
+        if not before or max(before) < 2:
+            pytest.skip("no thread pool with more than one thread to limit on this machine")
+        _enter_single_thread()  # update A starts
+        _enter_single_thread()  # update B starts
+        _leave_single_thread()  # A ends, B still running
+        assert threads() == [1] * len(before)
+        _leave_single_thread()  # B ends
+        assert threads() == before

@@ -24,6 +24,7 @@ is second-order accurate in ds and predicted the next lap better in our measurem
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -74,6 +75,35 @@ def _limit_threadpools() -> list[tuple[object, int]]:
             lib.set_num_threads(1)
             restore.append((lib, n_threads))
     return restore
+
+
+_SINGLE_THREAD_LOCK = threading.Lock()
+_SINGLE_THREAD_USERS = 0
+_SINGLE_THREAD_RESTORE: list[tuple[object, int]] = []
+
+
+def _enter_single_thread() -> None:
+    """Pools at one thread until the matching :func:`_leave_single_thread`.
+
+    Counted, so that updates running at the same time in several threads share one limit:
+    the first to enter sets it, the last to leave restores the pools (a per-call restore
+    would let one thread give the pools back their threads while another is mid-update).
+    """
+    global _SINGLE_THREAD_USERS, _SINGLE_THREAD_RESTORE
+    with _SINGLE_THREAD_LOCK:
+        if _SINGLE_THREAD_USERS == 0:
+            _SINGLE_THREAD_RESTORE = _limit_threadpools()
+        _SINGLE_THREAD_USERS += 1
+
+
+def _leave_single_thread() -> None:
+    global _SINGLE_THREAD_USERS, _SINGLE_THREAD_RESTORE
+    with _SINGLE_THREAD_LOCK:
+        _SINGLE_THREAD_USERS -= 1
+        if _SINGLE_THREAD_USERS == 0:
+            for lib, n_threads in _SINGLE_THREAD_RESTORE:
+                lib.set_num_threads(n_threads)
+            _SINGLE_THREAD_RESTORE = []
 
 
 @dataclass(frozen=True)
@@ -264,12 +294,11 @@ class FlexibleTimeILC:
         """
         if not self.settings.single_thread:
             return self._update(lap, reference, next_initial_state)
-        restore = _limit_threadpools()
+        _enter_single_thread()
         try:
             return self._update(lap, reference, next_initial_state)
         finally:
-            for lib, n_threads in restore:
-                lib.set_num_threads(n_threads)
+            _leave_single_thread()
 
     def _update(self, lap, reference, next_initial_state) -> ILCUpdate:
         settings, plant = self.settings, self.plant
