@@ -34,7 +34,8 @@ from threadpoolctl import ThreadpoolController
 
 from .discretization import zoh_discretize
 from .economic_lp import EconomicLP, EconomicProblem, LPResult
-from .errors import ConfigurationError, InfeasibleUpdateError
+from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
+from .kernels import regrid_on_normals
 from .lap import LapRecord, interpolate, interpolation_weights, reparameterize
 from .path_dynamics import path_jacobians
 from .paths import Path
@@ -44,6 +45,11 @@ from .reference import FEEDFORWARD_INTERPOLATIONS, Feedforward, Reference, path_
 from .warmup import warm_up_update_kernels
 
 __all__ = ["ILCSettings", "ILCUpdate", "FlexibleTimeILC"]
+
+_FOLDED = ("the predicted path folds back on the previous one at node {q} (s={s:.4f}): its "
+           "projections onto the path the lap was flown on do not increase there, so the "
+           "next reference cannot be parameterised on its normals (path_parameterization "
+           "'predicted' does not need them)")
 
 _THREADPOOLS: ThreadpoolController | None = None
 _THREADPOOLS_MODULE_COUNT = -1
@@ -370,7 +376,28 @@ class FlexibleTimeILC:
         tangential remainder of each position offset is removed.
         """
         pos = list(self.plant.position_indices)
+        try:
+            kind, params, coef = path.kernel_spec()
+        except NotImplementedError:
+            pass
+        else:  # the same steps in one compiled pass (tests hold it to the numpy form below)
+            bad, on_grid, u_grid = regrid_on_normals(
+                kind, params, np.ascontiguousarray(coef), np.ascontiguousarray(predicted),
+                np.ascontiguousarray(u_next), self.s_nodes, np.asarray(pos, dtype=np.intp),
+                0.02)
+            if bad >= 0:
+                raise FlexILCError(_FOLDED.format(q=bad, s=self.s_nodes[bad]))
+            return on_grid, u_grid
+        return self._to_path_coordinates_numpy(path, predicted, u_next)
+
+    def _to_path_coordinates_numpy(self, path: Path, predicted: NDArray, u_next: NDArray
+                                   ) -> tuple[NDArray, NDArray]:
+        """:meth:`_to_path_coordinates` for any :class:`Path`, in numpy."""
+        pos = list(self.plant.position_indices)
         phi = project_points(path, predicted[:, pos], self.s_nodes)
+        if not np.all(np.diff(phi) > 0):
+            q = int(np.argmax(~(np.diff(phi) > 0)))
+            raise FlexILCError(_FOLDED.format(q=q, s=self.s_nodes[q]))
         on_grid = reparameterize(phi, predicted, self.s_nodes)
         phi_steps = 0.5 * (phi[:-1] + phi[1:])
         s_steps = 0.5 * (self.s_nodes[:-1] + self.s_nodes[1:])

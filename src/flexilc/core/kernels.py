@@ -23,6 +23,7 @@ __all__ = [
     "evaluate_path_points",
     "interpolation_indices",
     "interpolate_rows",
+    "regrid_on_normals",
     "golden_on_path",
     "feedforward_eval",
     "wrap_angle",
@@ -229,3 +230,63 @@ def interpolate_rows(values, i, w):  # pragma: no cover - compiled
         for j in range(k):
             out[q, j] = values[a, j] * (1.0 - w[q]) + values[a + 1, j] * w[q]
     return out
+
+
+@njit(cache=True, inline="always")
+def _interpolate_sorted(s, values, s_query, out):  # pragma: no cover - compiled
+    """``out[q] = values`` at ``s_query[q]`` by :func:`interpolation_indices`' rule."""
+    M = s.shape[0]
+    for q in range(s_query.shape[0]):
+        j = np.searchsorted(s, s_query[q]) - 1
+        j = min(max(j, 0), M - 2)
+        w = (s_query[q] - s[j]) / (s[j + 1] - s[j])
+        for c in range(values.shape[1]):
+            out[q, c] = values[j, c] * (1.0 - w) + values[j + 1, c] * w
+
+
+@njit(cache=True, error_model="numpy")  # a path without tangent gives NaN, not an exception
+def regrid_on_normals(kind, params, coef, predicted, u_next, s_nodes, pos,  # pragma: no cover
+                      window):
+    """The compiled ``FlexibleTimeILC._to_path_coordinates`` for a path with a kernel spec.
+
+    Projects each predicted position near its grid node (``phi_q``), interpolates the
+    states from ``phi`` to the nodes and the inputs from the step midpoints of ``phi`` to
+    those of the grid, and removes the tangential part of each position offset from the
+    path. Returns ``(bad, on_grid, u_grid)``; ``bad`` is the first node where ``phi`` does
+    not increase (-1 when it increases throughout; the outputs are then valid).
+    """
+    N1, n = predicted.shape
+    d = pos.shape[0]
+    p = np.empty(d)
+    d1 = np.empty(d)
+    d2 = np.empty(d)
+    r = np.empty(d)
+    phi = np.empty(N1)
+    for q in range(N1):
+        for e in range(d):
+            r[e] = predicted[q, pos[e]]
+        phi[q] = project_on_path(kind, params, coef, r, s_nodes[q], window, p, d1, d2)
+    on_grid = np.empty((N1, n))
+    u_grid = np.empty((N1 - 1, u_next.shape[1]))
+    for q in range(N1 - 1):
+        if not phi[q + 1] > phi[q]:
+            return q, on_grid, u_grid
+    _interpolate_sorted(phi, predicted, s_nodes, on_grid)
+    phi_steps = np.empty(N1 - 1)
+    s_steps = np.empty(N1 - 1)
+    for q in range(N1 - 1):
+        phi_steps[q] = 0.5 * (phi[q] + phi[q + 1])
+        s_steps[q] = 0.5 * (s_nodes[q] + s_nodes[q + 1])
+    _interpolate_sorted(phi_steps, u_next, s_steps, u_grid)
+    for q in range(N1):
+        path_eval(kind, params, coef, s_nodes[q], p, d1, d2)
+        norm = 0.0
+        for e in range(d):
+            norm += d1[e] * d1[e]
+        norm = math.sqrt(norm)
+        along = 0.0
+        for e in range(d):
+            along += (on_grid[q, pos[e]] - p[e]) * (d1[e] / norm)
+        for e in range(d):
+            on_grid[q, pos[e]] = p[e] + (on_grid[q, pos[e]] - p[e]) - along * (d1[e] / norm)
+    return -1, on_grid, u_grid

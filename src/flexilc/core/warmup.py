@@ -18,6 +18,7 @@ from .kernels import (
     interpolate_rows,
     interpolation_indices,
     project_points_on_path,
+    regrid_on_normals,
 )
 from .lifting import _adjoint, _propagate
 from .path_dynamics import _chain_rule
@@ -26,7 +27,8 @@ from .paths import PATH_KIND_SPLINE
 __all__ = ["warm_up_update_kernels", "UPDATE_KERNELS"]
 
 UPDATE_KERNELS = (interpolation_indices, interpolate_rows, evaluate_path_points,
-                  project_points_on_path, _chain_rule, _expm_stack, _adjoint, _propagate)
+                  project_points_on_path, regrid_on_normals, _chain_rule, _expm_stack,
+                  _adjoint, _propagate)
 
 
 def warm_up_update_kernels(n_states: int = 2, n_inputs: int = 1) -> None:
@@ -36,9 +38,12 @@ def warm_up_update_kernels(n_states: int = 2, n_inputs: int = 1) -> None:
     i, w = interpolation_indices(s, s[:3].copy())[1:]
     interpolate_rows(np.zeros((4, n)), i, w)
     coef = np.zeros((4, 4, d))
+    coef[:, 1, 0] = 1.0  # a straight line along x: a path with a tangent
     params = np.zeros(d)
     p, t, k = evaluate_path_points(PATH_KIND_SPLINE, params, coef, s, d)
     project_points_on_path(PATH_KIND_SPLINE, params, coef, np.zeros((4, d)), s, 0.02)
+    regrid_on_normals(PATH_KIND_SPLINE, params, coef, np.zeros((4, n)), np.zeros((3, m)), s,
+                      np.arange(min(d, n), dtype=np.intp), 0.02)
     f = np.ones((4, n))
     _chain_rule(f, np.zeros((4, n, n)), np.zeros((4, n, m)), np.zeros((4, n)), p, t, k,
                 np.arange(min(d, n), dtype=np.intp))
