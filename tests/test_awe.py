@@ -550,3 +550,67 @@ def test_a_folded_prediction_is_named_by_both_forms():
                       (case.ilc._to_path_coordinates_numpy, _PathWithoutKernel(path))):
         with pytest.raises(FlexILCError, match="folds back .* node 60"):
             regrid(p, raw, update.input_nominal)
+
+
+class _FakePool:
+    """A thread pool for the limit/restore logic; ``fail`` makes set_num_threads raise."""
+
+    def __init__(self, n_threads, fail=()):
+        self.n_threads, self.fail = n_threads, set(fail)
+
+    def get_num_threads(self):
+        return self.n_threads
+
+    def set_num_threads(self, n):
+        if n in self.fail:
+            raise OSError(f"cannot set {n} threads")
+        self.n_threads = n
+
+
+def test_a_pool_that_fails_to_limit_or_restore_costs_a_warning_not_the_update(monkeypatch):
+    import flexilc.core.ilc as ilc_module
+
+    good, bad_limit, bad_restore = _FakePool(4), _FakePool(3, fail={1}), _FakePool(2, fail={2})
+    monkeypatch.setattr(ilc_module, "_threadpool_controllers",
+                        lambda: [good, bad_limit, bad_restore])
+    case = build_awe_case()
+    lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
+    with pytest.warns(RuntimeWarning) as warned:
+        update = case.ilc.update(lap, case.initial_reference, case.initial_state)
+    assert update.lp.status == "Optimal"
+    assert any("could not limit" in str(w.message) for w in warned)
+    # the pool limited before the failure is restored; bad_restore was never reached
+    assert (good.n_threads, bad_limit.n_threads, bad_restore.n_threads) == (4, 3, 2)
+    # a failing restore: the other pools are still given their threads back
+    monkeypatch.setattr(ilc_module, "_threadpool_controllers", lambda: [bad_restore, good])
+    with pytest.warns(RuntimeWarning, match="could not restore 2 threads"):
+        case.ilc.update(lap, case.initial_reference, case.initial_state)
+    assert good.n_threads == 4 and bad_restore.n_threads == 1
+
+
+def test_previous_parameterization_puts_each_predicted_point_on_the_normal():
+    # path_parameterization='previous': the next reference at s_q lies on the normal of the
+    # path the lap was flown on, at s_q (the knots of the next path are exactly those points)
+    case = build_awe_case()
+    reference, x0 = case.initial_reference, case.initial_state
+    for _ in range(3):
+        lap = case.simulator.simulate_lap(x0, reference)
+        update = case.ilc.update(lap, reference, x0)
+        s = update.s_nodes
+        base, tangent, _ = reference.path.evaluate_all(s)
+        offset = update.reference.path.evaluate(s) - base
+        along = np.sum(offset * tangent, axis=1) / np.linalg.norm(tangent, axis=1)
+        # a few ulp of the ~25 m coordinates; the predicted points are up to ~3 m off the path
+        assert np.abs(along).max() < 1e-10, np.abs(along).max()
+        assert np.abs(offset).max() > 0.1  # (and the path did move)
+        reference = update.reference
+
+
+def test_a_nan_prediction_is_named_as_nan_not_as_a_fold():
+    case = build_awe_case()
+    lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
+    update = case.ilc.update(lap, case.initial_reference, case.initial_state)
+    raw = (update.state_nominal + update.lp.dx).copy()
+    raw[42, 2] = np.nan  # a speed, not a position: only the NaN check can see it
+    with pytest.raises(FlexILCError, match="NaN or inf .*node 42"):
+        case.ilc._to_path_coordinates(case.initial_reference.path, raw, update.input_nominal)

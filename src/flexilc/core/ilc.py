@@ -26,6 +26,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,6 +47,9 @@ from .warmup import warm_up_update_kernels
 
 __all__ = ["ILCSettings", "ILCUpdate", "FlexibleTimeILC"]
 
+# half-width (in path variable) of the bracket in which a predicted point is projected
+# near its own grid node: 4 grid steps at N = 200, far more than a lap's prediction moves
+_REGRID_WINDOW = 0.02
 _FOLDED = ("the predicted path folds back on the previous one at node {q} (s={s:.4f}): its "
            "projections onto the path the lap was flown on do not increase there, so the "
            "next reference cannot be parameterised on its normals (path_parameterization "
@@ -64,9 +68,10 @@ def _threadpool_controllers() -> list:
     return _THREADPOOLS.lib_controllers
 
 
-def _limit_threadpools() -> list[tuple[object, int]]:
-    """Set every BLAS/OpenMP pool that has more than one thread to one; returns what to
-    restore.
+def _limit_threadpools(restore: list[tuple[object, int]]) -> None:
+    """Set every BLAS/OpenMP pool that has more than one thread to one, appending each to
+    ``restore`` (with its thread count) *before* changing it, so a failure part-way loses
+    none.
 
     ``ThreadpoolController.limit`` does the same but re-reads every pool's state (~40 us per
     update). The scan for loaded pools (~0.4 ms) is repeated only when a module has been
@@ -74,13 +79,11 @@ def _limit_threadpools() -> list[tuple[object, int]]:
     brings its own OpenBLAS, for instance), and a pool loaded after the scan would not be
     limited.
     """
-    restore = []
     for lib in _threadpool_controllers():
         n_threads = lib.get_num_threads()
         if n_threads is not None and n_threads != 1:
-            lib.set_num_threads(1)
             restore.append((lib, n_threads))
-    return restore
+            lib.set_num_threads(1)
 
 
 _SINGLE_THREAD_LOCK = threading.Lock()
@@ -94,11 +97,20 @@ def _enter_single_thread() -> None:
     Counted, so that updates running at the same time in several threads share one limit:
     the first to enter sets it, the last to leave restores the pools (a per-call restore
     would let one thread give the pools back their threads while another is mid-update).
+    A pool that cannot be limited or restored is reported as a warning: thread counts are a
+    speed matter and must not cost the update its result.
     """
     global _SINGLE_THREAD_USERS, _SINGLE_THREAD_RESTORE
     with _SINGLE_THREAD_LOCK:
         if _SINGLE_THREAD_USERS == 0:
-            _SINGLE_THREAD_RESTORE = _limit_threadpools()
+            restore: list[tuple[object, int]] = []
+            try:
+                _limit_threadpools(restore)
+            except Exception as error:  # noqa: BLE001 - any library's failure, reported
+                warnings.warn(f"flexilc: could not limit the BLAS/OpenMP threads for the ILC "
+                              f"update ({error!r}); it runs with them as they are",
+                              RuntimeWarning, stacklevel=3)
+            _SINGLE_THREAD_RESTORE = restore
         _SINGLE_THREAD_USERS += 1
 
 
@@ -107,9 +119,14 @@ def _leave_single_thread() -> None:
     with _SINGLE_THREAD_LOCK:
         _SINGLE_THREAD_USERS -= 1
         if _SINGLE_THREAD_USERS == 0:
-            for lib, n_threads in _SINGLE_THREAD_RESTORE:
-                lib.set_num_threads(n_threads)
-            _SINGLE_THREAD_RESTORE = []
+            restore, _SINGLE_THREAD_RESTORE = _SINGLE_THREAD_RESTORE, []
+            for lib, n_threads in restore:
+                try:
+                    lib.set_num_threads(n_threads)
+                except Exception as error:  # noqa: BLE001 - reported, the others restored
+                    warnings.warn(f"flexilc: could not restore {n_threads} threads of a "
+                                  f"BLAS/OpenMP pool ({error!r})", RuntimeWarning,
+                                  stacklevel=3)
 
 
 @dataclass(frozen=True)
@@ -376,6 +393,11 @@ class FlexibleTimeILC:
         tangential remainder of each position offset is removed.
         """
         pos = list(self.plant.position_indices)
+        if not np.isfinite(predicted).all() or not np.isfinite(u_next).all():
+            q = int(np.argmin(np.isfinite(predicted).all(axis=1)))
+            raise FlexILCError(f"the predicted next lap is NaN or inf (first at node {q}, "
+                               f"s={self.s_nodes[q]:.4f}): the recorded lap or its linearised "
+                               f"model contains NaN there")
         try:
             kind, params, coef = path.kernel_spec()
         except NotImplementedError:
@@ -384,7 +406,7 @@ class FlexibleTimeILC:
             bad, on_grid, u_grid = regrid_on_normals(
                 kind, params, np.ascontiguousarray(coef), np.ascontiguousarray(predicted),
                 np.ascontiguousarray(u_next), self.s_nodes, np.asarray(pos, dtype=np.intp),
-                0.02)
+                _REGRID_WINDOW)
             if bad >= 0:
                 raise FlexILCError(_FOLDED.format(q=bad, s=self.s_nodes[bad]))
             return on_grid, u_grid
@@ -394,7 +416,7 @@ class FlexibleTimeILC:
                                    ) -> tuple[NDArray, NDArray]:
         """:meth:`_to_path_coordinates` for any :class:`Path`, in numpy."""
         pos = list(self.plant.position_indices)
-        phi = project_points(path, predicted[:, pos], self.s_nodes)
+        phi = project_points(path, predicted[:, pos], self.s_nodes, _REGRID_WINDOW)
         if not np.all(np.diff(phi) > 0):
             q = int(np.argmax(~(np.diff(phi) > 0)))
             raise FlexILCError(_FOLDED.format(q=q, s=self.s_nodes[q]))
