@@ -1,15 +1,17 @@
 """Every public function and class documents every argument (numpydoc), as STYLE.md asks.
 
-The public API is what ``flexilc``, ``flexilc.core`` and ``flexilc.cases.awe`` export in
-``__all__``. An argument counts as documented when it is named on a ``name : type`` line (or
-``a, b : type``) in a ``Parameters``, ``Other Parameters`` or ``Attributes`` section of the
-object's docstring (for a class: its own or its ``__init__``'s).
+The public API is what ``flexilc``, ``flexilc.core``, ``flexilc.cases.awe`` and each of their
+modules export in ``__all__``, and the public methods of the classes among them. An argument
+counts as documented when it is named on a ``name : type`` line (or ``a, b : type``) in a
+``Parameters``, ``Other Parameters`` or ``Attributes`` section of the object's docstring (for
+a class: its own or its ``__init__``'s).
 """
 
 from __future__ import annotations
 
 import importlib
 import inspect
+import pkgutil
 import re
 import typing
 
@@ -20,14 +22,32 @@ SECTIONS = ("Parameters", "Other Parameters", "Attributes")
 
 
 def _public_objects():
+    """Everything in ``__all__`` of the public modules and of every module of flexilc.core
+    and flexilc.cases.awe, and the public methods of the public classes."""
+    modules = [importlib.import_module(m) for m in MODULES]
+    for package in ("flexilc.core", "flexilc.cases.awe"):
+        path = importlib.import_module(package).__path__
+        modules += [importlib.import_module(f"{package}.{info.name}")
+                    for info in pkgutil.iter_modules(path)]
     seen, objects = set(), []
-    for module_name in MODULES:
-        module = importlib.import_module(module_name)
-        for name in module.__all__:
+
+    def add(obj, label):
+        if id(obj) not in seen:
+            seen.add(id(obj))
+            objects.append(pytest.param(obj, id=label))
+
+    for module in modules:
+        for name in getattr(module, "__all__", ()):
             obj = getattr(module, name)
-            if callable(obj) and id(obj) not in seen:
-                seen.add(id(obj))
-                objects.append(pytest.param(obj, id=f"{module_name}.{name}"))
+            if not callable(obj):
+                continue
+            add(obj, f"{module.__name__}.{name}")
+            if inspect.isclass(obj):
+                for method_name, member in vars(obj).items():
+                    if isinstance(member, (staticmethod, classmethod)):
+                        member = member.__func__
+                    if not method_name.startswith("_") and inspect.isfunction(member):
+                        add(member, f"{module.__name__}.{name}.{method_name}")
     return objects
 
 

@@ -200,7 +200,21 @@ class LinearObjective:
 
     def weights(self, n_steps: int, n_states: int, n_inputs: int
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(Psi_x, Psi_u)`` with shapes (N+1, n) and (N, m)."""
+        """``(Psi_x, Psi_u)`` with shapes (N+1, n) and (N, m).
+
+        Parameters
+        ----------
+        n_steps, n_states, n_inputs : int
+            N, n and m of the grid and the plant.
+
+        Returns
+        -------
+        state_weights : ndarray, shape (N+1, n)
+            ``Psi_x``; row 0 (the initial state, not influenced by the inputs) is zero when
+            a weight vector of length n was given.
+        input_weights : ndarray, shape (N, m)
+            ``Psi_u`` (zeros when no input weights were given).
+        """
         wx = np.asarray(self.state_weights, dtype=float)
         if wx.shape == (n_states,):
             full = np.zeros((n_steps + 1, n_states))
@@ -411,6 +425,13 @@ class EconomicLP:
 
         ``method='adjoint'`` uses one backward sweep (O(N)); ``'full'`` forms the lifted
         matrix G and the selector explicitly (O(N^2), for checking and for users who want G).
+
+        Parameters
+        ----------
+        Ad, Bd : ndarray, shapes (N, n, n) and (N, n, m)
+            Discrete path-domain model (eqs. 13-15).
+        method : {'adjoint', 'full'}
+            How the rows are built (see above); both give the same coefficients to ~1e-10.
 
         Returns
         -------

@@ -280,12 +280,36 @@ class FlexibleTimeILC:
         _threadpool_controllers()
 
     def objective_value(self, state_nodes: NDArray, input_steps: NDArray) -> float:
-        """``Psi_x x + Psi_u u`` of a lap on the grid."""
+        """``Psi_x x + Psi_u u`` of a lap on the grid (eq. 21 with the absolute values).
+
+        Parameters
+        ----------
+        state_nodes : ndarray, shape (N+1, n)
+            States on the path grid ``s_q = q ds``.
+        input_steps : ndarray, shape (N, m)
+            Inputs on the path steps.
+
+        Returns
+        -------
+        float
+        """
         wx, wu = self._objective_weights
         return float(np.sum(wx * state_nodes) + np.sum(wu * input_steps))
 
     def initial_feedforward(self, function) -> Feedforward:
-        """A feedforward on this updater's grid from a function ``u_ff(s) -> (..., m)``."""
+        """A feedforward on this updater's grid from a function ``u_ff(s) -> (..., m)``.
+
+        Parameters
+        ----------
+        function : callable
+            ``u_ff(s)`` for an array of path positions, returning shape ``s.shape + (m,)``
+            (or ``s.shape`` for m = 1); sampled at the middle of each path step.
+
+        Returns
+        -------
+        Feedforward
+            Values at ``s = (q + 1/2) ds``, interpolated as ``settings.feedforward_interpolation``.
+        """
         values = np.asarray(function((np.arange(self.settings.n_steps) + 0.5) * self.settings.ds),
                             dtype=float).reshape(len(self.s_steps), -1)
         return Feedforward(values, 0.5 * self.settings.ds, self.settings.ds,

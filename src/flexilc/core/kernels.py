@@ -38,7 +38,34 @@ _INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0
 
 @njit(cache=True, inline="always")
 def path_eval(kind, params, coef, phi, p, d1, d2):  # pragma: no cover - compiled
-    """Point and first two derivatives of a path given by its ``Path.kernel_spec()``."""
+    """Point and first two derivatives of a path given by its ``Path.kernel_spec()``.
+
+    The compiled twin of ``Path.evaluate_all`` for a single path variable; nothing is
+    returned, the results are written into ``p, d1, d2``.
+
+    Parameters
+    ----------
+    kind : int
+        Path family: 0 (``PATH_KIND_SPLINE``, a :class:`~flexilc.core.paths.SplinePath`)
+        or 1 (``PATH_KIND_LISSAJOUS``, a :class:`~flexilc.core.paths.LissajousPath`). Any
+        value other than 0 is evaluated as a Lissajous path.
+    params : ndarray, shape (dim,) or (4 * dim,)
+        Spline: the drift ``p(phi + 1) - p(phi)`` (path length unit), shape (dim,).
+        Lissajous: amplitudes (length unit), frequencies (cycles per unit ``phi``),
+        phases (rad) and centre (length unit), concatenated in that order, shape (4 * dim,).
+    coef : ndarray, shape (K, 4, dim)
+        Spline: the periodic cubic on segment ``k`` (knots ``phi_k = k / K``) is
+        ``coef[k, 0] + coef[k, 1] t + coef[k, 2] t^2 + coef[k, 3] t^3`` with
+        ``t = (phi mod 1) - phi_k``. Lissajous: unused (a zero placeholder of shape
+        (1, 4, dim) keeps the argument types fixed).
+    phi : float
+        Path variable (one lap per unit); any real value. A spline is periodic up to the
+        drift, ``p(phi) = Q(phi mod 1) + phi * drift``; a NaN ``phi`` gives NaN results.
+    p, d1, d2 : ndarray, shape (dim,)
+        Written: the point ``p(phi)`` (length unit) and the derivatives ``dp/dphi`` and
+        ``d^2p/dphi^2`` (length unit per unit ``phi`` and per unit ``phi`` squared).
+        ``dim`` is taken from ``p.shape[0]``.
+    """
     dim = p.shape[0]
     if kind == 0:  # spline on uniform knots, periodic up to the drift in params
         K = coef.shape[0]
@@ -80,7 +107,36 @@ def _sq_dist(kind, params, coef, r, phi, p, d1, d2):  # pragma: no cover - compi
 
 @njit(cache=True)
 def golden_on_path(kind, params, coef, r, s_guess, window, tol):  # pragma: no cover
-    """Golden-section projection on ``[s_guess - window, s_guess + window]`` (eq. 4)."""
+    """Golden-section projection on ``[s_guess - window, s_guess + window]`` (eq. 4).
+
+    Minimises the squared distance ``|r - p(phi)|^2`` over the bracket, assuming it is
+    unimodal there; the fallback of :func:`project_on_path`.
+
+    Parameters
+    ----------
+    kind : int
+        Path family from ``Path.kernel_spec()``: 0 (``PATH_KIND_SPLINE``) or 1
+        (``PATH_KIND_LISSAJOUS``); see :func:`path_eval`.
+    params : ndarray, shape (dim,) or (4 * dim,)
+        Path parameters from ``Path.kernel_spec()``; see :func:`path_eval`.
+    coef : ndarray, shape (K, 4, dim)
+        Spline coefficients from ``Path.kernel_spec()`` (unused for a Lissajous path);
+        see :func:`path_eval`.
+    r : ndarray, shape (dim,)
+        Point to project (path length unit).
+    s_guess : float
+        Centre of the search bracket (path variable).
+    window : float
+        Half-width of the bracket (path variable), > 0.
+    tol : float
+        Width of the bracket (path variable) at which the search stops.
+
+    Returns
+    -------
+    float
+        Path variable of the closest point found: the midpoint of the final bracket,
+        inside ``[s_guess - window, s_guess + window]``.
+    """
     dim = r.shape[0]
     p = np.empty(dim)
     d1 = np.empty(dim)
@@ -112,6 +168,37 @@ def project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2):  # pragm
     """Warm-started, bracket-guarded Newton projection; golden section as fallback.
 
     Leaves ``p, d1, d2`` evaluated at the returned path position.
+
+    Newton's method on the squared distance ``|r - p(phi)|^2`` starts at ``s_guess`` (at
+    most 8 steps, converged when a step is below 1e-13); when the curvature is not
+    positive, a step leaves ``[s_guess - window, s_guess + window]`` or it does not
+    converge, :func:`golden_on_path` searches that bracket (tolerance 1e-12) instead.
+
+    Parameters
+    ----------
+    kind : int
+        Path family from ``Path.kernel_spec()``: 0 (``PATH_KIND_SPLINE``) or 1
+        (``PATH_KIND_LISSAJOUS``); see :func:`path_eval`.
+    params : ndarray, shape (dim,) or (4 * dim,)
+        Path parameters from ``Path.kernel_spec()``; see :func:`path_eval`.
+    coef : ndarray, shape (K, 4, dim)
+        Spline coefficients from ``Path.kernel_spec()`` (unused for a Lissajous path);
+        see :func:`path_eval`.
+    r : ndarray, shape (dim,)
+        Point to project (path length unit).
+    s_guess : float
+        Warm start (path variable), typically the previous path position.
+    window : float
+        Half-width of the bracket around ``s_guess`` (path variable) the result must lie in.
+    p, d1, d2 : ndarray, shape (dim,)
+        Written: scratch during the search; on return the point and first two derivatives
+        of the path at the returned position, as :func:`path_eval` writes them.
+
+    Returns
+    -------
+    float
+        Path position ``s`` (path variable) of the closest point, unwrapped (not taken
+        modulo 1).
     """
     dim = r.shape[0]
     phi = s_guess
@@ -139,7 +226,26 @@ def project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2):  # pragm
 
 @njit(cache=True, inline="always")
 def feedforward_eval(values, s0, ds, mode, s, out):  # pragma: no cover - compiled
-    """``u_ff(s)`` exactly as :class:`flexilc.core.reference.Feedforward` computes it."""
+    """``u_ff(s)`` exactly as :class:`flexilc.core.reference.Feedforward` computes it.
+
+    Parameters
+    ----------
+    values : ndarray, shape (K, m)
+        Feedforward inputs ``u_ff`` at the grid positions ``s_k = s0 + k ds``
+        (``Feedforward.values``); K >= 2 for linear interpolation.
+    s0, ds : float
+        Grid start and spacing (path variable), ``ds > 0`` (``Feedforward.s0``,
+        ``Feedforward.ds``; the ILC uses ``s0 = ds / 2``, the step midpoints).
+    mode : int
+        ``INTERP_LINEAR`` (0): linear between grid values, clamped to the end values
+        outside the grid; ``INTERP_ZOH`` (1): the nearest grid value, each held over
+        ``[s_k - ds/2, s_k + ds/2)``, clamped to the first and last. Any value other
+        than 1 interpolates linearly.
+    s : float
+        Path position (path variable) to evaluate at.
+    out : ndarray, shape (m,)
+        Written: ``u_ff(s)``.
+    """
     K = values.shape[0]
     pos = (s - s0) / ds
     if mode == 1:
@@ -157,13 +263,50 @@ def feedforward_eval(values, s0, ds, mode, s, out):  # pragma: no cover - compil
 
 @njit(cache=True, inline="always")
 def wrap_angle(a):  # pragma: no cover - compiled
-    """Angle wrapped to [-pi, pi)."""
+    """Angle wrapped to [-pi, pi).
+
+    Parameters
+    ----------
+    a : float
+        Angle (rad), any real value.
+
+    Returns
+    -------
+    float
+        ``a`` shifted by a multiple of ``2 pi`` into ``[-pi, pi)`` (rad).
+    """
     return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
 
 
 @njit(cache=True)
 def project_points_on_path(kind, params, coef, points, guesses, window):  # pragma: no cover
-    """:func:`project_on_path` for many points, each near its own guess."""
+    """:func:`project_on_path` for many points, each near its own guess.
+
+    The points are projected independently (a guess is not carried from one point to the
+    next); the compiled form of :func:`flexilc.core.projection.project_points`.
+
+    Parameters
+    ----------
+    kind : int
+        Path family from ``Path.kernel_spec()``: 0 (``PATH_KIND_SPLINE``) or 1
+        (``PATH_KIND_LISSAJOUS``); see :func:`path_eval`.
+    params : ndarray, shape (dim,) or (4 * dim,)
+        Path parameters from ``Path.kernel_spec()``; see :func:`path_eval`.
+    coef : ndarray, shape (K, 4, dim)
+        Spline coefficients from ``Path.kernel_spec()`` (unused for a Lissajous path);
+        see :func:`path_eval`.
+    points : ndarray, shape (M, dim)
+        Points to project (path length unit), one per row.
+    guesses : ndarray, shape (M,)
+        Warm start (path variable) of each point.
+    window : float
+        Half-width of the bracket around each guess (path variable).
+
+    Returns
+    -------
+    ndarray, shape (M,)
+        Path position (path variable) of each point's closest path point, unwrapped.
+    """
     dim = points.shape[1]
     p = np.empty(dim)
     d1 = np.empty(dim)
@@ -179,7 +322,29 @@ def project_points_on_path(kind, params, coef, points, guesses, window):  # prag
 
 @njit(cache=True)
 def evaluate_path_points(kind, params, coef, phi, dim):  # pragma: no cover - compiled
-    """:func:`path_eval` at each of ``phi`` (1-D): point and derivatives, each ``(len, dim)``."""
+    """:func:`path_eval` at each of ``phi`` (1-D): point and derivatives, each ``(len, dim)``.
+
+    Parameters
+    ----------
+    kind : int
+        Path family from ``Path.kernel_spec()``: 0 (``PATH_KIND_SPLINE``) or 1
+        (``PATH_KIND_LISSAJOUS``); see :func:`path_eval`.
+    params : ndarray, shape (dim,) or (4 * dim,)
+        Path parameters from ``Path.kernel_spec()``; see :func:`path_eval`.
+    coef : ndarray, shape (K, 4, dim)
+        Spline coefficients from ``Path.kernel_spec()`` (unused for a Lissajous path);
+        see :func:`path_eval`.
+    phi : ndarray, shape (count,)
+        Path variables (one lap per unit), any real values.
+    dim : int
+        Number of path coordinates.
+
+    Returns
+    -------
+    P, D1, D2 : ndarray, shape (count, dim)
+        Points ``p(phi)`` (path length unit) and derivatives ``dp/dphi`` and
+        ``d^2p/dphi^2``, one row per entry of ``phi``.
+    """
     count = phi.shape[0]
     P = np.empty((count, dim))
     D1 = np.empty((count, dim))
@@ -203,6 +368,25 @@ def interpolation_indices(s, s_query):  # pragma: no cover - compiled
     Returns ``(bad, i, w)``: ``bad`` is the first sample where ``s`` does not increase (-1
     when it increases throughout); ``value(s_query) = (1 - w) v[i] + w v[i + 1]``, with the
     end segments extended for queries outside ``[s[0], s[-1]]``.
+
+    Parameters
+    ----------
+    s : ndarray, shape (M,)
+        Sample positions (e.g. path positions of a recorded lap), M >= 2; must be strictly
+        increasing.
+    s_query : ndarray, shape (Q,)
+        Positions to interpolate at, in any order.
+
+    Returns
+    -------
+    bad : int
+        Index ``k`` of the first sample with ``not s[k + 1] > s[k]`` (NaN included), or -1.
+        When ``bad >= 0``, ``i`` and ``w`` are uninitialised.
+    i : ndarray of intp, shape (Q,)
+        Segment start of each query, ``0 <= i <= M - 2``.
+    w : ndarray, shape (Q,)
+        Weight of ``v[i + 1]``; in ``[0, 1]`` inside the samples, outside it for the
+        extrapolated queries.
     """
     M = s.shape[0]
     Q = s_query.shape[0]
@@ -221,7 +405,23 @@ def interpolation_indices(s, s_query):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def interpolate_rows(values, i, w):  # pragma: no cover - compiled
-    """``(1 - w) values[i] + w values[i + 1]`` row by row."""
+    """``(1 - w) values[i] + w values[i + 1]`` row by row.
+
+    Parameters
+    ----------
+    values : ndarray, shape (M, k)
+        Samples, one row per sample position.
+    i : ndarray of intp, shape (Q,)
+        Segment starts, ``0 <= i[q] <= M - 2`` (not checked), e.g. from
+        :func:`interpolation_indices`.
+    w : ndarray, shape (Q,)
+        Weights of ``values[i + 1]``.
+
+    Returns
+    -------
+    ndarray, shape (Q, k)
+        The interpolated rows.
+    """
     Q = i.shape[0]
     k = values.shape[1]
     out = np.empty((Q, k))
@@ -234,7 +434,19 @@ def interpolate_rows(values, i, w):  # pragma: no cover - compiled
 
 @njit(cache=True, inline="always")
 def _interpolate_sorted(s, values, s_query, out):  # pragma: no cover - compiled
-    """``out[q] = values`` at ``s_query[q]`` by :func:`interpolation_indices`' rule."""
+    """``out[q] = values`` at ``s_query[q]`` by :func:`interpolation_indices`' rule.
+
+    Parameters
+    ----------
+    s : ndarray, shape (M,)
+        Strictly increasing sample positions (not checked), M >= 2.
+    values : ndarray, shape (M, c)
+        Samples at ``s``.
+    s_query : ndarray, shape (Q,)
+        Positions to interpolate at (linear extrapolation outside ``[s[0], s[-1]]``).
+    out : ndarray, shape (Q, c)
+        Written: the interpolated values.
+    """
     M = s.shape[0]
     for q in range(s_query.shape[0]):
         j = np.searchsorted(s, s_query[q]) - 1
@@ -254,6 +466,41 @@ def regrid_on_normals(kind, params, coef, predicted, u_next, s_nodes, pos,  # pr
     those of the grid, and removes the tangential part of each position offset from the
     path. Returns ``(bad, on_grid, u_grid)``; ``bad`` is the first node where ``phi`` does
     not increase (-1 when it increases throughout; the outputs are then valid).
+
+    Parameters
+    ----------
+    kind : int
+        Path family from ``Path.kernel_spec()``: 0 (``PATH_KIND_SPLINE``) or 1
+        (``PATH_KIND_LISSAJOUS``); see :func:`path_eval`.
+    params : ndarray, shape (dim,) or (4 * dim,)
+        Path parameters from ``Path.kernel_spec()``; see :func:`path_eval`.
+    coef : ndarray, shape (K, 4, dim)
+        Spline coefficients from ``Path.kernel_spec()`` (unused for a Lissajous path);
+        see :func:`path_eval`.
+    predicted : ndarray, shape (N + 1, n)
+        Predicted states of the next lap at the grid nodes (finite values).
+    u_next : ndarray, shape (N, m)
+        Predicted inputs of the next lap, one per path step ``[s_q, s_q+1)``.
+    s_nodes : ndarray, shape (N + 1,)
+        Increasing grid nodes ``s_q`` (path variable), N >= 2; also the projection
+        guesses, and the states are interpolated to them.
+    pos : ndarray of intp, shape (d,)
+        Indices of the path's ``d`` position coordinates in the state vector
+        (``plant.position_indices``), in the path's coordinate order.
+    window : float
+        Half-width of the projection bracket around each node (path variable).
+
+    Returns
+    -------
+    bad : int
+        First node ``q`` with ``not phi[q + 1] > phi[q]``, or -1. When ``bad >= 0``,
+        ``on_grid`` and ``u_grid`` are uninitialised.
+    on_grid : ndarray, shape (N + 1, n)
+        States at ``s_nodes``, with each position on the path's normal at its node (the
+        offset from ``p(s_q)`` has no component along the unit tangent). A node where the
+        path's tangent vanishes gives NaN positions.
+    u_grid : ndarray, shape (N, m)
+        Inputs at the step midpoints of ``s_nodes``.
     """
     N1, n = predicted.shape
     d = pos.shape[0]

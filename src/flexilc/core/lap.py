@@ -59,7 +59,24 @@ class LapRecord:
     def with_path_positions(
         self, path: Path, position_indices, s_start: float = 0.0, window: float = 0.02
     ) -> LapRecord:
-        """A copy with ``path_position`` computed by tracking the projection (eq. 4)."""
+        """A copy with ``path_position`` computed by tracking the projection (eq. 4).
+
+        Parameters
+        ----------
+        path : Path
+            The reference path the lap was flown on.
+        position_indices : sequence of int
+            Which states are the position compared with the path (``Plant.position_indices``).
+        s_start : float
+            Path position near which the first sample lies (0 for a lap that starts at s = 0).
+        window : float
+            Half-width of the bracket, in path variable, in which each sample is projected
+            around the previous sample's path position.
+
+        Returns
+        -------
+        LapRecord
+        """
         s = track_path_positions(path, self.state[:, list(position_indices)], s_start, window)
         return LapRecord(self.time, self.state, self.input, s)
 

@@ -61,6 +61,16 @@ class Path(ABC):
         """Point and first two derivatives at ``phi`` (what eqs. 5-12 need together).
 
         The default calls :meth:`evaluate` three times; the built-in paths share the work.
+
+        Parameters
+        ----------
+        phi : array_like
+            Path variable(s); any real value, taken modulo 1.
+
+        Returns
+        -------
+        p, dp, d2p : ndarray, each of shape ``phi.shape + (dim,)``
+            ``p(phi)``, ``p'(phi)`` and ``p''(phi)``.
         """
         return self.evaluate(phi), self.evaluate(phi, 1), self.evaluate(phi, 2)
 
@@ -73,18 +83,50 @@ class Path(ABC):
         raise NotImplementedError(f"{type(self).__name__} has no compiled representation")
 
     def length(self, samples: int = 4096) -> float:
-        """Arc length of one lap, by the trapezoidal rule on ``|p'(phi)|``."""
+        """Arc length of one lap, by the trapezoidal rule on ``|p'(phi)|``.
+
+        Parameters
+        ----------
+        samples : int
+            Number of uniformly spaced samples of ``phi`` in [0, 1).
+
+        Returns
+        -------
+        float
+            Length in the units of the path (m).
+        """
         phi = np.arange(samples) / samples
         speed = np.linalg.norm(self.evaluate(phi, 1), axis=-1)
         return float(speed.mean())  # periodic trapezoid == mean of uniform samples
 
     def tangent_heading(self, phi: ArrayLike) -> NDArray[np.float64]:
-        """Angle of the tangent ``atan2(p_y', p_x')`` of a planar path (rad)."""
+        """Angle of the tangent ``atan2(p_y', p_x')`` of a planar path (rad).
+
+        Parameters
+        ----------
+        phi : array_like
+            Path variable(s).
+
+        Returns
+        -------
+        ndarray, shape ``phi.shape``
+            Heading in (-pi, pi].
+        """
         d1 = self.evaluate(phi, 1)
         return np.arctan2(d1[..., 1], d1[..., 0])
 
     def sample(self, n: int) -> NDArray[np.float64]:
-        """``n`` points at ``phi = k / n``, k = 0..n-1."""
+        """``n`` points at ``phi = k / n``, k = 0..n-1.
+
+        Parameters
+        ----------
+        n : int
+            Number of points.
+
+        Returns
+        -------
+        ndarray, shape (n, dim)
+        """
         return self.evaluate(np.arange(n) / n)
 
 
@@ -131,6 +173,13 @@ class LissajousPath(Path):
 
     def evaluate_all(self, phi: ArrayLike
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`Path.evaluate_all` by the compiled kernel (one pass for all three).
+
+        Parameters
+        ----------
+        phi : array_like
+            Path variable(s); any real value, taken modulo 1.
+        """
         return _evaluate_all_compiled(self, phi)
 
     def kernel_spec(self) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
@@ -246,6 +295,13 @@ class SplinePath(Path):
 
     def evaluate_all(self, phi: ArrayLike
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`Path.evaluate_all` by the compiled kernel (one pass for all three).
+
+        Parameters
+        ----------
+        phi : array_like
+            Path variable(s); any real value, taken modulo 1.
+        """
         return _evaluate_all_compiled(self, phi)
 
     def kernel_spec(self) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:

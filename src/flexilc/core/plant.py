@@ -113,14 +113,39 @@ class Plant:
     def evaluate_jacobians(
         self, x: NDArray[np.float64], u: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(df/dx, df/du)`` from the user's Jacobians or by complex step."""
+        """``(df/dx, df/du)`` from the user's Jacobians or by complex step.
+
+        Parameters
+        ----------
+        x : ndarray, shape (..., n)
+            States.
+        u : ndarray, shape (..., m)
+            Inputs.
+
+        Returns
+        -------
+        dfdx : ndarray, shape (..., n, n)
+        dfdu : ndarray, shape (..., n, m)
+        """
         if self.jacobians is not None:
             return self.jacobians(x, u)
         return complex_step_jacobians(self.dynamics, x, u)
 
     def state_difference(self, a: NDArray[np.float64], b: NDArray[np.float64]
                          ) -> NDArray[np.float64]:
-        """``a - b``, with angle states wrapped to [-pi, pi)."""
+        """``a - b``, with angle states wrapped to [-pi, pi).
+
+        Parameters
+        ----------
+        a, b : ndarray, shape (..., n)
+            States.
+
+        Returns
+        -------
+        ndarray, shape (..., n)
+            The difference; for each of ``angle_states`` the one in [-pi, pi) (the nearest
+            branch).
+        """
         d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
         if self.angle_states:
             angles = list(self.angle_states)
@@ -128,5 +153,15 @@ class Plant:
         return d
 
     def position(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The spatial position ``r`` of state(s) ``x``."""
+        """The spatial position ``r`` of state(s) ``x``.
+
+        Parameters
+        ----------
+        x : ndarray, shape (..., n)
+            States.
+
+        Returns
+        -------
+        ndarray, shape (..., len(position_indices))
+        """
         return np.asarray(x)[..., list(self.position_indices)]

@@ -227,6 +227,26 @@ def project_points(
     Points whose Newton iteration does not settle inside their bracket fall back to
     :func:`golden_section_position` one by one. Paths with a compiled representation use
     the compiled kernel (the same algorithm, about 20 times faster).
+
+    Parameters
+    ----------
+    path : Path
+    points : array_like, shape (K, dim)
+        Positions to project.
+    s_guess : array_like, shape (K,)
+        A guess of each point's path position; the search stays within ``window`` of it.
+    window : float
+        Half-width of each bracket, in path variable.
+    tol : float
+        Newton stops when its step in phi is below this (numpy form; the compiled kernel
+        uses 1e-13).
+    max_iter : int
+        Newton iterations before the golden-section fallback (numpy form).
+
+    Returns
+    -------
+    ndarray, shape (K,)
+        Path positions phi of eq. (4), each within ``window`` of its guess.
     """
     P = np.asarray(points, dtype=float)
     guess = np.asarray(s_guess, dtype=float)

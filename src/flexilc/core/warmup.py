@@ -32,7 +32,14 @@ UPDATE_KERNELS = (interpolation_indices, interpolate_rows, evaluate_path_points,
 
 
 def warm_up_update_kernels(n_states: int = 2, n_inputs: int = 1) -> None:
-    """Call each kernel of the ILC update once on tiny inputs (cheap once loaded)."""
+    """Call each kernel of the ILC update once on tiny inputs (cheap once loaded).
+
+    Parameters
+    ----------
+    n_states, n_inputs : int
+        The plant's n and m (the kernels' types do not depend on them; realistic sizes
+        keep the calls valid).
+    """
     n, m, d = n_states, n_inputs, 2
     s = np.linspace(0.0, 1.0, 4)
     i, w = interpolation_indices(s, s[:3].copy())[1:]
