@@ -432,30 +432,6 @@ def interpolate_rows(values, i, w):  # pragma: no cover - compiled
     return out
 
 
-@njit(cache=True, inline="always")
-def _interpolate_sorted(s, values, s_query, out):  # pragma: no cover - compiled
-    """``out[q] = values`` at ``s_query[q]`` by :func:`interpolation_indices`' rule.
-
-    Parameters
-    ----------
-    s : ndarray, shape (M,)
-        Strictly increasing sample positions (not checked), M >= 2.
-    values : ndarray, shape (M, c)
-        Samples at ``s``.
-    s_query : ndarray, shape (Q,)
-        Positions to interpolate at (linear extrapolation outside ``[s[0], s[-1]]``).
-    out : ndarray, shape (Q, c)
-        Written: the interpolated values.
-    """
-    M = s.shape[0]
-    for q in range(s_query.shape[0]):
-        j = np.searchsorted(s, s_query[q]) - 1
-        j = min(max(j, 0), M - 2)
-        w = (s_query[q] - s[j]) / (s[j + 1] - s[j])
-        for c in range(values.shape[1]):
-            out[q, c] = values[j, c] * (1.0 - w) + values[j + 1, c] * w
-
-
 @njit(cache=True, error_model="numpy")  # a path without tangent gives NaN, not an exception
 def regrid_on_normals(kind, params, coef, predicted, u_next, s_nodes, pos,  # pragma: no cover
                       window):
@@ -504,27 +480,25 @@ def regrid_on_normals(kind, params, coef, predicted, u_next, s_nodes, pos,  # pr
     """
     N1, n = predicted.shape
     d = pos.shape[0]
-    p = np.empty(d)
-    d1 = np.empty(d)
-    d2 = np.empty(d)
-    r = np.empty(d)
-    phi = np.empty(N1)
+    positions = np.empty((N1, d))
     for q in range(N1):
         for e in range(d):
-            r[e] = predicted[q, pos[e]]
-        phi[q] = project_on_path(kind, params, coef, r, s_nodes[q], window, p, d1, d2)
-    on_grid = np.empty((N1, n))
-    u_grid = np.empty((N1 - 1, u_next.shape[1]))
-    for q in range(N1 - 1):
-        if not phi[q + 1] > phi[q]:
-            return q, on_grid, u_grid
-    _interpolate_sorted(phi, predicted, s_nodes, on_grid)
+            positions[q, e] = predicted[q, pos[e]]
+    phi = project_points_on_path(kind, params, coef, positions, s_nodes, window)
+    bad, i, w = interpolation_indices(phi, s_nodes)
+    if bad >= 0:
+        return bad, np.empty((N1, n)), np.empty((N1 - 1, u_next.shape[1]))
+    on_grid = interpolate_rows(predicted, i, w)
     phi_steps = np.empty(N1 - 1)
     s_steps = np.empty(N1 - 1)
     for q in range(N1 - 1):
         phi_steps[q] = 0.5 * (phi[q] + phi[q + 1])
         s_steps[q] = 0.5 * (s_nodes[q] + s_nodes[q + 1])
-    _interpolate_sorted(phi_steps, u_next, s_steps, u_grid)
+    i, w = interpolation_indices(phi_steps, s_steps)[1:]  # increasing, as phi is
+    u_grid = interpolate_rows(u_next, i, w)
+    p = np.empty(d)
+    d1 = np.empty(d)
+    d2 = np.empty(d)
     for q in range(N1):
         path_eval(kind, params, coef, s_nodes[q], p, d1, d2)
         norm = 0.0
