@@ -60,7 +60,10 @@ class Path(ABC):
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Point and first two derivatives at ``phi`` (what eqs. 5-12 need together).
 
-        The default calls :meth:`evaluate` three times; the built-in paths share the work.
+        A path with a compiled representation (:meth:`kernel_spec`, as the built-in ones)
+        is evaluated by the compiled kernel in one pass -- the same arithmetic as
+        :meth:`evaluate`, without the ~10 numpy temporaries per call that dominate at a few
+        hundred points; any other path calls :meth:`evaluate` three times.
 
         Parameters
         ----------
@@ -72,7 +75,15 @@ class Path(ABC):
         p, dp, d2p : ndarray, each of shape ``phi.shape + (dim,)``
             ``p(phi)``, ``p'(phi)`` and ``p''(phi)``.
         """
-        return self.evaluate(phi), self.evaluate(phi, 1), self.evaluate(phi, 2)
+        try:
+            kind, params, coef = self.kernel_spec()
+        except NotImplementedError:
+            return self.evaluate(phi), self.evaluate(phi, 1), self.evaluate(phi, 2)
+        phi = np.asarray(phi, dtype=float)
+        P, D1, D2 = evaluate_path_points(kind, params, np.ascontiguousarray(coef),
+                                         np.ascontiguousarray(phi.reshape(-1)), self.dim)
+        shape = phi.shape + (self.dim,)
+        return P.reshape(shape), D1.reshape(shape), D2.reshape(shape)
 
     def kernel_spec(self) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
         """``(kind, params, coefficients)`` for the compiled kernels.
@@ -171,33 +182,11 @@ class LissajousPath(Path):
             return -a * w**2 * np.sin(theta)
         raise ValueError(f"derivative must be 0, 1 or 2, got {derivative}")
 
-    def evaluate_all(self, phi: ArrayLike
-                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """:meth:`Path.evaluate_all` by the compiled kernel (one pass for all three).
-
-        Parameters
-        ----------
-        phi : array_like
-            Path variable(s); any real value, taken modulo 1.
-        """
-        return _evaluate_all_compiled(self, phi)
-
     def kernel_spec(self) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
         params = np.concatenate(
             [self.amplitude, self.frequency, self.phase, self.center]
         ).astype(float)
         return PATH_KIND_LISSAJOUS, params, np.zeros((1, 4, self.dim))
-
-
-def _evaluate_all_compiled(path: Path, phi: ArrayLike):
-    """``evaluate_all`` by the compiled kernel (the same arithmetic as ``evaluate``, without
-    the ~10 numpy temporaries per call that dominate at a few hundred points)."""
-    phi = np.asarray(phi, dtype=float)
-    kind, params, coef = path.kernel_spec()
-    P, D1, D2 = evaluate_path_points(kind, params, np.ascontiguousarray(coef),
-                                     np.ascontiguousarray(phi.reshape(-1)), path.dim)
-    shape = phi.shape + (path.dim,)
-    return P.reshape(shape), D1.reshape(shape), D2.reshape(shape)
 
 
 def periodic_spline_coefficients(points: ArrayLike) -> NDArray[np.float64]:
@@ -292,17 +281,6 @@ class SplinePath(Path):
         if derivative == 2:
             return 2.0 * c2 + 6.0 * t * c3
         raise ValueError(f"derivative must be 0, 1 or 2, got {derivative}")
-
-    def evaluate_all(self, phi: ArrayLike
-                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """:meth:`Path.evaluate_all` by the compiled kernel (one pass for all three).
-
-        Parameters
-        ----------
-        phi : array_like
-            Path variable(s); any real value, taken modulo 1.
-        """
-        return _evaluate_all_compiled(self, phi)
 
     def kernel_spec(self) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
         return PATH_KIND_SPLINE, self.drift.copy(), self.coefficients
