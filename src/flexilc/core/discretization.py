@@ -101,6 +101,26 @@ def _solve(Q, R, X, f):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _pade13_sum(A2, A4, A6, c, first, P, out):  # pragma: no cover - compiled
+    """``out = A6 (c13 A6 + c11 A4 + c9 A2) + c7 A6 + c5 A4 + c3 A2 + c1 I`` (Higham 2005's
+    degree-13 evaluation) with the odd coefficients for ``first = 1`` (U = A out) or the
+    even ones ``c12 .. c0`` for ``first = 0`` (V = out); ``P`` is scratch."""
+    k, _, batch = A2.shape
+    for i in range(k):
+        for j in range(k):
+            for b in range(batch):
+                P[i, j, b] = (c[first + 12] * A6[i, j, b] + c[first + 10] * A4[i, j, b]
+                              + c[first + 8] * A2[i, j, b])
+    _mm(A6, P, out)
+    for i in range(k):
+        for j in range(k):
+            one = 1.0 if i == j else 0.0
+            for b in range(batch):
+                out[i, j, b] += (c[first + 6] * A6[i, j, b] + c[first + 4] * A4[i, j, b]
+                                 + c[first + 2] * A2[i, j, b] + c[first] * one)
+
+
+@njit(cache=True)
 def _expm_stack(M, theta, pade):  # pragma: no cover - compiled
     """``exp(M[b])`` for each b: scaling and squaring with a Pade approximant (Higham 2005).
 
@@ -166,29 +186,9 @@ def _expm_stack(M, theta, pade):  # pragma: no cover - compiled
     else:
         _mm(A2, A2, A4)
         _mm(A4, A2, A6)
-        for i in range(k):
-            for j in range(k):
-                for b in range(batch):
-                    P[i, j, b] = c[13] * A6[i, j, b] + c[11] * A4[i, j, b] + c[9] * A2[i, j, b]
-        _mm(A6, P, T)
-        for i in range(k):
-            for j in range(k):
-                one = 1.0 if i == j else 0.0
-                for b in range(batch):
-                    T[i, j, b] += (c[7] * A6[i, j, b] + c[5] * A4[i, j, b] + c[3] * A2[i, j, b]
-                                   + c[1] * one)
+        _pade13_sum(A2, A4, A6, c, 1, P, T)  # odd coefficients: U = A T
         _mm(A, T, U)
-        for i in range(k):
-            for j in range(k):
-                for b in range(batch):
-                    P[i, j, b] = c[12] * A6[i, j, b] + c[10] * A4[i, j, b] + c[8] * A2[i, j, b]
-        _mm(A6, P, V)
-        for i in range(k):
-            for j in range(k):
-                one = 1.0 if i == j else 0.0
-                for b in range(batch):
-                    V[i, j, b] += (c[6] * A6[i, j, b] + c[4] * A4[i, j, b] + c[2] * A2[i, j, b]
-                                   + c[0] * one)
+        _pade13_sum(A2, A4, A6, c, 0, P, V)  # even coefficients: V
     # Q = V - U into A2, R = V + U into A4 (scratch no longer needed)
     for i in range(k):
         for j in range(k):
