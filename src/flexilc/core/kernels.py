@@ -114,14 +114,8 @@ def golden_on_path(kind, params, coef, r, s_guess, window, tol):  # pragma: no c
 
     Parameters
     ----------
-    kind : int
-        Path family from ``Path.kernel_spec()``: 0 (``PATH_KIND_SPLINE``) or 1
-        (``PATH_KIND_LISSAJOUS``); see :func:`path_eval`.
-    params : ndarray, shape (dim,) or (4 * dim,)
-        Path parameters from ``Path.kernel_spec()``; see :func:`path_eval`.
-    coef : ndarray, shape (K, 4, dim)
-        Spline coefficients from ``Path.kernel_spec()`` (unused for a Lissajous path);
-        see :func:`path_eval`.
+    kind, params, coef : int, ndarray, ndarray
+        The path as ``Path.kernel_spec()`` gives it (see :func:`path_eval`).
     r : ndarray, shape (dim,)
         Point to project (path length unit).
     s_guess : float
@@ -176,14 +170,8 @@ def project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2):  # pragm
 
     Parameters
     ----------
-    kind : int
-        Path family from ``Path.kernel_spec()``: 0 (``PATH_KIND_SPLINE``) or 1
-        (``PATH_KIND_LISSAJOUS``); see :func:`path_eval`.
-    params : ndarray, shape (dim,) or (4 * dim,)
-        Path parameters from ``Path.kernel_spec()``; see :func:`path_eval`.
-    coef : ndarray, shape (K, 4, dim)
-        Spline coefficients from ``Path.kernel_spec()`` (unused for a Lissajous path);
-        see :func:`path_eval`.
+    kind, params, coef : int, ndarray, ndarray
+        The path as ``Path.kernel_spec()`` gives it (see :func:`path_eval`).
     r : ndarray, shape (dim,)
         Point to project (path length unit).
     s_guess : float
@@ -287,14 +275,8 @@ def project_points_on_path(kind, params, coef, points, guesses, window):  # prag
 
     Parameters
     ----------
-    kind : int
-        Path family from ``Path.kernel_spec()``: 0 (``PATH_KIND_SPLINE``) or 1
-        (``PATH_KIND_LISSAJOUS``); see :func:`path_eval`.
-    params : ndarray, shape (dim,) or (4 * dim,)
-        Path parameters from ``Path.kernel_spec()``; see :func:`path_eval`.
-    coef : ndarray, shape (K, 4, dim)
-        Spline coefficients from ``Path.kernel_spec()`` (unused for a Lissajous path);
-        see :func:`path_eval`.
+    kind, params, coef : int, ndarray, ndarray
+        The path as ``Path.kernel_spec()`` gives it (see :func:`path_eval`).
     points : ndarray, shape (M, dim)
         Points to project (path length unit), one per row.
     guesses : ndarray, shape (M,)
@@ -326,14 +308,8 @@ def evaluate_path_points(kind, params, coef, phi, dim):  # pragma: no cover - co
 
     Parameters
     ----------
-    kind : int
-        Path family from ``Path.kernel_spec()``: 0 (``PATH_KIND_SPLINE``) or 1
-        (``PATH_KIND_LISSAJOUS``); see :func:`path_eval`.
-    params : ndarray, shape (dim,) or (4 * dim,)
-        Path parameters from ``Path.kernel_spec()``; see :func:`path_eval`.
-    coef : ndarray, shape (K, 4, dim)
-        Spline coefficients from ``Path.kernel_spec()`` (unused for a Lissajous path);
-        see :func:`path_eval`.
+    kind, params, coef : int, ndarray, ndarray
+        The path as ``Path.kernel_spec()`` gives it (see :func:`path_eval`).
     phi : ndarray, shape (count,)
         Path variables (one lap per unit), any real values.
     dim : int
@@ -445,14 +421,8 @@ def regrid_on_normals(kind, params, coef, predicted, u_next, s_nodes, pos,  # pr
 
     Parameters
     ----------
-    kind : int
-        Path family from ``Path.kernel_spec()``: 0 (``PATH_KIND_SPLINE``) or 1
-        (``PATH_KIND_LISSAJOUS``); see :func:`path_eval`.
-    params : ndarray, shape (dim,) or (4 * dim,)
-        Path parameters from ``Path.kernel_spec()``; see :func:`path_eval`.
-    coef : ndarray, shape (K, 4, dim)
-        Spline coefficients from ``Path.kernel_spec()`` (unused for a Lissajous path);
-        see :func:`path_eval`.
+    kind, params, coef : int, ndarray, ndarray
+        The path as ``Path.kernel_spec()`` gives it (see :func:`path_eval`).
     predicted : ndarray, shape (N + 1, n)
         Predicted states of the next lap at the grid nodes (finite values).
     u_next : ndarray, shape (N, m)
