@@ -386,8 +386,8 @@ class FlexibleTimeILC:
                 f"too far from a region constraint for the input-change limit to bring it "
                 f"back (constraints: {', '.join(self.lp.row_names) or 'none'})", lp)
 
-        predicted = x_nodes + lp.dx
-        u_next = u_steps + lp.du
+        predicted = raw_predicted = x_nodes + lp.dx  # x^k + dx on the grid, before re-gridding
+        u_next = raw_u_next = u_steps + lp.du
         if self.nominal_path is None:
             self.nominal_path = reference.path
         if settings.path_parameterization != "predicted":
@@ -404,7 +404,7 @@ class FlexibleTimeILC:
             reference=Reference(path_next, feedforward), lp=lp, s_nodes=self.s_nodes,
             state_nominal=x_nodes, input_nominal=u_steps, state_predicted=predicted,
             nominal_objective=self.objective_value(x_nodes, u_steps),
-            predicted_objective=self.objective_value(x_nodes + lp.dx, u_steps + lp.du),
+            predicted_objective=self.objective_value(raw_predicted, raw_u_next),
             timings_ms=timings,
         )
 
