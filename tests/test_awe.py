@@ -394,32 +394,6 @@ def test_infeasible_update_keeps_the_lap():
     assert lap_metrics(case, lap).lp_status == "not solved"
 
 
-def test_update_runs_blas_single_threaded_and_restores_the_pools(monkeypatch):
-    # ILCSettings.single_thread: BLAS/OpenMP pools at one thread inside the update only
-    from threadpoolctl import threadpool_info, threadpool_limits
-
-    import flexilc.core.ilc as ilc_module
-
-    case = build_awe_case()
-    lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
-    seen = []
-    original = ilc_module.path_jacobians
-
-    def recording(*args):
-        seen.append([pool["num_threads"] for pool in threadpool_info()])
-        return original(*args)
-
-    monkeypatch.setattr(ilc_module, "path_jacobians", recording)
-    with threadpool_limits(limits=2):
-        before = [pool["num_threads"] for pool in threadpool_info()]
-        if not before or max(before) < 2:
-            pytest.skip("no thread pool with more than one thread to limit on this machine")
-        case.ilc.update(lap, case.initial_reference, case.initial_state)
-        after = [pool["num_threads"] for pool in threadpool_info()]
-    assert seen == [[1] * len(before)]
-    assert after == before
-
-
 def test_building_the_updater_loads_every_kernel_the_update_uses():
     # FlexibleTimeILC warms its kernels up when built, so the first lap boundary does not
     # wait for numba. In a fresh process (signatures from other tests would hide a miss):
@@ -480,28 +454,6 @@ def test_awe_regression_against_stored_reference():
     np.testing.assert_array_equal(now["waypoints_inside"], stored["waypoints_inside"])
 
 
-def test_overlapping_updates_share_one_thread_limit():
-    # two updates in flight at once (threads): the first to leave must not give the pools
-    # their threads back while the other is still running
-    from threadpoolctl import threadpool_info, threadpool_limits
-
-    from flexilc.core.ilc import _enter_single_thread, _leave_single_thread
-
-    def threads():
-        return [pool["num_threads"] for pool in threadpool_info()]
-
-    with threadpool_limits(limits=2):
-        before = threads()
-        if not before or max(before) < 2:
-            pytest.skip("no thread pool with more than one thread to limit on this machine")
-        _enter_single_thread()  # update A starts
-        _enter_single_thread()  # update B starts
-        _leave_single_thread()  # A ends, B still running
-        assert threads() == [1] * len(before)
-        _leave_single_thread()  # B ends
-        assert threads() == before
-
-
 class _PathWithoutKernel:
     """A path with only evaluate/evaluate_all: forces the numpy branches of the update."""
 
@@ -550,42 +502,6 @@ def test_a_folded_prediction_is_named_by_both_forms():
                       (case.ilc._to_path_coordinates_numpy, _PathWithoutKernel(path))):
         with pytest.raises(FlexILCError, match="folds back .* node 60"):
             regrid(p, raw, update.input_nominal)
-
-
-class _FakePool:
-    """A thread pool for the limit/restore logic; ``fail`` makes set_num_threads raise."""
-
-    def __init__(self, n_threads, fail=()):
-        self.n_threads, self.fail = n_threads, set(fail)
-
-    def get_num_threads(self):
-        return self.n_threads
-
-    def set_num_threads(self, n):
-        if n in self.fail:
-            raise OSError(f"cannot set {n} threads")
-        self.n_threads = n
-
-
-def test_a_pool_that_fails_to_limit_or_restore_costs_a_warning_not_the_update(monkeypatch):
-    import flexilc.core.ilc as ilc_module
-
-    good, bad_limit, bad_restore = _FakePool(4), _FakePool(3, fail={1}), _FakePool(2, fail={2})
-    monkeypatch.setattr(ilc_module, "_threadpool_controllers",
-                        lambda: [good, bad_limit, bad_restore])
-    case = build_awe_case()
-    lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
-    with pytest.warns(RuntimeWarning) as warned:
-        update = case.ilc.update(lap, case.initial_reference, case.initial_state)
-    assert update.lp.status == "Optimal"
-    assert any("could not limit" in str(w.message) for w in warned)
-    # the pool limited before the failure is restored; bad_restore was never reached
-    assert (good.n_threads, bad_limit.n_threads, bad_restore.n_threads) == (4, 3, 2)
-    # a failing restore: the other pools are still given their threads back
-    monkeypatch.setattr(ilc_module, "_threadpool_controllers", lambda: [bad_restore, good])
-    with pytest.warns(RuntimeWarning, match="could not restore 2 threads"):
-        case.ilc.update(lap, case.initial_reference, case.initial_state)
-    assert good.n_threads == 4 and bad_restore.n_threads == 1
 
 
 def test_previous_parameterization_puts_each_predicted_point_on_the_normal():

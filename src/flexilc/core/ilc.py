@@ -23,15 +23,11 @@ is second-order accurate in ds and predicted the next lap better in our measurem
 
 from __future__ import annotations
 
-import sys
-import threading
 import time
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from threadpoolctl import ThreadpoolController
 
 from .discretization import zoh_discretize
 from .economic_lp import EconomicLP, EconomicProblem, LPResult
@@ -54,80 +50,6 @@ _FOLDED = ("the predicted path folds back on the previous one at node {q} (s={s:
            "projections onto the path the lap was flown on do not increase there, so the "
            "next reference cannot be parameterised on its normals (path_parameterization "
            "'predicted' does not need them)")
-
-_THREADPOOLS: ThreadpoolController | None = None
-_THREADPOOLS_MODULE_COUNT = -1
-
-
-def _threadpool_controllers() -> list:
-    """The BLAS/OpenMP pools loaded in this process (rescanned after new imports)."""
-    global _THREADPOOLS, _THREADPOOLS_MODULE_COUNT
-    if _THREADPOOLS is None or len(sys.modules) != _THREADPOOLS_MODULE_COUNT:
-        _THREADPOOLS = ThreadpoolController()
-        _THREADPOOLS_MODULE_COUNT = len(sys.modules)
-    return _THREADPOOLS.lib_controllers
-
-
-def _limit_threadpools(restore: list[tuple[object, int]]) -> None:
-    """Set every BLAS/OpenMP pool that has more than one thread to one, appending each to
-    ``restore`` (with its thread count) *before* changing it, so a failure part-way loses
-    none.
-
-    ``ThreadpoolController.limit`` does the same but re-reads every pool's state (~40 us per
-    update). The scan for loaded pools (~0.4 ms) is repeated only when a module has been
-    imported since the last one: native BLAS/OpenMP libraries arrive with imports (scipy
-    brings its own OpenBLAS, for instance), and a pool loaded after the scan would not be
-    limited.
-    """
-    for lib in _threadpool_controllers():
-        n_threads = lib.get_num_threads()
-        if n_threads is not None and n_threads != 1:
-            restore.append((lib, n_threads))
-            lib.set_num_threads(1)
-
-
-_SINGLE_THREAD_LOCK = threading.Lock()
-_SINGLE_THREAD_USERS = 0
-_SINGLE_THREAD_RESTORE: list[tuple[object, int]] = []
-
-
-def _enter_single_thread() -> None:
-    """Pools at one thread until the matching :func:`_leave_single_thread`.
-
-    Counted, so that updates running at the same time in several threads share one limit:
-    the first to enter sets it, the last to leave restores the pools (a per-call restore
-    would let one thread give the pools back their threads while another is mid-update).
-    A pool that cannot be limited or restored is reported as a warning: thread counts are a
-    speed matter and must not cost the update its result.
-    """
-    global _SINGLE_THREAD_USERS, _SINGLE_THREAD_RESTORE
-    with _SINGLE_THREAD_LOCK:
-        if _SINGLE_THREAD_USERS == 0:
-            restore: list[tuple[object, int]] = []
-            try:
-                _limit_threadpools(restore)
-            except Exception as error:  # noqa: BLE001 - any library's failure, reported
-                warnings.warn(f"flexilc: could not limit the BLAS/OpenMP threads for the ILC "
-                              f"update ({error!r}); it runs with them as they are",
-                              RuntimeWarning, stacklevel=3)
-            _SINGLE_THREAD_RESTORE = restore
-        _SINGLE_THREAD_USERS += 1
-
-
-def _leave_single_thread() -> None:
-    global _SINGLE_THREAD_USERS, _SINGLE_THREAD_RESTORE
-    with _SINGLE_THREAD_LOCK:
-        _SINGLE_THREAD_USERS -= 1
-        if _SINGLE_THREAD_USERS == 0:
-            restore, _SINGLE_THREAD_RESTORE = _SINGLE_THREAD_RESTORE, []
-            for lib, n_threads in restore:
-                try:
-                    lib.set_num_threads(n_threads)
-                except Exception as error:  # noqa: BLE001 - reported, the others restored
-                    warnings.warn(f"flexilc: could not restore {n_threads} threads of a "
-                                  f"BLAS/OpenMP pool ({error!r})", RuntimeWarning,
-                                  stacklevel=3)
-
 
 @dataclass(frozen=True)
 class ILCSettings:
@@ -157,8 +79,9 @@ class ILCSettings:
         :meth:`FlexibleTimeILC.update` (angle states on the nearest branch, see
         :class:`Plant` ``angle_states``); False forces ``dx_0 = 0`` as printed in the paper.
     single_thread : bool
-        Limit BLAS/OpenMP to one thread during the update (multi-threaded BLAS on tiny batched
-        matrices has been seen to take 500-1000 times longer).
+        Kept for compatibility; no effect. The update once limited BLAS/OpenMP pools to one
+        thread; since its batched linear algebra runs in compiled kernels it makes no BLAS
+        call that a pool could slow down (median update 1.05-1.13 ms with the limit on or off).
     """
 
     ds: float = 0.005
@@ -267,17 +190,16 @@ class FlexibleTimeILC:
         self.lp = EconomicLP(problem, N, plant.n_states, plant.n_inputs)
         ds = self.settings.ds
         self.s_nodes = np.arange(N + 1) * ds
-        if self.settings.linearization == "midpoint":
-            self.s_steps = (np.arange(N) + 0.5) * ds
-        else:
-            self.s_steps = np.arange(N) * ds
+        # the input of step q is held over [s_q, s_q+1) and stored at its middle (the
+        # feedforward grid), so it is always sampled there; only A(s), B(s) move to the node
+        # with linearization='node' (sampling the input at the node too, as before, stored a
+        # value a half step early: 66-210 mm prediction error instead of 2-4 mm)
+        self.s_steps = (np.arange(N) + 0.5) * ds
         self._s_query = np.concatenate([self.s_nodes, self.s_steps])
         wx, wu = problem.objective.weights(N, plant.n_states, plant.n_inputs)
         self._objective_weights = (wx, wu)
-        # pay for loading compiled kernels and scanning thread pools now, not at the end of
-        # the first lap (~40 ms otherwise)
+        # pay for loading compiled kernels now, not at the end of the first lap (~40 ms)
         warm_up_update_kernels(plant.n_states, plant.n_inputs)
-        _threadpool_controllers()
 
     def objective_value(self, state_nodes: NDArray, input_steps: NDArray) -> float:
         """``Psi_x x + Psi_u u`` of a lap on the grid (eq. 21 with the absolute values).
@@ -339,15 +261,6 @@ class FlexibleTimeILC:
         InfeasibleUpdateError
             If the LP has no optimal solution; its ``result`` holds the LP outcome.
         """
-        if not self.settings.single_thread:
-            return self._update(lap, reference, next_initial_state)
-        _enter_single_thread()
-        try:
-            return self._update(lap, reference, next_initial_state)
-        finally:
-            _leave_single_thread()
-
-    def _update(self, lap, reference, next_initial_state) -> ILCUpdate:
         settings, plant = self.settings, self.plant
         timings: dict[str, float] = {}
         t_start = tick = time.perf_counter()
@@ -368,7 +281,11 @@ class FlexibleTimeILC:
         u_steps = interpolate(lap.input, i[N1:], w[N1:])
         lap_time("reparameterize")
 
-        A, B = path_jacobians(plant, reference.path, x_steps, u_steps, self.s_steps)
+        if settings.linearization == "midpoint":
+            A, B = path_jacobians(plant, reference.path, x_steps, u_steps, self.s_steps)
+        else:  # eq. (13) as printed: at the node s_q, with the step's (held) input
+            A, B = path_jacobians(plant, reference.path, x_nodes[:-1], u_steps,
+                                  self.s_nodes[:-1])
         lap_time("linearize")
         Ad, Bd = zoh_discretize(A, B, settings.ds)
         lap_time("discretize")
