@@ -1,10 +1,12 @@
 """Configuration validation, the command line, and the result files' interface."""
 
 import csv
+import importlib.metadata
 import json
 
 import pytest
 
+import flexilc
 from flexilc.cli import main
 from flexilc.config import load_config
 from flexilc.core import ConfigurationError
@@ -111,3 +113,9 @@ def test_bench_writes_its_csv_interface(tmp_path, capsys):
     for name in ["simulate_lap", "simulate_lap_python", "default_run", "update_in_run"]:
         assert len(by_name[name]) == 1, name
     assert "real time" in capsys.readouterr().out
+
+
+def test_installed_version_is_the_package_version():
+    # pyproject.toml reads the version from flexilc.__version__ (the one place it is written);
+    # a mismatch here means the environment was installed from another version: reinstall
+    assert importlib.metadata.version("flexilc") == flexilc.__version__
