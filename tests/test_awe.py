@@ -403,7 +403,12 @@ def test_building_the_updater_loads_every_kernel_the_update_uses():
 
     script = (
         "from flexilc.cases.awe import build_awe_case\n"
-        "from flexilc.core.warmup import UPDATE_KERNELS\n"
+        "import sys\n"
+        "K, L, D, P = (sys.modules['flexilc.core.' + m] for m in\n"
+        "              ('kernels', 'lifting', 'discretization', 'path_dynamics'))\n"
+        "UPDATE_KERNELS = [K.interpolation_indices, K.interpolate_rows, K.evaluate_path_points,\n"
+        "    K.regrid_on_normals, P._chain_rule, D._expm_stack,\n"
+        "    L._adjoint, L._propagate]\n"
         "case = build_awe_case()\n"
         "before = [len(k.signatures) for k in UPDATE_KERNELS]\n"
         "ref, x0 = case.initial_reference, case.initial_state\n"
@@ -454,54 +459,14 @@ def test_awe_regression_against_stored_reference():
     np.testing.assert_array_equal(now["waypoints_inside"], stored["waypoints_inside"])
 
 
-class _PathWithoutKernel:
-    """A path with only evaluate/evaluate_all: forces the numpy branches of the update."""
-
-    def __init__(self, path):
-        self._path, self.dim = path, path.dim
-
-    def evaluate(self, phi, derivative=0):
-        return self._path.evaluate(phi, derivative)
-
-    def evaluate_all(self, phi):
-        return self._path.evaluate_all(phi)
-
-    def kernel_spec(self):
-        raise NotImplementedError
-
-
-def test_compiled_regrid_matches_the_numpy_form():
-    # the next reference's re-gridding (predicted points onto the normals of the flown path)
-    # runs compiled for paths with a kernel spec; hold it to the numpy form on the nominal
-    # figure-8 and on a learned spline path. Both project by Newton to |step| < 1e-13 in
-    # phi; |p'| ~ 150 m turns that into ~1e-11 m, so 1e-9 (relative to 1 + |value|).
-    case = build_awe_case()
-    ilc, x0 = case.ilc, case.initial_state
-    reference = case.initial_reference
-    for _ in range(2):
-        lap = case.simulator.simulate_lap(x0, reference)
-        update = ilc.update(lap, reference, x0)
-        raw = update.state_nominal + update.lp.dx
-        u_next = update.input_nominal + update.lp.du
-        for path in (reference.path, update.reference.path):
-            compiled = ilc._to_path_coordinates(path, raw, u_next)
-            numpy_form = ilc._to_path_coordinates_numpy(_PathWithoutKernel(path), raw, u_next)
-            for got, want in zip(compiled, numpy_form, strict=True):
-                assert_allclose(got, want, rtol=0, atol=1e-9 * (1.0 + np.abs(want).max()))
-        reference = update.reference
-
-
-def test_a_folded_prediction_is_named_by_both_forms():
+def test_a_folded_prediction_is_named():
     case = build_awe_case()
     lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
     update = case.ilc.update(lap, case.initial_reference, case.initial_state)
     raw = (update.state_nominal + update.lp.dx).copy()
     raw[[60, 61]] = raw[[61, 60]]  # two predicted points swapped: the path folds back
-    path = case.initial_reference.path
-    for regrid, p in ((case.ilc._to_path_coordinates, path),
-                      (case.ilc._to_path_coordinates_numpy, _PathWithoutKernel(path))):
-        with pytest.raises(FlexILCError, match="folds back .* node 60"):
-            regrid(p, raw, update.input_nominal)
+    with pytest.raises(FlexILCError, match="folds back .* node 60"):
+        case.ilc._to_path_coordinates(case.initial_reference.path, raw, update.input_nominal)
 
 
 def test_previous_parameterization_puts_each_predicted_point_on_the_normal():

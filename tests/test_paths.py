@@ -11,7 +11,7 @@ from numpy.testing import assert_allclose
 from scipy.interpolate import CubicSpline
 
 from conftest import figure_eight
-from flexilc.core import LissajousPath, Path, SplinePath, periodic_spline_coefficients
+from flexilc.core import LissajousPath, SplinePath, periodic_spline_coefficients
 
 PHI = np.linspace(-0.7, 1.8, 53)  # includes values outside [0, 1) (evaluate wraps them)
 
@@ -208,32 +208,37 @@ def test_spline_property_random_points(K, dim, data):
                     atol=1e-11 * scale)
 
 
-# ---------------------------------------------------------------- evaluate_all
+# ---------------------------------------------------------------- evaluation
 
 
-class _PlainPath(Path):  # a Path with only evaluate(): the base-class evaluate_all
-    dim = 2
+def _lissajous_closed_form(path, phi, k):
+    """The Lissajous formula and its derivatives, written out here as the independent
+    reference of the compiled evaluation."""
+    a, f = np.asarray(path.amplitude), 2 * np.pi * np.asarray(path.frequency)
+    theta = f * np.asarray(phi)[..., None] + np.asarray(path.phase)
+    return [np.asarray(path.center) + a * np.sin(theta), a * f * np.cos(theta),
+            -a * f**2 * np.sin(theta)][k]
 
-    def evaluate(self, phi, derivative=0):
-        return figure_eight().evaluate(phi, derivative)
 
-
-@pytest.mark.parametrize(
-    "path",
-    [
-        figure_eight(),
-        LissajousPath((2.0, 1.0, 0.5), (1, 3, 2), (0.1, 0.2, 0.3), (1.0, 2.0, 3.0)),
-        SplinePath(_random_closed_points(np.random.default_rng(3), 40)),
-        SplinePath(_random_closed_points(np.random.default_rng(4), 40), drift=[0.7, -1.2]),
-        _PlainPath(),
-    ],
-    ids=["fig8", "lissajous3d", "spline", "spline-drift", "base-class"],
-)
-def test_evaluate_all_is_evaluate_of_each_order(path):
-    # evaluate_all shares the segment lookup / trigonometry of the three evaluate() calls;
-    # it must reproduce them to rounding (same operations, reordered by at most a product).
+@pytest.mark.parametrize("path", [
+    figure_eight(),
+    LissajousPath((2.0, 1.0, 0.5), (1, 3, 2), (0.1, 0.2, 0.3), (1.0, 2.0, 3.0)),
+], ids=["fig8", "lissajous3d"])
+def test_lissajous_evaluation_matches_the_closed_form(path):
+    # the kernel evaluates the same formula with libm's sin/cos instead of numpy's: an ulp of
+    # the argument (|2 pi f phi| <= 25) times the derivative factor (2 pi f)^k: 1e-13 relative
     p, d1, d2 = path.evaluate_all(PHI)
     for k, got in enumerate((p, d1, d2)):
-        want = path.evaluate(PHI, k)
+        want = _lissajous_closed_form(path, PHI, k)
         assert got.shape == want.shape
-        assert_allclose(got, want, rtol=1e-14, atol=1e-14 * np.abs(want).max())
+        assert_allclose(got, want, rtol=0, atol=1e-13 * np.abs(want).max())
+        assert_allclose(path.evaluate(PHI, k), got, rtol=0, atol=0)
+
+
+def test_spline_path_from_function_reproduces_the_curve():
+    # 1024 knots on the figure-8 (fourth derivative 7.5 (4 pi)^4 ~ 1.9e5 m): the cubic's
+    # error ~ h^4 max|p^(4)| / 384 = 5e-10 m; 1e-8 m leaves a factor 20
+    fig8 = figure_eight()
+    spline = SplinePath.from_function(fig8.evaluate)
+    phi = np.linspace(0.0, 1.0, 997)
+    assert_allclose(spline.evaluate(phi), fig8.evaluate(phi), rtol=0, atol=1e-8)

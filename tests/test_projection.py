@@ -8,7 +8,6 @@ from numpy.testing import assert_allclose
 
 from flexilc.core import (
     LissajousPath,
-    Path,
     SplinePath,
     golden_section_position,
     newton_position,
@@ -17,18 +16,6 @@ from flexilc.core import (
     track_path_positions,
 )
 from flexilc.core.projection import project_points
-
-
-class PythonOnlyPath(Path):
-    """Delegates to a path but has no compiled representation (``kernel_spec`` raises), so
-    ``project_points`` takes its pure-Python (vectorised Newton) branch."""
-
-    def __init__(self, inner):
-        self.inner = inner
-        self.dim = inner.dim
-
-    def evaluate(self, phi, derivative=0):
-        return self.inner.evaluate(phi, derivative)
 
 
 def _points_near(path, rng, count, offset=0.5, along=0.3):
@@ -116,17 +103,15 @@ def test_bracket_is_respected_far_from_minimum(fig8):
     assert_allclose(s, 0.22, atol=1e-9)
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_project_points_equals_scalar_version(fig8, rng, compiled):
+def test_project_points_equals_scalar_version(fig8, rng):
     r, guess = _points_near(fig8, rng, 60)
-    batch = project_points(fig8 if compiled else PythonOnlyPath(fig8), r, guess)
+    batch = project_points(fig8, r, guess)
     scalar = np.array([newton_position(fig8, ri, g) for ri, g in zip(r, guess, strict=True)])
     # both are converged Newton iterations (steps < 1e-12): agree to ~1e-12 in phi
     assert_allclose(batch, scalar, rtol=0, atol=1e-11)
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_project_points_negative_curvature_falls_back_like_scalar(fig8, compiled):
+def test_project_points_negative_curvature_falls_back_like_scalar(fig8):
     # (Caught a bug in the pure-Python branch: a point with curvature <= 0 got step 0 and was
     # marked converged, returning the guess instead of falling back to golden section.)
     # (14, 0.5) lies inside the right lobe, 11 m from the tip p(0.25) = (25, 0), beyond the
@@ -138,8 +123,7 @@ def test_project_points_negative_curvature_falls_back_like_scalar(fig8, compiled
     golden = golden_section_position(fig8, r[0], 0.25)
     assert abs(scalar - golden) < 1e-9
     assert _sqdist(fig8, r[0], golden) < _sqdist(fig8, r[0], 0.25)
-    path = fig8 if compiled else PythonOnlyPath(fig8)
-    assert_allclose(project_points(path, r, [0.25]), [scalar], atol=1e-9)
+    assert_allclose(project_points(fig8, r, [0.25]), [scalar], atol=1e-9)
 
 
 def test_track_path_positions_is_continuous_over_a_lap(fig8):

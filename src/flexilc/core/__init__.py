@@ -1,5 +1,13 @@
 """The general flexible-time economic ILC method (paper Section II). Knows nothing of kites."""
 
+from .compiled import (
+    DYNAMICS_SIGNATURE,
+    FEEDBACK_SIGNATURE,
+    FEEDBACK_WORK_SIZE,
+    JACOBIANS_SIGNATURE,
+    kernel,
+    typed_kernel,
+)
 from .discretization import expm_batch, zoh_discretize
 from .economic_lp import (
     EconomicLP,
@@ -19,18 +27,31 @@ from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, p
 from .loop import MODES, LapResult, RunResult, run_laps
 from .path_dynamics import path_dynamics, path_jacobians
 from .paths import LissajousPath, Path, SplinePath, periodic_spline_coefficients
-from .plant import Plant, complex_step_jacobians
+from .plant import CompiledModel, Plant, complex_step_jacobians, finite_difference_jacobians
 from .projection import (
     golden_section_position,
     newton_position,
     path_position,
     path_rate,
+    project_points,
     track_path_positions,
 )
 from .reference import Feedforward, Reference, path_through_prediction
-from .simulate import ClosedLoopSimulator, FeedbackLaw, LapTrajectory, rk4_step, wrap_angle
+from .simulate import (
+    ClosedLoopSimulator,
+    CompiledFeedback,
+    FeedbackLaw,
+    LapTrajectory,
+    closed_loop_lap,
+    rk4_step,
+    wrap_angle,
+)
 
 __all__ = [
+    "CompiledFeedback", "CompiledModel", "DYNAMICS_SIGNATURE", "FEEDBACK_SIGNATURE",
+    "FEEDBACK_WORK_SIZE",
+    "JACOBIANS_SIGNATURE", "closed_loop_lap", "finite_difference_jacobians", "kernel",
+    "project_points", "typed_kernel",
     "ClosedLoopSimulator", "ConfigurationError", "EconomicLP", "EconomicProblem",
     "FeedbackLaw", "Feedforward", "FlexILCError", "FlexibleTimeILC", "ILCSettings", "ILCUpdate",
     "InfeasibleUpdateError", "LPResult", "LapRecord", "LapResult", "LapTrajectory",

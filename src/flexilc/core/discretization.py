@@ -18,8 +18,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
+
+from .compiled import kernel
 
 __all__ = ["expm_batch", "zoh_discretize"]
 
@@ -44,7 +45,7 @@ for _row, _degree in enumerate((3, 5, 7, 9, 13)):
     _PADE_TABLE[_row, : _degree + 1] = _PADE[_degree]
 
 
-@njit(cache=True)  # called once per batch operation: inlining buys nothing, compiles 1 s longer
+@kernel  # called once per batch operation: inlining buys nothing, compiles 1 s longer
 def _mm(X, Y, out):  # pragma: no cover - compiled
     """``out[:, :, b] = X[:, :, b] @ Y[:, :, b]`` for every b (batch innermost, contiguous)."""
     k = X.shape[0]
@@ -59,7 +60,7 @@ def _mm(X, Y, out):  # pragma: no cover - compiled
                     out[i, j, b] += X[i, c, b] * Y[c, j, b]
 
 
-@njit(cache=True)
+@kernel
 def _solve(Q, R, X, f):  # pragma: no cover - compiled
     """``X[:, :, b] = Q[:, :, b]^-1 R[:, :, b]``, partial pivoting per b (Q, R overwritten)."""
     k = Q.shape[0]
@@ -100,7 +101,7 @@ def _solve(Q, R, X, f):  # pragma: no cover - compiled
                 X[col, j, b] /= Q[col, col, b]
 
 
-@njit(cache=True)
+@kernel
 def _pade13_sum(A2, A4, A6, c, first, P, out):  # pragma: no cover - compiled
     """``out = A6 (c13 A6 + c11 A4 + c9 A2) + c7 A6 + c5 A4 + c3 A2 + c1 I`` (Higham 2005's
     degree-13 evaluation) with the odd coefficients for ``first = 1`` (U = A out) or the
@@ -120,7 +121,7 @@ def _pade13_sum(A2, A4, A6, c, first, P, out):  # pragma: no cover - compiled
                                  + c[first + 2] * A2[i, j, b] + c[first] * one)
 
 
-@njit(cache=True)
+@kernel
 def _expm_stack(M, theta, pade):  # pragma: no cover - compiled
     """``exp(M[b])`` for each b: scaling and squaring with a Pade approximant (Higham 2005).
 

@@ -33,11 +33,10 @@ from .discretization import zoh_discretize
 from .economic_lp import EconomicLP, EconomicProblem, LPResult
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
 from .kernels import regrid_on_normals
-from .lap import LapRecord, interpolate, interpolation_weights, reparameterize
+from .lap import LapRecord, interpolate, interpolation_weights
 from .path_dynamics import path_jacobians
 from .paths import Path
 from .plant import Plant
-from .projection import project_points
 from .reference import FEEDFORWARD_INTERPOLATIONS, Feedforward, Reference, path_through_prediction
 from .warmup import warm_up_update_kernels
 
@@ -339,35 +338,11 @@ class FlexibleTimeILC:
             raise FlexILCError(f"the predicted next lap is NaN or inf (first at node {q}, "
                                f"s={self.s_nodes[q]:.4f}): the recorded lap or its linearised "
                                f"model contains NaN there")
-        try:
-            kind, params, coef = path.kernel_spec()
-        except NotImplementedError:
-            pass
-        else:  # the same steps in one compiled pass (tests hold it to the numpy form below)
-            bad, on_grid, u_grid = regrid_on_normals(
-                kind, params, np.ascontiguousarray(coef), np.ascontiguousarray(predicted),
-                np.ascontiguousarray(u_next), self.s_nodes, np.asarray(pos, dtype=np.intp),
-                _REGRID_WINDOW)
-            if bad >= 0:
-                raise FlexILCError(_FOLDED.format(q=bad, s=self.s_nodes[bad]))
-            return on_grid, u_grid
-        return self._to_path_coordinates_numpy(path, predicted, u_next)
-
-    def _to_path_coordinates_numpy(self, path: Path, predicted: NDArray, u_next: NDArray
-                                   ) -> tuple[NDArray, NDArray]:
-        """:meth:`_to_path_coordinates` for any :class:`Path`, in numpy."""
-        pos = list(self.plant.position_indices)
-        phi = project_points(path, predicted[:, pos], self.s_nodes, _REGRID_WINDOW)
-        if not np.all(np.diff(phi) > 0):
-            q = int(np.argmax(~(np.diff(phi) > 0)))
-            raise FlexILCError(_FOLDED.format(q=q, s=self.s_nodes[q]))
-        on_grid = reparameterize(phi, predicted, self.s_nodes)
-        phi_steps = 0.5 * (phi[:-1] + phi[1:])
-        s_steps = 0.5 * (self.s_nodes[:-1] + self.s_nodes[1:])
-        u_grid = reparameterize(phi_steps, u_next, s_steps)
-        base, tangent, _ = path.evaluate_all(self.s_nodes)
-        tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-        offset = on_grid[:, pos] - base
-        offset -= np.sum(offset * tangent, axis=1, keepdims=True) * tangent
-        on_grid[:, pos] = base + offset
+        kind, params, coef = path.kernel_spec()
+        bad, on_grid, u_grid = regrid_on_normals(
+            kind, np.ascontiguousarray(params, dtype=float), np.ascontiguousarray(coef),
+            np.ascontiguousarray(predicted), np.ascontiguousarray(u_next), self.s_nodes,
+            np.asarray(pos, dtype=np.intp), _REGRID_WINDOW)
+        if bad >= 0:
+            raise FlexILCError(_FOLDED.format(q=bad, s=self.s_nodes[bad]))
         return on_grid, u_grid

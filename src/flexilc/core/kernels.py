@@ -1,12 +1,14 @@
-"""Compiled (numba) building blocks for fast closed-loop simulation.
+"""The compiled building blocks: path evaluation, projection, interpolation, re-gridding.
 
-A plug-in that wants a compiled lap kernel composes these with its own compiled dynamics and
-feedback (the AWE case does, in ``flexilc.cases.awe.fast_simulator``). They mirror the
-pure-Python functions of :mod:`flexilc.core.paths`, :mod:`flexilc.core.projection` and
-:mod:`flexilc.core.reference` operation for operation, and the tests hold them to those.
+Each algorithm is written here once. :mod:`flexilc.core.paths`, :mod:`~flexilc.core.projection`
+and :mod:`~flexilc.core.reference` are thin Python front ends that call these kernels, the
+closed-loop lap kernel (:mod:`flexilc.core.simulate`) and a feedback law written as a kernel
+(the AWE case's pure pursuit) call them directly. The tests hold them to independent
+references (closed forms, SciPy, dense sampling, finite differences).
 
-All functions are compiled with ``cache=True``: the first run in a fresh environment compiles
-(a few seconds), later runs load the machine code from ``__pycache__``.
+Kernels are compiled by :func:`flexilc.core.compiled.kernel`: the first run in a fresh
+environment compiles them, later runs load the machine code from numba's disk cache, which
+an edit of any kernel source invalidates.
 """
 
 from __future__ import annotations
@@ -14,7 +16,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from .compiled import kernel
 
 __all__ = [
     "path_eval",
@@ -25,8 +28,11 @@ __all__ = [
     "interpolate_rows",
     "regrid_on_normals",
     "golden_on_path",
+    "track_on_path",
     "feedforward_eval",
+    "feedforward_values",
     "wrap_angle",
+    "wrap_angles",
     "INTERP_LINEAR",
     "INTERP_ZOH",
 ]
@@ -36,12 +42,13 @@ INTERP_ZOH = 1
 _INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def path_eval(kind, params, coef, phi, p, d1, d2):  # pragma: no cover - compiled
     """Point and first two derivatives of a path given by its ``Path.kernel_spec()``.
 
-    The compiled twin of ``Path.evaluate_all`` for a single path variable; nothing is
-    returned, the results are written into ``p, d1, d2``.
+    The one evaluation of the built-in paths (``Path.evaluate_all`` calls it through
+    :func:`evaluate_path_points`); nothing is returned, the results are written into
+    ``p, d1, d2``.
 
     Parameters
     ----------
@@ -95,7 +102,7 @@ def path_eval(kind, params, coef, phi, p, d1, d2):  # pragma: no cover - compile
             d2[i] = -a * w * w * sn
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _sq_dist(kind, params, coef, r, phi, p, d1, d2):  # pragma: no cover - compiled
     path_eval(kind, params, coef, phi, p, d1, d2)
     acc = 0.0
@@ -105,7 +112,7 @@ def _sq_dist(kind, params, coef, r, phi, p, d1, d2):  # pragma: no cover - compi
     return acc
 
 
-@njit(cache=True)
+@kernel
 def golden_on_path(kind, params, coef, r, s_guess, window, tol):  # pragma: no cover
     """Golden-section projection on ``[s_guess - window, s_guess + window]`` (eq. 4).
 
@@ -157,15 +164,16 @@ def golden_on_path(kind, params, coef, r, s_guess, window, tol):  # pragma: no c
     return 0.5 * (a + b)
 
 
-@njit(cache=True, inline="always")
-def project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2):  # pragma: no cover
-    """Warm-started, bracket-guarded Newton projection; golden section as fallback.
+@kernel
+def project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2,  # pragma: no cover
+                    tol=1e-13, max_iter=8):
+    """Warm-started, bracket-guarded Newton projection (eq. 4); golden section as fallback.
 
     Leaves ``p, d1, d2`` evaluated at the returned path position.
 
     Newton's method on the squared distance ``|r - p(phi)|^2`` starts at ``s_guess`` (at
-    most 8 steps, converged when a step is below 1e-13); when the curvature is not
-    positive, a step leaves ``[s_guess - window, s_guess + window]`` or it does not
+    most ``max_iter`` steps, converged when a step is below ``tol``); when the curvature is
+    not positive, a step leaves ``[s_guess - window, s_guess + window]`` or it does not
     converge, :func:`golden_on_path` searches that bracket (tolerance 1e-12) instead.
 
     Parameters
@@ -181,6 +189,10 @@ def project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2):  # pragm
     p, d1, d2 : ndarray, shape (dim,)
         Written: scratch during the search; on return the point and first two derivatives
         of the path at the returned position, as :func:`path_eval` writes them.
+    tol : float
+        Newton steps (path variable) below this end the iteration.
+    max_iter : int
+        Newton steps before the golden-section fallback.
 
     Returns
     -------
@@ -190,7 +202,7 @@ def project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2):  # pragm
     """
     dim = r.shape[0]
     phi = s_guess
-    for _ in range(8):
+    for _ in range(max_iter):
         path_eval(kind, params, coef, phi, p, d1, d2)
         grad = 0.0
         curv = 0.0
@@ -204,7 +216,7 @@ def project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2):  # pragm
         phi -= step
         if abs(phi - s_guess) > window:
             break
-        if abs(step) < 1e-13:
+        if abs(step) < tol:
             path_eval(kind, params, coef, phi, p, d1, d2)
             return phi
     phi = golden_on_path(kind, params, coef, r, s_guess, window, 1e-12)
@@ -212,7 +224,7 @@ def project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2):  # pragm
     return phi
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def feedforward_eval(values, s0, ds, mode, s, out):  # pragma: no cover - compiled
     """``u_ff(s)`` exactly as :class:`flexilc.core.reference.Feedforward` computes it.
 
@@ -249,7 +261,7 @@ def feedforward_eval(values, s0, ds, mode, s, out):  # pragma: no cover - compil
         out[j] = values[k, j] * (1.0 - w) + values[k + 1, j] * w
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def wrap_angle(a):  # pragma: no cover - compiled
     """Angle wrapped to [-pi, pi).
 
@@ -266,12 +278,59 @@ def wrap_angle(a):  # pragma: no cover - compiled
     return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
 
 
-@njit(cache=True)
-def project_points_on_path(kind, params, coef, points, guesses, window):  # pragma: no cover
+@kernel
+def wrap_angles(a):  # pragma: no cover - compiled
+    """:func:`wrap_angle` of each element of a 1-D array (a new array).
+
+    Parameters
+    ----------
+    a : ndarray, shape (k,)
+        Angles (rad).
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        Each wrapped to [-pi, pi).
+    """
+    out = np.empty(a.shape[0])
+    for i in range(a.shape[0]):
+        out[i] = wrap_angle(a[i])
+    return out
+
+
+@kernel
+def feedforward_values(values, s0, ds, mode, s):  # pragma: no cover - compiled
+    """:func:`feedforward_eval` at each of ``s`` (1-D), shape ``(len(s), m)``.
+
+    Parameters
+    ----------
+    values, s0, ds, mode :
+        The feedforward, as for :func:`feedforward_eval`.
+    s : ndarray, shape (k,)
+        Path positions.
+
+    Returns
+    -------
+    ndarray, shape (k, m)
+        ``u_ff(s)`` row by row.
+    """
+    m = values.shape[1]
+    out = np.empty((s.shape[0], m))
+    row = np.empty(m)
+    for i in range(s.shape[0]):
+        feedforward_eval(values, s0, ds, mode, s[i], row)
+        for j in range(m):
+            out[i, j] = row[j]
+    return out
+
+
+@kernel
+def project_points_on_path(kind, params, coef, points, guesses, window,  # pragma: no cover
+                           tol=1e-13, max_iter=8):
     """:func:`project_on_path` for many points, each near its own guess.
 
     The points are projected independently (a guess is not carried from one point to the
-    next); the compiled form of :func:`flexilc.core.projection.project_points`.
+    next), as :func:`flexilc.core.projection.project_points` needs.
 
     Parameters
     ----------
@@ -283,6 +342,8 @@ def project_points_on_path(kind, params, coef, points, guesses, window):  # prag
         Warm start (path variable) of each point.
     window : float
         Half-width of the bracket around each guess (path variable).
+    tol, max_iter : float, int
+        Newton's stopping step and iteration limit (see :func:`project_on_path`).
 
     Returns
     -------
@@ -298,11 +359,53 @@ def project_points_on_path(kind, params, coef, points, guesses, window):  # prag
     for i in range(points.shape[0]):
         for j in range(dim):  # a copy, not a view: a view costs reference counting
             r[j] = points[i, j]
-        out[i] = project_on_path(kind, params, coef, r, guesses[i], window, p, d1, d2)
+        out[i] = project_on_path(kind, params, coef, r, guesses[i], window, p, d1, d2, tol,
+                                 max_iter)
     return out
 
 
-@njit(cache=True)
+@kernel
+def track_on_path(kind, params, coef, points, s_start, window, golden):  # pragma: no cover
+    """Path positions of a sampled trajectory, each bracket centred on the previous result.
+
+    Parameters
+    ----------
+    kind, params, coef : int, ndarray, ndarray
+        The path as ``Path.kernel_spec()`` gives it (see :func:`path_eval`).
+    points : ndarray, shape (M, dim)
+        Positions in time order (path length unit).
+    s_start : float
+        Centre of the first sample's bracket (path variable).
+    window : float
+        Half-width of each bracket (path variable).
+    golden : bool
+        Golden section (:func:`golden_on_path`, tolerance 1e-12) instead of Newton
+        (:func:`project_on_path`, defaults).
+
+    Returns
+    -------
+    ndarray, shape (M,)
+        Path positions, unwrapped (continuous from sample to sample).
+    """
+    dim = points.shape[1]
+    p = np.empty(dim)
+    d1 = np.empty(dim)
+    d2 = np.empty(dim)
+    r = np.empty(dim)
+    out = np.empty(points.shape[0])
+    s = s_start
+    for i in range(points.shape[0]):
+        for j in range(dim):
+            r[j] = points[i, j]
+        if golden:
+            s = golden_on_path(kind, params, coef, r, s, window, 1e-12)
+        else:
+            s = project_on_path(kind, params, coef, r, s, window, p, d1, d2, 1e-13, 8)
+        out[i] = s
+    return out
+
+
+@kernel
 def evaluate_path_points(kind, params, coef, phi, dim):  # pragma: no cover - compiled
     """:func:`path_eval` at each of ``phi`` (1-D): point and derivatives, each ``(len, dim)``.
 
@@ -337,7 +440,7 @@ def evaluate_path_points(kind, params, coef, phi, dim):  # pragma: no cover - co
     return P, D1, D2
 
 
-@njit(cache=True)
+@kernel
 def interpolation_indices(s, s_query):  # pragma: no cover - compiled
     """Linear-interpolation segments and weights of ``s_query`` in increasing samples ``s``.
 
@@ -379,7 +482,7 @@ def interpolation_indices(s, s_query):  # pragma: no cover - compiled
     return -1, i, w
 
 
-@njit(cache=True)
+@kernel
 def interpolate_rows(values, i, w):  # pragma: no cover - compiled
     """``(1 - w) values[i] + w values[i + 1]`` row by row.
 
@@ -408,10 +511,10 @@ def interpolate_rows(values, i, w):  # pragma: no cover - compiled
     return out
 
 
-@njit(cache=True, error_model="numpy")  # a path without tangent gives NaN, not an exception
+@kernel(error_model="numpy")  # a path without tangent gives NaN, not an exception
 def regrid_on_normals(kind, params, coef, predicted, u_next, s_nodes, pos,  # pragma: no cover
                       window):
-    """The compiled ``FlexibleTimeILC._to_path_coordinates`` for a path with a kernel spec.
+    """The re-gridding of ``FlexibleTimeILC._to_path_coordinates``, in one pass.
 
     Projects each predicted position near its grid node (``phi_q``), interpolates the
     states from ``phi`` to the nodes and the inputs from the step midpoints of ``phi`` to

@@ -26,8 +26,9 @@ and all functionals share the sweep: O(N) time and memory instead of O(N^2).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
+
+from .compiled import kernel
 
 __all__ = [
     "lifted_matrix",
@@ -85,11 +86,12 @@ def free_response_matrix(Ad: NDArray[np.float64]) -> NDArray[np.float64]:
     return Phi.reshape(N * n, n)
 
 
-@njit(cache=True)
+@kernel
 def _propagate(Ad, Bd, du, dx0):  # pragma: no cover - compiled
     N, n, m = Bd.shape
     dx = np.empty((N + 1, n))
-    dx[0] = dx0
+    for a in range(n):  # a loop, not dx[0] = dx0: numba compiles slice assignment slowly (2 s)
+        dx[0, a] = dx0[a]
     for q in range(N):
         for a in range(n):
             acc = 0.0
@@ -133,7 +135,7 @@ def propagate(
     return _propagate(np.ascontiguousarray(Ad), np.ascontiguousarray(Bd), du, dx0)
 
 
-@njit(cache=True)
+@kernel
 def _adjoint(Ad, Bd, weights):  # pragma: no cover - compiled
     N, n, m = Bd.shape
     R = weights.shape[2]

@@ -21,9 +21,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from .compiled import kernel
 from .errors import FlexILCError
 from .paths import Path
 from .plant import Plant
@@ -113,7 +113,7 @@ def path_jacobians(
     return A, B
 
 
-@njit(cache=True, error_model="numpy")  # 0/0 -> nan, named by the caller
+@kernel(error_model="numpy")  # 0/0 -> nan, named by the caller
 def _chain_rule(f, dfdx, dfdu, x, p, t, k, idx):  # pragma: no cover - compiled
     """A = dg/dx and B = dg/du from f, df/dx, df/du and the path terms (module docstring).
 

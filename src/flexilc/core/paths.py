@@ -8,8 +8,10 @@ any real ``phi`` (it is taken modulo 1). Two families are built in:
 * :class:`SplinePath` -- a periodic cubic spline through points sampled at uniform
   ``phi``; this is how the ILC represents an updated reference path (Fig. 2).
 
-Both expose :meth:`Path.kernel_spec`, the flat description the compiled closed-loop kernels
-(:mod:`flexilc.core.kernels`) evaluate without calling back into Python.
+Both are described by :meth:`Path.kernel_spec`, the flat form that the one evaluation of a
+path, the compiled :func:`flexilc.core.kernels.path_eval`, reads: :meth:`Path.evaluate` and
+:meth:`Path.evaluate_all` call it too. A closed curve of another kind is given as a
+:class:`SplinePath` through samples of it (:meth:`SplinePath.from_function`).
 """
 
 from __future__ import annotations
@@ -36,11 +38,28 @@ PATH_KIND_LISSAJOUS = 1
 
 
 class Path(ABC):
-    """A closed path ``p(phi)`` in ``dim`` dimensions, periodic with period 1."""
+    """A closed path ``p(phi)`` in ``dim`` dimensions, periodic with period 1.
+
+    A subclass says what it is by :meth:`kernel_spec`; evaluation, projection and the
+    compiled closed loop all read that description.
+    """
 
     dim: int
 
     @abstractmethod
+    def kernel_spec(self) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
+        """``(kind, params, coefficients)`` as :func:`flexilc.core.kernels.path_eval` reads them.
+
+        Returns
+        -------
+        kind : int
+            ``PATH_KIND_SPLINE`` or ``PATH_KIND_LISSAJOUS``.
+        params : ndarray
+            The family's parameters (see :func:`~flexilc.core.kernels.path_eval`).
+        coefficients : ndarray, shape (K, 4, dim)
+            Spline coefficients (a zero placeholder for a Lissajous path).
+        """
+
     def evaluate(self, phi: ArrayLike, derivative: int = 0) -> NDArray[np.float64]:
         """Point (``derivative=0``) or derivative d^k p / d phi^k (k = 1, 2) at ``phi``.
 
@@ -55,15 +74,15 @@ class Path(ABC):
         -------
         ndarray, shape ``phi.shape + (dim,)``
         """
+        if derivative not in (0, 1, 2):
+            raise ValueError(f"derivative must be 0, 1 or 2, got {derivative}")
+        return self.evaluate_all(phi)[derivative]
 
     def evaluate_all(self, phi: ArrayLike
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Point and first two derivatives at ``phi`` (what eqs. 5-12 need together).
 
-        A path with a compiled representation (:meth:`kernel_spec`, as the built-in ones)
-        is evaluated by the compiled kernel in one pass -- the same arithmetic as
-        :meth:`evaluate`, without the ~10 numpy temporaries per call that dominate at a few
-        hundred points; any other path calls :meth:`evaluate` three times.
+        One pass of the compiled :func:`~flexilc.core.kernels.evaluate_path_points`.
 
         Parameters
         ----------
@@ -75,23 +94,13 @@ class Path(ABC):
         p, dp, d2p : ndarray, each of shape ``phi.shape + (dim,)``
             ``p(phi)``, ``p'(phi)`` and ``p''(phi)``.
         """
-        try:
-            kind, params, coef = self.kernel_spec()
-        except NotImplementedError:
-            return self.evaluate(phi), self.evaluate(phi, 1), self.evaluate(phi, 2)
+        kind, params, coef = self.kernel_spec()
         phi = np.asarray(phi, dtype=float)
-        P, D1, D2 = evaluate_path_points(kind, params, np.ascontiguousarray(coef),
+        P, D1, D2 = evaluate_path_points(kind, np.ascontiguousarray(params, dtype=float),
+                                         np.ascontiguousarray(coef, dtype=float),
                                          np.ascontiguousarray(phi.reshape(-1)), self.dim)
         shape = phi.shape + (self.dim,)
         return P.reshape(shape), D1.reshape(shape), D2.reshape(shape)
-
-    def kernel_spec(self) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
-        """``(kind, params, coefficients)`` for the compiled kernels.
-
-        Paths without a compiled representation raise ``NotImplementedError``; the
-        pure-Python simulator is used for them.
-        """
-        raise NotImplementedError(f"{type(self).__name__} has no compiled representation")
 
     def length(self, samples: int = 4096) -> float:
         """Arc length of one lap, by the trapezoidal rule on ``|p'(phi)|``.
@@ -168,25 +177,13 @@ class LissajousPath(Path):
             raise ValueError(f"frequencies must be integers for a closed path, "
                              f"got {self.frequency}")
         object.__setattr__(self, "dim", dim)
-
-    def evaluate(self, phi: ArrayLike, derivative: int = 0) -> NDArray[np.float64]:
-        phi = np.asarray(phi, dtype=float)[..., None]
-        a = np.asarray(self.amplitude, dtype=float)
-        w = 2.0 * np.pi * np.asarray(self.frequency, dtype=float)
-        theta = w * phi + np.asarray(self.phase, dtype=float)
-        if derivative == 0:
-            return np.asarray(self.center) + a * np.sin(theta)
-        if derivative == 1:
-            return a * w * np.cos(theta)
-        if derivative == 2:
-            return -a * w**2 * np.sin(theta)
-        raise ValueError(f"derivative must be 0, 1 or 2, got {derivative}")
+        params = np.concatenate([self.amplitude, self.frequency, self.phase, self.center])
+        object.__setattr__(self, "_spec", (PATH_KIND_LISSAJOUS, params.astype(float),
+                                           np.zeros((1, 4, dim))))
 
     def kernel_spec(self) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
-        params = np.concatenate(
-            [self.amplitude, self.frequency, self.phase, self.center]
-        ).astype(float)
-        return PATH_KIND_LISSAJOUS, params, np.zeros((1, 4, self.dim))
+        """``PATH_KIND_LISSAJOUS``: amplitude, frequency, phase and centre concatenated."""
+        return self._spec
 
 
 def periodic_spline_coefficients(points: ArrayLike) -> NDArray[np.float64]:
@@ -262,28 +259,33 @@ class SplinePath(Path):
         phi = np.arange(self.n_knots) / self.n_knots
         self.coefficients = periodic_spline_coefficients(self.points - phi[:, None] * self.drift)
 
-    def _segments(self, phi: NDArray) -> tuple[NDArray, NDArray]:
-        """Polynomial coefficients ``(..., 4, dim)`` of the segment holding each phi, and the
-        offset ``t`` (``(..., 1)``) of phi into it."""
-        frac = phi - np.floor(phi)
-        K = self.n_knots
-        k = np.minimum((frac * K).astype(np.intp), K - 1)
-        return self.coefficients[k], (frac - k / K)[..., None]
+    @classmethod
+    def from_function(cls, function, n_knots: int = 1024, drift: ArrayLike | None = None
+                      ) -> SplinePath:
+        """A closed curve of any kind, as the periodic spline through ``n_knots`` samples.
 
-    def evaluate(self, phi: ArrayLike, derivative: int = 0) -> NDArray[np.float64]:
-        phi = np.asarray(phi, dtype=float)
-        c, t = self._segments(phi)
-        c0, c1, c2, c3 = c[..., 0, :], c[..., 1, :], c[..., 2, :], c[..., 3, :]
-        if derivative == 0:
-            return c0 + t * (c1 + t * (c2 + t * c3)) + phi[..., None] * self.drift
-        if derivative == 1:
-            return c1 + t * (2.0 * c2 + 3.0 * t * c3) + self.drift
-        if derivative == 2:
-            return 2.0 * c2 + 6.0 * t * c3
-        raise ValueError(f"derivative must be 0, 1 or 2, got {derivative}")
+        Parameters
+        ----------
+        function : callable
+            ``function(phi) -> points`` for an array of path variables in [0, 1), shape
+            ``phi.shape + (dim,)``; periodic with period 1 (up to ``drift``).
+        n_knots : int
+            Samples ``phi_k = k / n_knots``. The cubic spline's error falls as
+            ``n_knots^-4``: with 1024 knots a smooth curve of a few turns is reproduced to
+            well below a micrometre per metre of size.
+        drift : array_like, shape (dim,), optional
+            ``p(1) - p(0)`` of a curve that does not close.
+
+        Returns
+        -------
+        SplinePath
+        """
+        phi = np.arange(n_knots) / n_knots
+        return cls(np.asarray(function(phi), dtype=float), drift=drift)
 
     def kernel_spec(self) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
-        return PATH_KIND_SPLINE, self.drift.copy(), self.coefficients
+        """``PATH_KIND_SPLINE``: the drift and the periodic cubic's coefficients."""
+        return PATH_KIND_SPLINE, self.drift, self.coefficients
 
     def __repr__(self) -> str:
         return f"SplinePath(n_knots={self.n_knots}, dim={self.dim}, drift={self.drift})"

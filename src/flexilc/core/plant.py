@@ -5,6 +5,10 @@ of shape ``(..., m)``). Jacobians are then obtained by complex-step differentiat
 machine precision for any ``f`` written with complex-safe numpy operations (no ``abs``,
 ``np.maximum`` or ``arctan2`` of the state). A plant that cannot be differentiated that way
 (a tabulated polar, say) passes its own ``jacobians``.
+
+A plant can instead be written once as numba kernels (:meth:`Plant.from_kernels`): the
+compiled closed loop calls them directly, and the vectorised ``dynamics`` and ``jacobians``
+the ILC update uses are compiled loops over the same kernels.
 """
 
 from __future__ import annotations
@@ -13,9 +17,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
+from numba import types
+from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["Plant", "complex_step_jacobians"]
+from .compiled import DynamicsFunction, JacobiansFunction, as_dispatcher, typed_kernel
+from .kernels import wrap_angles
+
+__all__ = ["Plant", "CompiledModel", "complex_step_jacobians", "finite_difference_jacobians"]
 
 Dynamics = Callable[[NDArray, NDArray], NDArray]
 Jacobians = Callable[[NDArray, NDArray], tuple[NDArray, NDArray]]
@@ -56,6 +64,139 @@ def complex_step_jacobians(
     return jac[..., :n], jac[..., n:]
 
 
+@typed_kernel(types.float64[:, ::1](DynamicsFunction, types.float64[::1],
+                                     types.float64[:, ::1], types.float64[:, ::1]))
+def dynamics_rows(dynamics, params, x, u):  # pragma: no cover - compiled
+    """``f(x_k, u_k)`` row by row from a dynamics kernel: shape ``(K, n)``.
+
+    Parameters
+    ----------
+    dynamics : function
+        Kernel of :data:`~flexilc.core.compiled.DYNAMICS_SIGNATURE`.
+    params : ndarray
+        Its constants.
+    x, u : ndarray, shapes (K, n), (K, m)
+        States and inputs.
+
+    Returns
+    -------
+    ndarray, shape (K, n)
+    """
+    K, n = x.shape
+    out = np.empty((K, n))
+    xk = np.empty(n)
+    uk = np.empty(u.shape[1])
+    fk = np.empty(n)
+    for k in range(K):
+        for i in range(n):
+            xk[i] = x[k, i]
+        for j in range(u.shape[1]):
+            uk[j] = u[k, j]
+        dynamics(xk, uk, params, fk)
+        for i in range(n):
+            out[k, i] = fk[i]
+    return out
+
+
+@typed_kernel(types.UniTuple(types.float64[:, :, ::1], 2)(
+    JacobiansFunction, types.float64[::1], types.float64[:, ::1], types.float64[:, ::1]))
+def jacobian_rows(jacobians, params, x, u):  # pragma: no cover - compiled
+    """``(df/dx, df/du)`` row by row from a Jacobian kernel: shapes (K, n, n), (K, n, m).
+
+    Parameters
+    ----------
+    jacobians : function
+        Kernel of :data:`~flexilc.core.compiled.JACOBIANS_SIGNATURE`.
+    params : ndarray
+        Its constants.
+    x, u : ndarray, shapes (K, n), (K, m)
+        States and inputs.
+
+    Returns
+    -------
+    dfdx, dfdu : ndarray, shapes (K, n, n), (K, n, m)
+    """
+    K, n = x.shape
+    m = u.shape[1]
+    A = np.empty((K, n, n))
+    B = np.empty((K, n, m))
+    xk = np.empty(n)
+    uk = np.empty(m)
+    Ak = np.zeros((n, n))
+    Bk = np.zeros((n, m))
+    for k in range(K):
+        for i in range(n):
+            xk[i] = x[k, i]
+        for j in range(m):
+            uk[j] = u[k, j]
+        jacobians(xk, uk, params, Ak, Bk)
+        for i in range(n):
+            for j in range(n):
+                A[k, i, j] = Ak[i, j]
+            for j in range(m):
+                B[k, i, j] = Bk[i, j]
+    return A, B
+
+
+def finite_difference_jacobians(
+    dynamics: Dynamics, x: NDArray[np.float64], u: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``df/dx`` and ``df/du`` by central differences, for dynamics that are not complex-safe.
+
+    The step of each variable is ``h = 6e-6 max(1, |z|)``, about the cube root of machine
+    epsilon, which balances the truncation error (h squared times the third derivative)
+    against rounding (epsilon |f| / h): about 1e-10 relative accuracy for smooth ``f``.
+
+    Parameters
+    ----------
+    dynamics : callable
+        ``f(x, u) -> x_dot``, vectorised over leading axes.
+    x : ndarray, shape (..., n)
+        States.
+    u : ndarray, shape (..., m)
+        Inputs.
+
+    Returns
+    -------
+    dfdx : ndarray, shape (..., n, n)
+    dfdu : ndarray, shape (..., n, m)
+    """
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    n = x.shape[-1]
+    z = np.concatenate([x, u], axis=-1)
+    h = 6e-6 * np.maximum(1.0, np.abs(z))
+    columns = []
+    for j in range(z.shape[-1]):
+        step = np.zeros_like(z)
+        step[..., j] = h[..., j]
+        plus, minus = z + step, z - step
+        df = (np.asarray(dynamics(plus[..., :n], plus[..., n:]))
+              - np.asarray(dynamics(minus[..., :n], minus[..., n:])))
+        columns.append(df / (2.0 * h[..., j : j + 1]))
+    jac = np.stack(columns, axis=-1)
+    return jac[..., :n], jac[..., n:]
+
+
+@dataclass(frozen=True)
+class CompiledModel:
+    """A plant's model as numba kernels (see :meth:`Plant.from_kernels`).
+
+    Parameters
+    ----------
+    dynamics : numba dispatcher
+        Kernel of :data:`~flexilc.core.compiled.DYNAMICS_SIGNATURE`.
+    params : ndarray
+        Its constants, passed to every call.
+    jacobians : numba dispatcher, optional
+        Kernel of :data:`~flexilc.core.compiled.JACOBIANS_SIGNATURE`.
+    """
+
+    dynamics: Callable
+    params: NDArray[np.float64]
+    jacobians: Callable | None = None
+
+
 @dataclass(frozen=True)
 class Plant:
     """A plant for flexible-time ILC.
@@ -77,6 +218,8 @@ class Plant:
         States that are angles (rad), defined modulo 2 pi. The start deviation ``dx_0`` of
         such a state is taken on the nearest branch: a heading that has wound up by 2 pi
         over a lap (a circuit flown in one sense, continuous operation) is the same state.
+    compiled : CompiledModel, optional
+        The model as kernels, for the compiled closed loop; set by :meth:`from_kernels`.
     """
 
     dynamics: Dynamics
@@ -87,6 +230,78 @@ class Plant:
     state_names: Sequence[str] = field(default=())
     input_names: Sequence[str] = field(default=())
     angle_states: Sequence[int] = field(default=())
+    compiled: CompiledModel | None = None
+
+    @classmethod
+    def from_kernels(
+        cls,
+        dynamics: Callable,
+        params: ArrayLike,
+        n_states: int,
+        n_inputs: int,
+        position_indices: Sequence[int],
+        jacobians: Callable | None = None,
+        state_names: Sequence[str] = (),
+        input_names: Sequence[str] = (),
+        angle_states: Sequence[int] = (),
+    ) -> Plant:
+        """A plant written once as numba kernels; its laps fly on the compiled loop.
+
+        Parameters
+        ----------
+        dynamics : numba dispatcher
+            ``dynamics(x, u, params, out)`` compiled with
+            ``numba.njit(flexilc.DYNAMICS_SIGNATURE, cache=True)``: writes ``f(x, u)``.
+        params : array_like
+            The plant's constants, passed to every call as a float64 vector.
+        n_states, n_inputs : int
+            As for :class:`Plant`.
+        position_indices : sequence of int
+            As for :class:`Plant`.
+        jacobians : numba dispatcher, optional
+            ``jacobians(x, u, params, dfdx, dfdu)`` compiled with ``JACOBIANS_SIGNATURE``.
+            Without it the ILC differentiates by central differences
+            (:func:`finite_difference_jacobians`, ~1e-10 relative): complex step cannot go
+            through a float64 kernel.
+        state_names, input_names : sequence of str, optional
+            As for :class:`Plant`.
+        angle_states : sequence of int, optional
+            As for :class:`Plant`.
+
+        Returns
+        -------
+        Plant
+            Its ``dynamics`` (and ``jacobians``) are compiled loops over the kernels, for
+            arrays of shape ``(..., n)`` and ``(..., m)``.
+        """
+        params = np.ascontiguousarray(params, dtype=float).reshape(-1)
+        dynamics = as_dispatcher(dynamics)
+        jacobians = None if jacobians is None else as_dispatcher(jacobians)
+        model = CompiledModel(dynamics, params, jacobians)
+
+        def rows(x, u):
+            x = np.asarray(x, dtype=float)
+            u = np.asarray(u, dtype=float)
+            lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+            X = np.broadcast_to(x, lead + x.shape[-1:]).reshape(-1, x.shape[-1])
+            U = np.broadcast_to(u, lead + u.shape[-1:]).reshape(-1, u.shape[-1])
+            return (np.require(X, float, ["C", "W"]), np.require(U, float, ["C", "W"]),
+                    lead)
+
+        def vector_dynamics(x, u):
+            X, U, lead = rows(x, u)
+            return dynamics_rows(dynamics, params, X, U).reshape(lead + (X.shape[1],))
+
+        def vector_jacobians(x, u):
+            X, U, lead = rows(x, u)
+            if jacobians is None:
+                A, B = finite_difference_jacobians(vector_dynamics, X, U)
+            else:
+                A, B = jacobian_rows(jacobians, params, X, U)
+            return A.reshape(lead + A.shape[1:]), B.reshape(lead + B.shape[1:])
+
+        return cls(vector_dynamics, n_states, n_inputs, position_indices, vector_jacobians,
+                   state_names, input_names, angle_states, model)
 
     def __post_init__(self) -> None:
         if self.n_states < 1 or self.n_inputs < 1:
@@ -149,7 +364,9 @@ class Plant:
         d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
         if self.angle_states:
             angles = list(self.angle_states)
-            d[..., angles] = (d[..., angles] + np.pi) % (2.0 * np.pi) - np.pi
+            wrapped = d[..., angles]
+            d[..., angles] = wrap_angles(np.ascontiguousarray(wrapped.reshape(-1))).reshape(
+                wrapped.shape)
         return d
 
     def position(self, x: NDArray[np.float64]) -> NDArray[np.float64]:

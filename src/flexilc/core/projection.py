@@ -4,7 +4,8 @@ A figure-8 crosses itself, so the global minimiser is ambiguous at the crossing.
 position is therefore always sought on a *local bracket* around the previous value, which
 follows the system along the path.
 
-Two minimisers are provided:
+Two minimisers are provided, each written once as a compiled kernel
+(:mod:`flexilc.core.kernels`) that these functions call:
 
 * :func:`golden_section_position` -- the method of the paper (Section III.B);
 * :func:`newton_position` -- Newton's method on the stationarity condition
@@ -18,11 +19,15 @@ distance and is smooth on the path itself, and its derivatives give eq. (6) unch
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .kernels import (
+    golden_on_path,
+    project_on_path,
+    project_points_on_path,
+    track_on_path,
+)
 from .paths import Path
 
 __all__ = [
@@ -34,12 +39,20 @@ __all__ = [
     "project_points",
 ]
 
-_INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0  # 1 / golden ratio
 
 
-def _squared_distance(path: Path, r: NDArray[np.float64], phi: float) -> float:
-    d = r - path.evaluate(phi)
-    return float(d @ d)
+def _spec(path: Path):
+    kind, params, coef = path.kernel_spec()
+    return (kind, np.ascontiguousarray(params, dtype=float),
+            np.ascontiguousarray(coef, dtype=float))
+
+
+def _point(path: Path, r: ArrayLike) -> NDArray[np.float64]:
+    r = np.ascontiguousarray(r, dtype=float)
+    if r.shape != (path.dim,):
+        raise ValueError(f"a point on a {path.dim}-D path needs shape ({path.dim},), "
+                         f"got {r.shape}")
+    return r
 
 
 def golden_section_position(
@@ -64,23 +77,11 @@ def golden_section_position(
     tol : float
         Final bracket width.
     """
-    if window <= 0 or tol <= 0:
+    if not (window > 0 and tol > 0):
         raise ValueError("window and tol must be positive")
-    r = np.asarray(r, dtype=float)
-    a, b = s_guess - window, s_guess + window
-    c = b - _INV_PHI * (b - a)
-    d = a + _INV_PHI * (b - a)
-    fc, fd = _squared_distance(path, r, c), _squared_distance(path, r, d)
-    while b - a > tol:
-        if fc < fd:
-            b, d, fd = d, c, fc
-            c = b - _INV_PHI * (b - a)
-            fc = _squared_distance(path, r, c)
-        else:
-            a, c, fc = c, d, fd
-            d = a + _INV_PHI * (b - a)
-            fd = _squared_distance(path, r, d)
-    return 0.5 * (a + b)
+    kind, params, coef = _spec(path)
+    return float(golden_on_path(kind, params, coef, _point(path, r), float(s_guess),
+                                float(window), float(tol)))
 
 
 def newton_position(
@@ -117,22 +118,12 @@ def newton_position(
     float
         The path position (eq. 4) within ``window`` of ``s_guess``.
     """
-    r = np.asarray(r, dtype=float)
-    phi = float(s_guess)
-    for _ in range(max_iter):
-        p, d1, d2 = path.evaluate_all(phi)
-        d = r - p
-        grad = -float(d @ d1)
-        curv = float(d1 @ d1 - d @ d2)
-        if curv <= 0.0:
-            break
-        step = grad / curv
-        phi -= step
-        if abs(phi - s_guess) > window:
-            break
-        if abs(step) < tol:
-            return phi
-    return golden_section_position(path, r, s_guess, window)
+    if not (window > 0 and tol > 0) or max_iter < 0:
+        raise ValueError("window and tol must be positive and max_iter non-negative")
+    kind, params, coef = _spec(path)
+    p, d1, d2 = np.empty(path.dim), np.empty(path.dim), np.empty(path.dim)
+    return float(project_on_path(kind, params, coef, _point(path, r), float(s_guess),
+                                 float(window), p, d1, d2, float(tol), int(max_iter)))
 
 
 def path_position(
@@ -205,13 +196,16 @@ def track_path_positions(
     ndarray, shape (M,)
         Path positions of the samples, unwrapped.
     """
-    positions = np.asarray(positions, dtype=float)
-    out = np.empty(len(positions))
-    s = float(s_start)
-    for i, r in enumerate(positions):
-        s = path_position(path, r, s, window, method)
-        out[i] = s
-    return out
+    if method not in ("newton", "golden"):
+        raise ValueError(f"unknown projection method {method!r}; use 'newton' or 'golden'")
+    if not window > 0:
+        raise ValueError("window must be positive")
+    positions = np.ascontiguousarray(positions, dtype=float)
+    if positions.ndim != 2 or positions.shape[1] != path.dim:
+        raise ValueError(f"positions must have shape (M, {path.dim}), got {positions.shape}")
+    kind, params, coef = _spec(path)
+    return track_on_path(kind, params, coef, positions, float(s_start), float(window),
+                         method == "golden")
 
 
 def project_points(
@@ -219,14 +213,13 @@ def project_points(
     points: ArrayLike,
     s_guess: ArrayLike,
     window: float = 0.02,
-    tol: float = 1e-12,
-    max_iter: int = 12,
+    tol: float = 1e-13,
+    max_iter: int = 8,
 ) -> NDArray[np.float64]:
-    """Path positions of many points at once, each near its own guess (vectorised Newton).
+    """Path positions of many points at once, each near its own guess.
 
-    Points whose Newton iteration does not settle inside their bracket fall back to
-    :func:`golden_section_position` one by one. Paths with a compiled representation use
-    the compiled kernel (the same algorithm, about 20 times faster).
+    :func:`newton_position` point by point in one compiled pass; points whose Newton
+    iteration does not settle inside their bracket fall back to golden section.
 
     Parameters
     ----------
@@ -238,44 +231,23 @@ def project_points(
     window : float
         Half-width of each bracket, in path variable.
     tol : float
-        Newton stops when its step in phi is below this (numpy form; the compiled kernel
-        uses 1e-13).
+        Newton stops when its step in phi is below this.
     max_iter : int
-        Newton iterations before the golden-section fallback (numpy form).
+        Newton iterations before the golden-section fallback.
 
     Returns
     -------
     ndarray, shape (K,)
         Path positions phi of eq. (4), each within ``window`` of its guess.
     """
-    P = np.asarray(points, dtype=float)
-    guess = np.asarray(s_guess, dtype=float)
-    try:
-        kind, params, coef = path.kernel_spec()
-    except NotImplementedError:
-        pass
-    else:
-        from .kernels import project_points_on_path
-
-        return project_points_on_path(kind, params, np.ascontiguousarray(coef),
-                                      np.ascontiguousarray(P), np.ascontiguousarray(guess),
-                                      float(window))
-    phi = guess.copy()
-    done = np.zeros(len(phi), dtype=bool)
-    for _ in range(max_iter):
-        p, d1, d2 = path.evaluate_all(phi)
-        d = P - p
-        grad = -np.sum(d * d1, axis=1)
-        curv = np.sum(d1 * d1, axis=1) - np.sum(d * d2, axis=1)
-        step = np.where(curv > 0, grad / np.where(curv > 0, curv, 1.0), 0.0)
-        phi = np.where(done, phi, phi - step)
-        done |= (np.abs(step) < tol) & (curv > 0)  # not a minimum where curvature <= 0
-        if done.all():
-            break
-    bad = ~done | (np.abs(phi - guess) > window)
-    for i in np.flatnonzero(bad):
-        phi[i] = golden_section_position(path, P[i], float(guess[i]), window)
-    return phi
+    P = np.ascontiguousarray(points, dtype=float)
+    guess = np.ascontiguousarray(s_guess, dtype=float)
+    if P.ndim != 2 or P.shape[1] != path.dim or guess.shape != (P.shape[0],):
+        raise ValueError(f"points must have shape (K, {path.dim}) and s_guess (K,), got "
+                         f"{P.shape} and {guess.shape}")
+    kind, params, coef = _spec(path)
+    return project_points_on_path(kind, params, coef, P, guess, float(window), float(tol),
+                                  int(max_iter))
 
 
 def path_rate(path: Path, r: ArrayLike, r_dot: ArrayLike, s: ArrayLike) -> NDArray[np.float64]:

@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import ConfigurationError
+from .kernels import INTERP_LINEAR, INTERP_ZOH, feedforward_values
 from .paths import Path, SplinePath
 
 __all__ = ["Feedforward", "Reference", "path_through_prediction"]
@@ -46,8 +47,17 @@ class Feedforward:
         if self.interpolation not in FEEDFORWARD_INTERPOLATIONS:
             raise ConfigurationError(f"feedforward interpolation must be one of "
                                      f"{FEEDFORWARD_INTERPOLATIONS}, got {self.interpolation!r}")
-        if self.ds <= 0:
+        if not self.ds > 0:
             raise ConfigurationError(f"feedforward grid spacing must be positive, got {self.ds}")
+        if self.values.ndim != 2 or len(self.values) < 2:
+            raise ConfigurationError(f"a feedforward needs values of shape (K, m) with K >= 2, "
+                                     f"got {self.values.shape}")
+        object.__setattr__(self, "values", np.ascontiguousarray(self.values))
+
+    @property
+    def mode(self) -> int:
+        """The interpolation as the compiled kernels take it (``INTERP_LINEAR``/``INTERP_ZOH``)."""
+        return INTERP_ZOH if self.interpolation == "zoh" else INTERP_LINEAR
 
     @property
     def grid(self) -> NDArray[np.float64]:
@@ -55,17 +65,22 @@ class Feedforward:
         return self.s0 + self.ds * np.arange(len(self.values))
 
     def __call__(self, s: ArrayLike) -> NDArray[np.float64]:
-        """``u_ff(s)``, shape ``s.shape + (m,)``."""
+        """``u_ff(s)``, shape ``s.shape + (m,)`` (the compiled
+        :func:`~flexilc.core.kernels.feedforward_eval` at each ``s``).
+
+        Parameters
+        ----------
+        s : array_like
+            Path position(s).
+
+        Returns
+        -------
+        ndarray, shape ``s.shape + (m,)``
+        """
         s = np.asarray(s, dtype=float)
-        K = len(self.values)
-        pos = (s - self.s0) / self.ds
-        if self.interpolation == "zoh":
-            k = np.clip(np.floor(pos + 0.5).astype(np.intp), 0, K - 1)
-            return self.values[k]
-        pos = np.clip(pos, 0.0, K - 1.0)
-        k = np.minimum(pos.astype(np.intp), K - 2)
-        w = (pos - k)[..., None]
-        return self.values[k] * (1.0 - w) + self.values[k + 1] * w
+        out = feedforward_values(self.values, float(self.s0), float(self.ds), self.mode,
+                                 np.ascontiguousarray(s.reshape(-1)))
+        return out.reshape(s.shape + (self.values.shape[1],))
 
 
 @dataclass(frozen=True)

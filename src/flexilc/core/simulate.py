@@ -6,9 +6,10 @@ looks up the feedforward there (Section II.C) and adds the feedback. A lap ends 
 sample whose path position reaches 1 (the position wraps past the end of the path); that
 sample is also the first of the next lap in continuous operation.
 
-This is the pure-Python reference implementation: it works with any plant and any feedback
-written in Python. Plug-ins may override :meth:`ClosedLoopSimulator.simulate_lap` with a
-compiled kernel built from :mod:`flexilc.core.kernels` (the AWE case does).
+The loop is written once, as :func:`closed_loop_lap`. It runs compiled -- a lap at several
+thousand times real time -- when the plant has a compiled model (:meth:`Plant.from_kernels`)
+and the feedback is a :class:`CompiledFeedback`; with dynamics or feedback written in plain
+Python the same source runs uncompiled, with the same results (to rounding).
 """
 
 from __future__ import annotations
@@ -18,16 +19,25 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numba import types
+from numpy.typing import ArrayLike, NDArray
 
+from .compiled import (
+    FEEDBACK_WORK_SIZE,
+    DynamicsFunction,
+    FeedbackFunction,
+    as_dispatcher,
+    typed_kernel,
+)
 from .errors import ConfigurationError, PathLostError
+from .kernels import feedforward_eval, golden_on_path, path_eval, project_on_path, wrap_angles
 from .lap import LapRecord
 from .paths import Path
 from .plant import Plant
-from .projection import path_position
 from .reference import Reference
 
-__all__ = ["FeedbackLaw", "LapTrajectory", "ClosedLoopSimulator", "wrap_angle", "rk4_step"]
+__all__ = ["FeedbackLaw", "CompiledFeedback", "LapTrajectory", "ClosedLoopSimulator",
+           "closed_loop_lap", "wrap_angle", "rk4_step"]
 
 FeedbackLaw = Callable[[NDArray[np.float64], float, Path], NDArray[np.float64]]
 """``feedback(x, s, path) -> u_fb``; must vanish when ``x`` is on ``path`` at ``s``.
@@ -53,8 +63,63 @@ u_fb : ndarray, shape (m,)
 """
 
 
+@dataclass(frozen=True)
+class CompiledFeedback:
+    """A feedback law written as a kernel of :data:`~flexilc.core.compiled.FEEDBACK_SIGNATURE`.
+
+    The simulator passes it to the compiled lap loop as a function pointer; called from
+    Python it is an ordinary :data:`FeedbackLaw` (the same compiled code), so there is one
+    definition of the law for both.
+
+    Parameters
+    ----------
+    function : numba dispatcher
+        ``feedback(x, s, path_kind, path_params, path_coef, params, work, out)``, compiled
+        with ``numba.njit(FEEDBACK_SIGNATURE, cache=True)``; writes ``u_fb`` (m,) into
+        ``out`` (``work``: scratch of ``FEEDBACK_WORK_SIZE`` floats) and must vanish on the
+        path.
+    params : array_like
+        Its constants (gains, leads), passed as ``params``.
+    n_inputs : int
+        m, the length of ``u_fb``.
+    """
+
+    function: Callable
+    params: ArrayLike
+    n_inputs: int
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "function", as_dispatcher(self.function))
+        object.__setattr__(self, "params", np.ascontiguousarray(self.params, dtype=float)
+                           .reshape(-1))
+
+    def __call__(self, x: NDArray, s: float, path: Path) -> NDArray[np.float64]:
+        """``u_fb`` at state ``x``, path position ``s`` on ``path``, shape (m,).
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            State.
+        s : float
+            Its path position on ``path``.
+        path : Path
+            The reference path.
+
+        Returns
+        -------
+        ndarray, shape (m,)
+        """
+        kind, params, coef = path.kernel_spec()
+        out = np.zeros(self.n_inputs)
+        self.function(np.ascontiguousarray(x, dtype=float), float(s), kind,
+                      np.ascontiguousarray(params, dtype=float),
+                      np.ascontiguousarray(coef, dtype=float), self.params,
+                      np.zeros(FEEDBACK_WORK_SIZE), out)
+        return out
+
+
 def wrap_angle(angle):
-    """Angle(s) wrapped to [-pi, pi).
+    """Angle(s) wrapped to [-pi, pi) (the compiled :func:`flexilc.core.kernels.wrap_angle`).
 
     Parameters
     ----------
@@ -66,7 +131,9 @@ def wrap_angle(angle):
     float or ndarray
         ``angle - 2 pi k`` in [-pi, pi), same shape as ``angle``.
     """
-    return angle - 2.0 * np.pi * np.floor((angle + np.pi) / (2.0 * np.pi))
+    a = np.asarray(angle, dtype=float)
+    out = wrap_angles(np.ascontiguousarray(a.reshape(-1))).reshape(a.shape)
+    return float(out) if out.ndim == 0 else out
 
 
 def rk4_step(dynamics, x: NDArray, u: NDArray, dt: float) -> NDArray:
@@ -93,6 +160,187 @@ def rk4_step(dynamics, x: NDArray, u: NDArray, dt: float) -> NDArray:
     k3 = dynamics(x + 0.5 * dt * k2, u)
     k4 = dynamics(x + dt * k3, u)
     return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+STATUS_OK, STATUS_DISTANCE, STATUS_TIME, STATUS_NONFINITE = 0, 1, 2, 3
+
+_LAP_SIGNATURE = types.Tuple((types.float64[::1], types.float64[:, ::1], types.float64[:, ::1],
+                              types.float64[::1], types.int64, types.int64))(
+    DynamicsFunction, types.float64[::1], FeedbackFunction, types.float64[::1],
+    types.intp[::1], types.float64[::1], types.float64, types.float64[::1], types.float64[::1],
+    types.boolean, types.int64, types.float64[::1], types.float64[:, :, ::1],
+    types.float64[:, ::1], types.float64, types.float64, types.int64,
+    types.float64, types.float64, types.boolean, types.int64, types.float64)
+
+
+@typed_kernel(_LAP_SIGNATURE)
+def closed_loop_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, s_guess,
+                    lead_state, lead_input, has_lead, path_kind, path_params, path_coef,
+                    ff_values, ff_s0, ff_ds, ff_mode, dt, window, golden, max_steps,
+                    max_distance):  # pragma: no cover - compiled (its py_func is tested)
+    """Fly one lap of the closed loop (Fig. 2): the loop of :class:`ClosedLoopSimulator`.
+
+    Written once: compiled when the plant's dynamics and the feedback are kernels of
+    :data:`~flexilc.core.compiled.DYNAMICS_SIGNATURE` and
+    :data:`~flexilc.core.compiled.FEEDBACK_SIGNATURE` (passed as function pointers), and run
+    as plain Python (``closed_loop_lap.py_func``) with Python callables of the same
+    signatures otherwise.
+
+    At each step ``t = k dt`` the position is projected on the reference path near the last
+    path position (eq. 4; Newton, or golden section with ``golden``), the lap ends at the
+    first sample with ``s >= 1`` (recorded), the input ``u = u_ff(s) + u_fb(x, s)`` is held
+    over the step and the state advances by classical RK4.
+
+    Parameters
+    ----------
+    dynamics, plant_params : function, ndarray
+        ``dynamics(x, u, plant_params, out)`` writes ``f(x, u)``.
+    feedback, feedback_params : function, ndarray
+        ``feedback(x, s, path_kind, path_params, path_coef, feedback_params, work, out)``
+        writes ``u_fb`` (``work``: scratch of ``FEEDBACK_WORK_SIZE`` floats).
+    pos : ndarray of intp, shape (d,)
+        Indices of the position states, in the path's coordinate order.
+    x0 : ndarray, shape (n,)
+        Start state.
+    s_guess : float
+        Centre of the first projection bracket.
+    lead_state, lead_input : ndarray, shapes (n,), (m,)
+        The previous lap's last step (with ``has_lead``), recorded first at ``t = -dt``.
+    has_lead : bool
+        Whether to record the lead-in row.
+    path_kind, path_params, path_coef :
+        The reference path (``Path.kernel_spec()``).
+    ff_values, ff_s0, ff_ds, ff_mode :
+        The feedforward (``Feedforward.values, s0, ds, mode``).
+    dt : float
+        RK4 step (s).
+    window : float
+        Projection bracket half-width (path variable).
+    golden : bool
+        Project by golden section instead of Newton.
+    max_steps : int
+        Steps after which the lap counts as lost (the lap time limit over ``dt``).
+    max_distance : float
+        Distance from the path beyond which the path counts as lost.
+
+    Returns
+    -------
+    time, state, input, path_position : ndarrays, rows ``[:rows]`` valid
+    rows : int
+    status : int
+        ``STATUS_OK``; ``STATUS_DISTANCE``, ``STATUS_TIME`` or ``STATUS_NONFINITE`` (state
+        or input not finite) when the lap was stopped one step after the last row.
+    """
+    n = x0.shape[0]
+    m = ff_values.shape[1]
+    d = pos.shape[0]
+    cap = max_steps + 2
+    T = np.empty(cap)
+    X = np.empty((cap, n))
+    U = np.empty((cap, m))
+    S = np.empty(cap)
+    p = np.empty(d)
+    d1 = np.empty(d)
+    d2 = np.empty(d)
+    e1 = np.empty(d)
+    e2 = np.empty(d)
+    e3 = np.empty(d)
+    r = np.empty(d)
+    ff = np.empty(m)
+    fb = np.empty(m)
+    work = np.zeros(FEEDBACK_WORK_SIZE)
+    u = np.empty(m)
+    x = np.empty(n)
+    xt = np.empty(n)
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
+    k4 = np.empty(n)
+    for i in range(n):
+        x[i] = x0[i]
+    for e in range(d):
+        r[e] = x[pos[e]]
+    if golden:
+        s = golden_on_path(path_kind, path_params, path_coef, r, s_guess, window, 1e-12)
+        path_eval(path_kind, path_params, path_coef, s, p, d1, d2)
+    else:
+        s = project_on_path(path_kind, path_params, path_coef, r, s_guess, window, p, d1, d2,
+                            1e-13, 8)
+    row = 0
+    if has_lead:
+        for e in range(d):
+            r[e] = lead_state[pos[e]]
+        T[0] = -dt
+        for i in range(n):
+            X[0, i] = lead_state[i]
+        for j in range(m):
+            U[0, j] = lead_input[j]
+        if golden:
+            S[0] = golden_on_path(path_kind, path_params, path_coef, r, s, window, 1e-12)
+        else:
+            S[0] = project_on_path(path_kind, path_params, path_coef, r, s, window, e1, e2,
+                                   e3, 1e-13, 8)
+        row = 1
+    step = 0
+    status = STATUS_OK
+    while True:
+        t = step * dt
+        finite = True
+        for i in range(n):
+            finite = finite and math.isfinite(x[i])
+            if i < d:
+                r[i] = x[pos[i]]
+        if not finite:
+            status = STATUS_NONFINITE
+            break
+        if step > 0:
+            if golden:
+                s = golden_on_path(path_kind, path_params, path_coef, r, s, window, 1e-12)
+                path_eval(path_kind, path_params, path_coef, s, p, d1, d2)
+            else:
+                s = project_on_path(path_kind, path_params, path_coef, r, s, window, p, d1,
+                                    d2, 1e-13, 8)
+        dist = 0.0
+        for e in range(d):
+            dist += (r[e] - p[e]) * (r[e] - p[e])
+        if math.sqrt(dist) > max_distance:
+            status = STATUS_DISTANCE
+            break
+        if step > max_steps:
+            status = STATUS_TIME
+            break
+        feedforward_eval(ff_values, ff_s0, ff_ds, ff_mode, s, ff)
+        feedback(x, s, path_kind, path_params, path_coef, feedback_params, work, fb)
+        for j in range(m):
+            u[j] = ff[j] + fb[j]
+            finite = finite and math.isfinite(u[j])
+        if not finite:
+            status = STATUS_NONFINITE
+            break
+        T[row] = t
+        for i in range(n):
+            X[row, i] = x[i]
+        for j in range(m):
+            U[row, j] = u[j]
+        S[row] = s
+        row += 1
+        if s >= 1.0:
+            break
+        # RK4, the input held over the step
+        dynamics(x, u, plant_params, k1)
+        for i in range(n):
+            xt[i] = x[i] + 0.5 * dt * k1[i]
+        dynamics(xt, u, plant_params, k2)
+        for i in range(n):
+            xt[i] = x[i] + 0.5 * dt * k2[i]
+        dynamics(xt, u, plant_params, k3)
+        for i in range(n):
+            xt[i] = x[i] + dt * k3[i]
+        dynamics(xt, u, plant_params, k4)
+        for i in range(n):
+            x[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        step += 1
+    return T, X, U, S, row, status
 
 
 @dataclass
@@ -137,7 +385,8 @@ class ClosedLoopSimulator:
     ----------
     plant : Plant
     feedback : FeedbackLaw
-        ``feedback(x, s, path) -> u_fb``, vanishing on the reference path.
+        ``feedback(x, s, path) -> u_fb``, vanishing on the reference path; a
+        :class:`CompiledFeedback` for the compiled loop.
     dt : float
         Integration step (s); the set-point is held over each step.
     projection_window : float
@@ -147,6 +396,10 @@ class ClosedLoopSimulator:
         A lap taking longer than this (s) raises :class:`PathLostError`.
     max_path_distance : float
         Distance from the reference path (m) beyond which the path counts as lost.
+    compiled : bool, optional
+        Fly the lap on the compiled loop. Default (None): whenever the plant has a compiled
+        model and the feedback is a :class:`CompiledFeedback`; True requires them; False
+        runs the loop's Python source (for checking, or with a Python feedback).
     """
 
     def __init__(
@@ -158,6 +411,7 @@ class ClosedLoopSimulator:
         projection_method: str = "newton",
         max_lap_time: float = 600.0,
         max_path_distance: float = math.inf,
+        compiled: bool | None = None,
     ) -> None:
         if not dt > 0:
             raise ConfigurationError(f"dt must be positive, got {dt}")
@@ -166,6 +420,14 @@ class ClosedLoopSimulator:
                                      f"got {projection_window}")
         if not max_lap_time > 0 or not max_path_distance > 0:
             raise ConfigurationError("max_lap_time and max_path_distance must be positive")
+        if projection_method not in ("newton", "golden"):
+            raise ConfigurationError(f"projection_method must be 'newton' or 'golden', "
+                                     f"got {projection_method!r}")
+        can_compile = plant.compiled is not None and isinstance(feedback, CompiledFeedback)
+        if compiled and not can_compile:
+            raise ConfigurationError(
+                "compiled=True needs a plant built with Plant.from_kernels and a "
+                "CompiledFeedback (README: 'Your own plant, compiled')")
         self.plant = plant
         self.feedback = feedback
         self.dt = float(dt)
@@ -173,6 +435,7 @@ class ClosedLoopSimulator:
         self.projection_method = projection_method
         self.max_lap_time = float(max_lap_time)
         self.max_path_distance = float(max_path_distance)
+        self.compiled = can_compile if compiled is None else bool(compiled)
 
     def simulate_lap(
         self,
@@ -196,54 +459,69 @@ class ClosedLoopSimulator:
         Raises
         ------
         PathLostError
-            If the system strays farther than ``max_path_distance`` from the path or the lap
-            exceeds ``max_lap_time``; the error carries the samples so far.
+            If the system strays farther than ``max_path_distance`` from the path, the lap
+            exceeds ``max_lap_time`` or the state or input stops being finite; the error
+            carries the samples so far.
         """
         plant, path, ff = self.plant, reference.path, reference.feedforward
-        pos = list(plant.position_indices)
-        window, method, dt = self.projection_window, self.projection_method, self.dt
-        x = np.array(x0, dtype=float)
-        s = path_position(path, x[pos], s_guess, window, method)
-        times, states, inputs, positions = [], [], [], []
-        n_lead = 0
+        n, m = plant.n_states, plant.n_inputs
+        x0 = np.ascontiguousarray(x0, dtype=float)
+        if x0.shape != (n,):
+            raise ConfigurationError(f"start state must have shape ({n},), got {x0.shape}")
+        if ff.values.shape[1] != m:
+            raise ConfigurationError(f"the feedforward has {ff.values.shape[1]} inputs, the "
+                                     f"plant {m}")
+        if path.dim != len(plant.position_indices):
+            raise ConfigurationError(f"the path has {path.dim} coordinates, the plant "
+                                     f"{len(plant.position_indices)} position states")
+        kind, params, coef = path.kernel_spec()
         if lead_in is not None:
-            x_prev, u_prev = (np.asarray(a, dtype=float) for a in lead_in)
-            times.append(-dt)
-            states.append(x_prev)
-            inputs.append(np.atleast_1d(u_prev))
-            positions.append(path_position(path, x_prev[pos], s, window, method))
-            n_lead = 1
-        step = 0
-        while True:
-            t = step * dt
-            if step > 0:
-                s = path_position(path, x[pos], s, window, method)
-            distance = float(np.linalg.norm(x[pos] - path.evaluate(s)))
-            if distance > self.max_path_distance or t > self.max_lap_time:
-                raise PathLostError(
-                    f"path lost at t={t:.3f} s, s={s:.4f}: distance to the reference path "
-                    f"{distance:.3f} m (limit {self.max_path_distance:g} m), lap time limit "
-                    f"{self.max_lap_time:g} s",
-                    self._trajectory(times, states, inputs, positions, t, n_lead),
-                )
-            u = ff(s) + self.feedback(x, s, path)
-            times.append(t)
-            states.append(x.copy())
-            inputs.append(u)
-            positions.append(s)
-            if s >= 1.0:
-                break
-            x = rk4_step(plant.dynamics, x, u, dt)
-            step += 1
-        return self._trajectory(times, states, inputs, positions, step * dt, n_lead)
+            lead_state = np.ascontiguousarray(lead_in[0], dtype=float).reshape(n)
+            lead_input = np.ascontiguousarray(lead_in[1], dtype=float).reshape(m)
+        else:
+            lead_state, lead_input = np.zeros(n), np.zeros(m)
+        max_steps = int(math.ceil(self.max_lap_time / self.dt))
+        if self.compiled:
+            model, fb = plant.compiled, self.feedback
+            lap, dynamics, plant_params = closed_loop_lap, model.dynamics, model.params
+            feedback, feedback_params = fb.function, fb.params
+        else:
+            lap, plant_params, feedback_params = closed_loop_lap.py_func, np.zeros(0), np.zeros(0)
+            dynamics, feedback = self._python_functions(path)
+        T, X, U, S, rows, status = lap(
+            dynamics, plant_params, feedback, feedback_params,
+            np.asarray(plant.position_indices, dtype=np.intp), x0, float(s_guess),
+            lead_state, lead_input, lead_in is not None, kind,
+            np.ascontiguousarray(params, dtype=float), np.ascontiguousarray(coef, dtype=float),
+            ff.values, float(ff.s0), float(ff.ds), ff.mode, self.dt, self.projection_window,
+            self.projection_method == "golden", max_steps,
+            self.max_path_distance if math.isfinite(self.max_path_distance) else 1e300)
+        has_lead = lead_in is not None
+        trajectory = LapTrajectory(
+            time=T[:rows].copy(), state=X[:rows].copy(), input=U[:rows].copy(),
+            path_position=S[:rows].copy(), lap_time=float(T[rows - 1]) if rows else 0.0,
+            n_lead_in=int(has_lead))
+        if status != STATUS_OK:
+            # the loop stops before recording the failing step: one step after the last row
+            t_fail = trajectory.time[-1] + self.dt if rows > has_lead else 0.0
+            where = (f"t={t_fail:.3f} s, just after s={trajectory.path_position[-1]:.4f}"
+                     if rows > has_lead else "at the start")
+            reason = {STATUS_DISTANCE: f"farther than {self.max_path_distance:g} m from the "
+                                       f"reference path",
+                      STATUS_TIME: f"lap not finished within {self.max_lap_time:g} s",
+                      STATUS_NONFINITE: "the state or the input is NaN or inf (check the "
+                                        "plant's dynamics and the feedback)"}[status]
+            raise PathLostError(f"path lost {where}: {reason}", trajectory)
+        return trajectory
 
-    def _trajectory(self, times, states, inputs, positions, lap_time, n_lead) -> LapTrajectory:
-        n, m = self.plant.n_states, self.plant.n_inputs
-        return LapTrajectory(
-            time=np.asarray(times, dtype=float),
-            state=np.asarray(states, dtype=float).reshape(len(states), n),
-            input=np.asarray(inputs, dtype=float).reshape(len(inputs), m),
-            path_position=np.asarray(positions, dtype=float),
-            lap_time=float(lap_time),
-            n_lead_in=n_lead,
-        )
+    def _python_functions(self, path: Path):
+        """The plant and the feedback as Python callables of the loop's signatures."""
+        f, feedback = self.plant.dynamics, self.feedback
+
+        def dynamics(x, u, params, out):
+            out[:] = np.asarray(f(x, u), dtype=float).reshape(out.shape)
+
+        def feedback_into(x, s, kind, path_params, coef, params, work, out):
+            out[:] = np.asarray(feedback(x, s, path), dtype=float).reshape(out.shape)
+
+        return dynamics, feedback_into

@@ -7,24 +7,124 @@ MODEL.md: the wing is symmetric, so the polar is symmetric about the vertical ax
 10 m/s in level (crosswind) flight and ``vmax (1 - a)`` straight up or down with the defaults;
 ``k > 0`` makes climbing slower than diving. A polar can also be read from a CSV table of
 heading and speed (:class:`TabulatedPolar`).
+
+Both are evaluated by one kernel, :func:`polar_speed` (and its slope :func:`polar_slope`), from
+the flat description :meth:`ParametricPolar.packed` / :meth:`TabulatedPolar.packed`: the
+plant's dynamics kernel calls it, and ``speed``/``derivative`` call it for arrays.
 """
 
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass
 from pathlib import Path as FilePath
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import CubicSpline
 
-from flexilc.core import ConfigurationError, periodic_spline_coefficients
+from flexilc.core import ConfigurationError, kernel, periodic_spline_coefficients
 
-__all__ = ["ParametricPolar", "TabulatedPolar", "POLAR_KIND_PARAMETRIC", "POLAR_KIND_TABLE"]
+__all__ = ["ParametricPolar", "TabulatedPolar", "POLAR_KIND_PARAMETRIC", "POLAR_KIND_TABLE",
+           "polar_speed", "polar_slope", "polar_values"]
 
 POLAR_KIND_PARAMETRIC = 0
 POLAR_KIND_TABLE = 1
+
+
+@kernel(inline="always")
+def _table_segment(psi, packed, offset):  # pragma: no cover - compiled
+    """Index of the first coefficient of psi's table segment, and psi's offset t into it."""
+    K = int(packed[offset + 4])
+    phi = psi / (2.0 * math.pi)
+    phi = phi - math.floor(phi)
+    k = int(phi * K)
+    if k >= K:
+        k = K - 1
+    elif k < 0:  # NaN heading: stay inside the table (the result is NaN)
+        k = 0
+    return offset + 5 + 4 * k, phi - k / K
+
+
+@kernel(inline="always")
+def polar_speed(psi, packed, offset):  # pragma: no cover - compiled
+    """``V_ss(psi)`` (m/s) of the polar packed at ``packed[offset:]``.
+
+    Parameters
+    ----------
+    psi : float
+        Heading (rad).
+    packed : ndarray
+        Holds the polar's :meth:`ParametricPolar.packed` (or ``TabulatedPolar.packed``)
+        from index ``offset``: ``[kind, vmax, a, k, K, coefficients (4 K)]``.
+    offset : int
+        Where the polar starts in ``packed``.
+
+    Returns
+    -------
+    float
+    """
+    if packed[offset] == POLAR_KIND_PARAMETRIC:
+        vmax, a, k = packed[offset + 1], packed[offset + 2], packed[offset + 3]
+        sn = math.sin(psi)
+        return vmax * (1.0 - a * sn * sn) * (1.0 - k * (1.0 + sn) / 2.0)
+    i, t = _table_segment(psi, packed, offset)
+    return packed[i] + t * (packed[i + 1] + t * (packed[i + 2] + t * packed[i + 3]))
+
+
+@kernel(inline="always")
+def polar_slope(psi, packed, offset):  # pragma: no cover - compiled
+    """``dV_ss/dpsi`` (m/s per rad) of the polar packed at ``packed[offset:]``.
+
+    Parameters
+    ----------
+    psi : float
+        Heading (rad).
+    packed : ndarray
+        As for :func:`polar_speed`.
+    offset : int
+        Where the polar starts in ``packed``.
+
+    Returns
+    -------
+    float
+    """
+    if packed[offset] == POLAR_KIND_PARAMETRIC:
+        vmax, a, k = packed[offset + 1], packed[offset + 2], packed[offset + 3]
+        sn, cs = math.sin(psi), math.cos(psi)
+        return vmax * (-2.0 * a * sn * cs * (1.0 - k * (1.0 + sn) / 2.0)
+                       - (1.0 - a * sn * sn) * k * cs / 2.0)
+    i, t = _table_segment(psi, packed, offset)
+    return (packed[i + 1] + t * (2.0 * packed[i + 2] + 3.0 * t * packed[i + 3])) / (2.0 * math.pi)
+
+
+@kernel
+def polar_values(packed, psi, derivative):  # pragma: no cover - compiled
+    """:func:`polar_speed` (or :func:`polar_slope` with ``derivative``) at each of ``psi``.
+
+    Parameters
+    ----------
+    packed : ndarray
+        A packed polar (offset 0).
+    psi : ndarray, shape (k,)
+        Headings (rad).
+    derivative : bool
+        The slope instead of the speed.
+
+    Returns
+    -------
+    ndarray, shape (k,)
+    """
+    out = np.empty(psi.shape[0])
+    for i in range(psi.shape[0]):
+        out[i] = polar_slope(psi[i], packed, 0) if derivative else polar_speed(psi[i], packed, 0)
+    return out
+
+
+def _evaluate(packed: NDArray, psi: ArrayLike, derivative: bool) -> NDArray:
+    psi = np.asarray(psi, dtype=float)
+    return polar_values(packed, np.ascontiguousarray(psi.reshape(-1)), derivative).reshape(
+        psi.shape)
 
 
 @dataclass(frozen=True)
@@ -46,21 +146,39 @@ class ParametricPolar:
     a: float = 0.5
     k: float = 0.0
 
+    def packed(self) -> NDArray[np.float64]:
+        """The polar as :func:`polar_speed` reads it: ``[POLAR_KIND_PARAMETRIC, vmax, a, k, 0]``.
+
+        Returns
+        -------
+        ndarray, shape (5,)
+        """
+        return np.array([POLAR_KIND_PARAMETRIC, self.vmax, self.a, self.k, 0.0])
+
+    def kernel_spec(self) -> tuple[int, NDArray, NDArray]:
+        """``(POLAR_KIND_PARAMETRIC, [vmax, a, k], zeros (1, 4, 1))`` (kept for compatibility;
+        the kernels read :meth:`packed`).
+
+        Returns
+        -------
+        kind, params, coef : int, ndarray, ndarray
+        """
+        return POLAR_KIND_PARAMETRIC, np.array([self.vmax, self.a, self.k]), np.zeros((1, 4, 1))
+
     def speed(self, psi: ArrayLike) -> NDArray:
-        """``V_ss(psi)`` (m/s). Complex-safe, so complex-step derivatives work through it.
+        """``V_ss(psi)`` (m/s).
 
         Parameters
         ----------
         psi : array_like
-            Heading (rad), any shape; real or complex.
+            Heading (rad), any shape.
 
         Returns
         -------
         ndarray
             Steady-state speed (m/s), the shape of ``psi``.
         """
-        sn = np.sin(psi)
-        return self.vmax * (1.0 - self.a * sn * sn) * (1.0 - self.k * (1.0 + sn) / 2.0)
+        return _evaluate(self.packed(), psi, False)
 
     def derivative(self, psi: ArrayLike) -> NDArray:
         """``dV_ss/dpsi``, analytic (for the plant's Jacobian, eq. (27)).
@@ -75,23 +193,7 @@ class ParametricPolar:
         ndarray
             Slope of the polar (m/s per rad), the shape of ``psi``.
         """
-        sn, cs = np.sin(psi), np.cos(psi)
-        return self.vmax * (-2.0 * self.a * sn * cs * (1.0 - self.k * (1.0 + sn) / 2.0)
-                            - (1.0 - self.a * sn * sn) * self.k * cs / 2.0)
-
-    def kernel_spec(self) -> tuple[int, NDArray, NDArray]:
-        """The polar as the compiled simulator reads it.
-
-        Returns
-        -------
-        kind : int
-            ``POLAR_KIND_PARAMETRIC``.
-        params : ndarray, shape (3,)
-            ``[vmax, a, k]``.
-        coef : ndarray, shape (1, 4, 1)
-            Unused placeholder (zeros), so both polar kinds share one kernel signature.
-        """
-        return POLAR_KIND_PARAMETRIC, np.array([self.vmax, self.a, self.k]), np.zeros((1, 4, 1))
+        return _evaluate(self.packed(), psi, True)
 
 
 class TabulatedPolar:
@@ -135,12 +237,15 @@ class TabulatedPolar:
         heading, speed = heading[order], speed[order]
         if np.any(np.diff(heading) <= 0):
             raise ConfigurationError("polar table has duplicate headings (modulo 360 deg)")
+        from scipy.interpolate import CubicSpline  # only for tables: ~0.25 s to import
+
         knots = np.append(heading, heading[0] + 360.0)
         spline = CubicSpline(np.deg2rad(knots), np.append(speed, speed[0]), bc_type="periodic")
         grid = 2.0 * np.pi * np.arange(resolution) / resolution
         self.heading_deg, self.speed_mps = heading, speed
-        self._coef = periodic_spline_coefficients(spline(grid))
-        self._resolution = resolution
+        coef = periodic_spline_coefficients(spline(grid))
+        self._packed = np.concatenate([[POLAR_KIND_TABLE, 0.0, 0.0, 0.0, resolution],
+                                       coef[:, :, 0].reshape(-1)])
 
     @classmethod
     def from_csv(cls, filename: str | FilePath) -> TabulatedPolar:
@@ -176,15 +281,15 @@ class TabulatedPolar:
             raise ConfigurationError(f"polar CSV {filename}: {error}") from error
         return cls(heading, speed)
 
-    def _eval(self, psi: ArrayLike, derivative: int) -> NDArray:
-        phi = np.mod(np.asarray(psi, dtype=float) / (2.0 * np.pi), 1.0)
-        K = self._resolution
-        k = np.minimum((phi * K).astype(np.intp), K - 1)
-        t = phi - k / K
-        c = self._coef[k, :, 0]
-        if derivative == 0:
-            return c[..., 0] + t * (c[..., 1] + t * (c[..., 2] + t * c[..., 3]))
-        return (c[..., 1] + t * (2.0 * c[..., 2] + 3.0 * t * c[..., 3])) / (2.0 * np.pi)
+    def packed(self) -> NDArray[np.float64]:
+        """The polar as :func:`polar_speed` reads it:
+        ``[POLAR_KIND_TABLE, 0, 0, 0, resolution, cubic coefficients (4 per interval)]``.
+
+        Returns
+        -------
+        ndarray, shape (5 + 4 resolution,)
+        """
+        return self._packed
 
     def speed(self, psi: ArrayLike) -> NDArray:
         """``V_ss(psi)`` (m/s).
@@ -199,7 +304,7 @@ class TabulatedPolar:
         ndarray
             Steady-state speed (m/s), the shape of ``psi``.
         """
-        return self._eval(psi, 0)
+        return _evaluate(self._packed, psi, False)
 
     def derivative(self, psi: ArrayLike) -> NDArray:
         """``dV_ss/dpsi`` of the resampled spline.
@@ -214,19 +319,14 @@ class TabulatedPolar:
         ndarray
             Slope of the polar (m/s per rad), the shape of ``psi``.
         """
-        return self._eval(psi, 1)
+        return _evaluate(self._packed, psi, True)
 
     def kernel_spec(self) -> tuple[int, NDArray, NDArray]:
-        """The polar as the compiled simulator reads it.
+        """``(POLAR_KIND_TABLE, zeros (3,), coefficients (resolution, 4, 1))`` (kept for
+        compatibility; the kernels read :meth:`packed`).
 
         Returns
         -------
-        kind : int
-            ``POLAR_KIND_TABLE``.
-        params : ndarray, shape (3,)
-            Unused placeholder (zeros).
-        coef : ndarray, shape (resolution, 4, 1)
-            Cubic coefficients (m/s) on each of the uniform heading intervals k, in
-            ``t = psi / (2 pi) - k / resolution``.
+        kind, params, coef : int, ndarray, ndarray
         """
-        return POLAR_KIND_TABLE, np.zeros(3), self._coef
+        return POLAR_KIND_TABLE, np.zeros(3), self._packed[5:].reshape(-1, 4, 1)
