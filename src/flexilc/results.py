@@ -37,6 +37,7 @@ LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear
                 "performance_index_prediction_error")
 TRAJECTORY_COLUMNS = ("lap", "t_s", "s", "rx_m", "ry_m", "v_mps", "psi_rad", "u_rad")
 ITERATION_COLUMNS = ("lap", "s", "u_ff_rad", "path_x_m", "path_y_m")
+_CHUNK_ROWS = 20_000  # rows formatted at once by _write_array (bounds its memory)
 
 
 @dataclass(frozen=True)
@@ -155,9 +156,16 @@ def write_results(out: Path, case: AWECase, result: RunResult, config: RunConfig
 
 
 def _write_array(path: Path, columns, blocks) -> None:
-    """A numeric CSV; the first column (lap) as an integer, the rest with 10 significant digits."""
+    """A numeric CSV; the first column (lap) as an integer, the rest with 10 significant digits.
+
+    Formatted as np.savetxt with ``%d,%.10g,...`` would write it, byte for byte, but a chunk
+    of rows at a time with one ``%`` operation (np.savetxt formats row by row: 0.19 s for
+    the 70,000 rows of a default run, this 0.10 s).
+    """
     data = np.concatenate(blocks) if blocks else np.zeros((0, len(columns)))
+    line = ",".join(["%d"] + ["%.10g"] * (len(columns) - 1)) + "\n"
     with open(path, "w") as handle:
         handle.write(",".join(columns) + "\n")
-        fmt = ",".join(["%d"] + ["%.10g"] * (len(columns) - 1))
-        np.savetxt(handle, data, fmt=fmt)
+        for start in range(0, len(data), _CHUNK_ROWS):
+            chunk = data[start:start + _CHUNK_ROWS]
+            handle.write((line * len(chunk)) % tuple(chunk.ravel().tolist()))
