@@ -22,8 +22,6 @@ def _new_run_dir() -> Path:
 
 
 def _cmd_run(args) -> int:
-    from tqdm import tqdm
-
     from .cases.awe import build_awe_case, lap_metrics
     from .config import load_config
     from .core import run_laps
@@ -36,9 +34,14 @@ def _cmd_run(args) -> int:
     print(f"flexilc: AWE case, {config.laps} laps, {config.mode} operation -> {out}")
     header = (f"{'lap':>4} {'time s':>8} {'EAR':>8} {'perf m/s':>9} {'miss m':>7} "
               f"{'boxes':>5} {'hdg err':>8} {'LP':>8} {'upd ms':>7}")
-    bar = tqdm(total=config.laps, unit="lap", file=sys.stderr, leave=False,
-               disable=args.quiet)
-    tqdm.write(header)
+    if args.quiet:  # no bar: plain lines, and tqdm not even imported
+        bar, write = None, print
+    else:
+        from tqdm import tqdm
+
+        bar = tqdm(total=config.laps, unit="lap", file=sys.stderr, leave=False)
+        write = tqdm.write  # prints the line above the bar
+    write(header)
 
     n_waypoints = len(case.params.waypoints)
     metrics = []  # kept for the result files
@@ -46,14 +49,16 @@ def _cmd_run(args) -> int:
     def on_lap(lap):
         m = lap_metrics(case, lap)
         metrics.append(m)
-        tqdm.write(f"{m.lap:>4} {m.lap_time_s:8.3f} {m.ear:8.4f} {m.performance_index:9.4f} "
-                   f"{m.max_waypoint_miss_m:7.3f} {m.waypoints_inside:>3}/{n_waypoints} "
-                   f"{m.final_heading_error_deg:8.2f} {m.lp_status:>8} {m.update_ms:7.2f}")
-        bar.update(1)
+        write(f"{m.lap:>4} {m.lap_time_s:8.3f} {m.ear:8.4f} {m.performance_index:9.4f} "
+              f"{m.max_waypoint_miss_m:7.3f} {m.waypoints_inside:>3}/{n_waypoints} "
+              f"{m.final_heading_error_deg:8.2f} {m.lp_status:>8} {m.update_ms:7.2f}")
+        if bar is not None:
+            bar.update(1)
 
     result = run_laps(case.simulator, case.ilc, case.initial_reference, case.initial_state,
                       config.laps, config.mode, on_lap)
-    bar.close()
+    if bar is not None:
+        bar.close()
     if not result.laps:
         print(f"flexilc: stopped before completing a lap: {result.error}", file=sys.stderr)
         return 2
