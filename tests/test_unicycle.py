@@ -59,15 +59,15 @@ def test_example_uses_only_the_general_api():
     assert seen == {"flexilc"}
 
 
-def test_plant_is_complex_step_differentiable():
-    """No Jacobians are supplied: the complex-step ones must match central differences.
+def test_analytic_jacobians_match_central_differences():
+    """The Jacobian kernel against central differences of the dynamics kernel.
 
     Central differences with h = 1e-6 on values of order 10: truncation ~h^2 |f'''| ~ 1e-11,
     round-off ~eps |f| / h ~ 1e-9; measured worst 2e-9, so atol 1e-6 leaves a wide margin
     while still catching any wrong term (those are O(0.1) or larger).
     """
     plant = unicycle_plant()
-    assert plant.jacobians is None
+    assert plant.compiled is not None and plant.compiled.jacobians is not None
     rng = np.random.default_rng(1)
     x = np.column_stack([rng.normal(size=20), rng.normal(size=20),
                          rng.uniform(0.5, 4.0, 20), rng.uniform(-7, 7, 20)])

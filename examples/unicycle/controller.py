@@ -13,19 +13,24 @@ critically damped response over about 1.5 m.
 
 Lap 1 flies the nominal path with a constant speed set-point and the path's own curvature as
 feedforward.
+
+The law is written once, as the kernel :func:`path_follower_feedback` of flexilc's feedback
+signature; :class:`PathFollower` is that kernel with its gains, usable from Python and by the
+compiled closed loop.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from flexilc import Path, wrap_angle
+from flexilc import FEEDBACK_SIGNATURE, CompiledFeedback, Path, kernels, typed_kernel
 
-__all__ = ["PathFollower", "path_curvature", "initial_feedforward"]
+__all__ = ["PathFollower", "path_follower_feedback", "path_curvature", "initial_feedforward"]
 
 
 def path_curvature(path: Path, s) -> NDArray[np.float64]:
@@ -33,6 +38,18 @@ def path_curvature(path: Path, s) -> NDArray[np.float64]:
     d1, d2 = path.evaluate(s, 1), path.evaluate(s, 2)
     cross = d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]
     return cross / np.linalg.norm(d1, axis=-1) ** 3
+
+
+@typed_kernel(FEEDBACK_SIGNATURE)
+def path_follower_feedback(x, s, kind, path_params, coef, gains, work, out):  # pragma: no cover
+    """``out = [0, -k_lat e - k_head wrap(theta - theta_path(s))]``, ``gains = [k_lat, k_head]``."""
+    p, d1, d2 = work[0:2], work[2:4], work[4:6]
+    kernels.path_eval(kind, path_params, coef, s, p, d1, d2)
+    norm = math.sqrt(d1[0] * d1[0] + d1[1] * d1[1])
+    lateral = (d1[0] * (x[1] - p[1]) - d1[1] * (x[0] - p[0])) / norm  # left of the path > 0
+    heading_error = kernels.wrap_angle(x[3] - math.atan2(d1[1], d1[0]))
+    out[0] = 0.0
+    out[1] = -gains[0] * lateral - gains[1] * heading_error
 
 
 @dataclass(frozen=True)
@@ -50,14 +67,14 @@ class PathFollower:
     k_lat: float = 0.44
     k_head: float = 1.33
 
+    @property
+    def feedback(self) -> CompiledFeedback:
+        """The law as a :class:`flexilc.CompiledFeedback` (for the compiled closed loop)."""
+        return CompiledFeedback(path_follower_feedback, [self.k_lat, self.k_head], 2)
+
     def __call__(self, x: NDArray, s: float, path: Path) -> NDArray[np.float64]:
         """``u_fb = [0, kappa_fb]`` for state ``x`` at path position ``s``."""
-        p, d1 = path.evaluate(s), path.evaluate(s, 1)
-        tangent = d1 / np.linalg.norm(d1)
-        offset = x[:2] - p
-        lateral = tangent[0] * offset[1] - tangent[1] * offset[0]  # left of the path > 0
-        heading_error = wrap_angle(x[3] - np.arctan2(d1[1], d1[0]))
-        return np.array([0.0, -self.k_lat * lateral - self.k_head * heading_error])
+        return self.feedback(x, s, path)
 
 
 def initial_feedforward(path: Path, speed: float) -> Callable[[NDArray], NDArray]:

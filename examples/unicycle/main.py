@@ -119,7 +119,8 @@ def build(settings: CircuitSettings | None = None,
     ilc = FlexibleTimeILC(plant, problem,
                           ILCSettings(ds=cfg.ds, use_start_deviation=mode != "continuous"))
     feedback = PathFollower()
-    simulator = ClosedLoopSimulator(plant, feedback, dt=cfg.dt_s,
+    # compiled: the plant and the feedback are kernels (model.py, controller.py)
+    simulator = ClosedLoopSimulator(plant, feedback.feedback, dt=cfg.dt_s,
                                     max_path_distance=cfg.max_path_distance_m)
     reference = Reference(path, ilc.initial_feedforward(
         initial_feedforward(path, cfg.initial_speed_mps)))

@@ -1,5 +1,6 @@
 """The general flexible-time economic ILC method (paper Section II). Knows nothing of kites."""
 
+from . import kernels
 from .compiled import (
     DYNAMICS_SIGNATURE,
     FEEDBACK_SIGNATURE,
@@ -50,7 +51,7 @@ from .simulate import (
 __all__ = [
     "CompiledFeedback", "CompiledModel", "DYNAMICS_SIGNATURE", "FEEDBACK_SIGNATURE",
     "FEEDBACK_WORK_SIZE",
-    "JACOBIANS_SIGNATURE", "closed_loop_lap", "finite_difference_jacobians", "kernel",
+    "JACOBIANS_SIGNATURE", "kernels", "closed_loop_lap", "finite_difference_jacobians", "kernel",
     "project_points", "typed_kernel",
     "ClosedLoopSimulator", "ConfigurationError", "EconomicLP", "EconomicProblem",
     "FeedbackLaw", "Feedforward", "FlexILCError", "FlexibleTimeILC", "ILCSettings", "ILCUpdate",

@@ -1,0 +1,109 @@
+"""The compiled closed loop for any plant, and a kernel cache that cannot go stale."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path as FilePath
+
+import numpy as np
+from numpy.testing import assert_allclose
+
+import flexilc
+from flexilc import ClosedLoopSimulator, Plant
+
+sys.path.insert(0, str(FilePath(__file__).resolve().parents[1]))
+from examples.unicycle.controller import PathFollower  # noqa: E402
+from examples.unicycle.main import build  # noqa: E402
+from examples.unicycle.model import VehicleParameters, unicycle_dynamics  # noqa: E402
+
+
+def _unicycle_python_plant(vehicle: VehicleParameters | None = None):
+    """The unicycle written again in plain numpy: an independent reference for the kernels."""
+    vehicle = vehicle or VehicleParameters()
+
+    def dynamics(x, u):
+        v, theta, kappa = x[..., 2], x[..., 3], u[..., 1]
+        lateral = v * v * kappa
+        return np.stack([v * np.cos(theta), v * np.sin(theta),
+                         (u[..., 0] - v) / vehicle.tau_v - vehicle.c_scrub * lateral**2,
+                         v * kappa], axis=-1)
+
+    return Plant(dynamics, 4, 2, (0, 1), angle_states=(3,))
+
+
+def test_a_compiled_lap_equals_its_python_source_and_a_python_plant():
+    # the same loop run compiled, as its py_func on the compiled kernels, and as its py_func
+    # with a plant and feedback written in Python: libm against numpy sin/cos differ by an ulp
+    # per step, grown over 2,000 steps of a stable loop to ~1e-12 m; 1e-9 leaves a margin
+    setup = build()
+    sim = setup.simulator
+    assert sim.compiled
+    laps = [sim.simulate_lap(setup.initial_state, setup.initial_reference)]
+    python_loop = ClosedLoopSimulator(setup.plant, sim.feedback, dt=sim.dt,
+                                      max_path_distance=sim.max_path_distance, compiled=False)
+    laps.append(python_loop.simulate_lap(setup.initial_state, setup.initial_reference))
+    follower = PathFollower()
+    plain = ClosedLoopSimulator(_unicycle_python_plant(), lambda x, s, p: follower(x, s, p),
+                                dt=sim.dt, max_path_distance=sim.max_path_distance)
+    assert not plain.compiled
+    laps.append(plain.simulate_lap(setup.initial_state, setup.initial_reference))
+    for other in laps[1:]:
+        assert other.state.shape == laps[0].state.shape
+        assert_allclose(other.state, laps[0].state, rtol=0, atol=1e-9)
+        assert_allclose(other.input, laps[0].input, rtol=0, atol=1e-9)
+        assert other.lap_time == laps[0].lap_time
+
+
+def test_kernel_plant_dynamics_and_finite_difference_jacobians():
+    rng = np.random.default_rng(2)
+    x = np.column_stack([rng.normal(size=9), rng.normal(size=9), rng.uniform(0.5, 4, 9),
+                         rng.uniform(-7, 7, 9)])
+    u = np.column_stack([rng.uniform(0, 4, 9), rng.uniform(-0.5, 0.5, 9)])
+    reference = _unicycle_python_plant()
+    plant = Plant.from_kernels(unicycle_dynamics, [0.5, 0.05], 4, 2, (0, 1))  # no Jacobians
+    assert_allclose(plant.dynamics(x, u), reference.dynamics(x, u), rtol=0, atol=1e-13)
+    assert_allclose(plant.dynamics(x[0], u[0]), reference.dynamics(x[0], u[0]), atol=1e-13)
+    A, B = plant.evaluate_jacobians(x, u)
+    A_ref, B_ref = reference.evaluate_jacobians(x, u)  # complex step: exact
+    # central differences, h ~ 6e-6 |z|: truncation h^2 |f'''| ~ 1e-9, rounding eps |f|/h
+    # ~ 1e-10 on values up to ~50: 1e-7 absolute
+    assert_allclose(A, A_ref, rtol=0, atol=1e-7)
+    assert_allclose(B, B_ref, rtol=0, atol=1e-7)
+
+
+def test_an_edit_of_a_shared_kernel_reaches_every_kernel_that_uses_it(tmp_path):
+    # A copy of the package with its own numba cache. The compiled lap kernel evaluates the
+    # path through path_eval (kernels.py, another file, inlined). Run, edit path_eval (the
+    # Lissajous centre moves 1 m in x), run again: the cached lap kernel must see the edit.
+    package = tmp_path / "flexilc"
+    shutil.copytree(FilePath(flexilc.__file__).parent, package,
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    script = (
+        "import numpy as np\n"
+        "from flexilc.cases.awe import build_awe_case\n"
+        "case = build_awe_case()\n"
+        "lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)\n"
+        "print(repr(float(lap.state[:, 0].max())))\n"
+    )
+    env = dict(os.environ, PYTHONPATH=str(tmp_path), NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+
+    def run():
+        done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                              text=True, cwd=tmp_path)
+        assert done.returncode == 0, done.stderr
+        return float(done.stdout.split()[-1])
+
+    before = run()
+    assert run() == before  # loaded from the cache, same numbers
+    kernels_py = package / "core" / "kernels.py"
+    source = kernels_py.read_text()
+    edited = source.replace("p[i] = params[3 * dim + i] + a * sn",
+                            "p[i] = params[3 * dim + i] + a * sn + (1.0 if i == 0 else 0.0)")
+    assert edited != source
+    kernels_py.write_text(edited)
+    after = run()
+    # the kite follows a path shifted by 1 m: its largest x moves by about 1 m
+    assert abs(after - before - 1.0) < 0.05, (before, after)
