@@ -106,6 +106,33 @@ def _simulate_rows(repeats: int) -> list[dict]:
     return rows
 
 
+def _unicycle_rows(repeats: int) -> list[dict]:
+    """The unicycle example's lap on the compiled loop (its plant and feedback are kernels).
+
+    The example lives in the repository's ``examples/``, not in the installed package: the
+    row is left out (with a note) when it cannot be imported.
+    """
+    root = Path(__file__).resolve().parents[2]
+    if (root / "examples" / "unicycle").is_dir() and str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    try:
+        from examples.unicycle.main import build
+    except ImportError:
+        print("bench: examples/unicycle not found (not a repository checkout): no unicycle row")
+        return []
+    setup = build()
+    sim, ref, x0 = setup.simulator, setup.initial_reference, setup.initial_state
+    lap = sim.simulate_lap(x0, ref)
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sim.simulate_lap(x0, ref)
+        samples.append((time.perf_counter() - t0) * 1e3)
+    row = _stats("simulate_lap_unicycle", len(lap.time) - 1, samples)
+    row["real_time_factor"] = lap.lap_time * 1e3 / row["median_ms"]
+    return [row]
+
+
 def _default_run_rows(repeats: int) -> list[dict]:
     samples = []
     for _ in range(repeats):
@@ -127,6 +154,7 @@ def run_benchmarks(out: Path | None = None, quick: bool = False) -> list[dict]:
         rows += _update_rows(n, "full", max(3, repeats // 5))
     rows += _in_run_rows(5 if quick else 25)
     rows += _simulate_rows(3 if quick else 20)
+    rows += _unicycle_rows(3 if quick else 20)
     rows += _default_run_rows(1 if quick else 3)
     memory = {n: (_peak_memory_mb(n, "adjoint"), _peak_memory_mb(n, "full")) for n in sizes}
 
@@ -150,6 +178,10 @@ def run_benchmarks(out: Path | None = None, quick: bool = False) -> list[dict]:
     print(f"simulate_lap: {sim['median_ms']:.2f} ms a lap, {sim['real_time_factor']:.0f} x real "
           f"time; default 25-lap run (process start to last figure) "
           f"{by[('default_run', 200)] / 1e3:.2f} s")
+    for r in rows:
+        if r["name"] == "simulate_lap_unicycle":
+            print(f"simulate_lap_unicycle: {r['median_ms']:.2f} ms a lap, "
+                  f"{r['real_time_factor']:.0f} x real time")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         with open(out / "bench.csv", "w", newline="") as handle:
