@@ -1,6 +1,6 @@
 """The run configuration of ``flexilc run``: a TOML file, every key optional.
 
-Sections and keys (defaults: Table I of the paper and MODEL.md)::
+Sections and keys (defaults: Table I of the paper and docs/model.md)::
 
     [path]    kind ('figure8' | 'ellipse'), width_m, height_m
     [plant]   vmax_mps, polar_a, polar_k, polar_csv, tau_v_s, tau_psi_s, wind_mps

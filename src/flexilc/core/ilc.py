@@ -17,8 +17,9 @@ update law (eq. 20) with the feedback folded into the previous iteration.
 
 **Where the model is linearised.** ``linearization='midpoint'`` (default) evaluates A and B
 at the middle of each path step, where the step's input value sits; ``'node'`` evaluates them
-at ``s_q`` as eq. (13) prints. Both are first-order holds of the same model; the midpoint rule
-is second-order accurate in ds and predicted the next lap better in our measurements (README).
+at ``s_q`` as eq. (13) prints; both sample the step's held input at the step's middle, where
+the feedforward stores it. Over 25 AWE laps neither predicted the next lap clearly better
+(worst error 3.2 mm both, discrete; 14.9 mm midpoint, 9.7 mm node, continuous; README).
 """
 
 from __future__ import annotations
@@ -71,7 +72,7 @@ class ILCSettings:
         offset is dropped), so the meaning of s carries over from lap to lap and tangential
         slips cannot accumulate. 'nominal': the same in the coordinates of the nominal path
         (breaks down once the path has moved by a large fraction of the nominal's radius of
-        curvature: we saw it fold the path after 24 continuous laps, 5 m inside a 6.7 m
+        curvature: it folded the path after 41 continuous AWE laps, 6.2 m inside a 6.6 m
         turn). 'predicted': the predicted point at s_q is the path's point at s_q, as is.
     use_start_deviation : bool
         Use the actual deviation of the next lap's start state (``dx_0``) when one is given to

@@ -103,7 +103,7 @@ def path_through_prediction(points: ArrayLike) -> SplinePath:
     """The next reference path through ``N + 1`` predicted points at ``s_q = q / N``.
 
     A predicted path ``r^k + dr`` does not close on itself: its end ``P_N`` misses its start
-    ``P_0`` by a gap. Rather than bend the path to close it (MODEL.md blends the gap out near
+    ``P_0`` by a gap. Rather than bend the path to close it (docs/model.md blends the gap out near
     both ends), the path is made periodic up to that translation (:class:`SplinePath` with
     ``drift = P_N - P_0``): it passes through every predicted point, including the start
     (where the next lap really begins) and the end, and continues smoothly past both ends --

@@ -38,7 +38,7 @@ V_INDEX, PSI_INDEX = 2, 3
 
 
 def figure_eight_path(width: float = 50.0, height: float = 15.0) -> LissajousPath:
-    """MODEL.md's figure-8: ``[W/2 cos((2 phi + 3/2) pi), H/2 sin(2 (2 phi + 3/2) pi)]``.
+    """docs/model.md's figure-8: ``[W/2 cos((2 phi + 3/2) pi), H/2 sin(2 (2 phi + 3/2) pi)]``.
 
     Identical to ``[W/2 sin(2 pi phi), -H/2 sin(4 pi phi)]``: p(0) = p(0.5) = (0, 0) is the
     crossing, p(0.25) = (W/2, 0), p(0.75) = (-W/2, 0). Eq. (28) as printed traces an ellipse;
@@ -128,7 +128,7 @@ def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True
     Parameters
     ----------
     params : AWEParameters, optional
-        Defaults to ``AWEParameters()``: Table I and MODEL.md.
+        Defaults to ``AWEParameters()``: Table I and docs/model.md.
     compiled : bool
         Fly laps on the compiled kernel (default); False forces the pure-Python simulator.
     settings : ILCSettings, optional
@@ -288,7 +288,7 @@ def run_awe(params: AWEParameters | None = None, laps: int = 25, mode: str = "di
     Parameters
     ----------
     params : AWEParameters, optional
-        Defaults to ``AWEParameters()``: Table I and MODEL.md.
+        Defaults to ``AWEParameters()``: Table I and docs/model.md.
     laps : int
         Number of laps (iterations) to fly, at least 1.
     mode : {'discrete', 'continuous'}

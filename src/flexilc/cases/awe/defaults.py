@@ -1,4 +1,4 @@
-"""Parameters of the AWE case: Table I of the paper and the choices of MODEL.md."""
+"""Parameters of the AWE case: Table I of the paper and the choices of docs/model.md."""
 
 from __future__ import annotations
 
@@ -16,23 +16,23 @@ PATH_KINDS = ("figure8", "ellipse")
 class AWEParameters:
     """Every parameter of the AWE case, with the paper's values as defaults.
 
-    The defaults are Table I of the paper where it gives a value and the choices of MODEL.md
+    The defaults are Table I of the paper where it gives a value and the choices of docs/model.md
     where it leaves one open. Fields marked "not in the paper" are this project's additions.
 
     Parameters
     ----------
     path_kind : {'figure8', 'ellipse'}
-        'figure8' (MODEL.md: y at twice the x frequency, as the text and Fig. 8 say) or
+        'figure8' (docs/model.md: y at twice the x frequency, as the text and Fig. 8 say) or
         'ellipse' (eq. (28) as printed, which traces an ellipse).
     width_m, height_m : float
         Overall path width W = 50 m and height H = 15 m (Table I, eq. (28)).
     vmax_mps : float
         Steady-state speed in level (crosswind) flight, V_ss = 10 m/s (Table I, Fig. 5).
     polar_a : float
-        Polar shape in [0, 1) (MODEL.md, default 0.5): speed ``vmax (1 - a)`` straight up
+        Polar shape in [0, 1) (docs/model.md, default 0.5): speed ``vmax (1 - a)`` straight up
         or down. A polar that peaks in level flight is what rewards flattening the figure-8.
     polar_k : float
-        Climb/dive asymmetry in [0, 1) (MODEL.md, default 0): ``k > 0`` makes climbing
+        Climb/dive asymmetry in [0, 1) (docs/model.md, default 0): ``k > 0`` makes climbing
         slower than diving.
     polar_csv : str
         CSV table of ``heading_deg, speed_mps`` to use instead of the parametric polar

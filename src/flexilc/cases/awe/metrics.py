@@ -1,6 +1,7 @@
 """Energy and waypoint metrics of the AWE case (eq. 34, eq. 3).
 
-MODEL.md: the wind is perpendicular to the flight plane, so ``|v_wind - v|^2 = v_wind^2 + v^2``,
+docs/model.md: the wind is perpendicular to the flight plane, so
+``|v_wind - v|^2 = v_wind^2 + v^2``,
 
     PAR(t) = ((v_wind^2 + v(t)^2) / v_wind^2)^(3/2),     EAR = (1/T) int_lap PAR dt.
 """
@@ -27,7 +28,7 @@ def power_augmentation_ratio(speed: ArrayLike, wind: float) -> NDArray[np.float6
     """Instantaneous PAR ``((v_w^2 + v^2) / v_w^2)^(3/2)`` (Fig. 9).
 
     ``|v_wind - v|^3 / |v_wind|^3`` of eq. (34)'s integrands with the wind perpendicular to
-    the flight plane (MODEL.md), so ``|v_wind - v|^2 = v_wind^2 + v^2``.
+    the flight plane (docs/model.md), so ``|v_wind - v|^2 = v_wind^2 + v^2``.
 
     Parameters
     ----------

@@ -1,6 +1,6 @@
 """Velocity polars V_ss(psi): the steady-state flight speed for each heading (Fig. 5).
 
-MODEL.md: the wing is symmetric, so the polar is symmetric about the vertical axis,
+docs/model.md: the wing is symmetric, so the polar is symmetric about the vertical axis,
 
     V_ss(psi) = vmax (1 - a sin^2 psi) (1 - k (1 + sin psi) / 2),
 
@@ -129,17 +129,17 @@ def _evaluate(packed: NDArray, psi: ArrayLike, derivative: bool) -> NDArray:
 
 @dataclass(frozen=True)
 class ParametricPolar:
-    """The polar of MODEL.md (see module docstring).
+    """The polar of docs/model.md (see module docstring).
 
     Parameters
     ----------
     vmax : float
         Steady-state speed in level (crosswind) flight, m/s (Table I: 10 m/s).
     a : float
-        Slow-down flying straight up or down: ``V_ss = vmax (1 - a)`` there (MODEL.md: 0.5).
+        Slow-down flying straight up or down: ``V_ss = vmax (1 - a)`` there (docs/model.md: 0.5).
         Below 1, so the speed stays positive.
     k : float
-        Climb/dive asymmetry (MODEL.md: 0): ``k > 0`` makes climbing slower than diving.
+        Climb/dive asymmetry (docs/model.md: 0): ``k > 0`` makes climbing slower than diving.
     """
 
     vmax: float = 10.0
