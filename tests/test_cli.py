@@ -141,3 +141,19 @@ def test_numeric_csv_is_savetxt_byte_for_byte(tmp_path):
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
     _write_array(tmp_path / "empty.csv", ("lap", "a"), [])
     assert (tmp_path / "empty.csv").read_text() == "lap,a\n"
+
+
+def test_the_command_runs_as_a_program(tmp_path):
+    # `python -m flexilc` (like the flexilc command) calls main() without arguments: the
+    # path that freezes the garbage collector for a faster exit, which tests calling
+    # main([...]) in-process do not take
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    done = subprocess.run([sys.executable, "-m", "flexilc", "run", "--laps", "2", "--out",
+                           str(out), "--quiet"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "done in" in done.stdout
+    for name in ("laps.csv", "trajectories.csv", "paths.png", "par.png"):
+        assert (out / name).stat().st_size > 100
