@@ -35,6 +35,9 @@ __all__ = ["plot_run", "draw_run", "shown_laps", "FIGURES"]
 
 FIGURES = ("polar.png", "performance.png", "ear.png", "paths.png", "par.png")
 DPI = 110
+# zlib level of the PNGs: 3 encodes paths.png in 16 ms instead of 22 ms at the default 6,
+# for files about 8 % larger (lossless either way)
+PNG_OPTIONS = {"compress_level": 3}
 # trajectories.csv columns the figures use
 _TRAJECTORY_FIELDS = ("lap", "t_s", "rx_m", "ry_m", "v_mps")
 
@@ -261,6 +264,6 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     run_dir = Path(run_dir)
     written = []
     for name, fig in draw_run(run_dir).items():
-        fig.savefig(run_dir / name, dpi=DPI)
+        fig.savefig(run_dir / name, dpi=DPI, pil_kwargs=PNG_OPTIONS)
         written.append(run_dir / name)
     return written
