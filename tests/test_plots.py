@@ -1,7 +1,9 @@
 """The figures of a run: which laps they show, and what drawing them costs to import."""
 
+import os
 import subprocess
 import sys
+import threading
 
 import pytest
 
@@ -48,6 +50,39 @@ def test_plot_redraws_every_figure(seven_laps):
     assert [p.name for p in written] == list(FIGURES)
     for path in written:
         assert path.stat().st_size > 1000
+
+
+def test_two_workers_write_the_same_files(seven_laps, monkeypatch):
+    # workers=2 (what `flexilc run` uses) forks a child for two of the figures; the PNGs
+    # must be byte for byte those of one worker
+    plot_run(seven_laps)
+    one = {name: (seven_laps / name).read_bytes() for name in FIGURES}
+    forks, real_fork = [], os.fork
+    monkeypatch.setattr(os, "fork", lambda: forks.append(1) or real_fork())
+    for name in FIGURES:
+        (seven_laps / name).unlink()
+    plot_run(seven_laps, workers=2)
+    assert {name: (seven_laps / name).read_bytes() for name in FIGURES} == one
+    if threading.active_count() == 1:
+        assert forks == [1]
+
+
+def test_a_failing_child_leaves_no_figure_missing(seven_laps, monkeypatch):
+    from matplotlib.figure import Figure
+
+    parent, real_savefig = os.getpid(), Figure.savefig
+
+    def savefig_failing_in_child(self, *args, **kwargs):
+        if os.getpid() != parent:
+            raise RuntimeError("the child cannot save")
+        return real_savefig(self, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", savefig_failing_in_child)
+    for name in FIGURES:
+        (seven_laps / name).unlink()
+    plot_run(seven_laps, workers=2)
+    for name in FIGURES:
+        assert (seven_laps / name).stat().st_size > 1000
 
 
 def test_flexilc_does_not_import_matplotlib_until_it_draws():

@@ -68,7 +68,7 @@ def _cmd_run(args) -> int:
         print(f"flexilc: stopped before completing a lap: {result.error}", file=sys.stderr)
         return 2
     rows, summary = write_results(out, case, result, config, metrics)
-    plot_run(out)
+    plot_run(out, workers=2 if args.as_program else 1)  # forking only as the program
     print(f"EAR {summary['ear_first']:.3f} -> {summary['ear_last']:.3f} "
           f"({summary['ear_gain_percent']:+.1f}%), lap time ratio last/first "
           f"{summary['lap_time_ratio_last_first']:.3f}, worst waypoint miss "
