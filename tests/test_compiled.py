@@ -107,3 +107,21 @@ def test_an_edit_of_a_shared_kernel_reaches_every_kernel_that_uses_it(tmp_path):
     after = run()
     # the kite follows a path shifted by 1 m: its largest x moves by about 1 m
     assert abs(after - before - 1.0) < 0.05, (before, after)
+
+
+def test_golden_projection_flies_the_same_lap_as_newton():
+    # projection_method='golden' (the paper's minimiser) in the compiled loop and in its
+    # Python source: both minimisers find the same foot point, golden to its 1e-12 bracket,
+    # ~1e-10 m on a path with |p'| ~ 150 m; the lap (2,000 steps of a stable loop) agrees to
+    # 1e-6 m, far below the mm the lap's numbers are read to
+    setup = build()
+    sim = setup.simulator
+    newton = sim.simulate_lap(setup.initial_state, setup.initial_reference)
+    for compiled in (True, False):
+        golden = ClosedLoopSimulator(setup.plant, sim.feedback, dt=sim.dt,
+                                     projection_method="golden", compiled=compiled,
+                                     max_path_distance=sim.max_path_distance)
+        lap = golden.simulate_lap(setup.initial_state, setup.initial_reference)
+        assert lap.state.shape == newton.state.shape
+        assert_allclose(lap.state, newton.state, rtol=0, atol=1e-6)
+        assert_allclose(lap.path_position, newton.path_position, rtol=0, atol=1e-8)

@@ -28,6 +28,7 @@ __all__ = [
     "interpolate_rows",
     "regrid_on_normals",
     "golden_on_path",
+    "locate_on_path",
     "track_on_path",
     "feedforward_eval",
     "feedforward_values",
@@ -365,6 +366,41 @@ def project_points_on_path(kind, params, coef, points, guesses, window,  # pragm
 
 
 @kernel
+def locate_on_path(kind, params, coef, r, s_guess, window, golden, p, d1, d2):  # pragma: no cover
+    """The path position of ``r`` near ``s_guess`` by either minimiser of eq. (4).
+
+    Golden section (:func:`golden_on_path`, tolerance 1e-12) with ``golden``, otherwise
+    Newton (:func:`project_on_path`, its defaults); either way ``p, d1, d2`` are left
+    evaluated at the result.
+
+    Parameters
+    ----------
+    kind, params, coef : int, ndarray, ndarray
+        The path as ``Path.kernel_spec()`` gives it (see :func:`path_eval`).
+    r : ndarray, shape (dim,)
+        Point to project.
+    s_guess : float
+        Centre of the bracket (path variable).
+    window : float
+        Half-width of the bracket (path variable).
+    golden : bool
+        Which minimiser.
+    p, d1, d2 : ndarray, shape (dim,)
+        Written: the path point and derivatives at the result.
+
+    Returns
+    -------
+    float
+        Path position, unwrapped.
+    """
+    if golden:
+        s = golden_on_path(kind, params, coef, r, s_guess, window, 1e-12)
+        path_eval(kind, params, coef, s, p, d1, d2)
+        return s
+    return project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2, 1e-13, 8)
+
+
+@kernel
 def track_on_path(kind, params, coef, points, s_start, window, golden):  # pragma: no cover
     """Path positions of a sampled trajectory, each bracket centred on the previous result.
 
@@ -379,8 +415,7 @@ def track_on_path(kind, params, coef, points, s_start, window, golden):  # pragm
     window : float
         Half-width of each bracket (path variable).
     golden : bool
-        Golden section (:func:`golden_on_path`, tolerance 1e-12) instead of Newton
-        (:func:`project_on_path`, defaults).
+        Golden section instead of Newton (see :func:`locate_on_path`).
 
     Returns
     -------
@@ -397,10 +432,7 @@ def track_on_path(kind, params, coef, points, s_start, window, golden):  # pragm
     for i in range(points.shape[0]):
         for j in range(dim):
             r[j] = points[i, j]
-        if golden:
-            s = golden_on_path(kind, params, coef, r, s, window, 1e-12)
-        else:
-            s = project_on_path(kind, params, coef, r, s, window, p, d1, d2, 1e-13, 8)
+        s = locate_on_path(kind, params, coef, r, s, window, golden, p, d1, d2)
         out[i] = s
     return out
 

@@ -30,7 +30,7 @@ from .compiled import (
     typed_kernel,
 )
 from .errors import ConfigurationError, PathLostError
-from .kernels import feedforward_eval, golden_on_path, path_eval, project_on_path, wrap_angles
+from .kernels import feedforward_eval, locate_on_path, wrap_angles
 from .lap import LapRecord
 from .paths import Path
 from .plant import Plant
@@ -260,12 +260,7 @@ def closed_loop_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, 
         x[i] = x0[i]
     for e in range(d):
         r[e] = x[pos[e]]
-    if golden:
-        s = golden_on_path(path_kind, path_params, path_coef, r, s_guess, window, 1e-12)
-        path_eval(path_kind, path_params, path_coef, s, p, d1, d2)
-    else:
-        s = project_on_path(path_kind, path_params, path_coef, r, s_guess, window, p, d1, d2,
-                            1e-13, 8)
+    s = locate_on_path(path_kind, path_params, path_coef, r, s_guess, window, golden, p, d1, d2)
     row = 0
     if has_lead:
         for e in range(d):
@@ -275,11 +270,8 @@ def closed_loop_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, 
             X[0, i] = lead_state[i]
         for j in range(m):
             U[0, j] = lead_input[j]
-        if golden:
-            S[0] = golden_on_path(path_kind, path_params, path_coef, r, s, window, 1e-12)
-        else:
-            S[0] = project_on_path(path_kind, path_params, path_coef, r, s, window, e1, e2,
-                                   e3, 1e-13, 8)
+        S[0] = locate_on_path(path_kind, path_params, path_coef, r, s, window, golden, e1, e2,
+                              e3)
         row = 1
     step = 0
     status = STATUS_OK
@@ -294,12 +286,8 @@ def closed_loop_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, 
             status = STATUS_NONFINITE
             break
         if step > 0:
-            if golden:
-                s = golden_on_path(path_kind, path_params, path_coef, r, s, window, 1e-12)
-                path_eval(path_kind, path_params, path_coef, s, p, d1, d2)
-            else:
-                s = project_on_path(path_kind, path_params, path_coef, r, s, window, p, d1,
-                                    d2, 1e-13, 8)
+            s = locate_on_path(path_kind, path_params, path_coef, r, s, window, golden, p, d1,
+                               d2)
         dist = 0.0
         for e in range(d):
             dist += (r[e] - p[e]) * (r[e] - p[e])
