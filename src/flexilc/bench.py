@@ -87,23 +87,29 @@ def _peak_memory_mb(n_steps: int, method: str) -> float:
     return peak / 2**20
 
 
-def _simulate_rows(repeats: int) -> list[dict]:
-    case = build_awe_case()
-    sim, ref, x0 = case.simulator, case.initial_reference, case.initial_state
+def _lap_row(name: str, sim, x0, ref, repeats: int) -> tuple[dict, object]:
+    """Median (and spread) of ``repeats`` laps after one untimed lap, with the real-time
+    factor; and that lap."""
     lap = sim.simulate_lap(x0, ref)
     samples = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         sim.simulate_lap(x0, ref)
         samples.append((time.perf_counter() - t0) * 1e3)
+    row = _stats(name, len(lap.time) - 1, samples)
+    row["real_time_factor"] = lap.lap_time * 1e3 / row["median_ms"]
+    return row, lap
+
+
+def _simulate_rows(repeats: int) -> list[dict]:
+    case = build_awe_case()
+    x0, ref = case.initial_state, case.initial_reference
+    compiled_row, lap = _lap_row("simulate_lap", case.simulator, x0, ref, repeats)
     python_sim = build_awe_case(compiled=False).simulator
     t0 = time.perf_counter()
     python_sim.simulate_lap(x0, ref)
     python_ms = (time.perf_counter() - t0) * 1e3
-    rows = [_stats("simulate_lap", len(lap.time) - 1, samples),
-            _stats("simulate_lap_python", len(lap.time) - 1, [python_ms])]
-    rows[0]["real_time_factor"] = lap.lap_time * 1e3 / rows[0]["median_ms"]
-    return rows
+    return [compiled_row, _stats("simulate_lap_python", len(lap.time) - 1, [python_ms])]
 
 
 def _unicycle_rows(repeats: int) -> list[dict]:
@@ -121,16 +127,8 @@ def _unicycle_rows(repeats: int) -> list[dict]:
         print("bench: examples/unicycle not found (not a repository checkout): no unicycle row")
         return []
     setup = build()
-    sim, ref, x0 = setup.simulator, setup.initial_reference, setup.initial_state
-    lap = sim.simulate_lap(x0, ref)
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        sim.simulate_lap(x0, ref)
-        samples.append((time.perf_counter() - t0) * 1e3)
-    row = _stats("simulate_lap_unicycle", len(lap.time) - 1, samples)
-    row["real_time_factor"] = lap.lap_time * 1e3 / row["median_ms"]
-    return [row]
+    return [_lap_row("simulate_lap_unicycle", setup.simulator, setup.initial_state,
+                     setup.initial_reference, repeats)[0]]
 
 
 def _default_run_rows(repeats: int) -> list[dict]:

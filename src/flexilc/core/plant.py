@@ -20,7 +20,7 @@ import numpy as np
 from numba import types
 from numpy.typing import ArrayLike, NDArray
 
-from .compiled import DynamicsFunction, JacobiansFunction, as_dispatcher, typed_kernel
+from .compiled import DynamicsFunction, JacobiansFunction, as_dispatcher, kernel, typed_kernel
 from .kernels import wrap_angles
 
 __all__ = ["Plant", "CompiledModel", "complex_step_jacobians", "finite_difference_jacobians"]
@@ -64,6 +64,16 @@ def complex_step_jacobians(
     return jac[..., :n], jac[..., n:]
 
 
+@kernel(inline="always")
+def _load_rows(x, u, k, xk, uk):  # pragma: no cover - compiled
+    """Copy row ``k`` of ``x`` and ``u`` into ``xk`` and ``uk`` (contiguous vectors for a
+    plant kernel; a copy, not a view, which would be reference-counted per call)."""
+    for i in range(x.shape[1]):
+        xk[i] = x[k, i]
+    for j in range(u.shape[1]):
+        uk[j] = u[k, j]
+
+
 @typed_kernel(types.float64[:, ::1](DynamicsFunction, types.float64[::1],
                                      types.float64[:, ::1], types.float64[:, ::1]))
 def dynamics_rows(dynamics, params, x, u):  # pragma: no cover - compiled
@@ -88,10 +98,7 @@ def dynamics_rows(dynamics, params, x, u):  # pragma: no cover - compiled
     uk = np.empty(u.shape[1])
     fk = np.empty(n)
     for k in range(K):
-        for i in range(n):
-            xk[i] = x[k, i]
-        for j in range(u.shape[1]):
-            uk[j] = u[k, j]
+        _load_rows(x, u, k, xk, uk)
         dynamics(xk, uk, params, fk)
         for i in range(n):
             out[k, i] = fk[i]
@@ -125,10 +132,7 @@ def jacobian_rows(jacobians, params, x, u):  # pragma: no cover - compiled
     Ak = np.zeros((n, n))
     Bk = np.zeros((n, m))
     for k in range(K):
-        for i in range(n):
-            xk[i] = x[k, i]
-        for j in range(m):
-            uk[j] = u[k, j]
+        _load_rows(x, u, k, xk, uk)
         jacobians(xk, uk, params, Ak, Bk)
         for i in range(n):
             for j in range(n):
