@@ -27,11 +27,14 @@ from pathlib import Path as FilePath
 
 from numba import njit, types
 from numba.core.caching import FunctionCache, IndexDataCacheFile
+from numba.core.types.function_type import WrapperAddressProtocol
+from numba.experimental.function_type import _get_wrapper_address
 
 __all__ = [
     "kernel",
     "typed_kernel",
     "as_dispatcher",
+    "FunctionPointer",
     "source_stamp",
     "DYNAMICS_SIGNATURE",
     "JACOBIANS_SIGNATURE",
@@ -186,3 +189,32 @@ def as_dispatcher(function):
         What a compiled kernel can receive as a function pointer.
     """
     return function.dispatcher if isinstance(function, typed_kernel) else function
+
+
+class FunctionPointer(WrapperAddressProtocol):
+    """A compiled function of one signature, as a kernel's function-pointer argument.
+
+    Passing the dispatcher itself works too, but numba then looks its machine-code address
+    up on every call from Python (about 20 us: the update passes the plant twice, the
+    simulator once a lap); this object looks it up once.
+
+    Parameters
+    ----------
+    function : typed_kernel or numba dispatcher
+        Compiled for ``signature``.
+    signature : numba signature
+        E.g. :data:`DYNAMICS_SIGNATURE`.
+    """
+
+    def __init__(self, function, signature):
+        self.function = as_dispatcher(function)  # kept alive with its machine code
+        self._signature = signature
+        self._address = _get_wrapper_address(self.function, signature)
+
+    def __wrapper_address__(self) -> int:
+        """The address of the function's C wrapper (numba's protocol)."""
+        return self._address
+
+    def signature(self):
+        """The signature it was compiled for (numba's protocol)."""
+        return self._signature

@@ -13,6 +13,7 @@ the ILC update uses are compiled loops over the same kernels.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -20,7 +21,16 @@ import numpy as np
 from numba import types
 from numpy.typing import ArrayLike, NDArray
 
-from .compiled import DynamicsFunction, JacobiansFunction, as_dispatcher, kernel, typed_kernel
+from .compiled import (
+    DYNAMICS_SIGNATURE,
+    JACOBIANS_SIGNATURE,
+    DynamicsFunction,
+    FunctionPointer,
+    JacobiansFunction,
+    as_dispatcher,
+    kernel,
+    typed_kernel,
+)
 from .kernels import wrap_angles
 
 __all__ = ["Plant", "CompiledModel", "complex_step_jacobians", "finite_difference_jacobians"]
@@ -200,6 +210,16 @@ class CompiledModel:
     params: NDArray[np.float64]
     jacobians: Callable | None = None
 
+    @functools.cached_property
+    def dynamics_pointer(self) -> FunctionPointer:
+        """``dynamics`` as kernels take it (its address looked up once)."""
+        return FunctionPointer(self.dynamics, DYNAMICS_SIGNATURE)
+
+    @functools.cached_property
+    def jacobians_pointer(self) -> FunctionPointer:
+        """``jacobians`` as kernels take it (its address looked up once)."""
+        return FunctionPointer(self.jacobians, JACOBIANS_SIGNATURE)
+
 
 @dataclass(frozen=True)
 class Plant:
@@ -294,14 +314,15 @@ class Plant:
 
         def vector_dynamics(x, u):
             X, U, lead = rows(x, u)
-            return dynamics_rows(dynamics, params, X, U).reshape(lead + (X.shape[1],))
+            return dynamics_rows(model.dynamics_pointer, params, X, U).reshape(
+                lead + (X.shape[1],))
 
         def vector_jacobians(x, u):
             X, U, lead = rows(x, u)
             if jacobians is None:
                 A, B = finite_difference_jacobians(vector_dynamics, X, U)
             else:
-                A, B = jacobian_rows(jacobians, params, X, U)
+                A, B = jacobian_rows(model.jacobians_pointer, params, X, U)
             return A.reshape(lead + A.shape[1:]), B.reshape(lead + B.shape[1:])
 
         return cls(vector_dynamics, n_states, n_inputs, position_indices, vector_jacobians,

@@ -14,6 +14,7 @@ Python the same source runs uncompiled, with the same results (to rounding).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -23,9 +24,11 @@ from numba import types
 from numpy.typing import ArrayLike, NDArray
 
 from .compiled import (
+    FEEDBACK_SIGNATURE,
     FEEDBACK_WORK_SIZE,
     DynamicsFunction,
     FeedbackFunction,
+    FunctionPointer,
     as_dispatcher,
     typed_kernel,
 )
@@ -92,6 +95,11 @@ class CompiledFeedback:
         object.__setattr__(self, "function", as_dispatcher(self.function))
         object.__setattr__(self, "params", np.ascontiguousarray(self.params, dtype=float)
                            .reshape(-1))
+
+    @functools.cached_property
+    def pointer(self) -> FunctionPointer:
+        """``function`` as the compiled lap loop takes it (its address looked up once)."""
+        return FunctionPointer(self.function, FEEDBACK_SIGNATURE)
 
     def __call__(self, x: NDArray, s: float, path: Path) -> NDArray[np.float64]:
         """``u_fb`` at state ``x``, path position ``s`` on ``path``, shape (m,).
@@ -471,8 +479,8 @@ class ClosedLoopSimulator:
         max_steps = int(math.ceil(self.max_lap_time / self.dt))
         if self.compiled:
             model, fb = plant.compiled, self.feedback
-            lap, dynamics, plant_params = closed_loop_lap, model.dynamics, model.params
-            feedback, feedback_params = fb.function, fb.params
+            lap, dynamics, plant_params = closed_loop_lap, model.dynamics_pointer, model.params
+            feedback, feedback_params = fb.pointer, fb.params
         else:
             lap, plant_params, feedback_params = closed_loop_lap.py_func, np.zeros(0), np.zeros(0)
             dynamics, feedback = self._python_functions(path)
