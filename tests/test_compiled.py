@@ -125,3 +125,30 @@ def test_golden_projection_flies_the_same_lap_as_newton():
         assert lap.state.shape == newton.state.shape
         assert_allclose(lap.state, newton.state, rtol=0, atol=1e-6)
         assert_allclose(lap.path_position, newton.path_position, rtol=0, atol=1e-8)
+
+
+def test_update_warm_up_compiles_in_a_child_and_falls_back_in_process(tmp_path, monkeypatch):
+    # UpdateWarmUp: with no marker (an empty cache) a child process warms the kernels up and
+    # the first wait() joins it, loads them and leaves the marker; a child that fails costs
+    # nothing but the in-process warm-up
+    import flexilc.core.warmup as warmup
+
+    marker = tmp_path / "update-kernels.warm"
+    monkeypatch.setattr(warmup, "_warm_marker", lambda: marker)
+    warm = warmup.UpdateWarmUp(4, 1)
+    assert warm._child is not None
+    warm.wait()
+    assert warm._child is None and marker.exists()
+    assert warm._done
+
+    marker.unlink()
+    monkeypatch.setattr(sys, "executable", sys.executable + "-no-such-python")
+    failed = warmup.UpdateWarmUp(4, 1)  # Popen raises: warmed up in this process at once
+    assert failed._child is None and failed._done and marker.exists()
+
+    marker.unlink()
+    monkeypatch.setattr(sys, "executable", shutil.which("false"))
+    failed = warmup.UpdateWarmUp(4, 1)  # the child exits with an error
+    assert failed._child is not None
+    failed.wait()
+    assert failed._done and marker.exists()

@@ -39,7 +39,7 @@ from .path_dynamics import path_jacobians
 from .paths import Path
 from .plant import Plant
 from .reference import FEEDFORWARD_INTERPOLATIONS, Feedforward, Reference, path_through_prediction
-from .warmup import warm_up_update_kernels
+from .warmup import UpdateWarmUp
 
 __all__ = ["ILCSettings", "ILCUpdate", "FlexibleTimeILC"]
 
@@ -199,7 +199,8 @@ class FlexibleTimeILC:
         wx, wu = problem.objective.weights(N, plant.n_states, plant.n_inputs)
         self._objective_weights = (wx, wu)
         # pay for loading compiled kernels now, not at the end of the first lap (~40 ms)
-        warm_up_update_kernels(plant.n_states, plant.n_inputs)
+        # (with an empty numba cache they compile in a second process meanwhile)
+        self._warm_up = UpdateWarmUp(plant.n_states, plant.n_inputs)
 
     def objective_value(self, state_nodes: NDArray, input_steps: NDArray) -> float:
         """``Psi_x x + Psi_u u`` of a lap on the grid (eq. 21 with the absolute values).
@@ -261,6 +262,7 @@ class FlexibleTimeILC:
         InfeasibleUpdateError
             If the LP has no optimal solution; its ``result`` holds the LP outcome.
         """
+        self._warm_up.wait()  # at once unless the kernels were compiling in a second process
         settings, plant = self.settings, self.plant
         timings: dict[str, float] = {}
         t_start = tick = time.perf_counter()

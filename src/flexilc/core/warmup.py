@@ -10,6 +10,11 @@ argument types, on a tiny problem (tests check that a later update adds no signa
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path as FilePath
+
 import numpy as np
 
 from .discretization import zoh_discretize
@@ -18,9 +23,9 @@ from .lap import interpolate, interpolation_weights
 from .lifting import adjoint_functionals, propagate
 from .path_dynamics import path_jacobians
 from .paths import SplinePath
-from .plant import Plant
+from .plant import Plant, dynamics_rows, jacobian_rows
 
-__all__ = ["warm_up_update_kernels"]
+__all__ = ["warm_up_update_kernels", "UpdateWarmUp"]
 
 
 def warm_up_update_kernels(n_states: int = 2, n_inputs: int = 1) -> None:
@@ -35,9 +40,9 @@ def warm_up_update_kernels(n_states: int = 2, n_inputs: int = 1) -> None:
     n, m = max(n_states, 2), n_inputs
     N = 4
     s = np.linspace(0.0, 1.0, N + 1)
+    path = SplinePath(np.column_stack([np.cos(2 * np.pi * s[:N]), np.sin(2 * np.pi * s[:N])]))
     i, w = interpolation_weights(s, s)
     interpolate(np.zeros((N + 1, n)), i, w)
-    path = SplinePath(np.column_stack([np.cos(2 * np.pi * s[:N]), np.sin(2 * np.pi * s[:N])]))
     pos = (0, 1)
 
     def dynamics(x, u):  # motion along the circle's tangent: a defined path rate
@@ -60,3 +65,72 @@ def warm_up_update_kernels(n_states: int = 2, n_inputs: int = 1) -> None:
     states[:, :2] = path.evaluate(s)
     regrid_on_normals(kind, params, coef, states, np.zeros((N, m)), s,
                       np.arange(2, dtype=np.intp), 0.02)
+    # the row loops through which the update evaluates a plant written as kernels
+    # (Plant.from_kernels): compiled for their one signature, whatever the plant
+    _ = dynamics_rows.dispatcher, jacobian_rows.dispatcher
+
+
+class UpdateWarmUp:
+    """:func:`warm_up_update_kernels`, in a second process when the kernels must compile.
+
+    Loading the update's kernels from numba's disk cache takes ~0.2 s and is done at once.
+    With an empty cache (a fresh clone: ~7 s of compiling), a child process compiles them
+    into the cache while this process goes on (compiling and flying the first lap on the
+    other core); :meth:`wait`, called before the first update, joins the child and then
+    loads what it wrote. If the child fails, this process compiles them itself.
+
+    Parameters
+    ----------
+    n_states, n_inputs : int
+        As for :func:`warm_up_update_kernels`.
+    """
+
+    def __init__(self, n_states: int, n_inputs: int) -> None:
+        self.n_states, self.n_inputs = n_states, n_inputs
+        self._child: subprocess.Popen | None = None
+        marker = _warm_marker()
+        if marker is not None and not marker.exists():
+            try:
+                self._child = subprocess.Popen(
+                    [sys.executable, "-c", "import sys; from flexilc.core.warmup import "
+                     "_warm_child; _warm_child(int(sys.argv[1]), int(sys.argv[2]))",
+                     str(n_states), str(n_inputs)],
+                    env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                return
+            except OSError:
+                self._child = None
+        self.wait()
+
+    def wait(self) -> None:
+        """Make sure the kernels are loaded in this process (idempotent)."""
+        if self._child is not None:
+            self._child.wait()
+            self._child = None
+        if not getattr(self, "_done", False):
+            warm_up_update_kernels(self.n_states, self.n_inputs)
+            self._done = True
+            marker = _warm_marker()
+            if marker is not None:
+                try:
+                    marker.touch()
+                except OSError:
+                    pass
+
+
+def _warm_marker():
+    """A file beside numba's cache of the update kernels, named by the kernel sources'
+    stamp: present once they have been compiled into that cache."""
+    from .compiled import source_stamp
+    from .discretization import _expm_stack
+
+    cache = getattr(_expm_stack, "_cache", None)
+    path = getattr(cache, "cache_path", None)
+    if path is None:
+        return None
+    return FilePath(path) / f"flexilc-update-kernels-{source_stamp()[:16]}.warm"
+
+
+def _warm_child(n_states: int, n_inputs: int) -> None:
+    """The child process of :class:`UpdateWarmUp`."""
+    warm_up_update_kernels(n_states, n_inputs)
