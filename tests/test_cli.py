@@ -126,21 +126,21 @@ def test_numeric_csv_is_savetxt_byte_for_byte(tmp_path):
     # bytes np.savetxt with "%d,%.10g,..." gave, for awkward values too
     import numpy as np
 
-    from flexilc.results import _write_array
+    from flexilc.results import _format_rows
 
     rng = np.random.default_rng(7)
     data = rng.normal(size=(45_001, 4)) * np.logspace(-12, 12, 4)
     data[:, 0] = rng.integers(1, 30, size=len(data))
     data[3, 1:] = [np.nan, -0.0, 1e300]
     data[4, 1:] = [-np.inf, 5e-324, 123456789.0123]
-    blocks = [data[:10], data[10:]]
-    _write_array(tmp_path / "a.csv", ("lap", "a", "b", "c"), blocks)
+    columns = ("lap", "a", "b", "c")
+    (tmp_path / "a.csv").write_text("lap,a,b,c\n" + _format_rows(columns, data[:10])
+                                    + _format_rows(columns, data[10:]))
     with open(tmp_path / "b.csv", "w") as handle:
         handle.write("lap,a,b,c\n")
         np.savetxt(handle, data, fmt="%d,%.10g,%.10g,%.10g")
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
-    _write_array(tmp_path / "empty.csv", ("lap", "a"), [])
-    assert (tmp_path / "empty.csv").read_text() == "lap,a\n"
+    assert _format_rows(("lap", "a"), np.zeros((0, 2))) == ""
 
 
 def test_the_command_runs_as_a_program(tmp_path):

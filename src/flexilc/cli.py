@@ -25,49 +25,78 @@ def _new_run_dir() -> Path:
 def _cmd_run(args) -> int:
     from .cases.awe import build_awe_case, lap_metrics
     from .config import load_config
-    from .core import run_laps
+    from .core import ConfigurationError, run_laps
     from .plots import plot_run
-    from .results import write_results
+    from .results import RunWriter
 
-    config = load_config(args.config, args.set, args.laps, args.mode)
-    out = Path(args.out) if args.out else _new_run_dir()
+    if args.resume:
+        if args.config or args.set or args.mode or args.out or args.overwrite:
+            raise ConfigurationError("--resume DIR goes on with DIR's own config.toml: give "
+                                     "no CONFIG, --set, --mode, --out or --overwrite with it "
+                                     "(--laps sets the new total)")
+        out = Path(args.resume)
+        if not (out / "config.toml").is_file():
+            raise ConfigurationError(f"--resume {out}: no config.toml there (not a run folder)")
+        config = load_config(out / "config.toml", [], args.laps, None)
+    else:
+        config = load_config(args.config, args.set, args.laps, args.mode)
+        out = Path(args.out) if args.out else _new_run_dir()
     case = build_awe_case(config.params, settings=config.ilc)
+    # the folder is checked (and config.toml written) before the first lap is flown
+    writer = RunWriter(out, case, config,
+                       "resume" if args.resume else "overwrite" if args.overwrite else "new")
+    reference, start, done = case.initial_reference, None, 0
+    if args.resume:
+        done, reference, start = writer.resume()
+        case.ilc.nominal_path = case.path  # what 'nominal' re-grids on, as in the first run
+    remaining = config.laps - done
     if args.as_program:
         # imports done and kernels loaded: what exists now lives until the process exits, so
         # the collector need not walk it again and again during the run (0.03 s of it)
         gc.freeze()
-    print(f"flexilc: AWE case, {config.laps} laps, {config.mode} operation -> {out}")
+    what = f"resuming after lap {done} of" if args.resume else "AWE case,"
+    print(f"flexilc: {what} {config.laps} laps, {config.mode} operation -> {out}")
     header = (f"{'lap':>4} {'time s':>8} {'EAR':>8} {'perf m/s':>9} {'miss m':>7} "
               f"{'boxes':>5} {'hdg err':>8} {'LP':>8} {'upd ms':>7}")
-    if args.quiet:  # no bar: plain lines, and tqdm not even imported
+    if args.quiet or remaining <= 0:  # no bar: plain lines, and tqdm not even imported
         bar, write = None, print
     else:
         from tqdm import tqdm
 
-        bar = tqdm(total=config.laps, unit="lap", file=sys.stderr, leave=False)
+        bar = tqdm(total=remaining, unit="lap", file=sys.stderr, leave=False)
         write = tqdm.write  # prints the line above the bar
     write(header)
 
     n_waypoints = len(case.params.waypoints)
-    metrics = []  # kept for the result files
 
     def on_lap(lap):
         m = lap_metrics(case, lap)
-        metrics.append(m)
+        writer.write_lap(lap, m)
         write(f"{m.lap:>4} {m.lap_time_s:8.3f} {m.ear:8.4f} {m.performance_index:9.4f} "
               f"{m.max_waypoint_miss_m:7.3f} {m.waypoints_inside:>3}/{n_waypoints} "
               f"{m.final_heading_error_deg:8.2f} {m.lp_status:>8} {m.update_ms:7.2f}")
         if bar is not None:
             bar.update(1)
 
-    result = run_laps(case.simulator, case.ilc, case.initial_reference, case.initial_state,
-                      config.laps, config.mode, on_lap)
+    if remaining > 0:
+        result = run_laps(case.simulator, case.ilc, reference, case.initial_state, remaining,
+                          config.mode, on_lap, first_lap=done + 1, start=start, keep_laps=1)
+    else:
+        from .core import RunResult
+
+        result = RunResult(mode=config.mode)
     if bar is not None:
         bar.close()
-    if not result.laps:
-        print(f"flexilc: stopped before completing a lap: {result.error}", file=sys.stderr)
-        return 2
-    rows, summary = write_results(out, case, result, config, metrics)
+    if result.interrupted:
+        print(f"flexilc: interrupted after lap {len(writer.rows)}; the laps flown are in {out} "
+              f"(go on with `flexilc run --resume {out}`)", file=sys.stderr)
+    if not writer.rows:
+        writer.finish(result)
+        if not result.interrupted:
+            print(f"flexilc: stopped before completing a lap: {result.stopped_reason}",
+                  file=sys.stderr)
+        return 130 if result.interrupted else 2
+    summary = writer.finish(result)
     plot_run(out, workers=2 if args.as_program else 1)  # forking only as the program
     print(f"EAR {summary['ear_first']:.3f} -> {summary['ear_last']:.3f} "
           f"({summary['ear_gain_percent']:+.1f}%), lap time ratio last/first "
@@ -75,9 +104,11 @@ def _cmd_run(args) -> int:
           f"{summary['worst_waypoint_miss_m']:.3f} m, all waypoints inside their boxes: "
           f"{summary['all_waypoints_inside']}, converged: {summary['converged']}")
     print(f"results and figures written to {out}")
+    if result.interrupted:
+        return 130
     if result.error is not None:
-        print(f"flexilc: stopped after lap {len(result.laps)} of {config.laps}: {result.error}",
-              file=sys.stderr)
+        print(f"flexilc: stopped after lap {len(writer.rows)} of {config.laps}: "
+              f"{result.stopped_reason}", file=sys.stderr)
         return 2
     return 0
 
@@ -111,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     Returns
     -------
     int
-        Exit status: 0 done, 2 a configuration error, a lost path or an infeasible LP.
+        Exit status: 0 done, 2 a configuration error or a run stopped by an error (the laps
+        flown are written), 130 interrupted (Ctrl-C; the laps flown are written).
     """
     parser = argparse.ArgumentParser(prog="flexilc", description=(
         "Flexible-time economic ILC: run the paper's airborne-wind-energy case, redraw its "
@@ -125,6 +157,10 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                      help="override one configuration key (repeatable)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--resume", metavar="DIR",
+                     help="go on with the stopped run in DIR (its config; --laps: new total)")
+    run.add_argument("--overwrite", action="store_true",
+                     help="replace the run already in --out")
     plot = sub.add_parser("plot", help="redraw the figures of a run directory")
     plot.add_argument("dir")
     bench = sub.add_parser("bench", help="time the ILC update and the simulator")
@@ -141,6 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     except FlexILCError as error:
         print(f"flexilc: error: {error}", file=sys.stderr)
         code = 2
+    except KeyboardInterrupt:  # outside the laps (which keep what was flown)
+        print("flexilc: interrupted", file=sys.stderr)
+        code = 130
     else:
         if args.command == "run":
             print(f"done in {time.perf_counter() - started:.2f} s")

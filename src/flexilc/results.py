@@ -9,26 +9,43 @@ are fixed; columns are only ever added at the end).
 * ``iterations.csv`` -- the feedforward and reference path each lap used: lap, s, u_ff_rad,
   path_x_m, path_y_m.
 * ``config.toml`` and ``summary.json``.
+* ``checkpoint.npz`` -- what ``flexilc run --resume`` needs to go on after the last lap
+  (the next reference and start state, and the last update's prediction).
+
+:class:`RunWriter` streams them lap by lap (see it for what a kill leaves behind).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import math
+import os
+import signal
+import threading
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
 from .cases.awe import AWECase, LapMetrics, lap_metrics
 from .config import RunConfig
-from .core import RunResult, grid_index
+from .core import (
+    ConfigurationError,
+    Feedforward,
+    LapResult,
+    LapStart,
+    Reference,
+    RunResult,
+    SplinePath,
+    grid_index,
+)
 
-__all__ = ["LapRow", "lap_rows", "write_results", "summarize", "LAPS_COLUMNS",
-           "TRAJECTORY_COLUMNS", "ITERATION_COLUMNS"]
+__all__ = ["LapRow", "lap_rows", "write_results", "summarize", "RunWriter", "LAPS_COLUMNS",
+           "TRAJECTORY_COLUMNS", "ITERATION_COLUMNS", "CHECKPOINT", "RUN_FILES"]
 
 LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear",
                 "max_waypoint_miss_m", "final_heading_error_deg", "lp_status", "update_ms",
@@ -37,7 +54,8 @@ LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear
                 "performance_index_prediction_error")
 TRAJECTORY_COLUMNS = ("lap", "t_s", "s", "rx_m", "ry_m", "v_mps", "psi_rad", "u_rad")
 ITERATION_COLUMNS = ("lap", "s", "u_ff_rad", "path_x_m", "path_y_m")
-_CHUNK_ROWS = 20_000  # rows formatted at once by _write_array (bounds its memory)
+_CHUNK_ROWS = 20_000  # rows formatted at once by _format_rows (bounds its memory)
+CHECKPOINT = "checkpoint.npz"
 
 
 @dataclass(frozen=True)
@@ -59,33 +77,60 @@ def lap_rows(case: AWECase, result: RunResult,
              metrics: Sequence[LapMetrics] | None = None) -> list[LapRow]:
     """Metrics of every lap, with the prediction errors of the update before it.
 
-    ``metrics``: the laps' :func:`lap_metrics` where already computed (one per lap).
+    Parameters
+    ----------
+    case : AWECase
+        The case that was run.
+    result : RunResult
+        Its laps, in order.
+    metrics : sequence of LapMetrics, optional
+        The laps' :func:`lap_metrics` where already computed (one per lap).
+
+    Returns
+    -------
+    list of LapRow
     """
-    n_steps = case.ilc.settings.n_steps
-    wp_index = [grid_index(s, n_steps) for s in case.params.waypoints]
-    if metrics is None or len(metrics) != len(result.laps):
-        metrics = [lap_metrics(case, lap) for lap in result.laps]
-    rows, previous = [], None
-    for lap, lap_metric in zip(result.laps, metrics, strict=True):
-        metrics_row = asdict(lap_metric)
-        extra = {}
-        if previous is not None and lap.update is not None:
-            error = np.linalg.norm(lap.update.state_nominal[:, :2]
-                                   - previous.state_predicted[:, :2], axis=1)
-            extra = dict(prediction_error_m=float(error.max()),
-                         prediction_error_waypoint_m=float(error[wp_index].max()),
-                         performance_index_prediction_error=metrics_row["performance_index"]
-                         - previous.predicted_objective / n_steps)
-        rows.append(LapRow(**metrics_row, **extra))
-        previous = lap.update
+    rows: list[LapRow] = []
+    previous = None
+    for i, lap in enumerate(result.laps):
+        rows.append(_lap_row(case, lap, metrics[i] if metrics is not None
+                             and len(metrics) == len(result.laps) else None, previous))
+        previous = _prediction(lap)
     return rows
+
+
+def _prediction(lap: LapResult) -> tuple[np.ndarray, float] | None:
+    """What the update from ``lap`` predicted the next lap to be: its states on the grid and
+    its objective (None when the update failed)."""
+    if lap.update is None:
+        return None
+    return lap.update.state_predicted, lap.update.predicted_objective
+
+
+def _lap_row(case: AWECase, lap: LapResult, metrics: LapMetrics | None,
+             previous: tuple[np.ndarray, float] | None) -> LapRow:
+    """The laps.csv row of ``lap``: its metrics and how well ``previous`` (the predicted
+    states and objective of the update before it, :func:`_prediction`) predicted it."""
+    metrics_row = asdict(metrics if metrics is not None else lap_metrics(case, lap))
+    extra = {}
+    if previous is not None and lap.update is not None:
+        predicted, objective = previous
+        n_steps = case.ilc.settings.n_steps
+        wp_index = [grid_index(s, n_steps) for s in case.params.waypoints]
+        error = np.linalg.norm(lap.update.state_nominal[:, :2] - predicted[:, :2], axis=1)
+        extra = dict(prediction_error_m=float(error.max()),
+                     prediction_error_waypoint_m=float(error[wp_index].max()),
+                     performance_index_prediction_error=metrics_row["performance_index"]
+                     - objective / n_steps)
+    return LapRow(**metrics_row, **extra)
 
 
 def summarize(rows: list[LapRow], result: RunResult, config: RunConfig) -> dict:
     """The content of ``summary.json``."""
     first, last = rows[0], rows[-1]
-    converged = (len(rows) >= 2 and abs(last.ear - rows[-2].ear) / last.ear
-                 < config.convergence_tol)
+    # a run stopped by an error has not converged, whatever its last EAR step
+    converged = (result.error is None and len(rows) >= 2
+                 and abs(last.ear - rows[-2].ear) / last.ear < config.convergence_tol)
     errors = [r.prediction_error_m for r in rows[2:] if not math.isnan(r.prediction_error_m)]
     return {
         "ear_gain_percent": 100.0 * (last.ear / first.ear - 1.0),
@@ -103,15 +148,8 @@ def summarize(rows: list[LapRow], result: RunResult, config: RunConfig) -> dict:
         "median_update_ms": float(np.nanmedian([r.update_ms for r in rows])),
         "convergence_rule": f"|EAR_last - EAR_previous| / EAR_last < {config.convergence_tol}",
         "stopped_early": None if result.error is None else str(result.error),
+        "stopped_reason": result.stopped_reason,
     }
-
-
-def _write_csv(path: Path, columns, rows) -> None:
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(columns)
-    writer.writerows(rows)
-    path.write_text(buffer.getvalue())
 
 
 def _format(value) -> str:
@@ -122,50 +160,325 @@ def _format(value) -> str:
 
 def write_results(out: Path, case: AWECase, result: RunResult, config: RunConfig,
                   metrics: Sequence[LapMetrics] | None = None) -> tuple[list[LapRow], dict]:
-    """Write laps.csv, trajectories.csv, iterations.csv, config.toml, summary.json.
+    """Write laps.csv, trajectories.csv, iterations.csv, config.toml, summary.json at once.
 
-    ``metrics``: the laps' :func:`lap_metrics` if the caller has them already.
+    For a run held in memory (the CLI streams with :class:`RunWriter` instead); replaces the
+    files of a run already in ``out``.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The run folder.
+    case : AWECase
+        The case that was run.
+    result : RunResult
+        Its laps (all of them: not run with ``keep_laps``).
+    config : RunConfig
+        Its configuration.
+    metrics : sequence of LapMetrics, optional
+        The laps' :func:`lap_metrics` if the caller has them already.
+
+    Returns
+    -------
+    rows : list of LapRow
+    summary : dict
     """
-    out.mkdir(parents=True, exist_ok=True)
-    rows = lap_rows(case, result, metrics)
-    _write_csv(out / "laps.csv", LAPS_COLUMNS,
-               ([_format(getattr(r, c)) for c in LAPS_COLUMNS] for r in rows))
-
-    blocks = []
-    for lap in result.laps:
-        tr = lap.trajectory
-        sel = tr.in_lap
-        n = sel.stop - sel.start
-        blocks.append(np.column_stack([np.full(n, lap.index), tr.time[sel], tr.path_position[sel],
-                                       tr.state[sel], tr.input[sel, 0]]))
-    _write_array(out / "trajectories.csv", TRAJECTORY_COLUMNS, blocks)
-
-    blocks = []
-    for lap in result.laps:
-        ff = lap.reference.feedforward
-        s = ff.grid
-        path = lap.reference.path.evaluate(s)
-        blocks.append(np.column_stack([np.full(len(s), lap.index), s, ff.values[:, 0],
-                                       path[:, 0], path[:, 1]]))
-    _write_array(out / "iterations.csv", ITERATION_COLUMNS, blocks)
-
-    (out / "config.toml").write_text(config.to_toml())
-    summary = summarize(rows, result, config) if rows else {"laps": 0}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return rows, summary
+    writer = RunWriter(Path(out), case, config, mode="overwrite")
+    if metrics is None or len(metrics) != len(result.laps):
+        metrics = [None] * len(result.laps)
+    for lap, metric in zip(result.laps, metrics, strict=True):
+        writer.write_lap(lap, metric)
+    return writer.rows, writer.finish(result)
 
 
-def _write_array(path: Path, columns, blocks) -> None:
-    """A numeric CSV; the first column (lap) as an integer, the rest with 10 significant digits.
+RUN_FILES = ("config.toml", "laps.csv", "trajectories.csv", "iterations.csv", "summary.json",
+             CHECKPOINT)
 
-    Formatted as np.savetxt with ``%d,%.10g,...`` would write it, byte for byte, but a chunk
-    of rows at a time with one ``%`` operation (np.savetxt formats row by row: 0.19 s for
-    the 70,000 rows of a default run, this 0.10 s).
-    """
-    data = np.concatenate(blocks) if blocks else np.zeros((0, len(columns)))
+
+@contextlib.contextmanager
+def _interrupt_deferred():
+    """Ctrl-C held back until the block is done (on the main thread), so that a lap is
+    written whole: its CSV rows, its row in memory and its checkpoint."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda number, frame: caught.append(number))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
+
+
+def _atomic_write(path: Path, data: str | bytes) -> None:
+    """Write ``path`` so that it is always either the old or the new file (never half)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as handle:
+        handle.write(data.encode() if isinstance(data, str) else data)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+
+
+def _format_rows(columns, data: np.ndarray) -> str:
+    """A block of a numeric CSV: the first column (lap) as an integer, the rest with 10
+    significant digits, as ``np.savetxt(fmt='%d,%.10g,...')`` writes it, byte for byte, but a
+    chunk of rows at a time with one ``%`` operation (np.savetxt formats row by row: 0.19 s
+    for the 70,000 rows of a default run, this 0.10 s)."""
     line = ",".join(["%d"] + ["%.10g"] * (len(columns) - 1)) + "\n"
-    with open(path, "w") as handle:
-        handle.write(",".join(columns) + "\n")
-        for start in range(0, len(data), _CHUNK_ROWS):
-            chunk = data[start:start + _CHUNK_ROWS]
-            handle.write((line * len(chunk)) % tuple(chunk.ravel().tolist()))
+    parts = []
+    for start in range(0, len(data), _CHUNK_ROWS):
+        chunk = data[start:start + _CHUNK_ROWS]
+        parts.append((line * len(chunk)) % tuple(chunk.ravel().tolist()))
+    return "".join(parts)
+
+
+def _trajectory_block(lap: LapResult) -> np.ndarray:
+    tr = lap.trajectory
+    sel = tr.in_lap
+    n = sel.stop - sel.start
+    return np.column_stack([np.full(n, lap.index), tr.time[sel], tr.path_position[sel],
+                            tr.state[sel], tr.input[sel, 0]])
+
+
+def _iteration_block(lap: LapResult) -> np.ndarray:
+    ff = lap.reference.feedforward
+    s = ff.grid
+    path = lap.reference.path.evaluate(s)
+    return np.column_stack([np.full(len(s), lap.index), s, ff.values[:, 0], path[:, 0],
+                            path[:, 1]])
+
+
+def _read_lap_rows(path: Path) -> list[LapRow]:
+    """The rows of an existing laps.csv, as :class:`LapRow` objects."""
+    types = {f.name: f.type for f in fields(LapRow)}
+    rows = []
+    with open(path, newline="") as handle:
+        for record in csv.DictReader(handle):
+            values = {}
+            for name in LAPS_COLUMNS:
+                kind = types[name]
+                text = record[name]
+                values[name] = (int(text) if kind in (int, "int") else
+                                text if kind in (str, "str") else float(text))
+            rows.append(LapRow(**values))
+    return rows
+
+
+def _truncate_numeric(path: Path, last_lap: int) -> None:
+    """Drop the rows of laps after ``last_lap`` (and a row cut short) from a numeric CSV."""
+    lines = path.read_text().split("\n")
+    header, body = lines[0], lines[1:]
+    kept = []
+    for line in body:
+        if not line:
+            continue
+        lap = line.split(",", 1)[0]
+        if not lap.isdigit() or int(lap) > last_lap or line.count(",") != header.count(","):
+            break
+        kept.append(line)
+    _atomic_write(path, "\n".join([header, *kept]) + "\n")
+
+
+class RunWriter:
+    """Streams a run to its folder: each lap is written as soon as it is flown.
+
+    The folder is checked and ``config.toml`` written before the first lap; then, for every
+    lap, its rows are appended and flushed to ``trajectories.csv``, ``iterations.csv`` and,
+    last, ``laps.csv`` (the record of what is complete), and ``checkpoint.npz`` -- what a
+    resumed run needs -- is replaced atomically. :meth:`finish` writes ``summary.json``
+    atomically. After a kill at any moment the folder holds whole laps (a row cut short at
+    the end of a file is dropped by :meth:`resume` and ignored by ``flexilc plot``), and
+    memory stays flat in the number of laps (only the last update is kept).
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The run folder.
+    case : AWECase
+        The case being run.
+    config : RunConfig
+        Its configuration (written to ``config.toml``).
+    mode : {'new', 'overwrite', 'resume'}
+        'new' refuses a folder that already holds a run (naming ``--resume`` and
+        ``--overwrite``); 'overwrite' replaces its files; 'resume' appends to them after the
+        last checkpointed lap (see :meth:`resume`).
+
+    Raises
+    ------
+    ConfigurationError
+        The folder holds a run (mode 'new'), is a file, or cannot be written.
+    """
+
+    def __init__(self, out: Path, case: AWECase, config: RunConfig, mode: str = "new"):
+        if mode not in ("new", "overwrite", "resume"):
+            raise ValueError(f"mode must be 'new', 'overwrite' or 'resume', got {mode!r}")
+        self.out, self.case, self.config = Path(out), case, config
+        self.rows: list[LapRow] = []
+        self._previous_predicted: tuple[np.ndarray, float] | None = None
+        out = self.out
+        if out.exists() and not out.is_dir():
+            raise ConfigurationError(f"--out {out}: is a file, not a folder")
+        holds_run = out.is_dir() and any((out / name).exists() for name in RUN_FILES)
+        if holds_run and mode == "new":
+            raise ConfigurationError(
+                f"--out {out} already holds a run; continue it with `flexilc run --resume "
+                f"{out}` or replace it with --overwrite")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            probe = out / ".flexilc-write-test"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as error:
+            reason = error.strerror or type(error).__name__
+            raise ConfigurationError(f"--out {out}: cannot write there ({reason})") from error
+        if mode == "resume":
+            return
+        for name in RUN_FILES:
+            if (out / name).exists():
+                (out / name).unlink()
+        _atomic_write(out / "config.toml", config.to_toml())
+        for name, columns in (("trajectories.csv", TRAJECTORY_COLUMNS),
+                              ("iterations.csv", ITERATION_COLUMNS),
+                              ("laps.csv", LAPS_COLUMNS)):
+            (out / name).write_text(",".join(columns) + "\n")
+
+    # -- a lap at a time -------------------------------------------------------------------
+
+    def row(self, lap: LapResult, metrics: LapMetrics | None = None) -> LapRow:
+        """The laps.csv row of ``lap``, with the prediction errors of the update before it.
+
+        Parameters
+        ----------
+        lap : LapResult
+            The lap just flown (laps must come in order).
+        metrics : LapMetrics, optional
+            Its :func:`lap_metrics`, if already computed.
+
+        Returns
+        -------
+        LapRow
+        """
+        row = _lap_row(self.case, lap, metrics, self._previous_predicted)
+        self._previous_predicted = _prediction(lap)
+        return row
+
+    def write_lap(self, lap: LapResult, metrics: LapMetrics | None = None) -> LapRow:
+        """Append ``lap`` to the CSVs (flushed) and checkpoint the run after it.
+
+        Parameters
+        ----------
+        lap : LapResult
+            The lap just flown.
+        metrics : LapMetrics, optional
+            Its :func:`lap_metrics`, if already computed.
+
+        Returns
+        -------
+        LapRow
+            Its laps.csv row.
+        """
+        with _interrupt_deferred():
+            return self._write_lap(lap, metrics)
+
+    def _write_lap(self, lap: LapResult, metrics: LapMetrics | None) -> LapRow:
+        row = self.row(lap, metrics)
+        for name, block in (("trajectories.csv", _trajectory_block(lap)),
+                            ("iterations.csv", _iteration_block(lap))):
+            columns = TRAJECTORY_COLUMNS if name == "trajectories.csv" else ITERATION_COLUMNS
+            with open(self.out / name, "a") as handle:
+                handle.write(_format_rows(columns, block))
+        with open(self.out / "laps.csv", "a") as handle:  # last: the record of whole laps
+            handle.write(",".join(_format(getattr(row, c)) for c in LAPS_COLUMNS) + "\n")
+        if lap.update is not None and lap.next_start is not None:
+            self._checkpoint(lap)
+        self.rows.append(row)
+        return row
+
+    def _checkpoint(self, lap: LapResult) -> None:
+        ref, start = lap.update.reference, lap.next_start
+        path = ref.path
+        lead_state, lead_input = (start.lead_in if start.lead_in is not None
+                                  else (np.zeros(0), np.zeros(0)))
+        buffer = io.BytesIO()
+        np.savez(buffer, lap=lap.index, path_points=path.points, path_drift=path.drift,
+                 ff_values=ref.feedforward.values, ff_s0=ref.feedforward.s0,
+                 ff_ds=ref.feedforward.ds,
+                 ff_interpolation=np.array(ref.feedforward.interpolation),
+                 start_state=start.state, start_s_guess=start.s_guess,
+                 lead_state=lead_state, lead_input=lead_input,
+                 predicted_state=lap.update.state_predicted,
+                 predicted_objective=lap.update.predicted_objective)
+        _atomic_write(self.out / CHECKPOINT, buffer.getvalue())
+
+    # -- resume and finish -----------------------------------------------------------------
+
+    def resume(self) -> tuple[int, Reference, LapStart | None]:
+        """Read the checkpoint and cut the files back to the laps it covers.
+
+        Returns
+        -------
+        laps_done : int
+            Laps completed and checkpointed.
+        reference : Reference
+            The reference of the next lap.
+        start : LapStart or None
+            Where the next lap starts (None: at the case's initial state, when no lap was
+            checkpointed and the run starts again).
+
+        Raises
+        ------
+        ConfigurationError
+            The checkpoint cannot be read or does not match laps.csv.
+        """
+        file = self.out / CHECKPOINT
+        if not file.exists():  # stopped before a lap was checkpointed: start again
+            for name in ("trajectories.csv", "iterations.csv"):
+                _truncate_numeric(self.out / name, 0)
+            _atomic_write(self.out / "laps.csv", ",".join(LAPS_COLUMNS) + "\n")
+            return 0, self.case.initial_reference, None
+        try:
+            with np.load(file, allow_pickle=False) as data:
+                state = {key: data[key] for key in data.files}
+        except (OSError, ValueError) as error:
+            raise ConfigurationError(f"--resume {self.out}: cannot read {CHECKPOINT} "
+                                     f"({error})") from error
+        done = int(state["lap"])
+        for name in ("trajectories.csv", "iterations.csv"):
+            _truncate_numeric(self.out / name, done)
+        rows = [r for r in _read_lap_rows(self.out / "laps.csv") if r.lap <= done]
+        if len(rows) != done:
+            raise ConfigurationError(f"--resume {self.out}: laps.csv holds {len(rows)} whole "
+                                     f"laps, the checkpoint {done}")
+        _atomic_write(self.out / "laps.csv", ",".join(LAPS_COLUMNS) + "\n" + "".join(
+            ",".join(_format(getattr(r, c)) for c in LAPS_COLUMNS) + "\n" for r in rows))
+        self.rows = rows
+        self._previous_predicted = (state["predicted_state"],
+                                    float(state["predicted_objective"]))
+        path = SplinePath(state["path_points"], drift=state["path_drift"])
+        feedforward = Feedforward(state["ff_values"], float(state["ff_s0"]),
+                                  float(state["ff_ds"]), str(state["ff_interpolation"]))
+        lead = ((state["lead_state"], state["lead_input"]) if state["lead_state"].size
+                else None)
+        start = LapStart(state["start_state"], float(state["start_s_guess"]), lead)
+        return done, Reference(path, feedforward), start
+
+    def finish(self, result: RunResult) -> dict:
+        """Write ``summary.json`` (atomically) from every row written or resumed.
+
+        Parameters
+        ----------
+        result : RunResult
+            The run (for why it stopped).
+
+        Returns
+        -------
+        dict
+            The summary.
+        """
+        summary = summarize(self.rows, result, self.config) if self.rows else {
+            "laps": 0, "stopped_reason": result.stopped_reason}
+        _atomic_write(self.out / "summary.json", json.dumps(summary, indent=2) + "\n")
+        return summary

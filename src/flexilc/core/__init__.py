@@ -25,7 +25,7 @@ from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, Pat
 from .ilc import FlexibleTimeILC, ILCSettings, ILCUpdate
 from .lap import LapRecord, reparameterize
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
-from .loop import MODES, LapResult, RunResult, run_laps
+from .loop import MODES, LapResult, LapStart, RunResult, run_laps
 from .path_dynamics import path_dynamics, path_jacobians
 from .paths import LissajousPath, Path, SplinePath, periodic_spline_coefficients
 from .plant import CompiledModel, Plant, complex_step_jacobians, finite_difference_jacobians
@@ -51,7 +51,8 @@ from .simulate import (
 __all__ = [
     "CompiledFeedback", "CompiledModel", "DYNAMICS_SIGNATURE", "FEEDBACK_SIGNATURE",
     "FEEDBACK_WORK_SIZE",
-    "JACOBIANS_SIGNATURE", "kernels", "closed_loop_lap", "finite_difference_jacobians", "kernel",
+    "JACOBIANS_SIGNATURE", "LapStart", "kernels", "closed_loop_lap",
+    "finite_difference_jacobians", "kernel",
     "project_points", "typed_kernel",
     "ClosedLoopSimulator", "ConfigurationError", "EconomicLP", "EconomicProblem",
     "FeedbackLaw", "Feedforward", "FlexILCError", "FlexibleTimeILC", "ILCSettings", "ILCUpdate",

@@ -4,27 +4,49 @@
 * ``continuous``: a lap starts where the last one ended; the update is computed at the lap
   boundary from the finished lap and the state the next lap starts in.
 
-Errors do not lose work: if a lap loses the path or an LP is infeasible, :func:`run_laps`
-stops and returns every lap completed so far, with the error in :attr:`RunResult.error`.
+Errors do not lose work: if a lap loses the path, an update fails (an infeasible LP, a
+folded prediction, NaN in the model, or any other exception) or the run is interrupted
+(Ctrl-C), :func:`run_laps` stops and returns every lap completed so far, with the cause in
+:attr:`RunResult.error` and :attr:`RunResult.stopped_reason`.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathLostError
+from .errors import ConfigurationError
 from .ilc import FlexibleTimeILC, ILCUpdate
 from .lap import reparameterize
 from .reference import Reference
 from .simulate import ClosedLoopSimulator, LapTrajectory
 
-__all__ = ["LapResult", "RunResult", "run_laps", "MODES"]
+__all__ = ["LapResult", "LapStart", "RunResult", "run_laps", "MODES"]
 
 MODES = ("discrete", "continuous")
+
+
+@dataclass(frozen=True)
+class LapStart:
+    """Where a lap starts: what :func:`run_laps` needs to fly it (and to resume a run there).
+
+    Attributes
+    ----------
+    state : ndarray, shape (n,)
+        Start state.
+    s_guess : float
+        Where on the reference path the start state is expected (projection bracket centre).
+    lead_in : (ndarray, ndarray) or None
+        The previous lap's last step (state, input), in continuous operation.
+    """
+
+    state: NDArray[np.float64]
+    s_guess: float = 0.0
+    lead_in: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
 
 @dataclass
@@ -41,12 +63,15 @@ class LapResult:
     update : ILCUpdate or None
         The update computed from this lap (it produced the next lap's reference); None if
         it failed.
+    next_start : LapStart or None
+        Where the next lap starts (None when the update failed: there is no next lap).
     """
 
     index: int
     trajectory: LapTrajectory
     reference: Reference
     update: ILCUpdate | None
+    next_start: LapStart | None = None
 
 
 @dataclass
@@ -56,23 +81,51 @@ class RunResult:
     Attributes
     ----------
     laps : list of LapResult
-        The laps flown, in order; a lap whose update was infeasible is included (with
-        ``update=None``), a lap that lost the path is not.
+        The laps flown, in order (with ``keep_laps``, only the last ones); a lap whose update
+        failed is included (with ``update=None``), a lap that lost the path is not.
     mode : {'discrete', 'continuous'}
         How the laps were chained (module docstring).
-    error : FlexILCError or None
-        The :class:`PathLostError` or :class:`InfeasibleUpdateError` that stopped the run
-        early; None when every requested lap was completed.
+    error : BaseException or None
+        What stopped the run early: a :class:`PathLostError`, the update's error
+        (:class:`InfeasibleUpdateError`, any :class:`FlexILCError` or other exception), or
+        ``KeyboardInterrupt``; None when every requested lap was completed.
+    n_laps : int
+        Number of laps completed (also those no longer kept with ``keep_laps``).
     """
 
     laps: list[LapResult] = field(default_factory=list)
     mode: str = "discrete"
-    error: FlexILCError | None = None
+    error: BaseException | None = None
+    n_laps: int = 0
 
     @property
     def completed(self) -> bool:
         """True when every requested lap was flown and updated."""
         return self.error is None
+
+    @property
+    def interrupted(self) -> bool:
+        """True when the run was stopped by Ctrl-C (``KeyboardInterrupt``)."""
+        return isinstance(self.error, KeyboardInterrupt)
+
+    @property
+    def stopped_reason(self) -> str:
+        """``'completed'``, ``'interrupted'``, or ``'<ErrorType>: <message>'``."""
+        if self.error is None:
+            return "completed"
+        if self.interrupted:
+            return "interrupted"
+        return f"{type(self.error).__name__}: {self.error}"
+
+
+def _interrupt(error: BaseException) -> bool:
+    """Ctrl-C, also as numba re-raises it from inside a compiled kernel (a SystemError
+    'returned a result with an exception set' whose context is the KeyboardInterrupt)."""
+    while error is not None:
+        if isinstance(error, KeyboardInterrupt):
+            return True
+        error = error.__cause__ or error.__context__
+    return False
 
 
 def run_laps(
@@ -83,6 +136,10 @@ def run_laps(
     n_laps: int,
     mode: str = "discrete",
     on_lap: Callable[[LapResult], None] | None = None,
+    *,
+    first_lap: int = 1,
+    start: LapStart | None = None,
+    keep_laps: int | None = None,
 ) -> RunResult:
     """Run ``n_laps`` iterations of flexible-time economic ILC.
 
@@ -91,49 +148,86 @@ def run_laps(
     simulator : ClosedLoopSimulator
     ilc : FlexibleTimeILC
     reference : Reference
-        Reference of the first lap (nominal path and initial feedforward).
+        Reference of the first lap flown (nominal path and initial feedforward).
     initial_state : ndarray, shape (n,)
         Start state of lap 1 (and of every lap in discrete mode).
     n_laps : int
+        Laps to fly.
     mode : {'discrete', 'continuous'}
     on_lap : callable, optional
-        Called with each :class:`LapResult` as soon as it is complete (progress, logging).
+        Called with each :class:`LapResult` as soon as it is complete (progress, logging,
+        streaming results to disk).
+    first_lap : int
+        Number of the first lap flown (a resumed run goes on from where it stopped).
+    start : LapStart, optional
+        Where the first lap flown starts (a resumed run: the stored ``next_start``);
+        default ``initial_state`` at s = 0.
+    keep_laps : int, optional
+        Keep only the last ``keep_laps`` laps in :attr:`RunResult.laps` (memory flat in the
+        number of laps, for long runs streamed to disk by ``on_lap``); all by default.
+
+    Returns
+    -------
+    RunResult
+        Every lap flown; an error or Ctrl-C stops the run without raising (see
+        :attr:`RunResult.error`). An exception raised by ``on_lap`` itself propagates.
     """
     if mode not in MODES:
         raise ConfigurationError(f"mode must be one of {MODES}, got {mode!r}")
     if n_laps < 1:
         raise ConfigurationError(f"number of laps must be at least 1, got {n_laps}")
+    if keep_laps is not None and keep_laps < 1:
+        raise ConfigurationError(f"keep_laps must be at least 1, got {keep_laps}")
     x_init = np.asarray(initial_state, dtype=float)
     result = RunResult(mode=mode)
-    x_start, s_guess, lead_in = x_init, 0.0, None
-    for index in range(1, n_laps + 1):
-        try:
-            trajectory = simulator.simulate_lap(x_start, reference, s_guess, lead_in)
-        except PathLostError as error:
-            result.error = error
-            break
-        if mode == "continuous":
-            # the next lap's state at s = 0 is this lap's state at s = 1 (the boundary sample
-            # lies a step past it; using it would bias dx_0 by up to a step of motion)
-            next_start = reparameterize(trajectory.path_position, trajectory.state, [1.0])[0]
-        else:
-            next_start = x_init
-        try:
-            update = ilc.update(trajectory, reference, next_start)
-        except InfeasibleUpdateError as error:
-            lap = LapResult(index, trajectory, reference, None)
-            result.laps.append(lap)
-            result.error = error
+    kept: deque[LapResult] = deque(maxlen=keep_laps)
+    here = start or LapStart(x_init)
+    try:
+        for index in range(first_lap, first_lap + n_laps):
+            try:
+                trajectory = simulator.simulate_lap(here.state, reference, here.s_guess,
+                                                    here.lead_in)
+            except Exception as error:  # noqa: BLE001 - any failure of a lap ends the run
+                if _interrupt(error):
+                    raise KeyboardInterrupt from error
+                result.error = error
+                break
+            if mode == "continuous":
+                # the next lap's state at s = 0 is this lap's state at s = 1 (the boundary
+                # sample lies a step past it; using it would bias dx_0 by up to a step)
+                next_start = reparameterize(trajectory.path_position, trajectory.state,
+                                            [1.0])[0]
+            else:
+                next_start = x_init
+            try:
+                update = ilc.update(trajectory, reference, next_start)
+            except Exception as error:  # noqa: BLE001 - the lap flown is kept
+                if _interrupt(error):
+                    raise KeyboardInterrupt from error
+                lap = LapResult(index, trajectory, reference, None)
+                kept.append(lap)
+                result.n_laps += 1
+                result.error = error
+                if on_lap is not None:
+                    on_lap(lap)
+                break
+            if mode == "continuous":
+                following = LapStart(trajectory.state[-1],
+                                     float(trajectory.path_position[-1]) - 1.0,
+                                     (trajectory.state[-2], trajectory.input[-2]))
+            else:
+                following = LapStart(x_init)
+            lap = LapResult(index, trajectory, reference, update, following)
+            kept.append(lap)
+            result.n_laps += 1
             if on_lap is not None:
                 on_lap(lap)
-            break
-        lap = LapResult(index, trajectory, reference, update)
-        result.laps.append(lap)
-        if on_lap is not None:
-            on_lap(lap)
-        reference = update.reference
-        if mode == "continuous":
-            x_start = trajectory.state[-1]
-            s_guess = float(trajectory.path_position[-1]) - 1.0
-            lead_in = (trajectory.state[-2], trajectory.input[-2])
+            reference, here = update.reference, following
+    except KeyboardInterrupt as error:
+        result.error = error
+    except Exception as error:
+        if not _interrupt(error):
+            raise
+        result.error = KeyboardInterrupt()
+    result.laps = list(kept)
     return result

@@ -1,0 +1,178 @@
+"""Nothing computed is lost: errors, Ctrl-C and kills keep every lap flown; runs resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flexilc.cases.awe import build_awe_case
+from flexilc.cli import main
+from flexilc.core import FlexILCError, run_laps
+
+FLEXILC = [sys.executable, "-m", "flexilc"]
+
+
+def _laps(folder: Path) -> list[str]:
+    return (folder / "laps.csv").read_text().splitlines()[1:]
+
+
+def _without_update_ms(folder: Path) -> list[list[str]]:
+    # update_ms (column 9) is a wall time: it differs from run to run
+    return [row.split(",")[:8] + row.split(",")[9:] for row in _laps(folder)]
+
+
+@pytest.mark.parametrize("error", [FlexILCError("the predicted path folds back"),
+                                   ValueError("a bug in a user's plant"),
+                                   KeyboardInterrupt()])
+def test_any_error_in_an_update_keeps_the_laps_flown(monkeypatch, error):
+    case = build_awe_case()
+    real_update, calls = case.ilc.update, []
+
+    def update(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise error
+        return real_update(*args, **kwargs)
+
+    monkeypatch.setattr(case.ilc, "update", update)
+    result = run_laps(case.simulator, case.ilc, case.initial_reference, case.initial_state, 6)
+    if isinstance(error, KeyboardInterrupt):
+        assert result.interrupted and result.stopped_reason == "interrupted"
+        assert [lap.index for lap in result.laps] == [1, 2]
+    else:
+        assert result.error is error and not result.interrupted
+        assert result.stopped_reason == f"{type(error).__name__}: {error}"
+        # the lap whose update failed is kept, without an update
+        assert [lap.index for lap in result.laps] == [1, 2, 3]
+        assert result.laps[-1].update is None and result.laps[-1].next_start is None
+
+
+def test_keep_laps_keeps_memory_flat_and_counts_every_lap():
+    case = build_awe_case()
+    result = run_laps(case.simulator, case.ilc, case.initial_reference, case.initial_state, 4,
+                      keep_laps=1)
+    assert result.n_laps == 4 and [lap.index for lap in result.laps] == [4]
+
+
+def test_a_fold_in_the_cli_keeps_every_lap_and_says_why(tmp_path):
+    # du 4 deg: the predicted path folds at lap 63 (measured); every lap before is written
+    out = tmp_path / "run"
+    done = subprocess.run(FLEXILC + ["run", "--set", "ilc.du_lim_deg=4", "--laps", "70",
+                                     "--out", str(out), "--quiet"], capture_output=True,
+                          text=True)
+    assert done.returncode == 2
+    assert "folds back" in done.stderr and "Traceback" not in done.stderr
+    assert len(_laps(out)) == 63 and _laps(out)[-1].split(",")[7] == "not solved"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stopped_reason"].startswith("FlexILCError: the predicted path folds back")
+    assert summary["converged"] is False and summary["laps"] == 63
+    assert all((out / name).exists() for name in ("paths.png", "ear.png"))
+
+
+def test_out_is_checked_before_the_first_lap(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "--laps", "2", "--out", str(out), "--quiet"]) == 0
+    first = (out / "laps.csv").read_text()
+    # a folder that holds a run is refused, naming both ways on
+    assert main(["run", "--laps", "2", "--out", str(out), "--quiet"]) == 2
+    message = capsys.readouterr().err
+    assert "--resume" in message and "--overwrite" in message
+    assert (out / "laps.csv").read_text() == first  # untouched
+    assert main(["run", "--laps", "3", "--out", str(out), "--quiet", "--overwrite"]) == 0
+    assert len(_laps(out)) == 3
+    # a file, and a folder that cannot be made, are named before anything is flown
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    for bad in (a_file, a_file / "below"):
+        capsys.readouterr()
+        assert main(["run", "--laps", "2", "--out", str(bad), "--quiet"]) == 2
+        err = capsys.readouterr()
+        assert "--out" in err.err and " 1 " not in err.out  # no lap line printed
+
+
+@pytest.mark.parametrize("mode", ["discrete", "continuous"])
+def test_resume_ends_with_the_numbers_of_a_run_that_never_stopped(tmp_path, mode):
+    # the checkpoint holds the next reference (spline knots and drift, feedforward values),
+    # the start state and the last prediction exactly; HiGHS starts the first resumed LP
+    # without the previous basis, which can only matter for a degenerate optimum: measured,
+    # every number of laps.csv (but update_ms) and every byte of the other CSVs agree
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    assert main(["run", "--laps", "7", "--mode", mode, "--out", str(whole), "--quiet"]) == 0
+    assert main(["run", "--laps", "3", "--mode", mode, "--out", str(part), "--quiet"]) == 0
+    assert main(["run", "--resume", str(part), "--laps", "7", "--quiet"]) == 0
+    assert _without_update_ms(part) == _without_update_ms(whole)
+    for name in ("trajectories.csv", "iterations.csv"):
+        assert (part / name).read_bytes() == (whole / name).read_bytes()
+    summary = json.loads((part / "summary.json").read_text())
+    assert summary["laps"] == 7 and summary["stopped_reason"] == "completed"
+
+
+def test_resume_refuses_what_it_cannot_continue(tmp_path, capsys):
+    assert main(["run", "--resume", str(tmp_path), "--quiet"]) == 2
+    assert "no config.toml" in capsys.readouterr().err
+    out = tmp_path / "run"
+    assert main(["run", "--laps", "2", "--out", str(out), "--quiet"]) == 0
+    assert main(["run", "--resume", str(out), "--set", "ilc.du_lim_deg=2"]) == 2
+    assert "--resume DIR goes on with DIR's own config.toml" in capsys.readouterr().err
+
+
+def _start(out: Path, laps: int) -> subprocess.Popen:
+    return subprocess.Popen(FLEXILC + ["run", "--laps", str(laps), "--out", str(out),
+                                       "--quiet"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_laps(out: Path, count: int, process: subprocess.Popen) -> None:
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and process.poll() is None:
+        if (out / "laps.csv").exists() and len(_laps(out)) >= count:
+            return
+        time.sleep(0.002)
+    pytest.fail(f"the run did not reach {count} laps")
+
+
+def test_a_killed_run_keeps_whole_laps_plots_and_resumes_to_the_same_numbers(tmp_path):
+    total = 40
+    whole = tmp_path / "whole"
+    assert main(["run", "--laps", str(total), "--out", str(whole), "--quiet"]) == 0
+    for kill_after in (1, 12, 27):
+        out = tmp_path / f"killed-{kill_after}"
+        process = _start(out, total)
+        _wait_for_laps(out, kill_after, process)
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+        # what is left is whole laps, and flexilc plot works on it
+        done = len(_laps(out))
+        assert kill_after <= done < total
+        assert all(row.count(",") == _laps(whole)[0].count(",") for row in _laps(out))
+        plotted = subprocess.run(FLEXILC + ["plot", str(out)], capture_output=True, text=True)
+        assert plotted.returncode == 0, plotted.stderr
+        assert main(["run", "--resume", str(out), "--quiet"]) == 0
+        assert _without_update_ms(out) == _without_update_ms(whole)
+        assert (out / "trajectories.csv").read_bytes() == (whole / "trajectories.csv").read_bytes()
+
+
+@pytest.mark.skipif(os.name != "posix", reason="SIGINT to a child process")
+def test_ctrl_c_stops_after_a_one_line_message_keeps_the_laps_and_exits_130(tmp_path):
+    out = tmp_path / "run"
+    process = _start(out, 3000)
+    _wait_for_laps(out, 5, process)
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=60)
+    assert process.returncode == 130
+    assert "Traceback" not in err
+    assert [line for line in err.splitlines() if line.startswith("flexilc:")] == [
+        line for line in err.splitlines() if "interrupted after lap" in line]
+    done = len(_laps(out))
+    assert done >= 5
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stopped_reason"] == "interrupted" and summary["laps"] == done
+    assert np.isfinite(summary["ear_last"])
