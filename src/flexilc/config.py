@@ -10,12 +10,20 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
     [control] lead, dt_s, max_path_distance_m, max_lap_time_s
     [run]     laps, mode ('discrete' | 'continuous'), convergence_tol
 
-An unknown section or key, a value of the wrong type or out of range raises
-:class:`~flexilc.core.ConfigurationError` naming ``section.key`` before anything runs.
+An unknown section or key, a key outside any section, a value of the wrong type or out of
+range (NaN and inf included), or a file that is not UTF-8 TOML raises
+:class:`~flexilc.core.ConfigurationError` naming the file or ``section.key`` before anything
+runs. A relative ``plant.polar_csv`` is read from the configuration file's folder (from the
+working directory when given by ``--set``) and recorded as an absolute path.
 """
 
 from __future__ import annotations
 
+import codecs
+import math
+import os
+import re
+import reprlib
 import tomllib
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -25,7 +33,7 @@ import tomli_w
 from .cases.awe import AWEParameters
 from .core import MODES, ConfigurationError, ILCSettings
 
-__all__ = ["RunConfig", "load_config", "SCHEMA"]
+__all__ = ["RunConfig", "load_config", "config_from_dict", "read_toml", "SCHEMA"]
 
 # section -> key -> (target, field name, type)
 _AWE, _ILC, _RUN = "awe", "ilc", "run"
@@ -75,25 +83,50 @@ class RunConfig:
         return tomli_w.dumps(doc)
 
 
+# field name -> its "section.key", key -> its section (each key name is in one section only)
+_KEY_OF = {name: f"{section}.{key}" for section, keys in SCHEMA.items()
+           for key, (_, name, _) in keys.items()}
+_HOME = {key: section for section, keys in SCHEMA.items() for key in keys}
+_SECTIONS = ", ".join(f"[{section}]" for section in SCHEMA)
+# a configuration has about 30 short keys (config.toml of a run: 0.6 kB); anything over 1 MiB
+# is some other file (or /dev/zero), refused before it is read into memory
+_MAX_BYTES = 1 << 20
+_SHOW = reprlib.Repr()
+_SHOW.maxstring, _SHOW.maxother, _SHOW.maxlist = 40, 40, 6
+
+
 def _coerce(key: str, value, typ: type):
     if typ is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigurationError(f"{key} must be a number, got {value!r}")
-        return float(value)
+            raise ConfigurationError(f"{key} must be a number, got {_SHOW.repr(value)}")
+        return _finite(key, value)
     if typ is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigurationError(f"{key} must be an integer, got {value!r}")
+            raise ConfigurationError(f"{key} must be an integer, got {_SHOW.repr(value)}")
         return value
     if typ is str:
         if not isinstance(value, str):
-            raise ConfigurationError(f"{key} must be a string, got {value!r}")
+            raise ConfigurationError(f"{key} must be a string, got {_SHOW.repr(value)}")
         return value
     if typ is list:
         if not isinstance(value, list) or not value or not all(
                 isinstance(v, int | float) and not isinstance(v, bool) for v in value):
-            raise ConfigurationError(f"{key} must be a non-empty list of numbers, got {value!r}")
-        return tuple(float(v) for v in value)
+            raise ConfigurationError(f"{key} must be a non-empty list of numbers, got "
+                                     f"{_SHOW.repr(value)}")
+        return tuple(_finite(key, v) for v in value)
     raise TypeError(typ)  # pragma: no cover
+
+
+def _finite(key: str, value: int | float) -> float:
+    """``value`` as a finite float; NaN, inf and integers beyond float range are refused."""
+    try:
+        number = float(value)
+    except OverflowError:  # an integer of more than 308 digits (not from TOML: 64-bit there)
+        raise ConfigurationError(f"{key} must be a finite number, got an integer of about "
+                                 f"{int(value.bit_length() * math.log10(2))} digits") from None
+    if not math.isfinite(number):
+        raise ConfigurationError(f"{key} must be a finite number, got {value!r}")
+    return number
 
 
 def _parse_override(item: str) -> tuple[str, str, object]:
@@ -103,9 +136,47 @@ def _parse_override(item: str) -> tuple[str, str, object]:
     section, key = dotted.strip().split(".", 1)
     try:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, RecursionError, KeyError):
         value = raw.strip()  # a bare word such as continuous
     return section, key, value
+
+
+def read_toml(path: str | Path) -> dict:
+    """A TOML file as a dict, UTF-8 with or without a byte-order mark.
+
+    Raises
+    ------
+    ConfigurationError
+        Naming the file: it cannot be read, is larger than 1 MiB, is UTF-16 or not UTF-8
+        text (a binary file), or is not valid TOML.
+    """
+    try:
+        with open(path, "rb") as handle:
+            data = handle.read(_MAX_BYTES + 1)
+    except (OSError, ValueError) as error:  # ValueError: a NUL in the name
+        raise ConfigurationError(f"cannot read configuration {path}: {error}") from error
+    if len(data) > _MAX_BYTES:
+        raise ConfigurationError(f"configuration {path} is larger than 1 MiB: not a TOML "
+                                 f"configuration (a complete one is under 1 kB)")
+    if data.startswith(codecs.BOM_UTF8):
+        # TOML has no byte-order mark, but Windows editors write one: it says nothing else
+        data = data[len(codecs.BOM_UTF8):]
+    elif data.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
+        raise ConfigurationError(f"configuration {path} is UTF-16 text; TOML must be UTF-8 "
+                                 f"(save it as UTF-8)")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise ConfigurationError(
+            f"configuration {path} is not UTF-8 text TOML (byte 0x{data[error.start]:02x} at "
+            f"offset {error.start} is not UTF-8): is it a binary file?") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigurationError(f"configuration {path} is not valid TOML: {error}") from error
+    except RecursionError:
+        raise ConfigurationError(f"configuration {path} is not valid TOML here: its arrays or "
+                                 f"tables are nested too deeply") from None
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None,
@@ -115,38 +186,100 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     Parameters
     ----------
     path : str or Path, optional
-        A TOML file; None for the defaults.
+        A TOML file (UTF-8, a byte-order mark is ignored); None for the defaults. A relative
+        ``plant.polar_csv`` in it is read from the file's folder.
     overrides : list of str, optional
-        ``section.key=value`` items (``--set``), applied after the file.
+        ``section.key=value`` items (``--set``), applied after the file; a relative
+        ``plant.polar_csv`` given here is read from the working directory.
     laps, mode : optional
         Command-line ``--laps`` and ``--mode``, applied last.
+
+    Raises
+    ------
+    ConfigurationError
+        Naming the file, or the ``section.key`` and the accepted values (see
+        :func:`config_from_dict`).
     """
-    document: dict[str, dict] = {}
-    if path is not None:
-        try:
-            with open(path, "rb") as handle:
-                document = tomllib.load(handle)
-        except OSError as error:
-            raise ConfigurationError(f"cannot read configuration {path}: {error}") from error
-        except tomllib.TOMLDecodeError as error:
-            raise ConfigurationError(f"configuration {path} is not valid TOML: {error}") from error
+    document = read_toml(path) if path is not None else {}
+    base = Path(os.path.abspath(path)).parent if path is not None else None
+    return config_from_dict(document, base_dir=base, overrides=overrides, laps=laps,
+                            mode=mode)
+
+
+def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
+                     overrides: list[str] | None = None, laps: int | None = None,
+                     mode: str | None = None) -> RunConfig:
+    """Validate a parsed configuration (``{section: {key: value}}``, as TOML gives it).
+
+    Every value is checked before anything runs: types, finite numbers, the ranges of
+    :class:`~flexilc.cases.awe.AWEParameters` and :class:`~flexilc.core.ILCSettings`, and
+    these, which only a run needs: the waypoint boxes wider than ``ilc.waypoint_margin_m``,
+    ``ilc.du_lim_deg`` positive, the waypoints on the path grid, a readable polar table.
+    ``plant.polar_csv`` is made absolute: relative to ``base_dir`` (the configuration file's
+    folder; the working directory if None) when it comes from ``document``, to the working
+    directory when from ``overrides``.
+
+    Parameters
+    ----------
+    document : dict
+        Sections and their keys; not changed.
+    base_dir : str or Path, optional
+    overrides, laps, mode : optional
+        As for :func:`load_config`.
+
+    Returns
+    -------
+    RunConfig
+
+    Raises
+    ------
+    ConfigurationError
+        An unknown section or key, a key outside any section, a value of the wrong type or
+        out of range, or an unreadable polar table; the message names the ``section.key``.
+    """
+    document = {section: dict(keys) if isinstance(keys, dict) else keys
+                for section, keys in document.items()}
+    from_set = set()
     for item in overrides or []:
         section, key, value = _parse_override(item)
-        document.setdefault(section, {})[key] = value
+        table = document.setdefault(section, {})
+        if isinstance(table, dict):
+            table[key] = value
+            from_set.add((section, key))
     values: dict[str, dict[str, object]] = {_AWE: {}, _ILC: {}, _RUN: {}}
     origin: dict[str, str] = {}
+    relative_to: Path | None = None  # set when a relative polar_csv was resolved
     for section, keys in document.items():
+        if not isinstance(keys, dict):
+            if section in SCHEMA:
+                raise ConfigurationError(f"[{section}] must be a table of keys, got "
+                                         f"{section} = {_SHOW.repr(keys)}")
+            home = (f"it belongs in [{_HOME[section]}]" if section in _HOME
+                    else "no section has that key")
+            raise ConfigurationError(f"{section} = {_SHOW.repr(keys)} is a key outside any "
+                                     f"section (above the first [section] header): {home}; "
+                                     f"the sections are {_SECTIONS}")
         if section not in SCHEMA:
             raise ConfigurationError(f"unknown configuration section [{section}]; known: "
                                      f"{', '.join(SCHEMA)}")
-        if not isinstance(keys, dict):
-            raise ConfigurationError(f"[{section}] must be a table of keys")
         for key, value in keys.items():
             if key not in SCHEMA[section]:
+                home = f" ({key} belongs in [{_HOME[key]}])" if key in _HOME else ""
                 raise ConfigurationError(f"unknown configuration key {section}.{key}; known in "
-                                         f"[{section}]: {', '.join(SCHEMA[section])}")
+                                         f"[{section}]: {', '.join(SCHEMA[section])}{home}")
             target, name, typ = SCHEMA[section][key]
-            values[target][name] = _coerce(f"{section}.{key}", value, typ)
+            value = _coerce(f"{section}.{key}", value, typ)
+            if name == "polar_csv" and value:
+                if "\0" in value:
+                    raise ConfigurationError(f"{section}.{key}: a file name cannot hold a NUL "
+                                             f"character, got {value!r}")
+                given = os.path.expanduser(value)
+                if not os.path.isabs(given):
+                    relative_to = Path.cwd() if (section, key) in from_set or base_dir is None \
+                        else Path(base_dir)
+                    given = os.path.join(relative_to, given)
+                value = os.path.abspath(given)
+            values[target][name] = value
             origin[name] = f"{section}.{key}"
     if laps is not None:
         values[_RUN]["laps"] = laps
@@ -155,14 +288,21 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
         values[_RUN]["mode"] = mode
         origin["mode"] = "--mode"
 
+    def key_of(name: str) -> str:
+        return origin.get(name) or _KEY_OF.get(name, name)
+
     def build(factory, kwargs):
         try:
             return factory(**kwargs)
         except ConfigurationError as error:
+            # the message starts with the field at fault; where it names two (max_lap_time_s
+            # / dt_s), the one this configuration set is the one to name
             message = str(error)
-            name = message.split(" ", 1)[0]
-            raise ConfigurationError(f"{origin.get(name, name)}: {message}") from None
+            named = [message.split(" ", 1)[0]] + re.findall(r"[a-z][a-z_]+", message)
+            name = next((n for n in named if n in origin), named[0])
+            raise ConfigurationError(f"{key_of(name)}: {message}") from None
 
+    _check_boxes(values[_AWE], origin)
     params = build(AWEParameters, values[_AWE])
     ilc_values = dict(values[_ILC])
     ilc_values.setdefault("ds", params.ds)
@@ -170,15 +310,55 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     run = values[_RUN]
     config = RunConfig(params, ilc, **run)
     if config.laps < 1:
-        raise ConfigurationError(f"{origin.get('laps', 'run.laps')}: laps must be at least 1, "
-                                 f"got {config.laps}")
+        raise ConfigurationError(f"{key_of('laps')}: laps must be at least 1, got {config.laps}")
     if config.mode not in MODES:
-        raise ConfigurationError(f"{origin.get('mode', 'run.mode')}: mode must be one of "
-                                 f"{MODES}, got {config.mode!r}")
+        raise ConfigurationError(f"{key_of('mode')}: mode must be one of {MODES}, "
+                                 f"got {config.mode!r}")
     if not config.convergence_tol > 0:
         raise ConfigurationError(f"run.convergence_tol must be positive, "
                                  f"got {config.convergence_tol}")
+    if not params.du_lim_deg > 0:
+        raise ConfigurationError(f"ilc.du_lim_deg: du_lim_deg must be positive (0 allows no "
+                                 f"change of the input: nothing can be learned), got "
+                                 f"{params.du_lim_deg:g}")
+    n = ilc.n_steps
+    for w in params.waypoints:
+        if abs(round(w * n) - w * n) > 1e-9 * n:
+            raise ConfigurationError(f"ilc.waypoints: {w:g} is not on the path grid of ilc.ds "
+                                     f"= {ilc.ds:g} (N = {n} steps): each waypoint must be a "
+                                     f"multiple of ds")
+    if params.polar_csv:
+        from .cases.awe import TabulatedPolar  # reads it as the run will, before the first lap
+
+        try:
+            TabulatedPolar.from_csv(params.polar_csv)
+        except ConfigurationError as error:
+            where = (f" (a relative path is read from {relative_to})"
+                     if relative_to is not None else "")
+            raise ConfigurationError(f"{key_of('polar_csv')}: {error}{where}") from None
     return config
+
+
+def _check_boxes(awe: dict[str, object], origin: dict[str, str]) -> None:
+    """The waypoint boxes must be wider than the margin the LP shrinks them by (a box of
+    half-width 0, or one the margin closes, cannot be aimed at). Negative values are left to
+    :class:`AWEParameters`, which names them."""
+    defaults = AWEParameters()
+    margin = awe.get("waypoint_margin_m", defaults.waypoint_margin_m)
+    tols = {name: awe.get(name, getattr(defaults, name)) for name in ("tol_x_m", "tol_y_m")}
+    if not margin >= 0 or min(tols.values()) < 0:
+        return
+    for name, tol in tols.items():
+        if tol <= margin:
+            if name not in origin and "waypoint_margin_m" in origin:
+                raise ConfigurationError(
+                    f"{origin['waypoint_margin_m']}: waypoint_margin_m ({margin:g} m) must be "
+                    f"smaller than the box half-widths ilc.tol_x_m ({tols['tol_x_m']:g} m) and "
+                    f"ilc.tol_y_m ({tols['tol_y_m']:g} m): the LP shrinks each box by it")
+            raise ConfigurationError(
+                f"{origin.get(name, _KEY_OF[name])}: {name} must be positive and larger than "
+                f"ilc.waypoint_margin_m ({margin:g} m: the LP shrinks each box by it), "
+                f"got {tol:g}")
 
 
 def field_names() -> list[str]:

@@ -11,6 +11,23 @@ __all__ = ["AWEParameters"]
 
 PATH_KINDS = ("figure8", "ellipse")
 
+# Largest N = 1 / ds. Memory of a run grows with N (measured as peak RSS of `flexilc run`,
+# 2026-12-15): building the case and flying 2 laps with their updates costs about 3.2 kB per
+# path step over the ~0.17 GB the imports take (N = 1e5: 0.49 GB, 2e5: 0.81 GB, 4e5: 1.35 GB),
+# and each further lap keeps about 0.7 kB per step (its reference, update and LP result;
+# N = 5e4: 0.33 -> 0.36 GB from lap 2 to 3). A default 25-lap run at N = 100,000 therefore
+# needs about 0.17 + 0.32 + 23 x 0.07 = 2.1 GB, at N = 10^6 about 20 GB; ds = 1e-7 (N = 10^7)
+# reached 9.4 GB before its first update. The limit keeps every run within a few GB; the
+# paper's N is 200 and the update is benchmarked to N = 1600.
+MAX_PATH_STEPS = 100_000
+# Largest max_lap_time_s / dt_s: the simulator allocates its lap arrays for that many steps
+# (56 bytes a step), and every step flown costs ~0.2 kB while the run is kept and written
+# (trajectories.csv: ~75 bytes a row). At the limit, a default 25-lap run with dt_s = 1.2e-4
+# (the smallest step the default 120 s lap allows) peaked at 0.66 GB and wrote a 0.23 GB
+# trajectories.csv; max_lap_time_s = 1e9 used to end in a MemoryError (2e11 steps). The
+# default is 24,000.
+MAX_LAP_STEPS = 1_000_000
+
 
 @dataclass(frozen=True)
 class AWEParameters:
@@ -46,8 +63,8 @@ class AWEParameters:
         Wind speed v_wind = 4 m/s (Table I), perpendicular to the flight plane; enters only
         the EAR and PAR (eq. (34)).
     waypoints : tuple of float
-        Waypoint path parameters S_w = {0.25, 0.5, 0.75, 1} (Table I, eq. (3)), each in
-        (0, 1].
+        Waypoint path parameters S_w = {0.25, 0.5, 0.75, 1} (Table I, eq. (3)): strictly
+        increasing, each in (0, 1] (a configuration also needs them on the path grid).
     tol_x_m, tol_y_m : float
         Half-widths Delta_x, Delta_y = 0.25 m of each waypoint box in x and y, around the
         nominal waypoint positions (Table I, eq. (30)).
@@ -58,17 +75,19 @@ class AWEParameters:
         a box. Must be smaller than ``tol_x_m`` and ``tol_y_m``.
     final_heading_tol_deg : float
         Final allowable heading error Delta_psi = 25 deg about the nominal path's tangent at
-        s = 1 (Table I, eq. (32)).
+        s = 1 (Table I, eq. (32)); in [0, 180] (a wider window allows every heading).
     du_lim_deg : float
         Largest change of the input per path step per iteration, delta u_lim = 1 deg
         (Table I, eq. (31)).
     ds : float
-        Path discretisation Delta_s = 0.005, so N = 200 path steps (Table I).
+        Path discretisation Delta_s = 0.005, so N = 200 path steps (Table I); N = 1 / ds at
+        most ``MAX_PATH_STEPS`` = 100,000 (memory: about 2 GB for 25 laps there).
     lead : float
         Pure-pursuit target lead s_t = 0.02 in path variable (Table I, Section III.B);
         below 0.25.
     dt_s : float
-        Integration step of the simulator, 0.005 s (not in the paper).
+        Integration step of the simulator, 0.005 s (not in the paper);
+        ``max_lap_time_s / dt_s`` at most ``MAX_LAP_STEPS`` = 1,000,000.
     max_path_distance_m : float
         Not in the paper, default 10 m: the path counts as lost beyond this distance from
         it (a safety limit).
@@ -113,6 +132,23 @@ class AWEParameters:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ConfigurationError(f"{name} must be a non-negative number, got {value!r}")
+        n_steps = 1.0 / self.ds  # inf for the smallest floats: compared before it is rounded
+        if n_steps > MAX_PATH_STEPS * (1.0 + 1e-9):
+            raise ConfigurationError(
+                f"ds = {self.ds:g} gives N = 1/ds = "
+                f"{f'{n_steps:,.0f}' if n_steps < 1e15 else f'{n_steps:.3g}'} path steps; at most "
+                f"{MAX_PATH_STEPS:,} (ds >= {1.0 / MAX_PATH_STEPS:g}): a run needs about 3 kB a "
+                f"path step plus 0.7 kB a step for each lap, about 2 GB for 25 laps at "
+                f"N = {MAX_PATH_STEPS:,}")
+        lap_steps = self.max_lap_time_s / self.dt_s
+        if lap_steps > MAX_LAP_STEPS:
+            raise ConfigurationError(
+                f"max_lap_time_s / dt_s = {self.max_lap_time_s:g} / {self.dt_s:g} = "
+                f"{f'{lap_steps:,.0f}' if lap_steps < 1e15 else f'{lap_steps:.3g}'} "
+                f"integration steps a lap; at most {MAX_LAP_STEPS:,} (the "
+                f"simulator holds arrays for the longest lap allowed, and each step flown "
+                f"costs ~0.2 kB: 1e6 steps, a few GB over a run): raise control.dt_s or lower "
+                f"control.max_lap_time_s")
         if self.path_kind not in PATH_KINDS:
             raise ConfigurationError(f"path_kind must be one of {PATH_KINDS}, "
                                      f"got {self.path_kind!r}")
@@ -122,13 +158,24 @@ class AWEParameters:
         if not 0.0 <= self.polar_k < 1.0:
             raise ConfigurationError(f"polar_k must be in [0, 1), got {self.polar_k}")
         if self.waypoint_margin_m >= min(self.tol_x_m, self.tol_y_m) > 0:
-            raise ConfigurationError(f"waypoint_margin_m ({self.waypoint_margin_m}) must be "
-                                     f"smaller than the box tolerances tol_x_m, tol_y_m")
+            raise ConfigurationError(f"waypoint_margin_m ({self.waypoint_margin_m:g} m) must "
+                                     f"be smaller than the box half-widths tol_x_m "
+                                     f"({self.tol_x_m:g} m) and tol_y_m ({self.tol_y_m:g} m): "
+                                     f"the LP shrinks each box by it")
+        if not self.final_heading_tol_deg <= 180.0:
+            raise ConfigurationError(f"final_heading_tol_deg must be in [0, 180] (a wider "
+                                     f"window allows every heading), got "
+                                     f"{self.final_heading_tol_deg:g}")
         if not self.lead < 0.25:
             raise ConfigurationError(f"lead must be below 0.25 of the path, got {self.lead}")
         for w in self.waypoints:
-            if not 0.0 < w <= 1.0:
-                raise ConfigurationError(f"waypoints must lie in (0, 1], got {w}")
+            if not (math.isfinite(w) and 0.0 < w <= 1.0):
+                raise ConfigurationError(f"waypoints must be finite numbers in (0, 1] (path "
+                                         f"positions within the lap), got {w}")
+        if any(b <= a for a, b in zip(self.waypoints, self.waypoints[1:], strict=False)):
+            raise ConfigurationError(f"waypoints must be strictly increasing (in the order "
+                                     f"the lap passes them, each once), got "
+                                     f"{list(self.waypoints)}")
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:

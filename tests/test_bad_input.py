@@ -1,0 +1,228 @@
+"""Issue 8, "no input gets a traceback": every bad input is a ConfigurationError naming its
+cause (the key, the file, the accepted range) before the first lap, and `flexilc run` /
+`flexilc plot` print it as ``flexilc: error: ...`` with exit status 2.
+
+Most cases call :func:`load_config`, :class:`TabulatedPolar` and :func:`plot_run` directly
+(milliseconds each); one test runs the command on a handful of them, and two property tests
+(hypothesis) give the configuration loader any document and any bytes.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tempfile
+import tomllib
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from flexilc.config import SCHEMA, RunConfig, config_from_dict, load_config
+from flexilc.core import ConfigurationError
+
+FLOAT_KEYS = [f"{s}.{k}" for s, keys in SCHEMA.items() for k, (_, _, t) in keys.items()
+              if t is float]
+
+
+def _toml(tmp_path: Path, text: str | bytes, name: str = "run.toml") -> Path:
+    path = tmp_path / name
+    (path.write_bytes if isinstance(text, bytes) else path.write_text)(text)
+    return path
+
+
+def _raises(match: str, *args, **kwargs):
+    with pytest.raises(ConfigurationError, match=match) as info:
+        load_config(*args, **kwargs)
+    return str(info.value)
+
+
+def _polar_csv(path: Path, headings, speeds=None, header="heading_deg,speed_mps") -> Path:
+    headings = list(headings)
+    if speeds is None:  # the default polar's shape, any heading unit
+        speeds = [10.0 * (1.0 - 0.5 * math.sin(math.radians(float(h))) ** 2) for h in headings]
+    path.write_text("\n".join([header] + [f"{h},{v}" for h, v in zip(headings, speeds,
+                                                                      strict=True)]) + "\n")
+    return path
+
+
+# ------------------------------------------------------------------ the configuration file
+
+
+def test_a_binary_file_is_named_and_not_utf8(tmp_path):
+    path = _toml(tmp_path, bytes(range(256)))
+    message = _raises("not UTF-8", path)
+    assert str(path) in message and "TOML" in message
+
+
+def test_a_utf16_file_is_named_as_utf16(tmp_path):
+    path = _toml(tmp_path, "[run]\nlaps = 2\n".encode("utf-16"))
+    assert str(path) in _raises("UTF-16", path)
+
+
+def test_a_utf8_bom_is_accepted(tmp_path):
+    path = _toml(tmp_path, b"\xef\xbb\xbf[run]\nlaps = 2\n")
+    assert load_config(path).laps == 2
+
+
+def test_a_file_that_is_no_configuration_at_all_is_refused_unread(tmp_path):
+    path = _toml(tmp_path, b"# " + b"x" * (2 << 20) + b"\n")  # 2 MB: not a configuration
+    _raises("larger than", path)
+    _raises("cannot read", tmp_path)  # a folder
+
+
+def test_deeply_nested_toml_is_a_configuration_error(tmp_path):
+    path = _toml(tmp_path, "[run]\nlaps = " + "[" * 5000 + "]" * 5000 + "\n")
+    _raises("nested", path)
+
+
+def test_a_key_outside_any_section_is_called_a_key(tmp_path):
+    message = _raises("outside any section", _toml(tmp_path, "laps = 3\n"))
+    assert "laps" in message and "[run]" in message
+    assert "[path], [plant], [ilc], [control], [run]" in message
+    assert "unknown configuration section" not in message
+
+
+def test_a_key_in_the_wrong_section_names_its_section(tmp_path):
+    message = _raises(r"ilc\.laps", _toml(tmp_path, "[ilc]\nlaps = 3\n"))
+    assert "[run]" in message
+
+
+@pytest.mark.parametrize("ds", ["1e-7", "1e-9", "1e-300", "5e-324", "1e-6", "5e-6"])
+def test_a_path_grid_too_fine_for_memory_is_refused(ds):
+    message = _raises(r"ilc\.ds", overrides=[f"ilc.ds={ds}"])
+    assert "at most 100,000" in message and "GB" in message
+
+
+def test_the_finest_allowed_grid_loads():
+    assert load_config(overrides=["ilc.ds=1e-5", "ilc.waypoints=[0.25, 0.5, 0.75, 1]"]) \
+        .ilc.n_steps == 100_000
+
+
+def test_ds_must_still_divide_one():
+    _raises(r"ilc\.ds.*divide 1", overrides=["ilc.ds=0.003"])
+
+
+@pytest.mark.parametrize("waypoints, match", [
+    ("[0.5, 0.5]", "strictly increasing"),
+    ("[0.75, 0.25]", "strictly increasing"),
+    ("[0.25, 0.5, 1.0, 0.75]", "strictly increasing"),
+    ("[0.0, 0.5]", r"\(0, 1\]"),
+    ("[0.5, 1.25]", r"\(0, 1\]"),
+    ("[0.333]", "not on the path grid"),
+    ("[nan]", "finite"),
+])
+def test_waypoints_increase_inside_one_lap_on_the_grid(waypoints, match):
+    message = _raises(match, overrides=[f"ilc.waypoints={waypoints}"])
+    assert "ilc.waypoints" in message
+
+
+@pytest.mark.parametrize("item", ["ilc.tol_x_m=0", "ilc.tol_y_m=0", "ilc.tol_x_m=0.01",
+                                  "ilc.tol_y_m=0.005"])
+def test_box_tolerances_are_positive_and_wider_than_the_margin(item):
+    key = item.split("=")[0]
+    message = _raises(re.escape(key), overrides=[item])
+    assert "positive" in message or "larger than" in message
+    assert "waypoint_margin_m" in message
+
+
+def test_the_input_change_limit_is_positive():
+    message = _raises(r"ilc\.du_lim_deg", overrides=["ilc.du_lim_deg=0"])
+    assert "positive" in message
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf", "-1.0"])
+@pytest.mark.parametrize("key", FLOAT_KEYS)
+def test_every_number_rejects_nan_inf_and_negatives(key, value):
+    _raises(re.escape(key), overrides=[f"{key}={value}"])
+
+
+@pytest.mark.parametrize("item, key", [("run.laps=0", "run.laps"), ("run.laps=-3", "run.laps"),
+                                       ("ilc.final_heading_tol_deg=400",
+                                        "ilc.final_heading_tol_deg"),
+                                       ("plant.vmax_mps=1e400", "plant.vmax_mps")])
+def test_other_ranges(item, key):
+    _raises(re.escape(key), overrides=[item])
+
+
+@pytest.mark.parametrize("items", [["control.max_lap_time_s=1e9"], ["control.dt_s=1e-7"]])
+def test_a_lap_too_long_for_memory_is_refused(items):
+    message = _raises(r"control\.(dt_s|max_lap_time_s)", overrides=items)
+    assert "at most 1,000,000" in message
+
+
+def test_config_from_dict_refuses_numbers_beyond_floating_point():
+    with pytest.raises(ConfigurationError, match=r"plant\.vmax_mps"):
+        config_from_dict({"plant": {"vmax_mps": 10**400}})
+    with pytest.raises(ConfigurationError, match=r"ilc\.waypoints"):
+        config_from_dict({"ilc": {"waypoints": [10**400]}})
+
+
+# ------------------------------------------------------------------ any document at all
+
+_WORDS = ["figure8", "ellipse", "midpoint", "node", "linear", "zoh", "previous", "nominal",
+          "predicted", "adjoint", "full", "discrete", "continuous", ""]
+_VALUES = st.one_of(
+    st.booleans(), st.none(), st.integers(), st.integers(-2**80, 2**80),
+    st.floats(), st.floats(0.0, 1.0), st.floats(0.0, 200.0), st.sampled_from(
+        [0.005, 0.25, 0.5, 1.0, 0.01, 1e-5, 1e-7, 25.0, 120.0]),
+    st.text(max_size=8), st.sampled_from(_WORDS),
+    st.lists(st.one_of(st.floats(), st.integers(), st.text(max_size=2)), max_size=5),
+    st.lists(st.sampled_from([0.25, 0.5, 0.75, 1.0, 0.1, 0.0]), max_size=5),
+    st.dictionaries(st.text(max_size=3), st.integers(), max_size=2), st.datetimes(),
+)
+_KEYS = [(s, k) for s, keys in SCHEMA.items() for k in keys] + [
+    ("ilc", "laps"), ("kite", "width_m"), ("run", "")]
+
+
+_DEFAULTS = tomllib.loads(RunConfig().to_toml())
+
+
+@st.composite
+def _documents(draw):
+    """Schema keys (and a few wrong ones) with, each, mostly its default (a float one scaled
+    by 0.5-2) and otherwise any value: about one document in ten loads."""
+    document: dict = {}
+    for section, key in draw(st.lists(st.sampled_from(_KEYS), max_size=8)):
+        value = draw(_VALUES)
+        if key in _DEFAULTS.get(section, {}) and draw(st.integers(0, 9)) < 7:
+            value = _DEFAULTS[section][key]
+            if isinstance(value, float) and draw(st.booleans()):
+                value *= draw(st.floats(0.5, 2.0))
+        document.setdefault(section, {})[key] = value
+    if draw(st.integers(0, 9)) == 0:  # a key outside any section, or a section not a table
+        document[draw(st.sampled_from(["laps", "run", "ds", "x"]))] = draw(_VALUES)
+    return document
+
+
+_OVERRIDES = st.lists(st.one_of(
+    st.builds("{0[0]}.{0[1]}={1}".format, st.sampled_from(_KEYS), st.one_of(
+        st.text(max_size=10), st.sampled_from(["1", "0", "nan", "-inf", "[0.5]", "'x'", "1e-7",
+                                               "continuous", "[[[", "{a=1}"]))),
+    st.text(max_size=20)), max_size=2)
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_documents(), _OVERRIDES)
+def test_any_document_loads_or_is_a_configuration_error(document, overrides):
+    try:
+        config = config_from_dict(document, overrides=overrides)
+    except ConfigurationError as error:
+        assert str(error)
+    else:
+        assert isinstance(config, RunConfig)
+        assert 4 <= config.ilc.n_steps <= 100_000 and config.laps >= 1
+        assert all(math.isfinite(v) for v in (config.params.ds, config.convergence_tol))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=300))
+def test_any_bytes_load_or_are_a_configuration_error(data):
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "c.toml"
+        path.write_bytes(data)
+        try:
+            load_config(path)
+        except ConfigurationError:
+            pass
