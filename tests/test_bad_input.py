@@ -15,10 +15,12 @@ import tempfile
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from flexilc.cases.awe import TabulatedPolar
 from flexilc.config import SCHEMA, RunConfig, config_from_dict, load_config
 from flexilc.core import ConfigurationError
 
@@ -157,6 +159,86 @@ def test_config_from_dict_refuses_numbers_beyond_floating_point():
         config_from_dict({"plant": {"vmax_mps": 10**400}})
     with pytest.raises(ConfigurationError, match=r"ilc\.waypoints"):
         config_from_dict({"ilc": {"waypoints": [10**400]}})
+
+
+# ------------------------------------------------------------------ the polar table
+
+
+def test_a_nan_heading_names_its_line(tmp_path):
+    csv = _polar_csv(tmp_path / "p.csv", ["0", "90", "nan", "270"] + list(range(10, 80, 10)))
+    with pytest.raises(ConfigurationError, match="line 4") as info:
+        TabulatedPolar.from_csv(csv)
+    assert str(csv) in str(info.value) and "heading_deg" in str(info.value)
+    with pytest.raises(ConfigurationError, match="finite"):
+        TabulatedPolar([0.0, 90.0, math.inf, 270.0], [1.0, 1.0, 1.0, 1.0])
+
+
+def test_headings_in_radians_are_named(tmp_path):
+    csv = _polar_csv(tmp_path / "p.csv", np.linspace(0.0, 2 * math.pi, 73)[:-1])
+    with pytest.raises(ConfigurationError, match="radians") as info:
+        TabulatedPolar.from_csv(csv)
+    assert "heading_deg" in str(info.value) and str(csv) in str(info.value)
+    with pytest.raises(ConfigurationError, match="radians"):  # -pi..pi as well
+        TabulatedPolar(np.linspace(-math.pi, math.pi, 36, endpoint=False), np.ones(36))
+
+
+def test_headings_must_cover_the_circle(tmp_path):
+    csv = _polar_csv(tmp_path / "p.csv", range(0, 185, 5))  # half a turn
+    with pytest.raises(ConfigurationError, match="gap of 180 deg") as info:
+        TabulatedPolar.from_csv(csv)
+    assert "90 deg" in str(info.value)
+    TabulatedPolar([0, 90, 180, 270], [10, 5, 10, 5])  # 4 rows a quarter turn apart: enough
+
+
+def test_a_spline_through_the_table_must_stay_positive():
+    with pytest.raises(ConfigurationError, match="positive"):
+        TabulatedPolar([0, 10, 90, 180, 270], [20.0, 0.2, 20.0, 20.0, 20.0])
+
+
+@pytest.mark.parametrize("content, match", [
+    (bytes(range(256)), "not UTF-8"),
+    (b"heading_deg,speed_mps\n0,1\n90\n180,1\n270,1\n", "line 3"),
+    (b"heading_deg,speed_mps\n0,1\n90,\x001\n", "line 3|NUL"),
+])
+def test_unreadable_polar_files_are_named(tmp_path, content, match):
+    csv = tmp_path / "p.csv"
+    csv.write_bytes(content)
+    with pytest.raises(ConfigurationError, match=match) as info:
+        TabulatedPolar.from_csv(csv)
+    assert str(csv) in str(info.value)
+
+
+def test_a_polar_csv_with_a_bom_is_read(tmp_path):
+    csv = tmp_path / "p.csv"
+    csv.write_bytes(b"\xef\xbb\xbfheading_deg,speed_mps\n0,10\n90,5\n180,10\n270,5\n")
+    assert TabulatedPolar.from_csv(csv).speed(0.0) == pytest.approx(10.0)
+
+
+def test_relative_polar_paths_follow_the_config_file(tmp_path, monkeypatch):
+    folder = tmp_path / "case"
+    folder.mkdir()
+    table = _polar_csv(folder / "polar.csv", range(0, 360, 10))
+    config_file = _toml(folder, "[plant]\npolar_csv = 'polar.csv'\n")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    config = load_config(config_file)
+    recorded = Path(config.params.polar_csv)
+    assert recorded.is_absolute() and recorded.resolve() == table.resolve()
+    assert f"polar_csv = \"{recorded}\"" in config.to_toml()  # absolute in config.toml
+    # --set stays relative to the working directory
+    message = _raises(r"plant\.polar_csv", config_file, ["plant.polar_csv=polar.csv"])
+    assert str(elsewhere / "polar.csv") in message
+    monkeypatch.chdir(folder)
+    given = load_config(overrides=["plant.polar_csv=polar.csv"]).params.polar_csv
+    assert Path(given).is_absolute() and Path(given).resolve() == table.resolve()
+
+
+def test_a_bad_polar_is_refused_by_the_configuration(tmp_path):
+    csv = _polar_csv(tmp_path / "p.csv", np.linspace(0.0, 6.0, 40))
+    message = _raises(r"plant\.polar_csv", overrides=[f"plant.polar_csv='{csv}'"])
+    assert "radians" in message
+    _raises(r"plant\.polar_csv.*cannot read", overrides=["plant.polar_csv='nope.csv'"])
 
 
 # ------------------------------------------------------------------ any document at all

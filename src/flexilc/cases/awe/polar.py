@@ -30,6 +30,12 @@ __all__ = ["ParametricPolar", "TabulatedPolar", "POLAR_KIND_PARAMETRIC", "POLAR_
 
 POLAR_KIND_PARAMETRIC = 0
 POLAR_KIND_TABLE = 1
+# Largest gap between neighbouring headings of a polar table (cyclic). The figure-8 is flown
+# at every heading, so the spline must be held by data all round: 4 rows (the fewest
+# accepted) a quarter turn apart are the sparsest table allowed, and a wider gap leaves the
+# spline free over more than a quarter turn (a table of 0..180 deg leaves the other half
+# circle to whatever the periodic spline makes of it).
+MAX_HEADING_GAP_DEG = 90.0
 
 
 @kernel(inline="always")
@@ -222,28 +228,60 @@ class TabulatedPolar:
     Raises
     ------
     ConfigurationError
-        Fewer than 4 rows, mismatched shapes, non-positive or non-finite speeds, or
-        duplicate headings.
+        Fewer than 4 rows, mismatched shapes, non-finite headings, non-positive or
+        non-finite speeds, duplicate headings, headings that look like radians (all within
+        +-2 pi), a gap of more than ``MAX_HEADING_GAP_DEG`` = 90 deg between neighbouring
+        headings (cyclic), or a spline that is not positive everywhere.
     """
 
     def __init__(self, heading_deg: ArrayLike, speed_mps: ArrayLike, resolution: int = 1440):
-        heading = np.mod(np.asarray(heading_deg, dtype=float), 360.0)
+        raw = np.asarray(heading_deg, dtype=float)
         speed = np.asarray(speed_mps, dtype=float)
-        if heading.shape != speed.shape or heading.ndim != 1 or heading.size < 4:
+        if raw.shape != speed.shape or raw.ndim != 1 or raw.size < 4:
             raise ConfigurationError("a polar table needs at least 4 (heading, speed) rows")
-        if np.any(speed <= 0) or not np.all(np.isfinite(speed)):
-            raise ConfigurationError("polar speeds must be positive and finite")
+        for name, values in (("heading_deg", raw), ("speed_mps", speed)):
+            bad = np.flatnonzero(~np.isfinite(values))
+            if bad.size:
+                raise ConfigurationError(f"polar {name}[{bad[0]}] = {values[bad[0]]} is not a "
+                                         f"finite number")
+        bad = np.flatnonzero(speed <= 0)
+        if bad.size:
+            raise ConfigurationError(f"polar speeds must be positive and finite, got "
+                                     f"speed_mps[{bad[0]}] = {speed[bad[0]]:g}")
+        if np.all(np.abs(raw) <= 2.0 * np.pi * (1.0 + 1e-9)):
+            # a table in degrees that stays within +-6.3 deg cannot cover the circle (the gap
+            # rule below would refuse it), so this names the likely cause instead
+            raise ConfigurationError(f"polar headings look like radians (all {raw.size} within "
+                                     f"+-2 pi: {raw.min():g} .. {raw.max():g}); the column is "
+                                     f"heading_deg: give degrees")
+        heading = np.mod(raw, 360.0)
         order = np.argsort(heading)
         heading, speed = heading[order], speed[order]
         if np.any(np.diff(heading) <= 0):
             raise ConfigurationError("polar table has duplicate headings (modulo 360 deg)")
+        gaps = np.diff(np.append(heading, heading[0] + 360.0))
+        widest = int(np.argmax(gaps))
+        if gaps[widest] > MAX_HEADING_GAP_DEG + 1e-9:
+            raise ConfigurationError(
+                f"polar headings leave a gap of {gaps[widest]:g} deg between "
+                f"{heading[widest]:g} and {(heading[widest] + gaps[widest]) % 360.0:g} deg; "
+                f"the table must go round the circle with at most {MAX_HEADING_GAP_DEG:g} deg "
+                f"between neighbouring headings (the kite flies every heading, and the spline "
+                f"is not held by the data across a wider gap)")
         from scipy.interpolate import CubicSpline  # only for tables: ~0.25 s to import
 
         knots = np.append(heading, heading[0] + 360.0)
         spline = CubicSpline(np.deg2rad(knots), np.append(speed, speed[0]), bc_type="periodic")
         grid = 2.0 * np.pi * np.arange(resolution) / resolution
+        samples = spline(grid)
+        low = int(np.argmin(samples))
+        if not samples[low] > 0:
+            raise ConfigurationError(
+                f"polar speeds must be positive between the rows too: the periodic spline "
+                f"through the table dips to {samples[low]:.3g} m/s at heading "
+                f"{np.rad2deg(grid[low]):g} deg (add rows there or smooth the table)")
         self.heading_deg, self.speed_mps = heading, speed
-        coef = periodic_spline_coefficients(spline(grid))
+        coef = periodic_spline_coefficients(samples)
         self._packed = np.concatenate([[POLAR_KIND_TABLE, 0.0, 0.0, 0.0, resolution],
                                        coef[:, :, 0].reshape(-1)])
 
@@ -254,8 +292,8 @@ class TabulatedPolar:
         Parameters
         ----------
         filename : str or pathlib.Path
-            CSV file with headings in deg and steady-state speeds in m/s; other columns
-            are ignored.
+            CSV file (UTF-8, a byte-order mark is ignored) with headings in deg and
+            steady-state speeds in m/s; other columns are ignored.
 
         Returns
         -------
@@ -265,21 +303,55 @@ class TabulatedPolar:
         Raises
         ------
         ConfigurationError
-            The file cannot be read, lacks a column, or holds a non-number.
+            Naming the file (and the line): it cannot be read or is not UTF-8 text, lacks a
+            column, a row lacks a value or holds a non-number or a non-finite heading, or the
+            table is refused by :class:`TabulatedPolar`.
         """
+        headings, speeds, lines = [], [], []
         try:
-            with open(filename, newline="") as handle:
-                rows = list(csv.DictReader(handle))
-        except OSError as error:
+            with open(filename, newline="", encoding="utf-8-sig") as handle:
+                reader = csv.DictReader(handle)
+                columns = reader.fieldnames or []
+                if not {"heading_deg", "speed_mps"} <= set(columns):
+                    raise ConfigurationError(f"polar CSV {filename} needs columns heading_deg, "
+                                             f"speed_mps (found: {', '.join(columns)})")
+                for row in reader:
+                    line = reader.line_num
+                    for name, out in (("heading_deg", headings), ("speed_mps", speeds)):
+                        text = row.get(name)
+                        if text is None:
+                            raise ConfigurationError(f"polar CSV {filename}, line {line}: "
+                                                     f"no {name} value")
+                        try:
+                            out.append(float(text))
+                        except ValueError:
+                            raise ConfigurationError(f"polar CSV {filename}, line {line}: "
+                                                     f"{name} {text!r} is not a number") from None
+                    if not math.isfinite(headings[-1]):
+                        raise ConfigurationError(f"polar CSV {filename}, line {line}: "
+                                                 f"heading_deg {headings[-1]} is not a finite "
+                                                 f"number")
+                    lines.append(line)
+        except ConfigurationError:
+            raise
+        except UnicodeDecodeError as error:
+            raise ConfigurationError(f"polar CSV {filename} is not UTF-8 text (byte "
+                                     f"0x{error.object[error.start]:02x} is not UTF-8): is it "
+                                     f"a binary file?") from None
+        except csv.Error as error:  # e.g. a NUL character
+            raise ConfigurationError(f"polar CSV {filename}, line {reader.line_num}: "
+                                     f"{error}") from None
+        except (OSError, ValueError) as error:  # ValueError: a NUL in the name
             raise ConfigurationError(f"cannot read polar CSV {filename}: {error}") from error
-        if not rows or not {"heading_deg", "speed_mps"} <= set(rows[0]):
-            raise ConfigurationError(f"polar CSV {filename} needs columns heading_deg, speed_mps")
+        bad = [line for line, v in zip(lines, speeds, strict=True) if not v > 0 or
+               not math.isfinite(v)]
+        if bad:
+            raise ConfigurationError(f"polar CSV {filename}, line {bad[0]}: speeds must be "
+                                     f"positive and finite, got {speeds[lines.index(bad[0])]}")
         try:
-            heading = [float(r["heading_deg"]) for r in rows]
-            speed = [float(r["speed_mps"]) for r in rows]
-        except ValueError as error:
-            raise ConfigurationError(f"polar CSV {filename}: {error}") from error
-        return cls(heading, speed)
+            return cls(headings, speeds)
+        except ConfigurationError as error:
+            raise ConfigurationError(f"polar CSV {filename}: {error}") from None
 
     def packed(self) -> NDArray[np.float64]:
         """The polar as :func:`polar_speed` reads it:
