@@ -14,6 +14,8 @@ the ILC update uses are compiled loops over the same kernels.
 from __future__ import annotations
 
 import functools
+import operator
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -31,6 +33,7 @@ from .compiled import (
     kernel,
     typed_kernel,
 )
+from .errors import ConfigurationError, FlexILCError
 from .kernels import wrap_angles
 
 __all__ = ["Plant", "CompiledModel", "complex_step_jacobians", "finite_difference_jacobians"]
@@ -65,13 +68,22 @@ def complex_step_jacobians(
     """
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
+    n = x.shape[-1]
+    xs, us = _complex_step_points(x, u)
+    deriv = np.imag(dynamics(xs, us)) / _COMPLEX_STEP  # (n+m, ..., n)
+    jac = np.moveaxis(deriv, 0, -1)  # (..., n, n+m)
+    return jac[..., :n], jac[..., n:]
+
+
+def _complex_step_points(x: NDArray[np.float64], u: NDArray[np.float64]
+                         ) -> tuple[NDArray[np.complex128], NDArray[np.complex128]]:
+    """The ``n + m`` perturbed copies of ``(x, u)`` of :func:`complex_step_jacobians`:
+    shapes ``(n+m, ..., n)`` and ``(n+m, ..., m)``."""
     n, m = x.shape[-1], u.shape[-1]
     eye = np.eye(n + m) * (1j * _COMPLEX_STEP)
     xs = x[None].astype(complex) + eye[:, None, :n].reshape((n + m,) + (1,) * (x.ndim - 1) + (n,))
     us = u[None].astype(complex) + eye[:, None, n:].reshape((n + m,) + (1,) * (u.ndim - 1) + (m,))
-    deriv = np.imag(dynamics(xs, us)) / _COMPLEX_STEP  # (n+m, ..., n)
-    jac = np.moveaxis(deriv, 0, -1)  # (..., n, n+m)
-    return jac[..., :n], jac[..., n:]
+    return xs, us
 
 
 @kernel(inline="always")
@@ -221,6 +233,237 @@ class CompiledModel:
         return FunctionPointer(self.jacobians, JACOBIANS_SIGNATURE)
 
 
+# -- the checks of a plant's model --------------------------------------------------------
+#
+# Plant() calls the model once on a probe: a state and an input of ones, one sample (shapes
+# (n,), (m,)) and a batch of K = 2 (3 when n or m is 2, so that a transposed batch cannot
+# pass for the right one) whose rows grow from 1 by 0.25. Ones rather than zeros: a zero
+# state is where models typically divide by a speed or a norm. The probe is an arbitrary
+# point, so NaN or inf there are no error (the update names non-finite values where it meets
+# them along a lap); shapes, types and the vectorisation are: they are the same everywhere.
+# About 0.1-0.15 ms for a numpy plant, 0.09 ms for kernels (measured; numpy call overhead).
+
+_PROBE_ROW_STEP = 0.25
+_KERNEL_PAD_SENTINEL = -3.0397e-299  # not a value a model writes
+_KERNEL_UNWRITTEN = (-2.718281828e-301, 1.6180339887e-302)
+
+
+def _dimension(value, name: str) -> int:
+    try:
+        number = operator.index(value)
+    except TypeError:
+        raise ConfigurationError(f"{name} must be an integer, got {value!r}") from None
+    if number < 1:
+        raise ConfigurationError(f"a plant needs at least one state and one input "
+                                 f"({name}={number})")
+    return number
+
+
+def _check_widths(x, u, n: int, m: int, what: str) -> None:
+    """Refuse a state or input whose last axis is not ``n`` or ``m`` long."""
+    for name, value, size, label in (("state", x, n, "n_states"), ("input", u, m, "n_inputs")):
+        shape = np.shape(value)
+        if not shape or shape[-1] != size:
+            got = f"{shape[-1]} components" if shape else "no axis"
+            raise FlexILCError(f"{what}: the {name} has {got} (shape {shape}), expected "
+                               f"{label}={size} on its last axis")
+
+
+def _probe_points(n: int, m: int):
+    batch = next(k for k in range(2, 5) if k not in (n, m))
+    scale = 1.0 + _PROBE_ROW_STEP * np.arange(batch)[:, None]
+    return np.ones((batch, n)) * scale, np.ones((batch, m)) * scale
+
+
+def _call(function, what: str, x, u):
+    try:
+        with np.errstate(all="ignore"):
+            return function(x, u)
+    except Exception as error:  # noqa: BLE001 - any failure of the user's code is named
+        raise ConfigurationError(
+            f"the plant's {what} raised {type(error).__name__} on the probe x of shape "
+            f"{x.shape}, u of shape {u.shape} (ones; the plant is called once when built): "
+            f"{error}") from error
+
+
+def _real_array(value, what: str, expected: tuple[int, ...], x, u, detail: str = ""
+                ) -> NDArray[np.float64]:
+    """``value`` as a float array of shape ``expected``; else a ConfigurationError that
+    names the expected and the returned shape (``detail``: what the expected shape is)."""
+    where = f"for x of shape {x.shape} and u of shape {u.shape} (the probe)"
+    try:
+        a = np.asarray(value)
+    except Exception as error:  # noqa: BLE001 - e.g. a ragged list
+        raise ConfigurationError(f"the plant's {what} returned {type(value).__name__} "
+                                 f"{where}, not an array: {error}") from None
+    if a.dtype.kind == "c":
+        with np.errstate(all="ignore"):
+            if np.any(a.imag != 0):
+                raise ConfigurationError(f"the plant's {what} returned complex values {where}: "
+                                         f"a model of real states must return real numbers")
+        a = a.real
+    if a.dtype.kind not in "biuf":
+        raise ConfigurationError(f"the plant's {what} returned {type(value).__name__} of "
+                                 f"dtype {a.dtype} {where}, not real numbers")
+    if a.shape != expected:
+        hint = ""
+        if sorted(a.shape) == sorted(expected):
+            hint = " (the state axis must be the last: e.g. np.stack([...], axis=-1))"
+        raise ConfigurationError(f"the plant's {what}, {where}: expected shape {expected}"
+                                 f"{detail}, returned shape {a.shape}{hint}")
+    return a.astype(float, copy=False)
+
+
+def _same_rows(batch, rows, what: str) -> None:
+    """Refuse a model whose value for a batch is not its value for each row alone."""
+    for k, alone in enumerate(rows):
+        a, b = batch[k], alone
+        with np.errstate(all="ignore"):
+            # rows mixed up differ by O(1) (the probe's rows differ by 25 %); a batch and
+            # one sample may differ by a few ulp (numpy's vector and scalar loops)
+            same = (a == b) | (np.isnan(a) & np.isnan(b)) | (
+                np.abs(a - b) <= 1e-6 * (1.0 + np.abs(a) + np.abs(b)))
+        if not np.all(same):
+            raise ConfigurationError(
+                f"the plant's {what} is not vectorised over leading axes: row {k} of its "
+                f"value for a batch of {len(batch)} probe states differs from its value for "
+                f"that state alone (index with [..., i], not [i])")
+
+
+def _probe_dynamics(dynamics, n: int, m: int, complex_step: bool) -> None:
+    def value(x, u):
+        return _real_array(_call(dynamics, "dynamics", x, u), "dynamics", x.shape, x, u,
+                           f" (x_dot, n_states={n} components on the last axis)")
+
+    one = value(np.ones(n), np.ones(m))
+    X, U = _probe_points(n, m)
+    batch = value(X, U)
+    rows = [one] + [value(X[k], U[k]) for k in range(1, len(X))]
+    _same_rows(batch, rows, "dynamics")
+    if not complex_step:
+        return
+    xs, us = _complex_step_points(X, U)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", np.exceptions.ComplexWarning)
+        value = _call(dynamics, "dynamics", xs, us)
+    shape = np.shape(value)
+    if shape != xs.shape:
+        raise ConfigurationError(f"the plant's dynamics for complex x of shape {xs.shape} "
+                                 f"(the complex step of its Jacobians): expected shape "
+                                 f"{xs.shape}, returned shape {shape}")
+    lost = [w for w in caught if issubclass(w.category, np.exceptions.ComplexWarning)]
+    if lost or not np.iscomplexobj(value):
+        raise ConfigurationError(
+            "the plant's dynamics discards the imaginary part of a complex state (it "
+            + ("warned: " + str(lost[0].message) if lost else "returned real values")
+            + "), so its complex-step Jacobians would be zero: write f with complex-safe "
+            "numpy operations (no np.asarray(x, float), abs, maximum or arctan2 of the state) "
+            "or pass jacobians=")
+
+
+def _probe_jacobians(jacobians, n: int, m: int) -> None:
+    def both(x, u):
+        value = _call(jacobians, "jacobians", x, u)
+        if not isinstance(value, (tuple, list)) or len(value) != 2:
+            raise ConfigurationError(
+                f"the plant's jacobians must return a pair (dfdx, dfdu), returned "
+                f"{type(value).__name__}" + (f" of shape {np.shape(value)}"
+                                             if isinstance(value, np.ndarray) else ""))
+        lead = x.shape[:-1]
+        return (_real_array(value[0], "jacobians' df/dx", lead + (n, n), x, u,
+                            f" (n_states={n})"),
+                _real_array(value[1], "jacobians' df/du", lead + (n, m), x, u,
+                            f" (n_states={n}, n_inputs={m})"))
+
+    x1, u1 = np.ones(n), np.ones(m)
+    one = both(x1, u1)
+    X, U = _probe_points(n, m)
+    batch = both(X, U)
+    rows = [one] + [both(X[k], U[k]) for k in range(1, len(X))]
+    _same_rows(batch[0], [r[0] for r in rows], "jacobians' df/dx")
+    _same_rows(batch[1], [r[1] for r in rows], "jacobians' df/du")
+
+
+def _probe_kernels(model: CompiledModel, n: int, m: int) -> None:
+    """Call the model's kernels once on arrays with room behind them.
+
+    A kernel indexes its arrays unchecked: one written for another n or m reads or writes
+    past them (in the lap loop, a heap corruption). Here each array is the start of a
+    longer buffer, so that a write past ``out`` (or ``dfdx``, ``dfdu``) lands in the padding
+    and is seen, a component of ``out`` the kernel never writes keeps a marker, and a read
+    past ``x`` or ``u`` changes the result when the padding does.
+    """
+    pad = 4 * (n + m) ** 2 + 16
+    params = np.ascontiguousarray(model.params, dtype=float)
+
+    def vectors(x_pad: float, u_pad: float):
+        xb, ub = np.full(n + pad, x_pad), np.full(m + pad, u_pad)
+        xb[:n], ub[:m] = 1.0, 1.0
+        return xb[:n], ub[:m]
+
+    def run(function, what, x, u, outs):
+        try:
+            with np.errstate(all="ignore"):
+                function(x, u, params, *outs)
+        except Exception as error:  # noqa: BLE001 - named, whatever the kernel raised
+            raise ConfigurationError(f"the plant's {what} kernel raised "
+                                     f"{type(error).__name__} on the probe x of shape ({n},), "
+                                     f"u of shape ({m},) (ones): {error}") from error
+
+    def dynamics_out(x_pad=1.0, u_pad=1.0, fill=_KERNEL_UNWRITTEN[0]):
+        buf = np.full(n + pad, _KERNEL_PAD_SENTINEL)
+        buf[:n] = fill
+        run(model.dynamics, "dynamics", *vectors(x_pad, u_pad), (buf[:n],))
+        return buf
+
+    def jacobians_out(x_pad=1.0, u_pad=1.0):
+        a, b = np.full(n * n + pad, _KERNEL_PAD_SENTINEL), np.full(n * m + pad,
+                                                                     _KERNEL_PAD_SENTINEL)
+        a[:n * n], b[:n * m] = 0.0, 0.0
+        run(model.jacobians, "jacobians", *vectors(x_pad, u_pad),
+            (a[:n * n].reshape(n, n), b[:n * m].reshape(n, m)))
+        return a, b
+
+    def past(buf, size, what, name, shape):
+        written = np.flatnonzero(buf[size:] != _KERNEL_PAD_SENTINEL)
+        if written.size:
+            raise ConfigurationError(
+                f"the plant's {what} kernel writes past {name} of shape {shape} (element "
+                f"{size + int(written[0])} of {size}, flat): it was written for more states or "
+                f"inputs than n_states={n}, n_inputs={m}")
+
+    first = dynamics_out()
+    past(first, n, "dynamics", "out", (n,))
+    second = dynamics_out(fill=_KERNEL_UNWRITTEN[1])
+    unwritten = np.flatnonzero((first[:n] == _KERNEL_UNWRITTEN[0])
+                               & (second[:n] == _KERNEL_UNWRITTEN[1]))
+    if unwritten.size:
+        raise ConfigurationError(f"the plant's dynamics kernel does not write out"
+                                 f"{unwritten.tolist()} of its n_states={n} components: it was "
+                                 f"written for fewer states")
+    for name, size, shifted in (("state x", n, dynamics_out(x_pad=2.0)),
+                                ("input u", m, dynamics_out(u_pad=2.0))):
+        if not np.array_equal(first[:n], shifted[:n], equal_nan=True):
+            label = "n_states" if name[0] == "s" else "n_inputs"
+            raise ConfigurationError(
+                f"the plant's dynamics kernel reads past its {name} of shape ({size},) (its "
+                f"value changes with the memory behind it): it was written for more "
+                f"{'states' if name[0] == 's' else 'inputs'} than {label}={size}")
+    if model.jacobians is None:
+        return
+    a, b = jacobians_out()
+    past(a, n * n, "jacobians", "dfdx", (n, n))
+    past(b, n * m, "jacobians", "dfdu", (n, m))
+    for name, size, (sa, sb) in (("state x", n, jacobians_out(x_pad=2.0)),
+                                 ("input u", m, jacobians_out(u_pad=2.0))):
+        if not (np.array_equal(a, sa, equal_nan=True) and np.array_equal(b, sb, equal_nan=True)):
+            label = "n_states" if name[0] == "s" else "n_inputs"
+            raise ConfigurationError(
+                f"the plant's jacobians kernel reads past its {name} of shape ({size},) (its "
+                f"value changes with the memory behind it): it was written for more "
+                f"{'states' if name[0] == 's' else 'inputs'} than {label}={size}")
+
+
 @dataclass(frozen=True)
 class Plant:
     """A plant for flexible-time ILC.
@@ -244,6 +487,20 @@ class Plant:
         over a lap (a circuit flown in one sense, continuous operation) is the same state.
     compiled : CompiledModel, optional
         The model as kernels, for the compiled closed loop; set by :meth:`from_kernels`.
+
+    Raises
+    ------
+    ConfigurationError
+        When built, if a dimension or index is invalid, or the model fails its probe: it is
+        called once on a state and an input of ones, one sample (shapes ``(n,)``, ``(m,)``)
+        and a batch of two (three when n or m is 2), and must return real arrays of shape
+        ``(..., n)`` (``jacobians``: ``(..., n, n)`` and ``(..., n, m)``), the same for a
+        batch as for each of its rows, and -- without ``jacobians`` -- complex values for a
+        complex state (the complex step). The message names the expected and the returned
+        shape. NaN or inf at the probe are not an error (a model may be undefined at that
+        arbitrary point). Kernels (:meth:`from_kernels`) are called on arrays with room
+        behind them: a kernel written for other dimensions, which would read or write past
+        the loop's arrays, is named. The probe costs about 0.1 ms.
     """
 
     dynamics: Dynamics
@@ -306,6 +563,8 @@ class Plant:
         def rows(x, u):
             x = np.asarray(x, dtype=float)
             u = np.asarray(u, dtype=float)
+            # the kernels index x and u by the plant's n and m, unchecked: refuse other widths
+            _check_widths(x, u, n_states, n_inputs, "plant")
             lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
             X = np.broadcast_to(x, lead + x.shape[-1:]).reshape(-1, x.shape[-1])
             U = np.broadcast_to(u, lead + u.shape[-1:]).reshape(-1, u.shape[-1])
@@ -325,30 +584,53 @@ class Plant:
                 A, B = jacobian_rows(model.jacobians_pointer, params, X, U)
             return A.reshape(lead + A.shape[1:]), B.reshape(lead + B.shape[1:])
 
+        # their shapes are the kernels' (probed directly when the plant is built)
+        vector_dynamics._kernel_rows = vector_jacobians._kernel_rows = True
         return cls(vector_dynamics, n_states, n_inputs, position_indices, vector_jacobians,
                    state_names, input_names, angle_states, model)
 
     def __post_init__(self) -> None:
-        if self.n_states < 1 or self.n_inputs < 1:
-            raise ValueError("a plant needs at least one state and one input")
-        idx = tuple(int(i) for i in self.position_indices)
-        if not idx or min(idx) < 0 or max(idx) >= self.n_states or len(set(idx)) != len(idx):
-            raise ValueError(
+        n = _dimension(self.n_states, "n_states")
+        m = _dimension(self.n_inputs, "n_inputs")
+        object.__setattr__(self, "n_states", n)
+        object.__setattr__(self, "n_inputs", m)
+        try:
+            idx = tuple(int(i) for i in self.position_indices)
+            angles = tuple(int(i) for i in self.angle_states)
+        except (TypeError, ValueError) as error:
+            raise ConfigurationError(f"position_indices {self.position_indices!r} and "
+                                     f"angle_states {self.angle_states!r} must be integers "
+                                     f"({error})") from None
+        if not idx or min(idx) < 0 or max(idx) >= n or len(set(idx)) != len(idx):
+            raise ConfigurationError(
                 f"position_indices {self.position_indices} must be distinct state indices "
-                f"in 0..{self.n_states - 1}"
+                f"in 0..{n - 1}"
             )
         object.__setattr__(self, "position_indices", idx)
-        angles = tuple(int(i) for i in self.angle_states)
-        if any(not 0 <= i < self.n_states for i in angles) or len(set(angles)) != len(angles):
-            raise ValueError(f"angle_states {self.angle_states} must be distinct state indices "
-                             f"in 0..{self.n_states - 1}")
+        if any(not 0 <= i < n for i in angles) or len(set(angles)) != len(angles):
+            raise ConfigurationError(f"angle_states {self.angle_states} must be distinct "
+                                     f"state indices in 0..{n - 1}")
         if set(angles) & set(idx):
-            raise ValueError(f"angle_states {angles} overlap position_indices {idx}")
+            raise ConfigurationError(f"angle_states {angles} overlap position_indices {idx}")
         object.__setattr__(self, "angle_states", angles)
         if not self.state_names:
-            object.__setattr__(self, "state_names", tuple(f"x{i}" for i in range(self.n_states)))
+            object.__setattr__(self, "state_names", tuple(f"x{i}" for i in range(n)))
         if not self.input_names:
-            object.__setattr__(self, "input_names", tuple(f"u{i}" for i in range(self.n_inputs)))
+            object.__setattr__(self, "input_names", tuple(f"u{i}" for i in range(m)))
+        # call the model once on a probe (module-level helpers below): a wrong shape is
+        # named here, not met by a compiled kernel that indexes by n and m unchecked
+        if self.compiled is not None:
+            _probe_kernels(self.compiled, n, m)
+        if not callable(self.dynamics):
+            raise ConfigurationError(f"dynamics must be a callable f(x, u), got "
+                                     f"{type(self.dynamics).__name__}")
+        if self.jacobians is not None and not callable(self.jacobians):
+            raise ConfigurationError(f"jacobians must be a callable (x, u) -> (dfdx, dfdu), "
+                                     f"got {type(self.jacobians).__name__}")
+        if not getattr(self.dynamics, "_kernel_rows", False):
+            _probe_dynamics(self.dynamics, n, m, complex_step=self.jacobians is None)
+        if self.jacobians is not None and not getattr(self.jacobians, "_kernel_rows", False):
+            _probe_jacobians(self.jacobians, n, m)
 
     def evaluate_jacobians(
         self, x: NDArray[np.float64], u: NDArray[np.float64]
@@ -366,7 +648,13 @@ class Plant:
         -------
         dfdx : ndarray, shape (..., n, n)
         dfdu : ndarray, shape (..., n, m)
+
+        Raises
+        ------
+        FlexILCError
+            If ``x`` or ``u`` does not have ``n`` or ``m`` components on its last axis.
         """
+        _check_widths(x, u, self.n_states, self.n_inputs, "plant")
         if self.jacobians is not None:
             return self.jacobians(x, u)
         return complex_step_jacobians(self.dynamics, x, u)
