@@ -19,16 +19,21 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from numpy.testing import assert_allclose
 
 from conftest import POLAR_A, TAU_PSI, TAU_V, VMAX, kite_dynamics, kite_jacobians, kite_plant
 from flexilc import (
     JACOBIANS_SIGNATURE,
     ConfigurationError,
     FlexILCError,
+    InfeasibleUpdateError,
+    LapRecord,
     Plant,
+    reparameterize,
     typed_kernel,
 )
 from flexilc.cases.awe import build_awe_case
+from flexilc.core.lap import SparseLapWarning, interpolation_weights
 
 sys.path.insert(0, str(FilePath(__file__).resolve().parents[1]))  # repository root
 from examples.unicycle.model import (  # noqa: E402
@@ -45,6 +50,10 @@ def awe():
     case = build_awe_case()
     lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
     return case, lap
+
+
+def _part(lap, keep) -> LapRecord:
+    return LapRecord(lap.time[keep], lap.state[keep], lap.input[keep], lap.path_position[keep])
 
 
 # ----------------------------------------------------------------------------------------
@@ -236,3 +245,195 @@ def test_any_plant_function_gives_a_plant_or_a_configuration_error(n, m, f_shape
         assert not (ok_f and ok_jac)
     else:
         assert ok_f and ok_jac
+
+
+# ----------------------------------------------------------------------------------------
+# 2. the recorded lap
+
+
+def test_a_half_lap_is_named_not_solved(awe):
+    case, lap = awe
+    half = _part(lap, lap.path_position < 0.5)
+    # before: "Optimal" about a lap extrapolated from s = 0.5 to 1 (predicted objective
+    # 7.5e17 with path_parameterization 'predicted'; a folded path with the default)
+    with pytest.raises(FlexILCError, match=r"covers s in \[0\.0000, 0\.49\d*\]; the update "
+                                           r"needs \[0, 1\]"):
+        half.validate(4, 1, case.ilc.settings.n_steps)
+    with pytest.raises(FlexILCError, match=r"covers s in \[0\.0000, 0\.49\d*\].*\[0, 1\]"):
+        case.ilc.update(half, case.initial_reference, case.initial_state)
+
+
+def test_a_lap_ending_at_s_0_92_is_named_as_short_not_as_infeasible(awe):
+    case, lap = awe
+    short = _part(lap, lap.path_position < 0.92)
+    # before: InfeasibleUpdateError, "too far from a region constraint"
+    with pytest.raises(FlexILCError, match=r"covers s in \[0\.0000, 0\.919\d*\]") as info:
+        case.ilc.update(short, case.initial_reference, case.initial_state)
+    assert not isinstance(info.value, InfeasibleUpdateError)
+
+
+def test_a_lap_may_miss_the_ends_by_half_a_path_step(awe):
+    case, lap = awe
+    N = case.ilc.settings.n_steps  # 200: half a step is 0.0025
+    s = lap.path_position
+    late = _part(lap, s > 0.002)  # starts at s ~0.0022: extrapolated to 0 by half a step
+    late.validate(4, 1, N)
+    assert case.ilc.update(late, case.initial_reference, case.initial_state).lp.success
+    later = _part(lap, s > 0.003)
+    with pytest.raises(FlexILCError, match=r"covers s in \[0\.003\d*, 1\.0002\]"):
+        later.validate(4, 1, N)
+    with pytest.raises(FlexILCError, match=r"covers s in \[0\.003\d*, 1\.0002\]"):
+        case.ilc.update(later, case.initial_reference, case.initial_state)
+    early = _part(lap, s < 0.998)  # ends ~0.0022 before s = 1
+    early.validate(4, 1, N)
+    with pytest.raises(FlexILCError, match=r"covers s in \[0\.0000, 0\.996\d*\]"):
+        _part(lap, s < 0.997).validate(4, 1, N)
+
+
+@pytest.mark.parametrize("field, column", [("state", 2), ("input", 0), ("time", None),
+                                           ("path_position", None)])
+def test_a_nan_sample_is_named_with_its_index_and_time(awe, field, column):
+    _, lap = awe
+    values = {f: getattr(lap, f).copy() for f in ("time", "state", "input", "path_position")}
+    if column is None:
+        values[field][100] = np.nan
+    else:
+        values[field][100, column] = np.inf
+    # before: accepted, and the update "Optimal" (the sample lay between two grid points)
+    when = "" if field == "time" else r" \(t=0\.5000 s\)"
+    with pytest.raises(FlexILCError, match=rf"{field} is not finite at sample 100{when}"):
+        LapRecord(**values)
+
+
+def test_a_duplicated_time_is_named(awe):
+    _, lap = awe
+    t = lap.time.copy()
+    t[101] = t[100]
+    with pytest.raises(FlexILCError, match=r"time is not increasing at sample 100 "
+                                           r"\(t=0\.5000 s -> 0\.5000 s, a duplicated sample\)"):
+        LapRecord(t, lap.state, lap.input, lap.path_position)
+
+
+def test_columns_that_do_not_match_the_plant_are_named(awe):
+    case, lap = awe
+    three = LapRecord(lap.time, lap.state[:, :3], lap.input, lap.path_position)
+    # before: IndexError / "operands could not be broadcast" inside the update
+    with pytest.raises(FlexILCError, match=r"state has 3 columns, the plant 4 states"):
+        three.validate(4, 1, 200)
+    two = LapRecord(lap.time, lap.state, np.column_stack([lap.input, lap.input]))
+    with pytest.raises(FlexILCError, match=r"input has 2 columns, the plant 1 input"):
+        two.validate(4, 1)
+    # without path positions the projection needs the position columns
+    with pytest.raises(FlexILCError, match=r"position states \(0, 3\).*3 columns"):
+        LapRecord(lap.time, lap.state[:, :3], lap.input).with_path_positions(
+            case.initial_reference.path, (0, 3))
+    # the compiled plant refuses rows of another width (before: read past the rows)
+    with pytest.raises(FlexILCError, match=r"3 components.*n_states=4"):
+        case.ilc.update(three, case.initial_reference, case.initial_state)
+
+
+def test_too_few_samples_are_named_and_sparse_ones_warned_of(awe):
+    _, lap = awe
+    with pytest.raises(FlexILCError, match="1 sample"):
+        _part(lap, [0]).validate(4, 1, 200)
+    sparse = _part(lap, np.r_[0:len(lap.time):20, len(lap.time) - 1])  # ~149 samples
+    with pytest.warns(SparseLapWarning, match=r"0\.7\d* samples per path step"):
+        sparse.validate(4, 1, 200)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sparse.validate(4, 1, 100)  # 1.5 per step at N = 100
+        lap.validate(4, 1, 200)  # a simulated lap: ~15 per step
+
+
+def test_lap_record_shapes_and_types(awe):
+    _, lap = awe
+    t = np.arange(5.0)
+    one = LapRecord(t, np.arange(5.0), np.zeros(5), np.linspace(0, 1, 5))
+    assert one.state.shape == (5, 1) and one.input.shape == (5, 1)  # a column each
+    assert LapRecord(np.zeros(0), np.zeros((0, 4)), np.zeros((0, 1))).time.shape == (0,)
+    with pytest.raises(FlexILCError, match=r"state must have shape \(M, n\).*\(5, 2, 2\)"):
+        LapRecord(t, np.zeros((5, 2, 2)), np.zeros(5))
+    with pytest.raises(FlexILCError, match=r"time must have shape \(M,\)"):
+        LapRecord(np.zeros((5, 1)), np.zeros((5, 2)), np.zeros(5))
+    with pytest.raises(FlexILCError, match="input.*not real numbers"):
+        LapRecord(t, np.zeros((5, 2)), ["a"] * 5)
+    with pytest.raises(FlexILCError, match="state.*complex"):
+        LapRecord(t, np.zeros((5, 2)) + 1e-3j, np.zeros(5))
+    LapRecord(t, np.zeros((5, 2)) + 0j, np.zeros(5))  # a real value stored as complex
+    with pytest.raises(FlexILCError, match="time has 5 samples, state 4"):
+        LapRecord(t, np.zeros((4, 2)), np.zeros(5))
+
+
+def test_validate_sees_fields_replaced_after_construction(awe):
+    _, lap = awe
+    record = LapRecord(lap.time, lap.state, lap.input, lap.path_position)
+    record.validate(4, 1, 200)
+    state = lap.state.copy()
+    state[7, 0] = np.nan
+    record.state = state
+    with pytest.raises(FlexILCError, match="state is not finite at sample 7"):
+        record.validate(4, 1, 200)
+
+
+def test_interpolation_weights_refuse_to_extrapolate_beyond_a_query_step():
+    s = np.linspace(0.15, 0.85, 50)
+    with pytest.raises(FlexILCError, match=r"covers s in \[0\.1500, 0\.8500\]; the update "
+                                           r"needs \[0, 1\], more than 0\.1 "):
+        interpolation_weights(s, np.linspace(0.0, 1.0, 11))
+    interpolation_weights(s, np.linspace(0.07, 0.93, 11))  # 0.08 out: within a step (0.086)
+    interpolation_weights(s, [0.0, 1.0], max_extrapolation=np.inf)
+    # reparameterize keeps extrapolating as documented (one sample past the end, say)
+    assert reparameterize(s, s[:, None], [0.0, 1.4]).shape == (2, 1)
+
+
+def test_a_normal_update_is_unchanged_by_the_checks(awe):
+    # the same lap updated by a fresh updater: the numbers stored in the regression test
+    # (tests/test_awe.py) are the judge; here, that validate() adds nothing to the update
+    case, lap = awe
+    lap.validate(4, 1, case.ilc.settings.n_steps)
+    a = case.ilc.update(lap, case.initial_reference, case.initial_state)
+    b = case.ilc.update(lap, case.initial_reference, case.initial_state)
+    assert a.lp.success and a.lp.status == "Optimal"
+    assert_allclose(a.lp.du, b.lp.du, rtol=0, atol=1e-12)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(M=st.integers(0, 12), n=st.integers(1, 3), state_ndim=st.integers(0, 3),
+       lengths=st.tuples(st.integers(-1, 1), st.integers(-1, 1), st.integers(-1, 1)),
+       nan_at=st.one_of(st.none(), st.tuples(st.sampled_from(["time", "state", "input", "s"]),
+                                             st.integers(0, 11))),
+       duplicate=st.one_of(st.none(), st.integers(0, 10)), reverse_s=st.booleans(),
+       with_s=st.booleans(), span=st.floats(0.0, 1.5), start=st.floats(-0.2, 0.2),
+       plant_n=st.integers(1, 3), steps=st.sampled_from([None, 4, 10]))
+def test_any_lap_record_is_valid_or_named(M, n, state_ndim, lengths, nan_at, duplicate,
+                                          reverse_s, with_s, span, start, plant_n, steps):
+    t = np.arange(M + max(lengths[0], -M), dtype=float) * 0.1
+    shape = {0: (), 1: (M,), 2: (M, n), 3: (M, n, 2)}[state_ndim]
+    x = np.ones(shape)
+    if state_ndim >= 1:
+        x = np.ones((M + max(lengths[1], -M),) + shape[1:])
+    u = np.zeros(M + max(lengths[2], -M))
+    s = start + span * np.linspace(0.0, 1.0, M)
+    if reverse_s:
+        s = s[::-1]
+    arrays = {"time": t, "state": x, "input": u, "s": s}
+    if nan_at is not None:
+        name, i = nan_at
+        a = arrays[name]
+        if a.ndim and i < a.shape[0]:
+            a.reshape(a.shape[0], -1)[i, 0] = np.nan
+    if duplicate is not None and duplicate + 1 < len(t):
+        t[duplicate + 1] = t[duplicate]
+    try:
+        record = LapRecord(t, x, u, s if with_s else None)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", SparseLapWarning)
+            record.validate(plant_n, 1, steps)
+            if record.path_position is not None:
+                interpolation_weights(record.path_position, np.linspace(0.0, 1.0, 9))
+    except FlexILCError:
+        return
+    # what passed is a lap an update can use
+    assert record.state.shape == (len(record.time), plant_n)
+    assert np.isfinite(record.state).all() and np.all(np.diff(record.time) > 0)
+    assert len(record.time) >= 2
