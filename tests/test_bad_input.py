@@ -11,8 +11,12 @@ from __future__ import annotations
 
 import math
 import re
+import shutil
+import subprocess
+import sys
 import tempfile
 import tomllib
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +25,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from flexilc.cases.awe import TabulatedPolar
+from flexilc.cli import main
 from flexilc.config import SCHEMA, RunConfig, config_from_dict, load_config
 from flexilc.core import ConfigurationError
+from flexilc.plots import FIGURES, draw_run, plot_run
 
 FLOAT_KEYS = [f"{s}.{k}" for s, keys in SCHEMA.items() for k, (_, _, t) in keys.items()
               if t is float]
@@ -239,6 +245,209 @@ def test_a_bad_polar_is_refused_by_the_configuration(tmp_path):
     message = _raises(r"plant\.polar_csv", overrides=[f"plant.polar_csv='{csv}'"])
     assert "radians" in message
     _raises(r"plant\.polar_csv.*cannot read", overrides=["plant.polar_csv='nope.csv'"])
+
+
+# ------------------------------------------------------------------ flexilc plot
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bad_input") / "run"
+    assert main(["run", "--laps", "3", "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+@pytest.fixture
+def copy(run_dir, tmp_path):
+    def make(name="run"):
+        target = tmp_path / name
+        shutil.copytree(run_dir, target)
+        for figure in FIGURES:
+            (target / figure).unlink()
+        return target
+    return make
+
+
+def _cut(path: Path, keep: int) -> None:
+    path.write_bytes(path.read_bytes()[:keep])
+
+
+def _plot_raises(match, folder):
+    with pytest.raises(ConfigurationError, match=match) as info:
+        plot_run(folder)
+    return str(info.value)
+
+
+def test_plot_a_missing_folder(tmp_path):
+    assert str(tmp_path / "nope") in _plot_raises("does not exist", tmp_path / "nope")
+
+
+def test_plot_an_empty_folder(tmp_path):
+    message = _plot_raises("run directory", tmp_path)
+    assert "config.toml" in message and "laps.csv" in message
+
+
+def test_plot_a_file(tmp_path):
+    (tmp_path / "laps.csv").write_text("lap\n")
+    _plot_raises("not a directory", tmp_path / "laps.csv")
+
+
+@pytest.mark.parametrize("content, match", [(b"", "empty"),
+                                            (None, "no lap rows")])
+def test_plot_laps_without_laps(copy, content, match):
+    folder = copy()
+    laps = folder / "laps.csv"
+    laps.write_bytes(content if content is not None else laps.read_bytes().split(b"\n")[0]
+                     + b"\n")
+    assert str(laps) in _plot_raises(match, folder)
+
+
+@pytest.mark.parametrize("cut", [-1, -7, -40, -81])
+def test_plot_a_trajectory_cut_mid_row_warns_and_leaves_the_lap_out(copy, cut):
+    # a run killed while writing its last lap leaves this (flexilc run streams each lap:
+    # trajectories.csv first, laps.csv last): the figures show the whole laps
+    folder = copy()
+    traj = folder / "trajectories.csv"
+    lines = traj.read_text().splitlines()
+    _cut(traj, traj.stat().st_size + cut)
+    with pytest.warns(UserWarning) as record:
+        figures = draw_run(folder)
+    messages = " | ".join(str(w.message) for w in record)
+    assert str(traj) in messages
+    assert f"line {len(lines)} is incomplete" in messages
+    assert f"last whole row is line {len(lines) - 1}" in messages
+    assert "leave lap 3 out" in messages
+    assert _legend(figures["paths.png"]) == ["nominal path", "lap 1", "lap 2"]
+    assert list(figures["ear.png"].axes[0].lines[0].get_xdata()) == [1, 2, 3]
+
+
+def test_plot_a_trajectory_cut_between_rows_leaves_the_short_lap_out(copy):
+    folder = copy()
+    traj = folder / "trajectories.csv"
+    lines = traj.read_text().splitlines()
+    traj.write_text("\n".join(lines[:-200]) + "\n")  # 1 s short of lap 3's end
+    with pytest.warns(UserWarning, match=r"trajectories\.csv ends in lap 3, whose rows stop"):
+        figures = draw_run(folder)
+    assert _legend(figures["par.png"]) == ["lap 1", "lap 2"]
+
+
+def test_plot_a_lap_flown_but_not_listed_is_left_out(copy):
+    folder = copy()
+    laps = folder / "laps.csv"
+    laps.write_text("\n".join(laps.read_text().splitlines()[:-1]) + "\n")  # lap 3 not listed
+    with pytest.warns(UserWarning, match=r"ends in lap 3, which laps\.csv .* does not list"):
+        figures = draw_run(folder)
+    assert _legend(figures["par.png"]) == ["lap 1", "lap 2"]
+
+
+def _legend(fig, axes_index=0):
+    return [t.get_text() for t in fig.axes[axes_index].get_legend().get_texts()]
+
+
+def test_plot_a_binary_config(copy):
+    folder = copy()
+    (folder / "config.toml").write_bytes(bytes(range(256)))
+    message = _plot_raises("not UTF-8", folder)
+    assert str(folder / "config.toml") in message
+
+
+def test_plot_a_config_without_a_key(copy):
+    folder = copy()
+    config = folder / "config.toml"
+    config.write_text(config.read_text().replace("wind_mps", "wind"))
+    assert "plant.wind_mps" in _plot_raises(re.escape(str(config)), folder)
+
+
+def test_plot_laps_cut_at_a_row_warns_and_draws_what_is_whole(copy):
+    folder = copy()
+    laps = folder / "laps.csv"
+    traj = folder / "trajectories.csv"
+    traj.write_text(traj.read_text() + "".join(  # a lap 4 (lap 3 again), so laps 1-3 are whole
+        line.replace("3,", "4,", 1) + "\n" for line in traj.read_text().splitlines()
+        if line.startswith("3,")))
+    laps.write_text("\n".join(laps.read_text().splitlines()[:3]) + "\n")  # laps 1, 2 of 4
+    with pytest.warns(UserWarning) as record:
+        written = plot_run(folder)
+    messages = " | ".join(str(w.message) for w in record)
+    assert f"{laps} ends at lap 2 (line 3, its last whole row) but {traj} holds laps up to " \
+        f"3" in messages
+    assert "leave lap 4 out" in messages  # lap 4: not listed, so perhaps not whole
+    assert [p.name for p in written] == list(FIGURES) and all(p.exists() for p in written)
+    with pytest.warns(UserWarning):
+        figures = draw_run(folder)
+    assert list(figures["ear.png"].axes[0].lines[0].get_xdata()) == [1, 2]
+    assert _legend(figures["paths.png"]) == ["nominal path", "lap 1", "lap 2", "lap 3"]
+
+
+def test_plot_laps_cut_mid_row_warns(copy):
+    folder = copy()
+    laps = folder / "laps.csv"
+    _cut(laps, len(laps.read_bytes()) - 30)
+    with pytest.warns(UserWarning) as record:
+        figures = draw_run(folder)
+    messages = " | ".join(str(w.message) for w in record)
+    assert f"{laps} is cut off mid-row: line 4 is incomplete" in messages
+    assert "up to line 3 (lap 2, its last whole row)" in messages
+    assert "leave lap 3 out" in messages
+    assert list(figures["ear.png"].axes[0].lines[0].get_xdata()) == [1, 2]
+
+
+def test_plot_iterations_cut_mid_row_warns(copy):
+    folder = copy()
+    iterations = folder / "iterations.csv"
+    lines = iterations.read_text().splitlines()
+    _cut(iterations, len(iterations.read_bytes()) - 5)
+    with pytest.warns(UserWarning, match=rf"iterations\.csv.*line {len(lines) - 1}"):
+        written = plot_run(folder)
+    assert all(p.exists() for p in written)
+
+
+def test_plot_a_whole_run_says_nothing(run_dir):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        draw_run(run_dir)
+
+
+# ------------------------------------------------------------------ the command
+
+
+def test_the_command_names_each_cause_without_a_traceback(tmp_path, run_dir):
+    """A handful of the cases above through ``python -m flexilc``: exit 2, the cause on
+    stderr, no traceback, nothing written; a folder cut short is plotted with a warning
+    (exit 0). The processes run in parallel (~1 s each)."""
+    binary = _toml(tmp_path, bytes(range(256)), "binary.toml")
+    top = _toml(tmp_path, "laps = 3\n", "top.toml")
+    radians = _polar_csv(tmp_path / "radians.csv", np.linspace(0.0, 6.28, 60))
+    no_laps, killed = tmp_path / "no_laps", tmp_path / "killed"
+    shutil.copytree(run_dir, no_laps)
+    (no_laps / "laps.csv").write_text((no_laps / "laps.csv").read_text().split("\n")[0] + "\n")
+    shutil.copytree(run_dir, killed)
+    _cut(killed / "trajectories.csv", (killed / "trajectories.csv").stat().st_size - 9)
+    out = ["--laps", "2", "--quiet", "--out", str(tmp_path / "out")]
+    cases = [
+        (["run", str(binary)] + out, ["binary.toml", "not UTF-8"]),
+        (["run", str(top)] + out, ["outside any section", "[run]"]),
+        (["run", "--set", "ilc.ds=1e-7"] + out, ["ilc.ds", "at most 100,000"]),
+        (["run", "--set", "ilc.waypoints=[0.75, 0.25]"] + out, ["ilc.waypoints", "increasing"]),
+        (["run", "--set", "ilc.tol_x_m=0"] + out, ["ilc.tol_x_m", "waypoint_margin_m"]),
+        (["run", "--set", f"plant.polar_csv='{radians}'"] + out, ["plant.polar_csv", "radians"]),
+        (["plot", str(tmp_path / "nope")], ["nope", "does not exist"]),
+        (["plot", str(no_laps)], ["laps.csv", "no lap rows"]),
+        (["plot", str(killed)], ["trajectories.csv", "cut off mid-row", "leave lap 3 out"]),
+    ]
+    procs = [subprocess.Popen([sys.executable, "-m", "flexilc", *args], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for args, _ in cases]
+    for (args, causes), proc in zip(cases, procs, strict=True):
+        _, err = proc.communicate(timeout=120)
+        assert "Traceback" not in err, (args, err)
+        if args[-1] == str(killed):  # plotted, with a warning
+            assert proc.returncode == 0, (args, err)
+        else:
+            assert proc.returncode == 2, (args, err)
+            assert err.startswith("flexilc: error: "), (args, err)
+        for cause in causes:
+            assert cause in err, (args, cause, err)
+    assert not (tmp_path / "out").exists()
 
 
 # ------------------------------------------------------------------ any document at all

@@ -4,6 +4,11 @@ polar.png (Fig. 5), performance.png (Fig. 6), ear.png (Fig. 7), paths.png (Fig. 
 waypoint boxes and the first, a middle and the last lap, see :func:`shown_laps`) and par.png
 (Fig. 9: the same laps).
 
+A directory that is not a run's, or a result file that is missing, empty, binary or holds no
+lap, is a :class:`~flexilc.core.ConfigurationError` naming the file; a file cut short (a run
+killed while writing it) is drawn as far as it is whole, with a :class:`RunFilesWarning`
+naming the file and its last whole row.
+
 matplotlib is imported by :func:`draw_run` when it is called, not with this module, so that
 importing flexilc (or running ``flexilc`` for anything but figures) does not pay for it. The
 figures are drawn on :class:`matplotlib.figure.Figure` objects, not through pyplot: no global
@@ -15,10 +20,11 @@ much as drawing the figures.
 from __future__ import annotations
 
 import csv
+import math
 import os
 import sys
 import threading
-import tomllib
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -32,9 +38,10 @@ from .cases.awe import (
     figure_eight_path,
     power_augmentation_ratio,
 )
+from .config import read_toml
 from .core import ConfigurationError
 
-__all__ = ["plot_run", "draw_run", "shown_laps", "FIGURES"]
+__all__ = ["plot_run", "draw_run", "shown_laps", "FIGURES", "RunFilesWarning"]
 
 FIGURES = ("polar.png", "performance.png", "ear.png", "paths.png", "par.png")
 DPI = 110
@@ -43,6 +50,9 @@ DPI = 110
 PNG_OPTIONS = {"compress_level": 3}
 # trajectories.csv columns the figures use
 _TRAJECTORY_FIELDS = ("lap", "t_s", "rx_m", "ry_m", "v_mps")
+# laps.csv columns the figures use, and the files a run directory must hold for them
+_LAPS_FIELDS = ("lap", "performance_index", "ear")
+_RUN_FILES = ("config.toml", "laps.csv", "trajectories.csv")
 
 
 def shown_laps(laps: ArrayLike) -> list[int]:
@@ -70,40 +80,231 @@ def shown_laps(laps: ArrayLike) -> list[int]:
     return list(dict.fromkeys(int(lap) for lap in picks))
 
 
-def _read_laps(path: Path) -> dict[str, np.ndarray]:
-    if not path.exists():
-        raise ConfigurationError(f"{path} not found: is this a flexilc run directory?")
-    with open(path, newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    return {k: np.array([r[k] for r in rows]) for k in (rows[0] if rows else {})}
+class RunFilesWarning(UserWarning):
+    """A result file of a run is incomplete (cut off mid-row, or laps missing at its end): the
+    figures show what is whole; the message names the file and its last whole row."""
 
 
-def _read_trajectories(path: Path) -> dict[str, np.ndarray]:
-    """The columns the figures use; np.loadtxt parses the file in C (genfromtxt took 0.2 s)."""
-    if not path.exists():
-        raise ConfigurationError(f"{path} not found: is this a flexilc run directory?")
-    with open(path) as handle:
-        header = handle.readline().strip().split(",")
-        missing = [name for name in _TRAJECTORY_FIELDS if name not in header]
-        if missing:
-            raise ConfigurationError(f"{path} lacks the column(s) {', '.join(missing)}")
-        columns = [header.index(name) for name in _TRAJECTORY_FIELDS]
-        if not handle.read(1):  # header only
-            return {name: np.zeros(0) for name in _TRAJECTORY_FIELDS}
-        handle.seek(0)
-        data = np.loadtxt(handle, delimiter=",", skiprows=1, usecols=columns, ndmin=2)
-    return {name: data[:, i] for i, name in enumerate(_TRAJECTORY_FIELDS)}
+def _check_run_dir(run_dir: Path) -> None:
+    if not run_dir.exists():
+        raise ConfigurationError(f"run directory {run_dir} does not exist")
+    if not run_dir.is_dir():
+        raise ConfigurationError(f"{run_dir} is not a directory: give the run directory "
+                                 f"flexilc run wrote (it holds {', '.join(_RUN_FILES)})")
+    missing = [name for name in _RUN_FILES if not (run_dir / name).is_file()]
+    if len(missing) == len(_RUN_FILES):
+        raise ConfigurationError(f"{run_dir} is not a flexilc run directory: it holds none of "
+                                 f"{', '.join(_RUN_FILES)}")
+    if missing:
+        raise ConfigurationError(f"{run_dir / missing[0]} not found: is this a flexilc run "
+                                 f"directory?")
 
 
-def _params(run_dir: Path) -> AWEParameters:
-    with open(run_dir / "config.toml", "rb") as handle:
-        doc = tomllib.load(handle)
-    p, pl, il = doc["path"], doc["plant"], doc["ilc"]
-    return AWEParameters(
-        path_kind=p["kind"], width_m=p["width_m"], height_m=p["height_m"],
-        vmax_mps=pl["vmax_mps"], polar_a=pl["polar_a"], polar_k=pl["polar_k"],
-        polar_csv=pl["polar_csv"], wind_mps=pl["wind_mps"],
-        waypoints=tuple(il["waypoints"]), tol_x_m=il["tol_x_m"], tol_y_m=il["tol_y_m"])
+def _utf8(path: Path, data: bytes) -> str:
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise ConfigurationError(f"{path} is not UTF-8 text (byte 0x{data[error.start]:02x} at "
+                                 f"offset {error.start}): it is not a file flexilc wrote, or it "
+                                 f"is damaged") from None
+
+
+def _count_lines(path: Path) -> int:
+    """Newlines in a file, read a MiB at a time (trajectories.csv can be hundreds of MB)."""
+    count = 0
+    with open(path, "rb") as handle:
+        while chunk := handle.read(1 << 20):
+            count += chunk.count(b"\n")
+    return count
+
+
+def _read_laps(path: Path) -> tuple[dict[str, np.ndarray], int, int | None]:
+    """laps.csv's numeric columns the figures use (lap, performance_index, ear, and lap_time_s
+    if there), the line number of its last whole row, and that of a row cut short at its end
+    (None if it ends whole). It is one short row a lap, so it is read whole."""
+    data = path.read_bytes()
+    if not data.strip():
+        raise ConfigurationError(f"{path} is empty: it should hold a header and a row for "
+                                 f"each lap")
+    lines = _utf8(path, data).replace("\r\n", "\n").split("\n")
+    tail = lines.pop()  # "" when the file ends with a newline
+    header = next(csv.reader([lines[0] if lines else tail]))
+    missing = [name for name in _LAPS_FIELDS if name not in header]
+    if missing:
+        raise ConfigurationError(f"{path} lacks the column(s) {', '.join(missing)}")
+    cut = len(lines) + 1 if tail and lines else None
+    rows, numbers = [], []
+    for number, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        fields = next(csv.reader([line]))
+        if len(fields) != len(header):
+            raise ConfigurationError(f"{path}, line {number}: {len(fields)} values where the "
+                                     f"header has {len(header)} columns")
+        rows.append(fields)
+        numbers.append(number)
+    if not rows:
+        short = f" (line {cut} is cut short)" if cut else ""
+        raise ConfigurationError(f"{path} has a header but no lap rows{short}: no lap was "
+                                 f"completed")
+    columns = {}
+    for name in (*_LAPS_FIELDS, "lap_time_s"):
+        if name not in header:
+            continue
+        i = header.index(name)
+        values = []
+        for number, row in zip(numbers, rows, strict=True):
+            try:
+                values.append(float(row[i]))
+            except ValueError:
+                raise ConfigurationError(f"{path}, line {number}: {name} {row[i]!r} is not a "
+                                         f"number") from None
+        columns[name] = np.array(values)
+    lap = columns["lap"]
+    bad = np.flatnonzero(~np.isfinite(lap) | (lap != np.round(lap)) | (lap < 0))
+    if bad.size:
+        raise ConfigurationError(f"{path}, line {numbers[bad[0]]}: lap "
+                                 f"{rows[bad[0]][header.index('lap')]!r} is not a lap number")
+    columns["lap"] = lap.astype(int)
+    return columns, numbers[-1], cut
+
+
+def _read_trajectories(path: Path) -> tuple[dict[str, np.ndarray], int | None]:
+    """The columns the figures use, and the line number of a row cut short at the end of the
+    file (None if it ends whole; the rows before it are read). np.loadtxt parses the file in
+    C from the handle (genfromtxt took 0.2 s; the file is not read into memory first)."""
+    size = path.stat().st_size
+    if size == 0:
+        raise ConfigurationError(f"{path} is empty: it should hold a header and a row for each "
+                                 f"integration step")
+    with open(path, "rb") as handle:
+        head = handle.readline()
+        handle.seek(size - 1)
+        ends_whole = handle.read(1) == b"\n"
+    header = _utf8(path, head).strip().split(",")
+    missing = [name for name in _TRAJECTORY_FIELDS if name not in header]
+    if missing:
+        raise ConfigurationError(f"{path} lacks the column(s) {', '.join(missing)}")
+    columns = [header.index(name) for name in _TRAJECTORY_FIELDS]
+    cut, max_rows = None, None
+    if not ends_whole:
+        newlines = _count_lines(path)
+        cut, max_rows = newlines + 1, newlines - 1  # the cut line, and the whole rows before
+    if size == len(head) or max_rows == 0:
+        short = f" (line {cut} is cut short)" if cut else ""
+        raise ConfigurationError(f"{path} has a header but no rows{short}: no lap was written")
+    try:
+        with open(path, encoding="utf-8", newline="") as handle:
+            data = np.loadtxt(handle, delimiter=",", skiprows=1, usecols=columns, ndmin=2,
+                              max_rows=max_rows)
+    except UnicodeDecodeError as error:
+        raise ConfigurationError(f"{path} is not UTF-8 text (byte 0x"
+                                 f"{error.object[error.start]:02x}): it is not a file flexilc "
+                                 f"wrote, or it is damaged") from None
+    except ValueError as error:  # numpy counts "row"s from 0 at the line after the header
+        raise ConfigurationError(f"{path}: {error} (row 0 is line 2)") from None
+    return {name: data[:, i] for i, name in enumerate(_TRAJECTORY_FIELDS)}, cut
+
+
+def _iterations_note(path: Path) -> str | None:
+    """Why iterations.csv is incomplete, or None. The figures do not use it, so only its end
+    is looked at (a row cut short there), not its contents."""
+    if not path.is_file():
+        return None
+    size = path.stat().st_size
+    if size == 0:
+        return f"{path} is empty (the figures do not use it: they are drawn)"
+    with open(path, "rb") as handle:
+        handle.seek(max(0, size - 4096))
+        tail = handle.read()
+    if tail.endswith(b"\n"):
+        return None
+    line = _count_lines(path) + 1
+    parts = tail.rsplit(b"\n", 2)
+    whole = (f"its last whole row is line {line - 1} "
+             f"({parts[-2].decode('utf-8', 'replace')[:60]!r})"
+             if len(parts) >= 2 and line > 2 else "it has no whole row")
+    return (f"{path} is cut off mid-row: line {line} is incomplete, {whole}; the figures do "
+            f"not use iterations.csv and are drawn")
+
+
+def _read_config(run_dir: Path) -> tuple[AWEParameters, float | None]:
+    """The parameters the figures use, from config.toml, and the run's control.dt_s."""
+    path = run_dir / "config.toml"
+    doc = read_toml(path)
+
+    def get(section: str, key: str):
+        try:
+            return doc[section][key]
+        except (KeyError, TypeError):
+            raise ConfigurationError(f"{path} lacks {section}.{key}: it is not the config.toml "
+                                     f"of a flexilc run") from None
+
+    try:
+        params = AWEParameters(
+            path_kind=get("path", "kind"), width_m=get("path", "width_m"),
+            height_m=get("path", "height_m"), vmax_mps=get("plant", "vmax_mps"),
+            polar_a=get("plant", "polar_a"), polar_k=get("plant", "polar_k"),
+            polar_csv=get("plant", "polar_csv"), wind_mps=get("plant", "wind_mps"),
+            waypoints=tuple(get("ilc", "waypoints")), tol_x_m=get("ilc", "tol_x_m"),
+            tol_y_m=get("ilc", "tol_y_m"))
+    except ConfigurationError as error:
+        if str(error).startswith(str(path)):
+            raise
+        raise ConfigurationError(f"{path}: {error}") from None
+    except (TypeError, ValueError) as error:  # e.g. waypoints not a list of numbers
+        raise ConfigurationError(f"{path}: {error}") from None
+    control = doc.get("control")
+    dt = control.get("dt_s") if isinstance(control, dict) else None
+    usable = (isinstance(dt, int | float) and not isinstance(dt, bool) and math.isfinite(dt)
+              and dt > 0)
+    return params, float(dt) if usable else None
+
+
+def _whole_laps(run_dir: Path, laps, laps_line, laps_cut, traj, traj_cut, dt):
+    """The trajectories of whole laps only, and what to warn about (see :func:`draw_run`)."""
+    laps_path, traj_path = run_dir / "laps.csv", run_dir / "trajectories.csv"
+    notes = []
+    listed = laps["lap"]
+    last_listed = int(listed[-1])
+    if laps_cut is not None:
+        notes.append(f"{laps_path} is cut off mid-row: line {laps_cut} is incomplete; the "
+                     f"figures use its rows up to line {laps_line} (lap {last_listed}, its last "
+                     f"whole row)")
+    if traj_cut is not None:
+        notes.append(f"{traj_path} is cut off mid-row: line {traj_cut} is incomplete; its "
+                     f"last whole row is line {traj_cut - 1} (lap {int(traj['lap'][-1])}, "
+                     f"t = {traj['t_s'][-1]:g} s)")
+    present = np.unique(traj["lap"]).astype(int)
+    if present.size == 0:
+        return traj, notes
+    last = int(present[-1])
+    # a lap followed by another is whole (the rows are written in order); the last one is
+    # whole only if laps.csv, written after it, lists it and its rows reach the lap's time
+    reason = None
+    if last not in listed:
+        reason = f"which {laps_path.name} (written after each lap's rows) does not list"
+    elif "lap_time_s" in laps and dt is not None:
+        t_end = float(traj["t_s"][traj["lap"] == last].max())
+        lap_time = float(laps["lap_time_s"][listed == last][0])
+        if t_end < lap_time - 1.5 * dt:  # the last row is one step before the lap's end
+            reason = f"whose rows stop at t = {t_end:g} s of its {lap_time:g} s"
+    if reason is not None:
+        keep = traj["lap"] != last
+        traj = {name: values[keep] for name, values in traj.items()}
+        notes.append(f"{traj_path} ends in lap {last}, {reason}: paths.png and par.png leave "
+                     f"lap {last} out")
+        present = present[:-1]
+    beyond = present[present > last_listed]
+    if beyond.size:
+        notes.append(f"{laps_path} ends at lap {last_listed} (line {laps_line}, its last whole "
+                     f"row) but {traj_path} holds laps up to {int(beyond[-1])}: laps.csv looks "
+                     f"cut off; performance.png and ear.png show laps up to {last_listed}")
+    if present.size and last_listed > present[-1] and reason is None:
+        notes.append(f"{traj_path} ends in lap {int(present[-1])} but {laps_path} lists laps "
+                     f"up to {last_listed}: trajectories.csv looks cut off; paths.png and "
+                     f"par.png show laps up to {int(present[-1])}")
+    return traj, notes
 
 
 def _margins(fig, left: float, right: float, bottom: float, top: float, **kwargs) -> None:
@@ -152,17 +353,34 @@ def draw_run(run_dir: str | Path) -> dict[str, object]:
     Raises
     ------
     ConfigurationError
-        A result file is missing or lacks a column.
+        Naming the file and what is wrong: the directory does not exist or is a file,
+        config.toml, laps.csv or trajectories.csv is missing, empty, not UTF-8 text, lacks a
+        key or column, holds a non-number, or has no lap rows.
+
+    Warns
+    -----
+    RunFilesWarning
+        A UserWarning naming the file and its last whole row, when a file ends in a row cut
+        short or laps are missing at its end (a run killed while writing, a file truncated):
+        the figures then show the whole laps. The last lap of trajectories.csv is whole only
+        if laps.csv (written after it) lists it and its rows reach its lap time; otherwise
+        paths.png and par.png leave it out. iterations.csv, which no figure uses, is only
+        checked for a row cut short at its end.
     """
     from matplotlib.figure import Figure
     from matplotlib.patches import Rectangle
     from matplotlib.ticker import MaxNLocator
 
     run_dir = Path(run_dir)
-    params = _params(run_dir)
-    laps = _read_laps(run_dir / "laps.csv")
-    traj = _read_trajectories(run_dir / "trajectories.csv")
-    lap_no = laps["lap"].astype(int) if laps else np.zeros(0, dtype=int)
+    _check_run_dir(run_dir)
+    params, dt = _read_config(run_dir)
+    laps, laps_line, laps_cut = _read_laps(run_dir / "laps.csv")
+    traj, traj_cut = _read_trajectories(run_dir / "trajectories.csv")
+    traj, notes = _whole_laps(run_dir, laps, laps_line, laps_cut, traj, traj_cut, dt)
+    note = _iterations_note(run_dir / "iterations.csv")
+    for message in notes + ([note] if note else []):
+        warnings.warn(message, RunFilesWarning, stacklevel=2)
+    lap_no = laps["lap"]
     shown = shown_laps(traj["lap"])
     figures = {}
 
@@ -185,8 +403,7 @@ def draw_run(run_dir: str | Path) -> dict[str, object]:
         fig = Figure(figsize=(5.6, 3.6), dpi=DPI)
         _margins(fig, 0.85, 0.15, 0.6, 0.35)
         ax = fig.add_subplot()
-        if laps:
-            ax.plot(lap_no, laps[column].astype(float), "o-", ms=4)
+        ax.plot(lap_no, laps[column], "o-", ms=4)
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # laps are whole numbers
         ax.set_xlabel("iteration (lap)")
         ax.set_ylabel(label)
@@ -268,7 +485,12 @@ def plot_run(run_dir: str | Path, *, workers: int = 1) -> list[Path]:
     Raises
     ------
     ConfigurationError
-        A result file is missing or lacks a column.
+        A result file is missing, unreadable or holds no lap (see :func:`draw_run`).
+
+    Warns
+    -----
+    RunFilesWarning
+        A result file is cut short: the whole laps are drawn (see :func:`draw_run`).
     """
     run_dir = Path(run_dir)
     figures = draw_run(run_dir)
