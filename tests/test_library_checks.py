@@ -25,14 +25,20 @@ from conftest import POLAR_A, TAU_PSI, TAU_V, VMAX, kite_dynamics, kite_jacobian
 from flexilc import (
     JACOBIANS_SIGNATURE,
     ConfigurationError,
+    EconomicLP,
+    EconomicProblem,
+    FlexibleTimeILC,
     FlexILCError,
     InfeasibleUpdateError,
     LapRecord,
+    LinearObjective,
     Plant,
+    RegionConstraint,
     reparameterize,
     typed_kernel,
+    waypoint_box,
 )
-from flexilc.cases.awe import build_awe_case
+from flexilc.cases.awe import AWEParameters, build_awe_case
 from flexilc.core.lap import SparseLapWarning, interpolation_weights
 
 sys.path.insert(0, str(FilePath(__file__).resolve().parents[1]))  # repository root
@@ -437,3 +443,103 @@ def test_any_lap_record_is_valid_or_named(M, n, state_ndim, lengths, nan_at, dup
     assert record.state.shape == (len(record.time), plant_n)
     assert np.isfinite(record.state).all() and np.all(np.diff(record.time) > 0)
     assert len(record.time) >= 2
+
+
+# ----------------------------------------------------------------------------------------
+# 3. input bounds that exclude the recorded input
+
+
+N, n = 40, 4
+
+
+def _lp_data(rng, m=1):
+    Ad = 0.98 * np.eye(n) + 0.03 * rng.standard_normal((N, n, n))
+    Bd = 0.1 * rng.standard_normal((N, n, m))
+    x_nom = rng.standard_normal((N + 1, n))
+    u_nom = 0.1 * rng.standard_normal((N, m))
+    return Ad, Bd, x_nom, u_nom
+
+
+def test_an_input_bound_below_the_recorded_input_is_named(rng):
+    Ad, Bd, x_nom, u_nom = _lp_data(rng, 2)
+    u_nom[17, 1] = 0.9  # recorded; the bound is 0.5 and |du| <= 0.1
+    box = waypoint_box(0.5, x_nom[20, :2], 10.0, (0, 1), name="wide")
+    problem = EconomicProblem(LinearObjective([0.0, 0.0, 1.0, 0.0]), [box], du_limit=0.1,
+                              input_upper=[1.0, 0.5])
+    # before: HiGHS "Infeasible", reported as a waypoint that cannot be reached
+    with pytest.raises(InfeasibleUpdateError,
+                       match=r"input 1 at step 17 \(s in \[0\.4250, 0\.4500\)\): the recorded "
+                             r"value 0\.9000 is above input_upper 0\.5000 by more than the "
+                             r"input-change limit 0\.1000") as info:
+        EconomicLP(problem, N, n, 2).solve(Ad, Bd, x_nom, u_nom)
+    assert info.value.result is not None and not info.value.result.success
+    lower = dataclasses.replace(problem, input_upper=None, input_lower=[-1.0, 0.95])
+    with pytest.raises(InfeasibleUpdateError, match=r"input 1 at step 0 .* below input_lower"):
+        EconomicLP(lower, N, n, 2).solve(Ad, Bd, x_nom, u_nom)
+
+
+def test_an_input_bound_that_excludes_the_lap_is_named_through_the_update(awe):
+    case, lap = awe
+    top = float(lap.input.max())
+    problem = dataclasses.replace(case.ilc.problem, input_upper=[top - 0.2])
+    ilc = FlexibleTimeILC(case.plant, problem, case.ilc.settings)
+    with pytest.raises(InfeasibleUpdateError, match=r"input 0 at step \d+ .*above input_upper"):
+        ilc.update(lap, case.initial_reference, case.initial_state)
+
+
+def test_crossed_or_misshapen_input_bounds_are_configuration_errors():
+    objective = LinearObjective([0.0, 0.0, 1.0, 0.0])
+    with pytest.raises(ConfigurationError, match="input_lower.*above input_upper"):
+        EconomicProblem(objective, input_lower=[1.0], input_upper=[0.5])
+    with pytest.raises(ConfigurationError, match="input_upper"):
+        EconomicProblem(objective, input_upper=[np.nan])
+    with pytest.raises(ConfigurationError, match=r"input_upper.*shape \(1,\)"):
+        EconomicLP(EconomicProblem(objective, input_upper=[1.0, 2.0, 3.0]), N, n, 1)
+
+
+# ----------------------------------------------------------------------------------------
+# 4. an infeasible LP names the constraints it cannot meet
+
+
+def test_an_unreachable_box_is_named_with_required_and_reachable_values(rng):
+    Ad, Bd, x_nom, u_nom = _lp_data(rng)
+    far = waypoint_box(0.5, x_nom[20, :2] + 1.0, 0.01, (0, 1), name="far")
+    near = waypoint_box(0.25, x_nom[10, :2], 0.5, (0, 1), name="near")
+    problem = EconomicProblem(LinearObjective([0.0, 0.0, 1.0, 0.0]), [near, far],
+                              du_limit=1e-3)
+    res = EconomicLP(problem, N, n, 1).solve(Ad, Bd, x_nom, u_nom)
+    assert res.status == "Infeasible"
+    text = res.explain_infeasibility(("rx_m", "ry_m", "v", "psi"))
+    assert "cannot be met" in text
+    assert "far x0 (rx_m)" in text and "far x1 (ry_m)" in text and "near" not in text
+    # required >= centre + 1 - 0.01; reachable within |du| <= 1e-3 is x_nom +- ~1e-3 sum|G|
+    lo, hi = res.row_reachable_lower, res.row_reachable_upper
+    assert np.all(lo <= x_nom[[10, 10, 20, 20], [0, 1, 0, 1]] + 1e-12)
+    assert np.all(hi >= x_nom[[10, 10, 20, 20], [0, 1, 0, 1]] - 1e-12)
+    assert np.all(hi[2:] < res.row_lower[2:])  # the far rows: out of reach alone
+    assert "jointly" not in text
+
+
+def test_constraints_each_reachable_but_not_together_are_called_jointly_infeasible(rng):
+    Ad, Bd, x_nom, u_nom = _lp_data(rng)
+    q = 20
+    a = RegionConstraint(0.5, (0,), (x_nom[q, 0] - 0.01,), (x_nom[q, 0] + 0.01,), name="a")
+    b = RegionConstraint(0.5, (0,), (x_nom[q, 0] + 0.02,), (x_nom[q, 0] + 0.03,), name="b")
+    problem = EconomicProblem(LinearObjective([0.0, 0.0, 1.0, 0.0]), [a, b], du_limit=1.0)
+    res = EconomicLP(problem, N, n, 1).solve(Ad, Bd, x_nom, u_nom)
+    assert not res.success
+    text = res.explain_infeasibility()
+    assert "jointly infeasible" in text and "a x0" in text and "b x0" in text
+
+
+def test_an_infeasible_update_names_the_constraints_in_its_message():
+    # test_awe's infeasible case: no input change allowed and 0.1 mm boxes
+    params = AWEParameters(du_lim_deg=0.0, tol_x_m=1e-4, tol_y_m=1e-4, waypoint_margin_m=0.0)
+    case = build_awe_case(params)
+    lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
+    with pytest.raises(InfeasibleUpdateError) as info:
+        case.ilc.update(lap, case.initial_reference, case.initial_state)
+    message = str(info.value)
+    assert "HiGHS status 'Infeasible'" in message
+    assert "cannot be met" in message and "(rx_m)" in message  # the plant's state names
+    assert "too far from a region constraint" not in message

@@ -28,7 +28,7 @@ import highspy
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import ConfigurationError, FlexILCError
+from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
 
 __all__ = [
@@ -42,6 +42,12 @@ __all__ = [
     "waypoint_selector",
     "grid_index",
 ]
+
+
+# a row that misses its bound by less than HiGHS's primal feasibility tolerance (its default,
+# 1e-7) is not called unreachable by LPResult.explain_infeasibility
+_FEASIBILITY_TOLERANCE = 1e-7
+_LISTED_ROWS = 8  # rows an infeasibility message names before "and k more"
 
 
 def grid_index(s: float, n_steps: int, what: str = "path position") -> int:
@@ -243,7 +249,14 @@ class EconomicProblem:
     du_limit : float or array_like, shape (m,)
         Symmetric bound ``|du| <= du_limit`` at every step (eq. 26, Table I: 1 deg).
     input_lower, input_upper : array_like, shape (m,), optional
-        Absolute bounds on the updated input ``u^k + du``.
+        Absolute bounds on the updated input ``u^k + du`` (+-inf for none on an input).
+
+    Raises
+    ------
+    ConfigurationError
+        If ``du_limit`` is negative, or an input bound is NaN or ``input_lower`` is above
+        ``input_upper``. (A bound that the recorded input misses by more than ``du_limit``
+        is named by :meth:`EconomicLP.solve`, which depends on the lap.)
     """
 
     objective: LinearObjective
@@ -256,6 +269,27 @@ class EconomicProblem:
         if np.any(np.asarray(self.du_limit, dtype=float) < 0):
             raise ConfigurationError(f"du_limit must be non-negative, got {self.du_limit}")
         object.__setattr__(self, "constraints", tuple(self.constraints))
+        bounds = {}
+        for name in ("input_lower", "input_upper"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            try:
+                bounds[name] = np.asarray(value, dtype=float)
+            except (TypeError, ValueError) as error:
+                raise ConfigurationError(f"{name} must be numbers, got {value!r}") from error
+            if np.isnan(bounds[name]).any():
+                raise ConfigurationError(f"{name} must not be NaN (use +-inf for no bound), "
+                                         f"got {value}")
+        if len(bounds) == 2:
+            try:
+                crossed = np.flatnonzero(bounds["input_lower"] > bounds["input_upper"])
+            except ValueError as error:  # shapes that do not broadcast
+                raise ConfigurationError(f"input_lower {self.input_lower} and input_upper "
+                                         f"{self.input_upper} do not match: {error}") from None
+            if crossed.size:
+                raise ConfigurationError(f"input_lower {self.input_lower} is above input_upper "
+                                         f"{self.input_upper} (input {int(crossed[0])})")
 
 
 @dataclass
@@ -286,6 +320,15 @@ class LPResult:
         Dual values of the constraint rows (HiGHS sign convention).
     solve_ms : float
         Wall time of the HiGHS call.
+    row_states : ndarray of int
+        The state index of each row.
+    row_reachable_lower, row_reachable_upper : ndarray
+        When not solved: the range of each row's predicted absolute state that the input
+        bounds alone allow (``|du| <= du_limit`` and the absolute input bounds, each row on
+        its own); empty when solved. See :meth:`explain_infeasibility`.
+    input_bound_conflicts : list of str
+        When not solved because an input bound excludes the recorded input by more than the
+        input-change limit: each input so affected, its first step, the bound and the value.
     """
 
     status: str
@@ -301,6 +344,70 @@ class LPResult:
     inputs_at_bound: int = 0
     row_duals: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     solve_ms: float = 0.0
+    row_states: NDArray[np.intp] = field(default_factory=lambda: np.zeros(0, np.intp))
+    row_reachable_lower: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    row_reachable_upper: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    input_bound_conflicts: list[str] = field(default_factory=list)
+
+    def explain_infeasibility(self, state_names: Sequence[str] = ()) -> str:
+        """Why the LP has no solution, in words: what cannot be met, and by how much.
+
+        The test is per row and cheap: a row whose bounds lie outside the range the input
+        bounds allow it on its own (:attr:`row_reachable_lower`, :attr:`row_reachable_upper`)
+        cannot be met at all, and is named with the value it needs and the nearest it can
+        reach. If every row alone can be met, the rows are jointly infeasible (together
+        with the input bounds), and all are listed.
+
+        Parameters
+        ----------
+        state_names : sequence of str, optional
+            Names of the plant's states (``Plant.state_names``, e.g. with units), added to
+            the rows' names.
+
+        Returns
+        -------
+        str
+            One or more sentences; empty when the LP was solved.
+        """
+        if self.success:
+            return ""
+        if self.input_bound_conflicts:
+            return ("An absolute input bound excludes the recorded input by more than the "
+                    "input-change limit: " + "; ".join(self.input_bound_conflicts) + ".")
+        if "nbounded" in self.status:
+            return ("The objective is unbounded: set a finite du_limit or absolute input "
+                    "bounds on every input it can grow through.")
+        R = len(self.row_names)
+        if R == 0 or self.row_reachable_lower.size != R:
+            return "No constraint rows to name (the LP has none, or was not analysed)."
+
+        def label(r: int) -> str:
+            state = int(self.row_states[r]) if self.row_states.size == R else -1
+            if 0 <= state < len(state_names):
+                return f"{self.row_names[r]} ({state_names[state]})"
+            return self.row_names[r]
+
+        tol = _FEASIBILITY_TOLERANCE
+        unmet = []
+        for r in range(R):
+            lo, hi = self.row_lower[r], self.row_upper[r]
+            reach_lo, reach_hi = self.row_reachable_lower[r], self.row_reachable_upper[r]
+            if reach_hi < lo - tol:
+                unmet.append(f"{label(r)} needs >= {lo:.6g}, reaches at most {reach_hi:.6g} "
+                             f"({lo - reach_hi:.3g} short)")
+            elif reach_lo > hi + tol:
+                unmet.append(f"{label(r)} needs <= {hi:.6g}, reaches at least {reach_lo:.6g} "
+                             f"({reach_lo - hi:.3g} over)")
+        if unmet:
+            shown = unmet[:_LISTED_ROWS]
+            more = f"; and {len(unmet) - len(shown)} more" if len(unmet) > len(shown) else ""
+            return (f"{len(unmet)} of {R} constraint rows cannot be met, even alone, by any "
+                    f"input change within the input bounds (du_limit and the absolute "
+                    f"input bounds): " + "; ".join(shown) + more + ".")
+        names = [label(r) for r in range(R)]
+        return ("The constraints are jointly infeasible: each row alone can be met within "
+                "the input bounds, but not all of them at once (rows: "
+                + ", ".join(names) + ").")
 
     def max_violation(self) -> float:
         """Largest predicted violation of a region constraint (0 when all hold)."""
@@ -407,13 +514,14 @@ class EconomicLP:
         self._basis: highspy.HighsBasis | None = None
         self._wu_flat = self._wu.ravel()
         self._active_tolerance = 1e-7 * (1.0 + np.abs(self._row_upper - self._row_lower))
-        lim = np.broadcast_to(np.asarray(problem.du_limit, dtype=float), (m,))
+        lim = _per_input(problem.du_limit, m, "du_limit")
+        self._du_limit = lim
         self._du_lo = np.tile(-lim, N)  # eq. (26), flattened like du
         self._du_hi = np.tile(lim, N)
         self._u_lower = (None if problem.input_lower is None else
-                         np.broadcast_to(np.asarray(problem.input_lower, dtype=float), (m,)))
+                         _per_input(problem.input_lower, m, "input_lower"))
         self._u_upper = (None if problem.input_upper is None else
-                         np.broadcast_to(np.asarray(problem.input_upper, dtype=float), (m,)))
+                         _per_input(problem.input_upper, m, "input_upper"))
 
     @property
     def n_rows(self) -> int:
@@ -471,6 +579,22 @@ class EconomicLP:
         dx0 : ndarray, shape (n,), optional
             Deviation of the next lap's start state; zero as in the paper if omitted.
         method : {'adjoint', 'full'}
+
+        Returns
+        -------
+        LPResult
+            Also when HiGHS finds no optimum (``success`` False): its status, and what the
+            input bounds allow each row alone, for :meth:`LPResult.explain_infeasibility`.
+
+        Raises
+        ------
+        FlexILCError
+            If the model, the nominal lap or an input bound is NaN or inf.
+        InfeasibleUpdateError
+            Before HiGHS, if an absolute input bound excludes the recorded input by more
+            than ``du_limit`` (a column with lower bound above its upper bound): the
+            message names the input, the step, the bound and the recorded value; ``result``
+            is the unsolved LP.
         """
         N, n, m = self.n_steps, self.n_states, self.n_inputs
         dx0 = np.zeros(n) if dx0 is None else np.asarray(dx0, dtype=float)
@@ -492,6 +616,16 @@ class EconomicLP:
             bad = int(np.flatnonzero(np.isnan(col_lo) | np.isnan(col_hi))[0])
             raise FlexILCError(f"economic LP: the input bound of du[{bad // m}, {bad % m}] is "
                                f"NaN (the nominal input u^k there is NaN)")
+        if (col_lo > col_hi).any():
+            # an absolute input bound beyond the reach of du: HiGHS would call the LP
+            # infeasible, and nothing about the rows would say why
+            conflicts = self._input_bound_conflicts(u_nominal, col_lo > col_hi)
+            result = self._unsolved("Infeasible", Ad, Bd, dx0, offset, float(free[0]))
+            result.input_bound_conflicts = conflicts
+            raise InfeasibleUpdateError(f"economic LP: {conflicts[0]}"
+                                        + (f" (and {len(conflicts) - 1} more input"
+                                           f"{'s' if len(conflicts) > 2 else ''})"
+                                           if len(conflicts) > 1 else ""), result)
 
         t0 = time.perf_counter()
         h = self._load(cost, col_lo, col_hi, A_rows, row_lo, row_hi)
@@ -520,13 +654,54 @@ class EconomicLP:
         at_bound = int(np.sum((np.abs(du - col_lo) <= 1e-9) | (np.abs(du - col_hi) <= 1e-9)))
         dx = propagate(Ad, Bd, du.reshape(N, m), dx0)
         objective = float(coeff_u[0] @ du + self._wu_flat @ du + free[0])
-        return LPResult(
+        result = LPResult(
             status=status, success=success, objective=objective, du=du.reshape(N, m), dx=dx,
             row_names=list(self.row_names), row_values=row_values,
             row_lower=self._row_lower.copy(), row_upper=self._row_upper.copy(),
             active_constraints=active, inputs_at_bound=at_bound if success else 0,
-            row_duals=duals, solve_ms=solve_ms,
+            row_duals=duals, solve_ms=solve_ms, row_states=self._row_state.copy(),
         )
+        if not success:
+            result.row_reachable_lower, result.row_reachable_upper = _row_reach(
+                A_rows, col_lo, col_hi, offset)
+        return result
+
+    def _unsolved(self, status: str, Ad, Bd, dx0, offset, objective: float) -> LPResult:
+        """The result of an LP not passed to HiGHS: du = 0."""
+        du = np.zeros((self.n_steps, self.n_inputs))
+        return LPResult(
+            status=status, success=False, objective=objective, du=du,
+            dx=propagate(Ad, Bd, du, dx0), row_names=list(self.row_names),
+            row_values=offset.copy(), row_lower=self._row_lower.copy(),
+            row_upper=self._row_upper.copy(), row_duals=np.zeros(self.n_rows),
+            row_states=self._row_state.copy())
+
+    def _input_bound_conflicts(self, u_nominal, crossed) -> list[str]:
+        """One sentence per input whose absolute bound the recorded input misses by more
+        than du_limit, at its first such step."""
+        N, m = self.n_steps, self.n_inputs
+        crossed = crossed.reshape(N, m)
+        u = np.asarray(u_nominal, dtype=float).reshape(N, m)
+        out = []
+        for j in range(m):
+            steps = np.flatnonzero(crossed[:, j])
+            if not steps.size:
+                continue
+            q = int(steps[0])
+            value, lim = u[q, j], self._du_limit[j]
+            upper = None if self._u_upper is None else self._u_upper[j]
+            lower = None if self._u_lower is None else self._u_lower[j]
+            if upper is not None and value - lim > upper:
+                how = f"above input_upper {upper:.4f}"
+            elif lower is not None and value + lim < lower:
+                how = f"below input_lower {lower:.4f}"
+            else:  # not reached: EconomicProblem refuses crossed bounds
+                how = f"outside [{lower}, {upper}]"
+            out.append(f"input {j} at step {q} (s in [{q / N:.4f}, {(q + 1) / N:.4f})): the "
+                       f"recorded value {value:.4f} is {how} by more than the input-change "
+                       f"limit {lim:.4f}, so no du reaches the bound ({steps.size} of {N} "
+                       f"steps of input {j})")
+        return out
 
     def _column_bounds(self, u_nominal: NDArray[np.float64]
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -568,3 +743,25 @@ class EconomicLP:
             if h.setBasis(self._basis) == highspy.HighsStatus.kError:
                 self._basis = None
         return h
+
+
+def _per_input(value, m: int, name: str) -> NDArray[np.float64]:
+    """A scalar or one value per input as a vector of length m."""
+    try:
+        return np.broadcast_to(np.asarray(value, dtype=float), (m,))
+    except ValueError:
+        raise ConfigurationError(f"{name} must be a scalar or have shape ({m},) (one value "
+                                 f"per input), got shape {np.shape(value)}") from None
+
+
+def _row_reach(A_rows, col_lo, col_hi, offset) -> tuple[NDArray, NDArray]:
+    """The range of each row's value ``offset + A du`` over the box ``col_lo <= du <=
+    col_hi``, row by row (0 * inf counts as 0: a column a row does not depend on)."""
+    if A_rows.shape[0] == 0:
+        return np.zeros(0), np.zeros(0)
+    pos, neg = A_rows > 0, A_rows < 0
+    with np.errstate(invalid="ignore", over="ignore"):
+        at_lo, at_hi = A_rows * col_lo, A_rows * col_hi
+        low = np.where(pos, at_lo, np.where(neg, at_hi, 0.0)).sum(axis=1)
+        high = np.where(pos, at_hi, np.where(neg, at_lo, 0.0)).sum(axis=1)
+    return offset + low, offset + high

@@ -301,9 +301,8 @@ class FlexibleTimeILC:
         timings["lp_build"] = timings["lp_total"] - lp.solve_ms
         if not lp.success:
             raise InfeasibleUpdateError(
-                f"economic LP not solved: HiGHS status {lp.status!r}. The recorded lap is "
-                f"too far from a region constraint for the input-change limit to bring it "
-                f"back (constraints: {', '.join(self.lp.row_names) or 'none'})", lp)
+                f"economic LP not solved: HiGHS status {lp.status!r}. "
+                f"{lp.explain_infeasibility(plant.state_names)}", lp)
 
         predicted = raw_predicted = x_nodes + lp.dx  # x^k + dx on the grid, before re-gridding
         u_next = raw_u_next = u_steps + lp.du
