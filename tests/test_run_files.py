@@ -29,6 +29,28 @@ def _without_update_ms(folder: Path) -> list[list[str]]:
     return [row.split(",")[:8] + row.split(",")[9:] for row in _laps(folder)]
 
 
+def _assert_same_run(folder: Path, reference: Path) -> None:
+    """The resumed run has the reference run's numbers. The checkpoint restores the next
+    reference, start and prediction exactly, but HiGHS starts the first resumed LP without
+    the previous basis: where a constraint binds (the final-heading window from lap ~30),
+    its optimum then differs by rounding (measured 5e-15 relative). 1e-9 relative is the
+    10 significant digits the CSVs are written with."""
+    got, want = _without_update_ms(folder), _without_update_ms(reference)
+    assert len(got) == len(want)
+    for row, expected in zip(got, want, strict=True):
+        for a, b in zip(row, expected, strict=True):
+            try:
+                x, y = float(a), float(b)
+            except ValueError:
+                assert a == b
+            else:
+                assert x == pytest.approx(y, rel=1e-9, abs=1e-12, nan_ok=True)
+    for name in ("trajectories.csv", "iterations.csv"):
+        np.testing.assert_allclose(np.loadtxt(folder / name, delimiter=",", skiprows=1),
+                                   np.loadtxt(reference / name, delimiter=",", skiprows=1),
+                                   rtol=1e-9, atol=1e-12)
+
+
 @pytest.mark.parametrize("error", [FlexILCError("the predicted path folds back"),
                                    ValueError("a bug in a user's plant"),
                                    KeyboardInterrupt()])
@@ -63,17 +85,19 @@ def test_keep_laps_keeps_memory_flat_and_counts_every_lap():
 
 
 def test_a_fold_in_the_cli_keeps_every_lap_and_says_why(tmp_path):
-    # du 4 deg: the predicted path folds at lap 63 (measured); every lap before is written
+    # du 4 deg: the predicted path folds (measured: at lap 59); every lap flown is written
     out = tmp_path / "run"
     done = subprocess.run(FLEXILC + ["run", "--set", "ilc.du_lim_deg=4", "--laps", "70",
                                      "--out", str(out), "--quiet"], capture_output=True,
                           text=True)
     assert done.returncode == 2
     assert "folds back" in done.stderr and "Traceback" not in done.stderr
-    assert len(_laps(out)) == 63 and _laps(out)[-1].split(",")[7] == "not solved"
+    laps = _laps(out)
+    assert len(laps) > 40 and laps[-1].split(",")[7] == "not solved"
+    assert all(row.split(",")[7] == "Optimal" for row in laps[:-1])
     summary = json.loads((out / "summary.json").read_text())
     assert summary["stopped_reason"].startswith("FlexILCError: the predicted path folds back")
-    assert summary["converged"] is False and summary["laps"] == 63
+    assert summary["converged"] is False and summary["laps"] == len(laps)
     assert all((out / name).exists() for name in ("paths.png", "ear.png"))
 
 
@@ -100,10 +124,8 @@ def test_out_is_checked_before_the_first_lap(tmp_path, capsys):
 
 @pytest.mark.parametrize("mode", ["discrete", "continuous"])
 def test_resume_ends_with_the_numbers_of_a_run_that_never_stopped(tmp_path, mode):
-    # the checkpoint holds the next reference (spline knots and drift, feedforward values),
-    # the start state and the last prediction exactly; HiGHS starts the first resumed LP
-    # without the previous basis, which can only matter for a degenerate optimum: measured,
-    # every number of laps.csv (but update_ms) and every byte of the other CSVs agree
+    # 7 laps, no constraint binds beyond the boxes: every number of laps.csv (but
+    # update_ms) and every byte of the other CSVs agree (see _assert_same_run otherwise)
     whole, part = tmp_path / "whole", tmp_path / "part"
     assert main(["run", "--laps", "7", "--mode", mode, "--out", str(whole), "--quiet"]) == 0
     assert main(["run", "--laps", "3", "--mode", mode, "--out", str(part), "--quiet"]) == 0
@@ -156,8 +178,7 @@ def test_a_killed_run_keeps_whole_laps_plots_and_resumes_to_the_same_numbers(tmp
         plotted = subprocess.run(FLEXILC + ["plot", str(out)], capture_output=True, text=True)
         assert plotted.returncode == 0, plotted.stderr
         assert main(["run", "--resume", str(out), "--quiet"]) == 0
-        assert _without_update_ms(out) == _without_update_ms(whole)
-        assert (out / "trajectories.csv").read_bytes() == (whole / "trajectories.csv").read_bytes()
+        _assert_same_run(out, whole)
 
 
 @pytest.mark.skipif(os.name != "posix", reason="SIGINT to a child process")
@@ -176,3 +197,23 @@ def test_ctrl_c_stops_after_a_one_line_message_keeps_the_laps_and_exits_130(tmp_
     summary = json.loads((out / "summary.json").read_text())
     assert summary["stopped_reason"] == "interrupted" and summary["laps"] == done
     assert np.isfinite(summary["ear_last"])
+
+
+def test_the_final_heading_window_is_kept_with_its_margin_and_reported(tmp_path, capsys):
+    # without the LP's 1 deg margin laps 31-45 ended outside +-25 deg (worst -25.34 deg);
+    # with it all 45 stay inside (measured worst -24.32 deg), and laps.csv says so per lap
+    out = tmp_path / "run"
+    assert main(["run", "--laps", "45", "--out", str(out), "--quiet"]) == 0
+    rows = _laps(out)
+    header = (out / "laps.csv").read_text().splitlines()[0].split(",")
+    assert header[-1] == "final_heading_inside"
+    assert all(row.split(",")[-1] == "True" for row in rows)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["all_final_headings_inside"] and summary["final_heading_outside_laps"] == []
+    errors = [float(row.split(",")[header.index("final_heading_error_deg")]) for row in rows]
+    assert min(errors) < -24.0  # the window binds: the margin is what keeps it inside
+    capsys.readouterr()
+    # a margin that closes the window is refused
+    assert main(["run", "--laps", "1", "--out", str(tmp_path / "x"), "--quiet",
+                 "--set", "ilc.final_heading_margin_deg=25"]) == 2
+    assert "final_heading_margin_deg" in capsys.readouterr().err

@@ -4,7 +4,7 @@ are fixed; columns are only ever added at the end).
 * ``laps.csv`` -- one row a lap: lap, lap_time_s, mean_speed_mps, performance_index, ear,
   max_waypoint_miss_m, final_heading_error_deg, lp_status, update_ms, then waypoints_inside,
   predicted_performance_index, max_path_distance_m, prediction_error_m,
-  prediction_error_waypoint_m, performance_index_prediction_error.
+  prediction_error_waypoint_m, performance_index_prediction_error, final_heading_inside.
 * ``trajectories.csv`` -- every integration step: lap, t_s, s, rx_m, ry_m, v_mps, psi_rad, u_rad.
 * ``iterations.csv`` -- the feedforward and reference path each lap used: lap, s, u_ff_rad,
   path_x_m, path_y_m.
@@ -51,7 +51,7 @@ LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear
                 "max_waypoint_miss_m", "final_heading_error_deg", "lp_status", "update_ms",
                 "waypoints_inside", "predicted_performance_index", "max_path_distance_m",
                 "prediction_error_m", "prediction_error_waypoint_m",
-                "performance_index_prediction_error")
+                "performance_index_prediction_error", "final_heading_inside")
 TRAJECTORY_COLUMNS = ("lap", "t_s", "s", "rx_m", "ry_m", "v_mps", "psi_rad", "u_rad")
 ITERATION_COLUMNS = ("lap", "s", "u_ff_rad", "path_x_m", "path_y_m")
 _CHUNK_ROWS = 20_000  # rows formatted at once by _format_rows (bounds its memory)
@@ -144,6 +144,8 @@ def summarize(rows: list[LapRow], result: RunResult, config: RunConfig) -> dict:
         "ear_last": last.ear,
         "all_waypoints_inside": all(r.waypoints_inside == len(config.params.waypoints)
                                     for r in rows),
+        "all_final_headings_inside": all(r.final_heading_inside for r in rows),
+        "final_heading_outside_laps": [r.lap for r in rows if not r.final_heading_inside],
         "max_prediction_error_m_after_lap_2": max(errors) if errors else None,
         "median_update_ms": float(np.nanmedian([r.update_ms for r in rows])),
         "convergence_rule": f"|EAR_last - EAR_previous| / EAR_last < {config.convergence_tol}",
@@ -262,6 +264,7 @@ def _read_lap_rows(path: Path) -> list[LapRow]:
                 kind = types[name]
                 text = record[name]
                 values[name] = (int(text) if kind in (int, "int") else
+                                text == "True" if kind in (bool, "bool") else
                                 text if kind in (str, "str") else float(text))
             rows.append(LapRow(**values))
     return rows

@@ -164,7 +164,9 @@ def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True
            max(params.tol_y_m - params.waypoint_margin_m, 0.0))
     constraints = [waypoint_box(s, c, tol, (0, 1), name=f"waypoint s={s:g}")
                    for s, c in zip(params.waypoints, centers, strict=True)]
-    heading_tol = math.radians(params.final_heading_tol_deg)
+    # the window narrowed by the margin inside the LP, as the boxes are (the prediction
+    # misses by a fraction of a degree; the lap is checked against the full window)
+    heading_tol = math.radians(params.final_heading_tol_deg - params.final_heading_margin_deg)
     constraints.append(terminal_window(PSI_INDEX, psi_end - heading_tol, psi_end + heading_tol,
                                        name="final heading"))
     weights = np.zeros(4)
@@ -219,6 +221,9 @@ class LapMetrics:
         The LP's prediction of the next lap's ``performance_index`` (m/s).
     max_path_distance_m : float
         Largest distance from the kite to its projection on the lap's reference path (m).
+    final_heading_inside : bool
+        The heading at s = 1 is within the final-heading window of eq. (32), ``+-
+        final_heading_tol_deg`` around the nominal tangent (without the LP's margin).
     """
 
     lap: int
@@ -233,6 +238,7 @@ class LapMetrics:
     waypoints_inside: int
     predicted_performance_index: float
     max_path_distance_m: float
+    final_heading_inside: bool
 
 
 def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
@@ -260,6 +266,7 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
                              case.waypoint_centers, (case.params.tol_x_m, case.params.tol_y_m))
     s = tr.path_position
     psi_end = float(np.interp(1.0, s, tr.state[:, PSI_INDEX]))
+    heading_error_deg = math.degrees(psi_end - case.final_heading)
     path_points = lap.reference.path.evaluate(s[rows])
     n_steps = case.ilc.settings.n_steps
     upd = lap.update
@@ -270,13 +277,14 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
         performance_index=upd.nominal_objective / n_steps if upd else float("nan"),
         ear=energy_augmentation_ratio(t, v, case.params.wind_mps),
         max_waypoint_miss_m=max(p.miss_m for p in passes),
-        final_heading_error_deg=math.degrees(psi_end - case.final_heading),
+        final_heading_error_deg=heading_error_deg,
         lp_status=upd.lp.status if upd else "not solved",
         update_ms=upd.total_ms if upd else float("nan"),
         waypoints_inside=sum(p.inside_box for p in passes),
         predicted_performance_index=upd.predicted_objective / n_steps if upd else float("nan"),
         max_path_distance_m=float(np.max(np.linalg.norm(tr.state[rows, :2] - path_points,
                                                         axis=1))),
+        final_heading_inside=bool(abs(heading_error_deg) <= case.params.final_heading_tol_deg),
     )
 
 

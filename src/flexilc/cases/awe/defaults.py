@@ -76,6 +76,11 @@ class AWEParameters:
     final_heading_tol_deg : float
         Final allowable heading error Delta_psi = 25 deg about the nominal path's tangent at
         s = 1 (Table I, eq. (32)); in [0, 180] (a wider window allows every heading).
+    final_heading_margin_deg : float
+        Not in the paper, default 1 deg: narrows the final-heading window inside the LP only,
+        as ``waypoint_margin_m`` shrinks the boxes. Without it 15 of 45 discrete laps ended
+        outside +-25 deg once the window bound (from lap 31; worst -25.34 deg). Smaller than
+        ``final_heading_tol_deg``.
     du_lim_deg : float
         Largest change of the input per path step per iteration, delta u_lim = 1 deg
         (Table I, eq. (31)).
@@ -117,6 +122,7 @@ class AWEParameters:
     dt_s: float = 0.005
     max_path_distance_m: float = 10.0
     max_lap_time_s: float = 120.0
+    final_heading_margin_deg: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waypoints", tuple(float(w) for w in self.waypoints))
@@ -127,7 +133,7 @@ class AWEParameters:
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ConfigurationError(f"{name} must be a positive number, got {value!r}")
         non_negative = ("tol_x_m", "tol_y_m", "waypoint_margin_m", "final_heading_tol_deg",
-                        "du_lim_deg")
+                        "du_lim_deg", "final_heading_margin_deg")
         for name in non_negative:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -162,6 +168,11 @@ class AWEParameters:
                                      f"be smaller than the box half-widths tol_x_m "
                                      f"({self.tol_x_m:g} m) and tol_y_m ({self.tol_y_m:g} m): "
                                      f"the LP shrinks each box by it")
+        if self.final_heading_margin_deg >= max(self.final_heading_tol_deg, 1e-300):
+            raise ConfigurationError(
+                f"final_heading_margin_deg must be smaller than final_heading_tol_deg "
+                f"({self.final_heading_tol_deg:g}): the LP narrows the window by it, got "
+                f"{self.final_heading_margin_deg:g}")
         if not self.final_heading_tol_deg <= 180.0:
             raise ConfigurationError(f"final_heading_tol_deg must be in [0, 180] (a wider "
                                      f"window allows every heading), got "
