@@ -217,3 +217,16 @@ def test_the_final_heading_window_is_kept_with_its_margin_and_reported(tmp_path,
     assert main(["run", "--laps", "1", "--out", str(tmp_path / "x"), "--quiet",
                  "--set", "ilc.final_heading_margin_deg=25"]) == 2
     assert "final_heading_margin_deg" in capsys.readouterr().err
+
+
+def test_plot_warnings_are_one_line_each_and_figures_replaced_whole(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "--laps", "3", "--out", str(out), "--quiet"]) == 0
+    text = (out / "iterations.csv").read_text()
+    (out / "iterations.csv").write_text(text[: len(text) - 7])  # cut mid-row
+    capsys.readouterr()
+    assert main(["plot", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith("flexilc: warning:") and "iterations.csv" in err
+    assert "RunFilesWarning" not in err
+    assert not list(out.glob(".*.tmp*"))  # no temporary file left beside the figures

@@ -6,10 +6,16 @@ import argparse
 import gc
 import sys
 import time
+import warnings
 from datetime import datetime
 from pathlib import Path
 
 __all__ = ["main"]
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """Warnings as one line each, like the errors (not Python's ``file:line: Category:``)."""
+    print(f"flexilc: warning: {message}", file=sys.stderr)
 
 
 def _new_run_dir() -> Path:
@@ -173,7 +179,10 @@ def main(argv: list[str] | None = None) -> int:
     args.as_program = argv is None
     started = time.perf_counter()
     try:
-        code = {"run": _cmd_run, "plot": _cmd_plot, "bench": _cmd_bench}[args.command](args)
+        with warnings.catch_warnings():  # restored on return (main may be called in-process)
+            warnings.showwarning = _show_warning
+            code = {"run": _cmd_run, "plot": _cmd_plot,
+                    "bench": _cmd_bench}[args.command](args)
     except FlexILCError as error:
         print(f"flexilc: error: {error}", file=sys.stderr)
         code = 2

@@ -497,7 +497,10 @@ def plot_run(run_dir: str | Path, *, workers: int = 1) -> list[Path]:
 
     def save(names):
         for name in names:
-            figures[name].savefig(run_dir / name, dpi=DPI, pil_kwargs=PNG_OPTIONS)
+            # to a temporary file, then renamed: a figure is always the old or the new one
+            tmp = run_dir / f".{name}.tmp.png"
+            figures[name].savefig(tmp, dpi=DPI, pil_kwargs=PNG_OPTIONS)
+            os.replace(tmp, run_dir / name)
 
     forked = ("paths.png", "par.png")  # about as long to render as the other three
     if workers < 2 or not hasattr(os, "fork") or threading.active_count() > 1:
