@@ -9,6 +9,7 @@ import sys
 from pathlib import Path as FilePath
 
 import numpy as np
+import pytest
 from numpy.testing import assert_allclose
 
 import flexilc
@@ -152,3 +153,33 @@ def test_update_warm_up_compiles_in_a_child_and_falls_back_in_process(tmp_path, 
     assert failed._child is not None
     failed.wait()
     assert failed._done and marker.exists()
+
+
+def test_a_non_finite_state_ends_the_lap_with_a_named_path_lost_error():
+    # a plant that blows up at x > 4 m: the lap is not "completed" with NaN rows; it stops
+    # with PathLostError naming the time, compiled and as Python source alike
+    import math as _math
+
+    from flexilc import DYNAMICS_SIGNATURE, PathLostError, typed_kernel
+
+    @typed_kernel(DYNAMICS_SIGNATURE)
+    def blows_up(x, u, params, out):
+        v, theta = x[2], x[3]
+        out[0] = v * _math.cos(theta)
+        out[1] = v * _math.sin(theta)
+        out[2] = (u[0] - v) / params[0] + (_math.nan if x[0] > 4.0 else 0.0)
+        out[3] = v * u[1]
+
+    setup = build()
+    plant = Plant.from_kernels(blows_up, [0.5], 4, 2, (0, 1))
+    for compiled in (True, False):
+        sim = ClosedLoopSimulator(plant, setup.simulator.feedback, dt=setup.simulator.dt,
+                                  compiled=compiled)
+        try:
+            sim.simulate_lap(setup.initial_state, setup.initial_reference)
+        except PathLostError as error:
+            assert "NaN or inf" in str(error) and "t=" in str(error)
+            trajectory = error.trajectory
+            assert np.isfinite(trajectory.state).all() and trajectory.state[-1, 0] <= 4.5
+        else:
+            pytest.fail("a NaN state was flown on")
