@@ -333,8 +333,10 @@ def test_columns_that_do_not_match_the_plant_are_named(awe):
     with pytest.raises(FlexILCError, match=r"position states \(0, 3\).*3 columns"):
         LapRecord(lap.time, lap.state[:, :3], lap.input).with_path_positions(
             case.initial_reference.path, (0, 3))
-    # the compiled plant refuses rows of another width (before: read past the rows)
-    with pytest.raises(FlexILCError, match=r"3 components.*n_states=4"):
+    # the update: named by validate() once the update calls it, until then by the compiled
+    # plant, which refuses rows of another width (before: its kernels read past the rows)
+    with pytest.raises(FlexILCError, match=r"state has 3 columns, the plant 4 states|"
+                                           r"state has 3 components.*n_states=4"):
         case.ilc.update(three, case.initial_reference, case.initial_state)
 
 

@@ -160,7 +160,7 @@ class LapRecord:
         if per_step < 1.0:
             warnings.warn(
                 f"lap record: {M} samples over s in [{first:.4f}, {last:.4f}] are "
-                f"{per_step:.2f} samples per path step at N={n_steps}: the update "
+                f"{per_step:.2g} samples per path step at N={n_steps}: the update "
                 f"interpolates the lap linearly across several steps (log more often, or "
                 f"choose a larger ds)", SparseLapWarning, stacklevel=2)
 
