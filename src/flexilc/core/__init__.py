@@ -23,7 +23,7 @@ from .economic_lp import (
 )
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathLostError
 from .ilc import FlexibleTimeILC, ILCSettings, ILCUpdate
-from .lap import LapRecord, reparameterize
+from .lap import LapRecord, SparseLapWarning, reparameterize
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
 from .loop import MODES, LapResult, LapStart, RunResult, run_laps
 from .path_dynamics import path_dynamics, path_jacobians
@@ -51,7 +51,7 @@ from .simulate import (
 __all__ = [
     "CompiledFeedback", "CompiledModel", "DYNAMICS_SIGNATURE", "FEEDBACK_SIGNATURE",
     "FEEDBACK_WORK_SIZE",
-    "JACOBIANS_SIGNATURE", "LapStart", "kernels", "closed_loop_lap",
+    "JACOBIANS_SIGNATURE", "LapStart", "SparseLapWarning", "kernels", "closed_loop_lap",
     "finite_difference_jacobians", "kernel",
     "project_points", "typed_kernel",
     "ClosedLoopSimulator", "ConfigurationError", "EconomicLP", "EconomicProblem",

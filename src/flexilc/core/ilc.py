@@ -275,6 +275,7 @@ class FlexibleTimeILC:
 
         if lap.path_position is None:
             lap = lap.with_path_positions(reference.path, plant.position_indices)
+        lap.validate(plant.n_states, plant.n_inputs, settings.n_steps)  # each defect named
         # one search for the grid nodes (states) and the step points (states and inputs)
         i, w = interpolation_weights(lap.path_position, self._s_query)
         N1 = len(self.s_nodes)

@@ -10,6 +10,7 @@ argument types, on a tiny problem (tests check that a later update adds no signa
 
 from __future__ import annotations
 
+import atexit
 import os
 import subprocess
 import sys
@@ -91,12 +92,13 @@ class UpdateWarmUp:
         marker = _warm_marker()
         if marker is not None and not marker.exists():
             try:
-                self._child = subprocess.Popen(
+                self._child = child = subprocess.Popen(
                     [sys.executable, "-c", "import sys; from flexilc.core.warmup import "
                      "_warm_child; _warm_child(int(sys.argv[1]), int(sys.argv[2]))",
                      str(n_states), str(n_inputs)],
                     env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                _CHILDREN.append(child)
                 return
             except OSError:
                 self._child = None
@@ -116,6 +118,19 @@ class UpdateWarmUp:
                     marker.touch()
                 except OSError:
                     pass
+
+
+_CHILDREN: list[subprocess.Popen] = []
+
+
+@atexit.register
+def _stop_children() -> None:
+    """A warm-up child still compiling when this process exits is stopped (what it wrote to
+    the cache is whole: numba replaces its files atomically; the next run compiles the rest)."""
+    for child in _CHILDREN:
+        if child.poll() is None:
+            child.kill()
+        child.wait()
 
 
 def _warm_marker():
