@@ -172,3 +172,25 @@ def test_lp_methods_give_the_same_du(lap_index):
     assert by_full.lp.status == by_adjoint.lp.status == "Optimal"
     assert_allclose(by_full.lp.du, by_adjoint.lp.du, rtol=0, atol=LP_METHOD_DU_TOL_RAD)
     assert_allclose(by_full.lp.du, lap.update.lp.du, rtol=0, atol=LP_METHOD_DU_TOL_RAD)
+
+
+def test_feedforward_change_limit_bounds_the_feedforward_flown():
+    # ilc.ff_change_lim_deg: without it the flown feedforward moved by 2.65 deg from lap 1
+    # to 2 (du 1 deg plus lap 1's feedback) and ~1.1 deg after; with 1.2 deg the LP holds
+    # u^k + du within 1.2 deg of u_ff^k, and the re-gridding of the next reference onto the
+    # flown path's normals moves those values by a little (measured 0.0024 deg): 0.01 deg
+    from flexilc.core import InfeasibleUpdateError
+
+    limit = 1.2
+    case = build_awe_case(AWEParameters(ff_change_lim_deg=limit))
+    result = run_laps(case.simulator, case.ilc, case.initial_reference, case.initial_state, 6)
+    assert result.error is None
+    for before, after in zip(result.laps[:-1], result.laps[1:], strict=True):
+        change = np.abs(after.reference.feedforward.values - before.reference.feedforward.values)
+        assert math.degrees(change.max()) <= limit + 0.01
+    assert all(lap_metrics(case, lap).waypoints_inside == 4 for lap in result.laps)
+    # a limit that, with du's, cannot cover lap 1's feedback (2.1 deg) is named
+    tight = build_awe_case(AWEParameters(ff_change_lim_deg=0.5))
+    lap = tight.simulator.simulate_lap(tight.initial_state, tight.initial_reference)
+    with pytest.raises(InfeasibleUpdateError, match="feedforward-change limit"):
+        tight.ilc.update(lap, tight.initial_reference, tight.initial_state)

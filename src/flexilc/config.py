@@ -49,6 +49,7 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
             "waypoint_margin_m": (_AWE, "waypoint_margin_m", float),
             "final_heading_tol_deg": (_AWE, "final_heading_tol_deg", float),
             "final_heading_margin_deg": (_AWE, "final_heading_margin_deg", float),
+            "ff_change_lim_deg": (_AWE, "ff_change_lim_deg", float),
             "du_lim_deg": (_AWE, "du_lim_deg", float), "ds": (_AWE, "ds", float),
             "linearization": (_ILC, "linearization", str),
             "feedforward_interpolation": (_ILC, "feedforward_interpolation", str),

@@ -250,6 +250,12 @@ class EconomicProblem:
         Symmetric bound ``|du| <= du_limit`` at every step (eq. 26, Table I: 1 deg).
     input_lower, input_upper : array_like, shape (m,), optional
         Absolute bounds on the updated input ``u^k + du`` (+-inf for none on an input).
+    feedforward_change_limit : float or array_like, shape (m,), optional
+        Bound on the change of the feedforward actually flown:
+        ``|(u^k + du) - u_ff^k| <= feedforward_change_limit`` at every step. ``du_limit``
+        bounds the change of the *applied* input ``u^k`` (feedforward plus feedback); the
+        next feedforward is ``u^k + du``, so without this bound it moves by ``du`` plus
+        this lap's feedback. None (default): no such bound.
 
     Raises
     ------
@@ -264,10 +270,16 @@ class EconomicProblem:
     du_limit: float | ArrayLike = np.inf
     input_lower: ArrayLike | None = None
     input_upper: ArrayLike | None = None
+    feedforward_change_limit: float | ArrayLike | None = None
 
     def __post_init__(self) -> None:
         if np.any(np.asarray(self.du_limit, dtype=float) < 0):
             raise ConfigurationError(f"du_limit must be non-negative, got {self.du_limit}")
+        if self.feedforward_change_limit is not None:
+            limit = np.asarray(self.feedforward_change_limit, dtype=float)
+            if np.isnan(limit).any() or (limit < 0).any():
+                raise ConfigurationError(f"feedforward_change_limit must be non-negative, "
+                                         f"got {self.feedforward_change_limit}")
         object.__setattr__(self, "constraints", tuple(self.constraints))
         bounds = {}
         for name in ("input_lower", "input_upper"):
@@ -522,6 +534,9 @@ class EconomicLP:
                          _per_input(problem.input_lower, m, "input_lower"))
         self._u_upper = (None if problem.input_upper is None else
                          _per_input(problem.input_upper, m, "input_upper"))
+        self._ff_limit = (None if problem.feedforward_change_limit is None else
+                          _per_input(problem.feedforward_change_limit, m,
+                                     "feedforward_change_limit"))
 
     @property
     def n_rows(self) -> int:
@@ -565,6 +580,7 @@ class EconomicLP:
         u_nominal: NDArray[np.float64],
         dx0: NDArray[np.float64] | None = None,
         method: str = "adjoint",
+        u_feedforward: NDArray[np.float64] | None = None,
     ) -> LPResult:
         """Solve the LP about a nominal lap.
 
@@ -579,6 +595,9 @@ class EconomicLP:
         dx0 : ndarray, shape (n,), optional
             Deviation of the next lap's start state; zero as in the paper if omitted.
         method : {'adjoint', 'full'}
+        u_feedforward : ndarray, shape (N, m), optional
+            The feedforward the lap was flown with, on the path steps; needed (only) with
+            the problem's ``feedforward_change_limit``.
 
         Returns
         -------
@@ -612,6 +631,9 @@ class EconomicLP:
         row_lo = self._row_lower - offset
         row_hi = self._row_upper - offset
         col_lo, col_hi = self._column_bounds(u_nominal)
+        if self._ff_limit is not None:
+            col_lo, col_hi = self._feedforward_change_bounds(u_nominal, u_feedforward, col_lo,
+                                                             col_hi)
         if np.isnan(col_lo).any() or np.isnan(col_hi).any():
             bad = int(np.flatnonzero(np.isnan(col_lo) | np.isnan(col_hi))[0])
             raise FlexILCError(f"economic LP: the input bound of du[{bad // m}, {bad % m}] is "
@@ -711,6 +733,29 @@ class EconomicLP:
         if self._u_upper is not None:
             hi = np.minimum(hi, (self._u_upper - u_nominal).ravel())
         return lo, hi
+
+    def _feedforward_change_bounds(self, u_nominal, u_feedforward, lo, hi):
+        """The column bounds narrowed by ``|u^k + du - u_ff^k| <= feedforward_change_limit``."""
+        if u_feedforward is None:
+            raise ConfigurationError("the problem has a feedforward_change_limit: solve needs "
+                                     "u_feedforward, the feedforward the lap was flown with")
+        N, m = self.n_steps, self.n_inputs
+        u_ff = np.asarray(u_feedforward, dtype=float)
+        if u_ff.shape != (N, m):
+            raise ConfigurationError(f"u_feedforward must have shape ({N}, {m}), got "
+                                     f"{u_ff.shape}")
+        feedback = (u_ff - u_nominal).ravel()  # du that leaves the feedforward as it was
+        limit = np.tile(self._ff_limit, N)
+        lo2, hi2 = np.maximum(lo, feedback - limit), np.minimum(hi, feedback + limit)
+        empty = np.flatnonzero(lo2 > hi2)
+        if empty.size:
+            k = int(empty[0])
+            raise InfeasibleUpdateError(
+                f"economic LP: the feedforward-change limit {self._ff_limit[k % m]:g} and the "
+                f"input-change limit cannot both hold at step {k // m} (input {k % m}): the "
+                f"lap's feedback there is {-feedback[k]:.4g}, more than the two limits "
+                f"together ({empty.size} of {N * m} inputs)")
+        return lo2, hi2
 
     def _load(self, cost, col_lo, col_hi, A_rows, row_lo, row_hi) -> highspy.Highs:
         # numpy's +-inf is HiGHS's infinity (highspy.kHighsInf == inf): bounds pass as they are

@@ -296,7 +296,9 @@ class FlexibleTimeILC:
         dx0 = None
         if next_initial_state is not None and settings.use_start_deviation:
             dx0 = plant.state_difference(next_initial_state, x_nodes[0])
-        lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method)
+        u_feedforward = (reference.feedforward(self.s_steps)
+                         if self.problem.feedforward_change_limit is not None else None)
+        lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method, u_feedforward)
         timings["lp_solve"] = lp.solve_ms
         lap_time("lp_total")
         timings["lp_build"] = timings["lp_total"] - lp.solve_ms

@@ -172,7 +172,10 @@ def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True
     weights = np.zeros(4)
     weights[V_INDEX] = 1.0  # Psi_v of eq. (29): sum of dv over the path steps
     problem = EconomicProblem(LinearObjective(weights, sense="maximize"), constraints,
-                              du_limit=math.radians(params.du_lim_deg))
+                              du_limit=math.radians(params.du_lim_deg),
+                              feedforward_change_limit=(math.radians(params.ff_change_lim_deg)
+                                                        if params.ff_change_lim_deg > 0
+                                                        else None))
     ilc = FlexibleTimeILC(plant, problem, settings or ILCSettings(ds=params.ds))
     simulator = AWESimulator(plant, pursuit, polar, params.tau_v_s, params.tau_psi_s,
                              compiled=compiled, dt=params.dt_s,

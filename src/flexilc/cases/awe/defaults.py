@@ -81,6 +81,11 @@ class AWEParameters:
         as ``waypoint_margin_m`` shrinks the boxes. Without it 15 of 45 discrete laps ended
         outside +-25 deg once the window bound (from lap 31; worst -25.34 deg). Smaller than
         ``final_heading_tol_deg``.
+    ff_change_lim_deg : float
+        Not in the paper; 0 (default) for none. Bounds the change of the feedforward
+        actually flown from one lap to the next, per path step (deg): ``du_lim_deg`` bounds
+        the change of the applied input (feedforward plus feedback), and the next
+        feedforward also moves by this lap's feedback.
     du_lim_deg : float
         Largest change of the input per path step per iteration, delta u_lim = 1 deg
         (Table I, eq. (31)).
@@ -123,6 +128,7 @@ class AWEParameters:
     max_path_distance_m: float = 10.0
     max_lap_time_s: float = 120.0
     final_heading_margin_deg: float = 1.0
+    ff_change_lim_deg: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waypoints", tuple(float(w) for w in self.waypoints))
@@ -133,7 +139,7 @@ class AWEParameters:
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ConfigurationError(f"{name} must be a positive number, got {value!r}")
         non_negative = ("tol_x_m", "tol_y_m", "waypoint_margin_m", "final_heading_tol_deg",
-                        "du_lim_deg", "final_heading_margin_deg")
+                        "du_lim_deg", "final_heading_margin_deg", "ff_change_lim_deg")
         for name in non_negative:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
