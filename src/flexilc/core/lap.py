@@ -12,6 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 from .errors import FlexILCError
 from .kernels import interpolate_rows, interpolation_indices
 from .paths import Path
+from .plant import real_numbers
 from .projection import track_path_positions
 
 __all__ = ["LapRecord", "SparseLapWarning", "reparameterize"]
@@ -286,19 +287,10 @@ def interpolate(values: NDArray[np.float64], i: NDArray[np.intp], w: NDArray[np.
 def _real_array(value, name: str) -> NDArray[np.float64]:
     """``value`` as a float array; a FlexILCError naming ``name`` if it holds no real
     numbers (complex values are accepted when their imaginary parts are zero)."""
-    try:
-        a = np.asarray(value)
-    except Exception as error:  # noqa: BLE001 - e.g. a ragged list
-        raise FlexILCError(f"lap record: {name} is not an array of real numbers "
-                           f"({error})") from None
-    if a.dtype.kind == "c":
-        if np.any(a.imag != 0):
-            raise FlexILCError(f"lap record: {name} is complex, with non-zero imaginary parts")
-        a = a.real
-    if a.dtype.kind not in "biuf":
-        raise FlexILCError(f"lap record: {name} of dtype {a.dtype} ({type(value).__name__}) "
-                           f"is not real numbers")
-    return a.astype(float, copy=False)
+    a, reason = real_numbers(value)
+    if a is None:
+        raise FlexILCError(f"lap record: {name}: {reason}")
+    return a
 
 
 def _columns(a: NDArray[np.float64], name: str, shape: str) -> NDArray[np.float64]:

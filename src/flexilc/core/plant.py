@@ -36,7 +36,8 @@ from .compiled import (
 from .errors import ConfigurationError, FlexILCError
 from .kernels import wrap_angles
 
-__all__ = ["Plant", "CompiledModel", "complex_step_jacobians", "finite_difference_jacobians"]
+__all__ = ["Plant", "CompiledModel", "complex_step_jacobians", "finite_difference_jacobians",
+           "real_numbers"]
 
 Dynamics = Callable[[NDArray, NDArray], NDArray]
 Jacobians = Callable[[NDArray, NDArray], tuple[NDArray, NDArray]]
@@ -286,25 +287,46 @@ def _call(function, what: str, x, u):
             f"{error}") from error
 
 
+def real_numbers(value) -> tuple[NDArray[np.float64] | None, str]:
+    """``value`` as a float array, or ``(None, why not)``: the one check of "real numbers"
+    that the plant's probe and :class:`~flexilc.core.lap.LapRecord` share (complex values
+    pass when their imaginary parts are zero, as complex-step plants return them).
+
+    Parameters
+    ----------
+    value : object
+        What a plant function returned, or what a lap record was given.
+
+    Returns
+    -------
+    array : ndarray or None
+        The values as float64 (None when they are not real numbers).
+    reason : str
+        Empty, or why ``value`` is not an array of real numbers.
+    """
+    try:
+        a = np.asarray(value)
+    except Exception as error:  # noqa: BLE001 - e.g. a ragged list
+        return None, f"{type(value).__name__}, not an array ({error})"
+    if a.dtype.kind == "c":
+        with np.errstate(all="ignore"):
+            if np.any(a.imag != 0):
+                return None, "complex values with non-zero imaginary parts"
+        a = a.real
+    if a.dtype.kind not in "biuf":
+        return None, f"{type(value).__name__} of dtype {a.dtype}, not real numbers"
+    return a.astype(float, copy=False), ""
+
+
 def _real_array(value, what: str, expected: tuple[int, ...], x, u, detail: str = ""
                 ) -> NDArray[np.float64]:
     """``value`` as a float array of shape ``expected``; else a ConfigurationError that
     names the expected and the returned shape (``detail``: what the expected shape is)."""
     where = f"for x of shape {x.shape} and u of shape {u.shape} (the probe)"
-    try:
-        a = np.asarray(value)
-    except Exception as error:  # noqa: BLE001 - e.g. a ragged list
-        raise ConfigurationError(f"the plant's {what} returned {type(value).__name__} "
-                                 f"{where}, not an array: {error}") from None
-    if a.dtype.kind == "c":
-        with np.errstate(all="ignore"):
-            if np.any(a.imag != 0):
-                raise ConfigurationError(f"the plant's {what} returned complex values {where}: "
-                                         f"a model of real states must return real numbers")
-        a = a.real
-    if a.dtype.kind not in "biuf":
-        raise ConfigurationError(f"the plant's {what} returned {type(value).__name__} of "
-                                 f"dtype {a.dtype} {where}, not real numbers")
+    a, reason = real_numbers(value)
+    if a is None:
+        raise ConfigurationError(f"the plant's {what} returned {reason} {where}: a model of "
+                                 f"real states must return real numbers")
     if a.shape != expected:
         hint = ""
         if sorted(a.shape) == sorted(expected):
