@@ -183,3 +183,28 @@ def test_a_non_finite_state_ends_the_lap_with_a_named_path_lost_error():
             assert np.isfinite(trajectory.state).all() and trajectory.state[-1, 0] <= 4.5
         else:
             pytest.fail("a NaN state was flown on")
+
+
+def test_feedback_jacobians_match_the_path_followers_analytic_gain():
+    # u_fb = [0, -k_lat e - k_head (theta - theta_path)], e the offset along the left normal:
+    # dK/dx = [0, -k_lat n_x, -k_lat n_y, 0, -k_head] in the second row. Central
+    # differences of a law linear in (x, y, theta) are exact up to rounding ~eps |u| / h:
+    # 1e-9; compiled and Python paths agree to the same
+    from flexilc.core import feedback_jacobians
+
+    setup = build()
+    follower = PathFollower()
+    path = setup.path
+    s = np.linspace(0.0, 1.0, 9, endpoint=False)
+    p, d1 = path.evaluate(s), path.evaluate(s, 1)
+    theta = np.arctan2(d1[:, 1], d1[:, 0])
+    x = np.column_stack([p + 0.05, np.full(len(s), 2.0), theta + 0.02])
+    compiled = feedback_jacobians(setup.simulator.feedback, x, s, path, 2)
+    python = feedback_jacobians(lambda x, s, path: follower(x, s, path), x, s, path, 2)
+    unit = d1 / np.linalg.norm(d1, axis=1)[:, None]
+    normal = np.column_stack([-unit[:, 1], unit[:, 0]])
+    expected = np.zeros((len(s), 2, 4))
+    expected[:, 1, 0:2] = -follower.k_lat * normal
+    expected[:, 1, 3] = -follower.k_head
+    assert_allclose(compiled, expected, rtol=0, atol=1e-9)
+    assert_allclose(python, compiled, rtol=0, atol=1e-9)

@@ -53,6 +53,7 @@ OPTIONS = {
     "path_parameterization": ("previous", "nominal", "predicted"),
     "feedforward_interpolation": ("linear", "zoh"),
     "lp_method": ("adjoint", "full"),
+    "start_deviation_model": ("open_loop", "closed_loop"),
 }
 COMBINATIONS = (
     {"linearization": "node", "feedforward_interpolation": "zoh"},
@@ -157,6 +158,10 @@ def test_option_takes_effect(changes, mode):
                for a, b in zip(base.laps, result.laps, strict=True))
     if "lp_method" in changes:
         assert diff < 1e-9
+    elif "start_deviation_model" in changes and mode == "discrete":
+        # every discrete lap starts from the same state: dx_0 is micrometres, and how it
+        # propagates changes the laps by no more than that (measured below 1e-6 m)
+        assert diff < 1e-5
     else:
         assert diff > 1e-4
 

@@ -250,3 +250,48 @@ def test_why_continuous_operation_drops_the_start_deviation():
     with pytest.raises(flexilc.InfeasibleUpdateError):
         ilc.update(lap_2, reference_2, end_2)
     assert setup.ilc.update(lap_2, reference_2, end_2).lp.status == "Optimal"
+
+
+def test_closed_loop_start_deviation_model_flies_continuous_laps_with_dx0():
+    # with the start deviation used, the paper's open-loop propagation of dx_0 makes the LP
+    # infeasible at lap 2 (measured); through the closed loop A + B K of the path follower
+    # 20 continuous laps are flown with every box kept. Prediction error measured: 1-9 mm
+    # but 27 mm on lap 3 (while the learned circuit still moves most); bound 4 cm
+    from examples.unicycle.main import build, waypoint_positions
+
+    from flexilc import FlexibleTimeILC, ILCSettings, InfeasibleUpdateError, run_laps
+
+    setup = build(mode="continuous")
+    results = {}
+    for model in ("open_loop", "closed_loop"):
+        settings = ILCSettings(ds=setup.settings.ds, start_deviation_model=model)
+        ilc = FlexibleTimeILC(setup.plant, setup.problem, settings,
+                              feedback=setup.simulator.feedback)
+        results[model] = run_laps(setup.simulator, ilc, setup.initial_reference,
+                                  setup.initial_state, 20, "continuous")
+    assert isinstance(results["open_loop"].error, InfeasibleUpdateError)
+    closed = results["closed_loop"]
+    assert closed.error is None and len(closed.laps) == 20
+    for lap in closed.laps:
+        offset = np.abs(waypoint_positions(lap, setup.settings.waypoints)
+                        - setup.waypoint_centers)
+        assert offset.max() <= setup.settings.tolerance_m
+    errors = [np.linalg.norm(b.update.state_nominal[:, :2] - a.update.state_predicted[:, :2],
+                             axis=1).max() for a, b in zip(closed.laps[:-1], closed.laps[1:],
+                                                           strict=True)]
+    assert max(errors) < 0.04
+    # and it learns: the mean speed rises from the 2 m/s of lap 1
+    assert np.mean(closed.laps[-1].trajectory.state[:, 2]) > 2.8
+
+
+def test_closed_loop_model_needs_the_feedback():
+    from examples.unicycle.main import build
+
+    from flexilc import ConfigurationError, FlexibleTimeILC, ILCSettings
+
+    setup = build()
+    with pytest.raises(ConfigurationError, match="needs the feedback"):
+        FlexibleTimeILC(setup.plant, setup.problem,
+                        ILCSettings(ds=setup.settings.ds, start_deviation_model="closed_loop"))
+    with pytest.raises(ConfigurationError, match="start_deviation_model"):
+        ILCSettings(start_deviation_model="closed")

@@ -54,6 +54,7 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
             "linearization": (_ILC, "linearization", str),
             "feedforward_interpolation": (_ILC, "feedforward_interpolation", str),
             "path_parameterization": (_ILC, "path_parameterization", str),
+            "start_deviation_model": (_ILC, "start_deviation_model", str),
             "lp_method": (_ILC, "lp_method", str)},
     "control": {"lead": (_AWE, "lead", float), "dt_s": (_AWE, "dt_s", float),
                 "max_path_distance_m": (_AWE, "max_path_distance_m", float),

@@ -44,6 +44,7 @@ from .simulate import (
     FeedbackLaw,
     LapTrajectory,
     closed_loop_lap,
+    feedback_jacobians,
     rk4_step,
     wrap_angle,
 )
@@ -51,7 +52,8 @@ from .simulate import (
 __all__ = [
     "CompiledFeedback", "CompiledModel", "DYNAMICS_SIGNATURE", "FEEDBACK_SIGNATURE",
     "FEEDBACK_WORK_SIZE",
-    "JACOBIANS_SIGNATURE", "LapStart", "SparseLapWarning", "kernels", "closed_loop_lap",
+    "JACOBIANS_SIGNATURE", "LapStart", "SparseLapWarning", "feedback_jacobians", "kernels",
+    "closed_loop_lap",
     "finite_difference_jacobians", "kernel",
     "project_points", "typed_kernel",
     "ClosedLoopSimulator", "ConfigurationError", "EconomicLP", "EconomicProblem",

@@ -581,6 +581,7 @@ class EconomicLP:
         dx0: NDArray[np.float64] | None = None,
         method: str = "adjoint",
         u_feedforward: NDArray[np.float64] | None = None,
+        Ad_free: NDArray[np.float64] | None = None,
     ) -> LPResult:
         """Solve the LP about a nominal lap.
 
@@ -598,6 +599,12 @@ class EconomicLP:
         u_feedforward : ndarray, shape (N, m), optional
             The feedforward the lap was flown with, on the path steps; needed (only) with
             the problem's ``feedforward_change_limit``.
+        Ad_free : ndarray, shape (N, n, n), optional
+            The discrete model that propagates the start deviation ``dx0`` (default ``Ad``,
+            the paper's open loop): the closed loop ``exp((A + B K) ds)`` when the feedback
+            acts on the deviation from the next reference (``ILCSettings`` option
+            ``start_deviation_model='closed_loop'``). ``dx`` is then the forced response
+            to ``du`` (through ``Ad``) plus the free response to ``dx0`` (through it).
 
         Returns
         -------
@@ -618,6 +625,8 @@ class EconomicLP:
         N, n, m = self.n_steps, self.n_states, self.n_inputs
         dx0 = np.zeros(n) if dx0 is None else np.asarray(dx0, dtype=float)
         coeff_u, coeff_0 = self.functional_coefficients(Ad, Bd, method)
+        if Ad_free is not None:  # dx0 propagates through its own model: its own sweep
+            coeff_0 = self.functional_coefficients(Ad_free, Bd, method)[1]
         free = coeff_0 @ dx0  # effect of dx_0 on every functional
         cost = self._sign * (coeff_u[0] + self._wu_flat)
         A_rows = coeff_u[1:]
@@ -674,7 +683,11 @@ class EconomicLP:
             elif abs(activity[r] - row_hi[r]) <= scale[r]:
                 active.append(self.row_names[r] + " upper")
         at_bound = int(np.sum((np.abs(du - col_lo) <= 1e-9) | (np.abs(du - col_hi) <= 1e-9)))
-        dx = propagate(Ad, Bd, du.reshape(N, m), dx0)
+        if Ad_free is None:
+            dx = propagate(Ad, Bd, du.reshape(N, m), dx0)
+        else:
+            dx = (propagate(Ad, Bd, du.reshape(N, m), np.zeros(n))
+                  + propagate(Ad_free, Bd, np.zeros((N, m)), dx0))
         objective = float(coeff_u[0] @ du + self._wu_flat @ du + free[0])
         result = LPResult(
             status=status, success=success, objective=objective, du=du.reshape(N, m), dx=dx,

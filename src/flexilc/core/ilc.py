@@ -35,10 +35,12 @@ from .economic_lp import EconomicLP, EconomicProblem, LPResult
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
 from .kernels import regrid_on_normals
 from .lap import LapRecord, interpolate, interpolation_weights
+from .lifting import propagate
 from .path_dynamics import path_jacobians
 from .paths import Path
 from .plant import Plant
 from .reference import FEEDFORWARD_INTERPOLATIONS, Feedforward, Reference, path_through_prediction
+from .simulate import FeedbackLaw, feedback_jacobians
 from .warmup import UpdateWarmUp
 
 __all__ = ["ILCSettings", "ILCUpdate", "FlexibleTimeILC"]
@@ -78,6 +80,14 @@ class ILCSettings:
         Use the actual deviation of the next lap's start state (``dx_0``) when one is given to
         :meth:`FlexibleTimeILC.update` (angle states on the nearest branch, see
         :class:`Plant` ``angle_states``); False forces ``dx_0 = 0`` as printed in the paper.
+    start_deviation_model : {'open_loop', 'closed_loop'}
+        How the lifted model propagates the start deviation ``dx_0``. 'open_loop' (default,
+        the paper's form): through A(s), the plant with the feedback folded into the
+        input. 'closed_loop': through the closed loop linearised along the lap flown,
+        ``A_cl(s) = A(s) + B(s) K(s)`` with ``K`` the feedback law's Jacobian with respect to
+        the state on the reference path (central differences; needs the ``feedback`` of
+        :class:`FlexibleTimeILC`): the feedback pulls a lap that starts off the next
+        reference back onto it, which the open loop over-predicts.
     single_thread : bool
         Kept for compatibility; no effect. The update once limited BLAS/OpenMP pools to one
         thread; since its batched linear algebra runs in compiled kernels it makes no BLAS
@@ -91,6 +101,7 @@ class ILCSettings:
     path_parameterization: str = "previous"
     use_start_deviation: bool = True
     single_thread: bool = True
+    start_deviation_model: str = "open_loop"
 
     def __post_init__(self) -> None:
         if not self.ds > 0:
@@ -108,6 +119,9 @@ class ILCSettings:
         if self.path_parameterization not in ("previous", "nominal", "predicted"):
             raise ConfigurationError(f"path_parameterization must be 'previous', 'nominal' or "
                                      f"'predicted', got {self.path_parameterization!r}")
+        if self.start_deviation_model not in ("open_loop", "closed_loop"):
+            raise ConfigurationError(f"start_deviation_model must be 'open_loop' or "
+                                     f"'closed_loop', got {self.start_deviation_model!r}")
         if self.feedforward_interpolation not in FEEDFORWARD_INTERPOLATIONS:
             raise ConfigurationError(f"feedforward_interpolation must be one of "
                                      f"{FEEDFORWARD_INTERPOLATIONS}")
@@ -172,6 +186,9 @@ class FlexibleTimeILC:
         The path whose curvilinear coordinates parameterise every updated reference path
         with ``path_parameterization='nominal'``. Defaults to the path of the first reference
         passed to :meth:`update`.
+    feedback : FeedbackLaw, optional
+        The feedback that flies the laps (the simulator's); needed for
+        ``start_deviation_model='closed_loop'``.
 
     Examples
     --------
@@ -181,11 +198,15 @@ class FlexibleTimeILC:
     """
 
     def __init__(self, plant: Plant, problem: EconomicProblem, settings: ILCSettings | None = None,
-                 nominal_path: Path | None = None):
+                 nominal_path: Path | None = None, feedback: FeedbackLaw | None = None):
         self.plant = plant
+        self.feedback = feedback
         self.nominal_path = nominal_path
         self.problem = problem
         self.settings = settings or ILCSettings()
+        if self.settings.start_deviation_model == "closed_loop" and feedback is None:
+            raise ConfigurationError("start_deviation_model='closed_loop' needs the feedback "
+                                     "law: FlexibleTimeILC(..., feedback=...)")
         N = self.settings.n_steps
         self.lp = EconomicLP(problem, N, plant.n_states, plant.n_inputs)
         ds = self.settings.ds
@@ -296,9 +317,25 @@ class FlexibleTimeILC:
         dx0 = None
         if next_initial_state is not None and settings.use_start_deviation:
             dx0 = plant.state_difference(next_initial_state, x_nodes[0])
+            if settings.start_deviation_model == "closed_loop":
+                # a start offset along the path is a shift of s, not a deviation: the
+                # deviation at s = 0 is the start state moved back along the lap by it
+                pos = list(plant.position_indices)
+                tangent = (x_nodes[1, pos] - x_nodes[0, pos]) / settings.ds
+                shift = float(dx0[pos] @ tangent / (tangent @ tangent))
+                dx0 = dx0 - shift * (x_nodes[1] - x_nodes[0]) / settings.ds
         u_feedforward = (reference.feedforward(self.s_steps)
                          if self.problem.feedforward_change_limit is not None else None)
-        lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method, u_feedforward)
+        Ad_free = None
+        if dx0 is not None and settings.start_deviation_model == "closed_loop":
+            # the feedback pulls a lap that starts off its reference back onto it: dx0
+            # propagates through the closed loop A + B K, linearised along the lap flown
+            xs, ss = ((x_steps, self.s_steps) if settings.linearization == "midpoint"
+                      else (x_nodes[:-1], self.s_nodes[:-1]))
+            K = feedback_jacobians(self.feedback, xs, ss, reference.path, plant.n_inputs)
+            Ad_free = zoh_discretize(A + B @ K, B, settings.ds)[0]
+        lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method, u_feedforward,
+                           Ad_free)
         timings["lp_solve"] = lp.solve_ms
         lap_time("lp_total")
         timings["lp_build"] = timings["lp_total"] - lp.solve_ms
@@ -309,6 +346,13 @@ class FlexibleTimeILC:
 
         predicted = raw_predicted = x_nodes + lp.dx  # x^k + dx on the grid, before re-gridding
         u_next = raw_u_next = u_steps + lp.du
+        free = None
+        if Ad_free is not None:
+            # the next reference is the forced response (where the feedback takes the lap);
+            # the lap itself is predicted to start dx0 off it and converge onto it
+            forced = propagate(Ad, Bd, lp.du, np.zeros(plant.n_states))
+            free = lp.dx - forced
+            predicted = x_nodes + forced
         if self.nominal_path is None:
             self.nominal_path = reference.path
         if settings.path_parameterization != "predicted":
@@ -316,6 +360,8 @@ class FlexibleTimeILC:
                       else reference.path)
             predicted, u_next = self._to_path_coordinates(anchor, predicted, u_next)
         path_next = path_through_prediction(predicted[:, list(plant.position_indices)])
+        if free is not None:
+            predicted = predicted + free
         # step q's input value belongs to [s_q, s_q+1): stored at its middle
         feedforward = Feedforward(u_next, 0.5 * settings.ds, settings.ds,
                                   settings.feedforward_interpolation)

@@ -40,7 +40,7 @@ from .plant import Plant
 from .reference import Reference
 
 __all__ = ["FeedbackLaw", "CompiledFeedback", "LapTrajectory", "ClosedLoopSimulator",
-           "closed_loop_lap", "wrap_angle", "rk4_step"]
+           "closed_loop_lap", "feedback_jacobians", "wrap_angle", "rk4_step"]
 
 FeedbackLaw = Callable[[NDArray[np.float64], float, Path], NDArray[np.float64]]
 """``feedback(x, s, path) -> u_fb``; must vanish when ``x`` is on ``path`` at ``s``.
@@ -337,6 +337,100 @@ def closed_loop_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, 
             x[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         step += 1
     return T, X, U, S, row, status
+
+
+@typed_kernel(types.float64[:, :, ::1](FeedbackFunction, types.float64[::1],
+                                        types.float64[:, ::1], types.float64[::1], types.int64,
+                                        types.float64[::1], types.float64[:, :, ::1],
+                                        types.int64))
+def feedback_jacobian_rows(feedback, params, x, s, kind, path_params, path_coef,
+                           m):  # pragma: no cover - compiled
+    """``d u_fb / dx`` at each row of ``x`` (path position ``s`` held), central differences.
+
+    The step of state ``j`` is ``6e-6 max(1, |x_j|)`` (about the cube root of machine
+    epsilon, as :func:`~flexilc.core.plant.finite_difference_jacobians`).
+
+    Parameters
+    ----------
+    feedback, params : function, ndarray
+        A feedback kernel of :data:`~flexilc.core.compiled.FEEDBACK_SIGNATURE` and its
+        constants.
+    x : ndarray, shape (K, n)
+        States.
+    s : ndarray, shape (K,)
+        Their path positions on the reference path.
+    kind, path_params, path_coef :
+        The reference path (``Path.kernel_spec()``).
+    m : int
+        Number of inputs.
+
+    Returns
+    -------
+    ndarray, shape (K, m, n)
+    """
+    K, n = x.shape
+    out = np.empty((K, m, n))
+    xk = np.empty(n)
+    plus = np.empty(m)
+    minus = np.empty(m)
+    work = np.zeros(FEEDBACK_WORK_SIZE)
+    for k in range(K):
+        for i in range(n):
+            xk[i] = x[k, i]
+        for j in range(n):
+            h = 6e-6 * max(1.0, abs(xk[j]))
+            xk[j] = x[k, j] + h
+            feedback(xk, s[k], kind, path_params, path_coef, params, work, plus)
+            xk[j] = x[k, j] - h
+            feedback(xk, s[k], kind, path_params, path_coef, params, work, minus)
+            xk[j] = x[k, j]
+            for i in range(m):
+                out[k, i, j] = (plus[i] - minus[i]) / (2.0 * h)
+    return out
+
+
+def feedback_jacobians(feedback: FeedbackLaw, x: NDArray, s: NDArray, path: Path,
+                       n_inputs: int) -> NDArray[np.float64]:
+    """``K = d u_fb / dx`` of a feedback law at states ``x`` with path positions ``s``.
+
+    Central differences with the path position held (the path-domain deviation is at the
+    same s); one compiled pass for a :class:`CompiledFeedback`, a Python loop otherwise.
+
+    Parameters
+    ----------
+    feedback : FeedbackLaw
+        The law (``feedback(x, s, path) -> u_fb``).
+    x : ndarray, shape (K, n)
+        States (on or near ``path``).
+    s : ndarray, shape (K,)
+        Their path positions.
+    path : Path
+        The reference path.
+    n_inputs : int
+        m.
+
+    Returns
+    -------
+    ndarray, shape (K, m, n)
+    """
+    x = np.ascontiguousarray(x, dtype=float)
+    s = np.ascontiguousarray(s, dtype=float)
+    if isinstance(feedback, CompiledFeedback):
+        kind, params, coef = path.kernel_spec()
+        return feedback_jacobian_rows(feedback.pointer, feedback.params, x, s, kind,
+                                      np.ascontiguousarray(params, dtype=float),
+                                      np.ascontiguousarray(coef, dtype=float), n_inputs)
+    K, n = x.shape
+    out = np.empty((K, n_inputs, n))
+    for k in range(K):
+        for j in range(n):
+            h = 6e-6 * max(1.0, abs(x[k, j]))
+            up, down = x[k].copy(), x[k].copy()
+            up[j] += h
+            down[j] -= h
+            out[k, :, j] = (np.asarray(feedback(up, s[k], path), dtype=float)
+                            - np.asarray(feedback(down, s[k], path), dtype=float)) / (2 * h)
+    return out
 
 
 @dataclass

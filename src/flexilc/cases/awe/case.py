@@ -176,7 +176,8 @@ def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True
                               feedforward_change_limit=(math.radians(params.ff_change_lim_deg)
                                                         if params.ff_change_lim_deg > 0
                                                         else None))
-    ilc = FlexibleTimeILC(plant, problem, settings or ILCSettings(ds=params.ds))
+    ilc = FlexibleTimeILC(plant, problem, settings or ILCSettings(ds=params.ds),
+                          feedback=pursuit.feedback)
     simulator = AWESimulator(plant, pursuit, polar, params.tau_v_s, params.tau_psi_s,
                              compiled=compiled, dt=params.dt_s,
                              max_lap_time=params.max_lap_time_s,
