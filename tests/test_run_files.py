@@ -230,3 +230,28 @@ def test_plot_warnings_are_one_line_each_and_figures_replaced_whole(tmp_path, ca
     assert err.startswith("flexilc: warning:") and "iterations.csv" in err
     assert "RunFilesWarning" not in err
     assert not list(out.glob(".*.tmp*"))  # no temporary file left beside the figures
+
+
+def test_on_update_error_keep_feedforward_flies_on_and_records_each_failure(tmp_path):
+    # the fold of du 4 deg (lap 59) with run.on_update_error = "keep_feedforward": the run
+    # goes on with the last feedforward, every lap after flies the same reference (the
+    # same lap, the same fold), and each failure is recorded in its row
+    out = tmp_path / "run"
+    assert main(["run", "--laps", "64", "--out", str(out), "--quiet", "--set",
+                 "ilc.du_lim_deg=4", "--set", 'run.on_update_error="keep_feedforward"']) == 0
+    rows = [row.split(",") for row in _laps(out)]
+    assert len(rows) == 64
+    failed = [row for row in rows if row[7] == "not solved"]
+    assert failed and rows[-1][7] == "not solved"
+    first = rows.index(failed[0])
+    assert all(row[4] == rows[first][4] for row in rows[first:])  # the same lap again
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stopped_reason"] == "completed"
+    assert summary["updates_failed"] == len(failed) and summary["converged"] is False
+
+
+def test_on_update_error_is_checked():
+    case = build_awe_case()
+    with pytest.raises(FlexILCError, match="on_update_error"):
+        run_laps(case.simulator, case.ilc, case.initial_reference, case.initial_state, 1,
+                 on_update_error="ignore")

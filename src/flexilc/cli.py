@@ -86,7 +86,8 @@ def _cmd_run(args) -> int:
 
     if remaining > 0:
         result = run_laps(case.simulator, case.ilc, reference, case.initial_state, remaining,
-                          config.mode, on_lap, first_lap=done + 1, start=start, keep_laps=1)
+                          config.mode, on_lap, first_lap=done + 1, start=start, keep_laps=1,
+                          on_update_error=config.on_update_error)
     else:
         from .core import RunResult
 

@@ -8,7 +8,8 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
               du_lim_deg, ds, linearization, feedforward_interpolation,
               path_parameterization, lp_method
     [control] lead, dt_s, max_path_distance_m, max_lap_time_s
-    [run]     laps, mode ('discrete' | 'continuous'), convergence_tol
+    [run]     laps, mode ('discrete' | 'continuous'), convergence_tol, on_update_error
+              ('stop' | 'keep_feedforward')
 
 An unknown section or key, a key outside any section, a value of the wrong type or out of
 range (NaN and inf included), or a file that is not UTF-8 TOML raises
@@ -60,7 +61,8 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
                 "max_path_distance_m": (_AWE, "max_path_distance_m", float),
                 "max_lap_time_s": (_AWE, "max_lap_time_s", float)},
     "run": {"laps": (_RUN, "laps", int), "mode": (_RUN, "mode", str),
-            "convergence_tol": (_RUN, "convergence_tol", float)},
+            "convergence_tol": (_RUN, "convergence_tol", float),
+            "on_update_error": (_RUN, "on_update_error", str)},
 }
 
 
@@ -73,12 +75,14 @@ class RunConfig:
     laps: int = 25
     mode: str = "discrete"
     convergence_tol: float = 0.005
+    on_update_error: str = "stop"
 
     def to_toml(self) -> str:
         """The configuration with every key, as TOML (written to ``config.toml``)."""
         sources = {_AWE: asdict(self.params), _ILC: asdict(self.ilc),
                    _RUN: {"laps": self.laps, "mode": self.mode,
-                          "convergence_tol": self.convergence_tol}}
+                          "convergence_tol": self.convergence_tol,
+                          "on_update_error": self.on_update_error}}
         doc = {section: {key: (list(sources[target][name]) if typ is list
                                else sources[target][name])
                          for key, (target, name, typ) in keys.items()}
@@ -320,6 +324,9 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
     if not config.convergence_tol > 0:
         raise ConfigurationError(f"run.convergence_tol must be positive, "
                                  f"got {config.convergence_tol}")
+    if config.on_update_error not in ("stop", "keep_feedforward"):
+        raise ConfigurationError(f"run.on_update_error must be 'stop' or 'keep_feedforward', "
+                                 f"got {config.on_update_error!r}")
     if not params.du_lim_deg > 0:
         raise ConfigurationError(f"ilc.du_lim_deg: du_lim_deg must be positive (0 allows no "
                                  f"change of the input: nothing can be learned), got "

@@ -128,8 +128,9 @@ def _lap_row(case: AWECase, lap: LapResult, metrics: LapMetrics | None,
 def summarize(rows: list[LapRow], result: RunResult, config: RunConfig) -> dict:
     """The content of ``summary.json``."""
     first, last = rows[0], rows[-1]
-    # a run stopped by an error has not converged, whatever its last EAR step
-    converged = (result.error is None and len(rows) >= 2
+    # a run stopped by an error has not converged, whatever its last EAR step, nor one
+    # whose last update failed (its laps repeat the last feedforward)
+    converged = (result.error is None and len(rows) >= 2 and last.lp_status != "not solved"
                  and abs(last.ear - rows[-2].ear) / last.ear < config.convergence_tol)
     errors = [r.prediction_error_m for r in rows[2:] if not math.isnan(r.prediction_error_m)]
     return {
@@ -151,6 +152,7 @@ def summarize(rows: list[LapRow], result: RunResult, config: RunConfig) -> dict:
         "convergence_rule": f"|EAR_last - EAR_previous| / EAR_last < {config.convergence_tol}",
         "stopped_early": None if result.error is None else str(result.error),
         "stopped_reason": result.stopped_reason,
+        "updates_failed": sum(r.lp_status == "not solved" for r in rows),
     }
 
 
@@ -397,6 +399,8 @@ class RunWriter:
             handle.write(",".join(_format(getattr(row, c)) for c in LAPS_COLUMNS) + "\n")
         if lap.update is not None and lap.next_start is not None:
             self._checkpoint(lap)
+        # a lap whose update failed is not checkpointed: a resumed run flies it again from
+        # the checkpoint before it, and fails (or keeps its feedforward) the same way
         self.rows.append(row)
         return row
 

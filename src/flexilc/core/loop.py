@@ -64,7 +64,10 @@ class LapResult:
         The update computed from this lap (it produced the next lap's reference); None if
         it failed.
     next_start : LapStart or None
-        Where the next lap starts (None when the update failed: there is no next lap).
+        Where the next lap starts (None when the update failed and the run stopped).
+    update_error : BaseException or None
+        Why the update from this lap failed (with ``on_update_error='keep_feedforward'``
+        the next lap was then flown with this lap's reference).
     """
 
     index: int
@@ -72,6 +75,7 @@ class LapResult:
     reference: Reference
     update: ILCUpdate | None
     next_start: LapStart | None = None
+    update_error: BaseException | None = None
 
 
 @dataclass
@@ -140,6 +144,7 @@ def run_laps(
     first_lap: int = 1,
     start: LapStart | None = None,
     keep_laps: int | None = None,
+    on_update_error: str = "stop",
 ) -> RunResult:
     """Run ``n_laps`` iterations of flexible-time economic ILC.
 
@@ -165,6 +170,10 @@ def run_laps(
     keep_laps : int, optional
         Keep only the last ``keep_laps`` laps in :attr:`RunResult.laps` (memory flat in the
         number of laps, for long runs streamed to disk by ``on_lap``); all by default.
+    on_update_error : {'stop', 'keep_feedforward'}
+        What a failed update (an infeasible LP, a fold, NaN in the model...) does: 'stop'
+        the run (default), or 'keep_feedforward': fly the next lap with the same reference
+        and go on (the lap records the error in :attr:`LapResult.update_error`).
 
     Returns
     -------
@@ -176,6 +185,9 @@ def run_laps(
         raise ConfigurationError(f"mode must be one of {MODES}, got {mode!r}")
     if n_laps < 1:
         raise ConfigurationError(f"number of laps must be at least 1, got {n_laps}")
+    if on_update_error not in ("stop", "keep_feedforward"):
+        raise ConfigurationError(f"on_update_error must be 'stop' or 'keep_feedforward', got "
+                                 f"{on_update_error!r}")
     if keep_laps is not None and keep_laps < 1:
         raise ConfigurationError(f"keep_laps must be at least 1, got {keep_laps}")
     x_init = np.asarray(initial_state, dtype=float)
@@ -197,26 +209,29 @@ def run_laps(
                 # sample lies a step past it; using it would bias dx_0 by up to a step)
                 next_start = reparameterize(trajectory.path_position, trajectory.state,
                                             [1.0])[0]
+                following = LapStart(trajectory.state[-1],
+                                     float(trajectory.path_position[-1]) - 1.0,
+                                     (trajectory.state[-2], trajectory.input[-2]))
             else:
                 next_start = x_init
+                following = LapStart(x_init)
             try:
                 update = ilc.update(trajectory, reference, next_start)
             except Exception as error:  # noqa: BLE001 - the lap flown is kept
                 if _interrupt(error):
                     raise KeyboardInterrupt from error
-                lap = LapResult(index, trajectory, reference, None)
+                keep = on_update_error == "keep_feedforward"
+                lap = LapResult(index, trajectory, reference, None,
+                                following if keep else None, update_error=error)
                 kept.append(lap)
                 result.n_laps += 1
-                result.error = error
                 if on_lap is not None:
                     on_lap(lap)
-                break
-            if mode == "continuous":
-                following = LapStart(trajectory.state[-1],
-                                     float(trajectory.path_position[-1]) - 1.0,
-                                     (trajectory.state[-2], trajectory.input[-2]))
-            else:
-                following = LapStart(x_init)
+                if not keep:
+                    result.error = error
+                    break
+                here = following  # the same reference again
+                continue
             lap = LapResult(index, trajectory, reference, update, following)
             kept.append(lap)
             result.n_laps += 1
