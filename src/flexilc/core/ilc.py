@@ -222,6 +222,10 @@ class FlexibleTimeILC:
         # pay for loading compiled kernels now, not at the end of the first lap (~40 ms)
         # (with an empty numba cache they compile in a second process meanwhile)
         self._warm_up = UpdateWarmUp(plant.n_states, plant.n_inputs)
+        if hasattr(plant.dynamics, "load"):
+            # a plant of kernels: its row loops load (or compile) here, in this process,
+            # while an empty cache's warm-up child compiles the rest
+            plant.dynamics.load()
 
     def objective_value(self, state_nodes: NDArray, input_steps: NDArray) -> float:
         """``Psi_x x + Psi_u u`` of a lap on the grid (eq. 21 with the absolute values).

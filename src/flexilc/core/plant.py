@@ -608,6 +608,8 @@ class Plant:
 
         # their shapes are the kernels' (probed directly when the plant is built)
         vector_dynamics._kernel_rows = vector_jacobians._kernel_rows = True
+        vector_dynamics.load = lambda: (dynamics_rows.dispatcher,  # see FlexibleTimeILC
+                                        jacobian_rows.dispatcher if jacobians else None)
         return cls(vector_dynamics, n_states, n_inputs, position_indices, vector_jacobians,
                    state_names, input_names, angle_states, model)
 

@@ -24,7 +24,7 @@ from .lap import interpolate, interpolation_weights
 from .lifting import adjoint_functionals, propagate
 from .path_dynamics import path_jacobians
 from .paths import SplinePath
-from .plant import Plant, dynamics_rows, jacobian_rows
+from .plant import Plant
 
 __all__ = ["warm_up_update_kernels", "UpdateWarmUp"]
 
@@ -66,9 +66,6 @@ def warm_up_update_kernels(n_states: int = 2, n_inputs: int = 1) -> None:
     states[:, :2] = path.evaluate(s)
     regrid_on_normals(kind, params, coef, states, np.zeros((N, m)), s,
                       np.arange(2, dtype=np.intp), 0.02)
-    # the row loops through which the update evaluates a plant written as kernels
-    # (Plant.from_kernels): compiled for their one signature, whatever the plant
-    _ = dynamics_rows.dispatcher, jacobian_rows.dispatcher
 
 
 class UpdateWarmUp:
