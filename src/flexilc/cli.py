@@ -29,81 +29,56 @@ def _new_run_dir() -> Path:
 
 
 def _cmd_run(args) -> int:
-    from .cases.awe import build_awe_case, lap_metrics
     from .config import load_config
-    from .core import ConfigurationError, run_laps
+    from .core import ConfigurationError
     from .plots import plot_run
-    from .results import RunWriter
+    from .runner import run_to_folder
 
     if args.resume:
         if args.config or args.set or args.mode or args.out or args.overwrite:
             raise ConfigurationError("--resume DIR goes on with DIR's own config.toml: give "
                                      "no CONFIG, --set, --mode, --out or --overwrite with it "
                                      "(--laps sets the new total)")
-        out = Path(args.resume)
-        if not (out / "config.toml").is_file():
-            raise ConfigurationError(f"--resume {out}: no config.toml there (not a run folder)")
-        config = load_config(out / "config.toml", [], args.laps, None)
+        out, config, how = Path(args.resume), None, "resume"
+        total = args.laps
     else:
         config = load_config(args.config, args.set, args.laps, args.mode)
         out = Path(args.out) if args.out else _new_run_dir()
-    case = build_awe_case(config.params, settings=config.ilc)
-    # the folder is checked (and config.toml written) before the first lap is flown
-    writer = RunWriter(out, case, config,
-                       "resume" if args.resume else "overwrite" if args.overwrite else "new")
-    reference, start, done = case.initial_reference, None, 0
-    if args.resume:
-        done, reference, start = writer.resume()
-        case.ilc.nominal_path = case.path  # what 'nominal' re-grids on, as in the first run
-    remaining = config.laps - done
-    if args.as_program:
-        # imports done and kernels loaded: what exists now lives until the process exits, so
-        # the collector need not walk it again and again during the run (0.03 s of it)
-        gc.freeze()
-    what = f"resuming after lap {done} of" if args.resume else "AWE case,"
-    print(f"flexilc: {what} {config.laps} laps, {config.mode} operation -> {out}")
-    header = (f"{'lap':>4} {'time s':>8} {'EAR':>8} {'perf m/s':>9} {'miss m':>7} "
-              f"{'boxes':>5} {'hdg err':>8} {'LP':>8} {'upd ms':>7}")
-    if args.quiet or remaining <= 0:  # no bar: plain lines, and tqdm not even imported
-        bar, write = None, print
-    else:
-        from tqdm import tqdm
+        how = "overwrite" if args.overwrite else "new"
+        total = config.laps
+    bar, write = None, print
 
-        bar = tqdm(total=remaining, unit="lap", file=sys.stderr, leave=False)
-        write = tqdm.write  # prints the line above the bar
-    write(header)
+    def before_laps(config, done):
+        nonlocal bar, write
+        what = f"resuming after lap {done} of" if how == "resume" else "AWE case,"
+        print(f"flexilc: {what} {config.laps} laps, {config.mode} operation -> {out}")
+        if not args.quiet and config.laps > done:  # else plain lines, tqdm not even imported
+            from tqdm import tqdm
 
-    n_waypoints = len(case.params.waypoints)
+            bar = tqdm(total=config.laps - done, unit="lap", file=sys.stderr, leave=False)
+            write = tqdm.write  # prints the line above the bar
+        if args.as_program:
+            # imports done and kernels loaded: what exists now lives until the process exits,
+            # so the collector need not walk it again and again during the run (0.03 s of it)
+            gc.freeze()
 
-    def on_lap(lap):
-        m = lap_metrics(case, lap)
-        writer.write_lap(lap, m)
-        write(f"{m.lap:>4} {m.lap_time_s:8.3f} {m.ear:8.4f} {m.performance_index:9.4f} "
-              f"{m.max_waypoint_miss_m:7.3f} {m.waypoints_inside:>3}/{n_waypoints} "
-              f"{m.final_heading_error_deg:8.2f} {m.lp_status:>8} {m.update_ms:7.2f}")
+    def on_lap_done():
         if bar is not None:
             bar.update(1)
 
-    if remaining > 0:
-        result = run_laps(case.simulator, case.ilc, reference, case.initial_state, remaining,
-                          config.mode, on_lap, first_lap=done + 1, start=start, keep_laps=1,
-                          on_update_error=config.on_update_error)
-    else:
-        from .core import RunResult
-
-        result = RunResult(mode=config.mode)
+    outcome = run_to_folder(config, out, how=how, laps=total, on_line=lambda line: write(line),
+                            on_lap_done=on_lap_done, before_laps=before_laps)
     if bar is not None:
         bar.close()
+    result, summary = outcome.result, outcome.summary
     if result.interrupted:
-        print(f"flexilc: interrupted after lap {len(writer.rows)}; the laps flown are in {out} "
-              f"(go on with `flexilc run --resume {out}`)", file=sys.stderr)
-    if not writer.rows:
-        writer.finish(result)
+        print(f"flexilc: interrupted after lap {outcome.laps_written}; the laps flown are in "
+              f"{out} (go on with `flexilc run --resume {out}`)", file=sys.stderr)
+    if not outcome.laps_written:
         if not result.interrupted:
             print(f"flexilc: stopped before completing a lap: {result.stopped_reason}",
                   file=sys.stderr)
         return 130 if result.interrupted else 2
-    summary = writer.finish(result)
     plot_run(out, workers=2 if args.as_program else 1)  # forking only as the program
     print(f"EAR {summary['ear_first']:.3f} -> {summary['ear_last']:.3f} "
           f"({summary['ear_gain_percent']:+.1f}%), lap time ratio last/first "
@@ -114,7 +89,7 @@ def _cmd_run(args) -> int:
     if result.interrupted:
         return 130
     if result.error is not None:
-        print(f"flexilc: stopped after lap {len(writer.rows)} of {config.laps}: "
+        print(f"flexilc: stopped after lap {outcome.laps_written} of {outcome.config.laps}: "
               f"{result.stopped_reason}", file=sys.stderr)
         return 2
     return 0

@@ -1,0 +1,132 @@
+"""Run one configured AWE case into a run folder: what ``flexilc run`` does, as a function.
+
+``flexilc run``, the sweeps of ``flexilc sweep`` and the scenario tables of the study commands
+all run a case through :func:`run_to_folder`, so that a case gives the same numbers and the
+same files whichever of them runs it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from .cases.awe import AWECase, build_awe_case, lap_metrics
+from .config import RunConfig, load_config
+from .core import ConfigurationError, RunResult, run_laps
+from .results import RunWriter
+
+__all__ = ["RunOutcome", "run_to_folder", "LAP_LINE_HEADER"]
+
+LAP_LINE_HEADER = (f"{'lap':>4} {'time s':>8} {'EAR':>8} {'perf m/s':>9} {'miss m':>7} "
+                   f"{'boxes':>5} {'hdg err':>8} {'LP':>8} {'upd ms':>7}")
+
+
+@dataclass
+class RunOutcome:
+    """What :func:`run_to_folder` did.
+
+    Attributes
+    ----------
+    out : Path
+        The run folder.
+    config : RunConfig
+        The configuration run (for a resumed run: the folder's own).
+    case : AWECase
+        The case built from it.
+    result : RunResult
+        The laps flown now (the last one kept) and why the run stopped.
+    summary : dict
+        summary.json as written (``{"laps": 0, ...}`` when no lap was completed).
+    laps_before : int
+        Laps already in the folder before this call (resume), else 0.
+    """
+
+    out: Path
+    config: RunConfig
+    case: AWECase
+    result: RunResult
+    summary: dict
+    laps_before: int
+
+    @property
+    def laps_written(self) -> int:
+        """Laps in the folder now."""
+        return int(self.summary.get("laps", 0))
+
+
+def run_to_folder(config: RunConfig | None, out: str | Path, *, how: str = "new",
+                  laps: int | None = None,
+                  on_line: Callable[[str], None] | None = None,
+                  on_lap_done: Callable[[], None] | None = None,
+                  before_laps: Callable[[RunConfig, int], None] | None = None) -> RunOutcome:
+    """Fly a configured case lap by lap, streaming every lap to ``out`` (no figures).
+
+    Parameters
+    ----------
+    config : RunConfig or None
+        The configuration; None with ``how='resume'`` (the folder's config.toml is used).
+    out : str or Path
+        The run folder (the schema of ``flexilc run``: see :class:`~flexilc.results.RunWriter`).
+    how : {'new', 'overwrite', 'resume'}
+        As :class:`~flexilc.results.RunWriter`'s mode.
+    laps : int, optional
+        With ``how='resume'``: the new total number of laps (default: the folder's).
+    on_line : callable, optional
+        Called with the header and then one printable line per lap.
+    on_lap_done : callable, optional
+        Called after each lap is written (progress bars).
+    before_laps : callable, optional
+        Called as ``before_laps(config, laps_before)`` once everything is built and the
+        folder is ready, just before the header line and the first lap.
+
+    Returns
+    -------
+    RunOutcome
+        Errors in a lap or an update do not raise: they stop the run, every lap flown is
+        written, and ``outcome.result.error`` says why.
+
+    Raises
+    ------
+    ConfigurationError
+        A bad configuration, or a folder that cannot be used (before any lap is flown).
+    """
+    out = Path(out)
+    if how == "resume":
+        if not (out / "config.toml").is_file():
+            raise ConfigurationError(f"--resume {out}: no config.toml there (not a run folder)")
+        config = load_config(out / "config.toml", [], laps, None)
+    elif config is None:
+        raise ConfigurationError("run_to_folder: a configuration is needed unless resuming")
+    case = build_awe_case(config.params, settings=config.ilc)
+    # the folder is checked (and config.toml written) before the first lap is flown
+    writer = RunWriter(out, case, config, how)
+    reference, start, done = case.initial_reference, None, 0
+    if how == "resume":
+        done, reference, start = writer.resume()
+        case.ilc.nominal_path = case.path  # what 'nominal' re-grids on, as in the first run
+    remaining = config.laps - done
+    n_waypoints = len(case.params.waypoints)
+    if before_laps is not None:
+        before_laps(config, done)
+    if on_line is not None:
+        on_line(LAP_LINE_HEADER)
+
+    def on_lap(lap):
+        m = lap_metrics(case, lap)
+        writer.write_lap(lap, m)
+        if on_line is not None:
+            on_line(f"{m.lap:>4} {m.lap_time_s:8.3f} {m.ear:8.4f} {m.performance_index:9.4f} "
+                    f"{m.max_waypoint_miss_m:7.3f} {m.waypoints_inside:>3}/{n_waypoints} "
+                    f"{m.final_heading_error_deg:8.2f} {m.lp_status:>8} {m.update_ms:7.2f}")
+        if on_lap_done is not None:
+            on_lap_done()
+
+    if remaining > 0:
+        result = run_laps(case.simulator, case.ilc, reference, case.initial_state, remaining,
+                          config.mode, on_lap, first_lap=done + 1, start=start, keep_laps=1,
+                          on_update_error=config.on_update_error)
+    else:
+        result = RunResult(mode=config.mode)
+    summary = writer.finish(result)
+    return RunOutcome(out, config, case, result, summary, done)
