@@ -88,7 +88,7 @@ def test_deeply_nested_toml_is_a_configuration_error(tmp_path):
 def test_a_key_outside_any_section_is_called_a_key(tmp_path):
     message = _raises("outside any section", _toml(tmp_path, "laps = 3\n"))
     assert "laps" in message and "[run]" in message
-    assert "[path], [plant], [ilc], [control], [run]" in message
+    assert "[path], [plant], [ilc], [constraints], [control], [run], [disturbance]" in message
     assert "unknown configuration section" not in message
 
 

@@ -6,10 +6,13 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
     [plant]   vmax_mps, polar_a, polar_k, polar_csv, tau_v_s, tau_psi_s, wind_mps
     [ilc]     waypoints, tol_x_m, tol_y_m, waypoint_margin_m, final_heading_tol_deg,
               du_lim_deg, ds, linearization, feedforward_interpolation,
-              path_parameterization, lp_method
+              path_parameterization, lp_method, start_deviation_model,
+              final_heading_margin_deg, ff_change_lim_deg, objective
+    [constraints] corridor_m, corridor_s, turn_rate_max_rad_s, speed_min_mps
     [control] lead, dt_s, max_path_distance_m, max_lap_time_s
     [run]     laps, mode ('discrete' | 'continuous'), convergence_tol, on_update_error
               ('stop' | 'keep_feedforward')
+    [disturbance] seed (the seed of every random disturbance of the run)
 
 An unknown section or key, a key outside any section, a value of the wrong type or out of
 range (NaN and inf included), or a file that is not UTF-8 TOML raises
@@ -56,13 +59,19 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
             "feedforward_interpolation": (_ILC, "feedforward_interpolation", str),
             "path_parameterization": (_ILC, "path_parameterization", str),
             "start_deviation_model": (_ILC, "start_deviation_model", str),
-            "lp_method": (_ILC, "lp_method", str)},
+            "lp_method": (_ILC, "lp_method", str),
+            "objective": (_AWE, "objective", str)},
+    "constraints": {"corridor_m": (_AWE, "corridor_m", float),
+                    "corridor_s": (_AWE, "corridor_s", list),
+                    "turn_rate_max_rad_s": (_AWE, "turn_rate_max_rad_s", float),
+                    "speed_min_mps": (_AWE, "speed_min_mps", float)},
     "control": {"lead": (_AWE, "lead", float), "dt_s": (_AWE, "dt_s", float),
                 "max_path_distance_m": (_AWE, "max_path_distance_m", float),
                 "max_lap_time_s": (_AWE, "max_lap_time_s", float)},
     "run": {"laps": (_RUN, "laps", int), "mode": (_RUN, "mode", str),
             "convergence_tol": (_RUN, "convergence_tol", float),
             "on_update_error": (_RUN, "on_update_error", str)},
+    "disturbance": {"seed": (_RUN, "seed", int)},
 }
 
 
@@ -76,13 +85,14 @@ class RunConfig:
     mode: str = "discrete"
     convergence_tol: float = 0.005
     on_update_error: str = "stop"
+    seed: int = 0
 
     def to_toml(self) -> str:
         """The configuration with every key, as TOML (written to ``config.toml``)."""
         sources = {_AWE: asdict(self.params), _ILC: asdict(self.ilc),
                    _RUN: {"laps": self.laps, "mode": self.mode,
                           "convergence_tol": self.convergence_tol,
-                          "on_update_error": self.on_update_error}}
+                          "on_update_error": self.on_update_error, "seed": self.seed}}
         doc = {section: {key: (list(sources[target][name]) if typ is list
                                else sources[target][name])
                          for key, (target, name, typ) in keys.items()}
@@ -324,6 +334,9 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
     if not config.convergence_tol > 0:
         raise ConfigurationError(f"run.convergence_tol must be positive, "
                                  f"got {config.convergence_tol}")
+    if config.seed < 0:
+        raise ConfigurationError(f"disturbance.seed must be a non-negative integer, "
+                                 f"got {config.seed}")
     if config.on_update_error not in ("stop", "keep_feedforward"):
         raise ConfigurationError(f"run.on_update_error must be 'stop' or 'keep_feedforward', "
                                  f"got {config.on_update_error!r}")

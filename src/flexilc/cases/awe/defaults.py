@@ -10,6 +10,7 @@ from flexilc.core import ConfigurationError
 __all__ = ["AWEParameters"]
 
 PATH_KINDS = ("figure8", "ellipse")
+OBJECTIVES = ("speed_sum", "lap_time", "ear")
 
 # Largest N = 1 / ds. Memory of a run grows with N (measured as peak RSS of `flexilc run`,
 # 2026-12-15): building the case and flying 2 laps with their updates costs about 3.2 kB per
@@ -104,6 +105,22 @@ class AWEParameters:
     max_lap_time_s : float
         Not in the paper, default 120 s: a lap taking longer counts as lost (a safety
         limit).
+    final_heading_margin_deg, ff_change_lim_deg : float
+        Not in the paper: see docs/model.md.
+    objective : {'speed_sum', 'lap_time', 'ear'}
+        What the LP improves. 'speed_sum' (default): eq. (29), the sum of the speed
+        corrections over the path steps. 'lap_time': the lap time, linearised in the path
+        domain (minimised). 'ear': the lap's energy augmentation ratio (maximised).
+    corridor_m : float
+        Not in the paper, default 0 (none): keep the learned path within +-corridor_m of the
+        nominal path, measured along the nominal normal, over ``corridor_s``.
+    corridor_s : (float, float)
+        The range of s the corridor applies to (default the whole lap, [0, 1]).
+    turn_rate_max_rad_s : float
+        Not in the paper, default 0 (none): bound the commanded turn rate
+        ``|u - psi| / tau_psi`` at every path step.
+    speed_min_mps : float
+        Not in the paper, default 0 (none): a speed floor ``v >= speed_min_mps`` at every node.
     """
 
     path_kind: str = "figure8"
@@ -129,9 +146,15 @@ class AWEParameters:
     max_lap_time_s: float = 120.0
     final_heading_margin_deg: float = 1.0
     ff_change_lim_deg: float = 0.0
+    objective: str = "speed_sum"
+    corridor_m: float = 0.0
+    corridor_s: tuple[float, ...] = (0.0, 1.0)
+    turn_rate_max_rad_s: float = 0.0
+    speed_min_mps: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waypoints", tuple(float(w) for w in self.waypoints))
+        object.__setattr__(self, "corridor_s", tuple(float(w) for w in self.corridor_s))
         positive = ("width_m", "height_m", "vmax_mps", "tau_v_s", "tau_psi_s", "wind_mps",
                     "ds", "lead", "dt_s", "max_path_distance_m", "max_lap_time_s")
         for name in positive:
@@ -139,7 +162,8 @@ class AWEParameters:
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ConfigurationError(f"{name} must be a positive number, got {value!r}")
         non_negative = ("tol_x_m", "tol_y_m", "waypoint_margin_m", "final_heading_tol_deg",
-                        "du_lim_deg", "final_heading_margin_deg", "ff_change_lim_deg")
+                        "du_lim_deg", "final_heading_margin_deg", "ff_change_lim_deg",
+                        "corridor_m", "turn_rate_max_rad_s", "speed_min_mps")
         for name in non_negative:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -183,6 +207,14 @@ class AWEParameters:
             raise ConfigurationError(f"final_heading_tol_deg must be in [0, 180] (a wider "
                                      f"window allows every heading), got "
                                      f"{self.final_heading_tol_deg:g}")
+        if self.objective not in OBJECTIVES:
+            raise ConfigurationError(f"objective must be one of {OBJECTIVES}, "
+                                     f"got {self.objective!r}")
+        lo_hi = self.corridor_s
+        if not (len(lo_hi) == 2 and all(math.isfinite(v) for v in lo_hi)
+                and 0.0 <= lo_hi[0] < lo_hi[1] <= 1.0):
+            raise ConfigurationError(f"corridor_s must be two path positions [start, end] "
+                                     f"with 0 <= start < end <= 1, got {list(lo_hi)}")
         if not self.lead < 0.25:
             raise ConfigurationError(f"lead must be below 0.25 of the path, got {self.lead}")
         for w in self.waypoints:
