@@ -1,4 +1,4 @@
-"""Command line: ``flexilc run``, ``flexilc plot``, ``flexilc bench``."""
+"""Command line: ``flexilc run``, ``flexilc plot``, ``flexilc bench``, ``flexilc sweep``."""
 
 from __future__ import annotations
 
@@ -110,6 +110,13 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_sweep(args) -> int:
+    from .study.command import sweep_command
+
+    return sweep_command(args.study, scheduler=args.scheduler, workers=args.workers,
+                         out=args.out, quiet=args.quiet, bench=args.bench)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``flexilc`` command.
 
@@ -148,6 +155,16 @@ def main(argv: list[str] | None = None) -> int:
     bench = sub.add_parser("bench", help="time the ILC update and the simulator")
     bench.add_argument("--out", help="directory for bench.csv")
     bench.add_argument("--quick", action="store_true", help="fewer repeats (for tests)")
+    sweep = sub.add_parser("sweep", help="run a study (grid / random cases) on Dask")
+    sweep.add_argument("study", nargs="?", help="study TOML (docs/sweeps.md)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run on this Dask scheduler's workers (default: a local cluster)")
+    sweep.add_argument("--workers", type=int, metavar="N",
+                       help="worker processes of the local cluster (default: one a core)")
+    sweep.add_argument("--out", metavar="DIR", help="study folder (default: sweeps/<study>)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.add_argument("--bench", action="store_true",
+                       help="time cases in-process and on 1 and N local workers")
     args = parser.parse_args(argv)
 
     from .core import FlexILCError
@@ -157,8 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with warnings.catch_warnings():  # restored on return (main may be called in-process)
             warnings.showwarning = _show_warning
-            code = {"run": _cmd_run, "plot": _cmd_plot,
-                    "bench": _cmd_bench}[args.command](args)
+            code = {"run": _cmd_run, "plot": _cmd_plot, "bench": _cmd_bench,
+                    "sweep": _cmd_sweep}[args.command](args)
     except FlexILCError as error:
         print(f"flexilc: error: {error}", file=sys.stderr)
         code = 2
