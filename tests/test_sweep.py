@@ -78,7 +78,8 @@ def quiet(*_):
 @pytest.fixture(scope="module")
 def local_client():
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=logging.ERROR)
+                                       dashboard_address="127.0.0.1:0",
+                                       silence_logs=logging.ERROR)
     client = distributed.Client(cluster)
     yield client
     client.close()
@@ -94,7 +95,7 @@ def dask_cluster(tmp_path_factory):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
         [str(SRC)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
     log = open(folder / "dask.log", "w")
-    processes = []
+    processes, address = [], None
 
     def start(*args):
         processes.append(subprocess.Popen([str(DASK), *args], env=env, stdout=log,
@@ -116,8 +117,17 @@ def dask_cluster(tmp_path_factory):
             client.wait_for_workers(2, timeout=60)
         yield address
     finally:
+        if address is not None:  # the scheduler closes its workers (faster than a signal to each)
+            try:
+                with distributed.Client(address, timeout=5) as client:
+                    client.shutdown()
+            except Exception:
+                pass
         for process in processes:
-            process.terminate()
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                process.terminate()
         for process in processes:
             try:
                 process.wait(timeout=20)
@@ -401,9 +411,9 @@ def test_scheduler_run_gives_the_local_table(tmp_path, dask_cluster, local_clien
 
 def test_a_worker_killed_mid_study_loses_no_finished_case(tmp_path, dask_cluster,
                                                           local_client):
-    # 25-lap cases (~0.25 s each) so that the kill lands in the middle of one
-    text = ('base = "base.toml"\nlaps = 25\nseeds = [0, 1]\n[grid]\n'
-            '"ilc.du_lim_deg" = [0.5, 0.75, 1.0, 1.25, 1.5, 1.75]\n')
+    # 15-lap cases (~0.15 s each) so that the kill lands in the middle of one
+    text = ('base = "base.toml"\nlaps = 15\nseeds = [0, 1]\n[grid]\n'
+            '"ilc.du_lim_deg" = [0.5, 0.75, 1.0, 1.25, 1.5]\n')
     study = load_study(write_study(tmp_path / "s", text))
     out = tmp_path / "out"
     with distributed.Client(dask_cluster) as client:
@@ -426,12 +436,12 @@ def test_a_worker_killed_mid_study_loses_no_finished_case(tmp_path, dask_cluster
     thread.join(timeout=120)
     assert not thread.is_alive()
     outcome = result["outcome"]
-    assert (outcome.ran, outcome.failed) == (12, 0)
+    assert (outcome.ran, outcome.failed) == (10, 0)
     for path, (content, stamp) in finished.items():
         assert (path.read_bytes(), path.stat().st_mtime_ns) == (content, stamp)
-    for case in study.cases:  # every case whole: 25 laps, each once
+    for case in study.cases:  # every case whole: 15 laps, each once
         laps = [r["lap"] for r in table(out / "cases" / case.case_id / "laps.csv")]
-        assert laps == [str(i) for i in range(1, 26)]
+        assert laps == [str(i) for i in range(1, 16)]
     # and the numbers are those of the same study on the local cluster
     local = tmp_path / "local"
     run_study(study, local, client=local_client, progress=False, echo=quiet)
@@ -484,3 +494,72 @@ def test_the_update_warm_up_works_in_a_daemonic_process(tmp_path):
     daemon, spawned, marked = queue.get(timeout=120)
     process.join(timeout=30)
     assert (daemon, spawned, marked, process.exitcode) == (True, True, True, 0)
+
+
+def test_string_and_list_keys_make_typed_columns(tmp_path, local_client):
+    study = load_study(write_study(tmp_path / "s", 'base = "base.toml"\nlaps = 2\n[grid]\n'
+                                   '"path.kind" = ["figure8", "ellipse"]\n'
+                                   '"ilc.waypoints" = [[0.25, 0.5, 0.75, 1.0], [0.5, 1.0]]\n'))
+    out = tmp_path / "out"
+    outcome = run_study(study, out, client=local_client, progress=False, echo=quiet)
+    assert outcome.ran == 4
+    rows = table(out / "results.csv")
+    assert [r["path.kind"] for r in rows] == ["figure8", "figure8", "ellipse", "ellipse"]
+    assert [json.loads(r["ilc.waypoints"]) for r in rows[:2]] == [[0.25, 0.5, 0.75, 1.0],
+                                                                   [0.5, 1.0]]
+    parquet = pq.read_table(out / "results.parquet")
+    assert parquet.column("ilc.waypoints").to_pylist()[1] == [0.5, 1.0]
+    assert parquet.column("path.kind").type == "string"
+    assert (out / "response.png").stat().st_size > 0
+
+
+def test_the_benchmark_times_in_process_and_one_and_two_workers(tmp_path):
+    from flexilc.study.bench import BENCH_SWEEP_COLUMNS, benchmark_sweep
+
+    study = load_study(write_study(tmp_path / "s", 'base = "base.toml"\nlaps = 2\n[grid]\n'
+                                   '"ilc.du_lim_deg" = [0.5, 1.0, 1.5]\n'))
+    lines = []
+    rows = benchmark_sweep(study, tmp_path / "bench", workers=2, echo=lines.append)
+    assert [r["name"] for r in rows] == ["in_process", "local_cluster_1", "local_cluster_2"]
+    assert all(r["compiles"] == 0 for r in rows)  # the workers loaded every kernel
+    inproc, one, two = rows
+    assert one["overhead_pct"] == pytest.approx(
+        100 * (one["cases_s"] / 3 - inproc["cases_s"] / 3) / (inproc["cases_s"] / 3))
+    assert two["speedup"] == pytest.approx(two["cases_per_s"] / one["cases_per_s"])
+    assert all(r["cases_per_s"] == pytest.approx(3 / r["cases_s"]) for r in rows)
+    with open(tmp_path / "bench" / "bench_sweep.csv") as handle:
+        assert next(csv.reader(handle)) == list(BENCH_SWEEP_COLUMNS)
+    assert len(list((tmp_path / "bench" / "workers-2" / "cases").glob("*/summary.json"))) == 3
+    assert any("overhead" in line for line in lines)
+
+
+def test_ctrl_c_stops_the_study_and_the_next_run_finishes_it(tmp_path, local_client):
+    study_file = write_study(tmp_path / "s", 'base = "base.toml"\nlaps = 10\n[grid]\n'
+                             '"ilc.du_lim_deg" = [0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2]\n')
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(SRC)}
+    command = [sys.executable, "-m", "flexilc", "sweep", str(study_file), "--workers", "1",
+               "--out", str(out), "--quiet"]
+    # its own process group, which gets the SIGINT as a terminal's Ctrl-C sends it: to the
+    # command and to its worker processes
+    process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not list((out / "cases").glob("*/summary.json")):
+        assert time.monotonic() < deadline and process.poll() is None
+        time.sleep(0.01)
+    os.killpg(process.pid, signal.SIGINT)
+    text, errors = process.communicate(timeout=60)
+    assert process.returncode == 130, text + errors
+    assert "Traceback" not in errors, errors  # the workers ignore it; the client stops
+    assert "interrupted; run the same command again" in text
+    done = table(out / "results.csv")
+    assert 1 <= len(done) < 8 and {r["stopped_reason"] for r in done} == {"completed"}
+    lines = []
+    again = run_study(load_study(study_file), out, client=local_client, progress=False,
+                      echo=lines.append)
+    assert f"8 cases, {len(done)} finished already (skipped), {8 - len(done)} to run" in \
+        lines[0]
+    assert (again.ran, again.failed) == (8 - len(done), 0)
+    final = table(out / "results.csv")
+    assert len(final) == 8 and all(row in final for row in done)

@@ -120,8 +120,8 @@ def benchmark_sweep(study: Study, out: str | Path, *, workers: int = 2,
         (folder / "cases").mkdir(parents=True)
         t0 = time.perf_counter()
         with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                          dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
-                Client(cluster) as client:
+                          dashboard_address="127.0.0.1:0",
+                          silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
             t1 = time.perf_counter()
             client.run(_warm_worker, cases[0].config)
             client.run(_watch_compiles)

@@ -217,9 +217,13 @@ def warm_kernels(config: RunConfig) -> None:
     from ..runner import run_to_folder
 
     with tempfile.TemporaryDirectory(prefix="flexilc-warm-") as folder:
-        with contextlib.suppress(Exception):
-            run_to_folder(replace(config, laps=min(config.laps, 2)), Path(folder) / "case",
-                          how="new")
+        try:
+            outcome = run_to_folder(replace(config, laps=min(config.laps, 2)),
+                                    Path(folder) / "case", how="new")
+        except Exception:
+            return
+    if outcome.result.interrupted:  # Ctrl-C while warming up: the study stops here
+        raise KeyboardInterrupt
 
 
 @contextlib.contextmanager
@@ -243,9 +247,12 @@ def _connect(scheduler: str | None, workers: int | None, client, timeout_s: floa
         finally:
             client.close()
         return
-    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                           processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    # the scheduler's HTTP server (and dashboard, with bokeh) on a free port of this host
+    # only: 8787 may be another cluster's
+    with _ctrl_c_ignored():  # inherited by the workers: Ctrl-C stops the study in the client
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                               processes=True, dashboard_address="127.0.0.1:0",
+                               silence_logs=logging.ERROR)
     try:
         client = Client(cluster)
         try:
@@ -337,6 +344,12 @@ def run_study(study: Study, out: str | Path, *, scheduler: str | None = None,
             echo(f"flexilc: running on {where}")
             interrupted = _execute(dask_client, to_run, cases_dir, study.figures, rows,
                                    progress)
+        if interrupted:  # cases finished on disk whose results had not come back yet
+            for case in to_run:
+                if case.case_id not in rows:
+                    row = finished_row(case, cases_dir / case.case_id)
+                    if row is not None:
+                        rows[case.case_id] = row
     table = [rows[case.case_id] for case in study.cases if case.case_id in rows]
     write_results(out, table, result_columns(study))
     if table:
@@ -366,35 +379,80 @@ def _execute(client, to_run: list[StudyCase], cases_dir: Path, figures: bool,
                bar_format=_BAR_FORMAT, dynamic_ncols=True, leave=False)
     bar.set_postfix_str("0 running, 0 failed")
     pending = as_completed(futures)
+    with _ctrl_c_as_flag() as stop:
+        try:
+            while not pending.is_empty() and not stop:
+                if not pending.has_ready():
+                    if progress and time.monotonic() - refreshed > 0.5:
+                        running = _running(client, keys)
+                        refreshed = time.monotonic()
+                        bar.set_postfix_str(f"{running} running, {failed} failed")
+                    time.sleep(0.02)
+                    continue
+                for future in pending.next_batch(block=False):
+                    case = futures[future]
+                    try:
+                        summary, wall_s, worker = future.result()
+                    except Exception as error:  # e.g. KilledWorker: it killed its workers
+                        summary = {"laps": 0,
+                                   "stopped_reason": f"{type(error).__name__}: {error}"}
+                        wall_s, worker = math.nan, ""
+                    row = result_row(case, summary, wall_s, worker)
+                    failed += row["stopped_reason"] != "completed"
+                    rows[case.case_id] = row
+                    keys.discard(future.key)
+                    future.release()
+                    bar.update(1)
+                bar.set_postfix_str(f"{min(running, len(keys))} running, {failed} failed")
+        except KeyboardInterrupt:  # not in the main thread: no handler of ours
+            stop.append(True)
+        finally:
+            bar.close()
+        if stop:
+            client.cancel([future for future in futures if future.key in keys])
+    return bool(stop)
+
+
+@contextlib.contextmanager
+def _ctrl_c_ignored():
+    """Ignore SIGINT while the local cluster's worker processes start, so that they inherit
+    it (an ignored signal stays ignored across exec, and Python then installs no
+    KeyboardInterrupt): a Ctrl-C at the terminal, sent to every process of the group, would
+    otherwise end each worker with a traceback while the client stops the study cleanly."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        while not pending.is_empty():
-            if not pending.has_ready():
-                if progress and time.monotonic() - refreshed > 0.5:
-                    running = _running(client, keys)
-                    refreshed = time.monotonic()
-                    bar.set_postfix_str(f"{running} running, {failed} failed")
-                time.sleep(0.02)
-                continue
-            for future in pending.next_batch(block=False):
-                case = futures[future]
-                try:
-                    summary, wall_s, worker = future.result()
-                except Exception as error:  # e.g. KilledWorker: the case killed its workers
-                    summary = {"laps": 0, "stopped_reason": f"{type(error).__name__}: {error}"}
-                    wall_s, worker = math.nan, ""
-                row = result_row(case, summary, wall_s, worker)
-                failed += row["stopped_reason"] != "completed"
-                rows[case.case_id] = row
-                keys.discard(future.key)
-                future.release()
-                bar.update(1)
-            bar.set_postfix_str(f"{min(running, len(keys))} running, {failed} failed")
-    except KeyboardInterrupt:
-        client.cancel(list(futures))
-        return True
+        yield
     finally:
-        bar.close()
-    return False
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextlib.contextmanager
+def _ctrl_c_as_flag():
+    """In the main thread, Ctrl-C appends to the yielded list instead of raising: the loop
+    stops between two calls to Dask (a KeyboardInterrupt inside one of its calls leaves
+    its event loop in a state that prints tracebacks)."""
+    import signal
+    import threading
+
+    stop: list[bool] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+
+    def handler(signum, frame):
+        stop.append(True)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _running(client, keys: set) -> int:
