@@ -38,6 +38,7 @@ pq = pytest.importorskip("pyarrow.parquet")
 from flexilc.study import (  # noqa: E402
     RESULT_COLUMNS,
     load_study,
+    plot_response,
     response_series,
     run_study,
     study_from_dict,
@@ -473,6 +474,16 @@ def test_response_series_are_the_mean_and_spread_over_seeds():
     assert len(one) == 2 and one[0].x == [0.3, 0.5, 0.7] and one[0].count == [3, 2, 3]
 
 
+def test_the_response_figure_draws_equal_seeds(tmp_path):
+    # three equal gains: their mean, 0.1 + 0.1 + 0.1 over 3, is a hair above each of them
+    study = study_from_dict({"laps": 2, "seeds": [0, 1, 2],
+                             "grid": {"ilc.du_lim_deg": [1.0, 2.0]}})
+    rows = [{"case_id": c.case_id, **c.values, "seed": c.seed, "ear_gain_pct": 0.1}
+            for c in study.cases]
+    assert (0.1 + 0.1 + 0.1) / 3 > 0.1
+    assert plot_response(rows, study, tmp_path / "r.png").stat().st_size > 0
+
+
 def _warm_up_in_daemon(marker: str, queue) -> None:
     from flexilc.core import warmup
 
@@ -519,17 +530,22 @@ def test_the_benchmark_times_in_process_and_one_and_two_workers(tmp_path):
     study = load_study(write_study(tmp_path / "s", 'base = "base.toml"\nlaps = 2\n[grid]\n'
                                    '"ilc.du_lim_deg" = [0.5, 1.0, 1.5]\n'))
     lines = []
-    rows = benchmark_sweep(study, tmp_path / "bench", workers=2, echo=lines.append)
+    rows = benchmark_sweep(study, tmp_path / "bench", workers=2, repeats=2,
+                           echo=lines.append)
     assert [r["name"] for r in rows] == ["in_process", "local_cluster_1", "local_cluster_2"]
     assert all(r["compiles"] == 0 for r in rows)  # the workers loaded every kernel
     inproc, one, two = rows
     assert one["overhead_pct"] == pytest.approx(
         100 * (one["cases_s"] / 3 - inproc["cases_s"] / 3) / (inproc["cases_s"] / 3))
+    assert two["cpu_overhead_pct"] == pytest.approx(
+        100 * (two["cpu_s_per_case"] - inproc["cpu_s_per_case"]) / inproc["cpu_s_per_case"])
     assert two["speedup"] == pytest.approx(two["cases_per_s"] / one["cases_per_s"])
-    assert all(r["cases_per_s"] == pytest.approx(3 / r["cases_s"]) for r in rows)
+    for r in rows:
+        assert r["cases_per_s"] == pytest.approx(3 / r["cases_s"])
+        assert r["cases_s"] <= r["cases_s_median"] and r["cpu_s_per_case"] > 0
     with open(tmp_path / "bench" / "bench_sweep.csv") as handle:
         assert next(csv.reader(handle)) == list(BENCH_SWEEP_COLUMNS)
-    assert len(list((tmp_path / "bench" / "workers-2" / "cases").glob("*/summary.json"))) == 3
+    assert len(list((tmp_path / "bench" / "workers-2-1" / "cases").glob("*/summary.json"))) == 3
     assert any("overhead" in line for line in lines)
 
 

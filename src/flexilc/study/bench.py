@@ -15,9 +15,11 @@ the speed-up of N workers over 1. Written to ``OUT/bench_sweep.csv``.
 from __future__ import annotations
 
 import csv
+import math
 import os
 import platform
 import shutil
+import statistics
 import time
 from pathlib import Path
 
@@ -26,7 +28,8 @@ from .spec import Study, study_from_dict
 __all__ = ["benchmark_sweep", "default_bench_study", "BENCH_SWEEP_COLUMNS"]
 
 BENCH_SWEEP_COLUMNS = ("name", "workers", "cases", "laps", "start_s", "warm_s", "cases_s",
-                       "cases_per_s", "per_case_s", "overhead_pct", "speedup", "compiles")
+                       "cases_s_median", "cases_per_s", "per_case_s", "overhead_pct",
+                       "cpu_s_per_case", "cpu_overhead_pct", "speedup", "compiles")
 _COMPILES: list[int] = []  # on a worker: compiles seen since _watch_compiles
 
 
@@ -73,9 +76,20 @@ def _warm_worker(config) -> bool:
     return True
 
 
-def benchmark_sweep(study: Study, out: str | Path, *, workers: int = 2,
+def _cpu_s() -> float:
+    """CPU seconds of this process so far (every thread)."""
+    return time.process_time()
+
+
+def benchmark_sweep(study: Study, out: str | Path, *, workers: int = 2, repeats: int = 3,
                     echo=print) -> list[dict]:
     """Time the study's cases in-process and on local clusters of 1 and ``workers``.
+
+    Each way runs the whole study ``repeats`` times, into fresh folders; the best time is
+    reported (the machine may be shared: the best is the least disturbed) with the median
+    beside it. CPU seconds are counted too (this process, which holds the local cluster's
+    scheduler and nannies, plus every worker process): unlike wall time they hardly change
+    with what else the machine runs.
 
     Parameters
     ----------
@@ -85,6 +99,8 @@ def benchmark_sweep(study: Study, out: str | Path, *, workers: int = 2,
         Folder for the runs (replaced) and ``bench_sweep.csv``.
     workers : int
         The larger cluster (at least 2).
+    repeats : int
+        Runs of the study per way.
     echo : callable
         Called with each line of the report.
 
@@ -101,23 +117,25 @@ def benchmark_sweep(study: Study, out: str | Path, *, workers: int = 2,
 
     out = Path(out)
     cases, laps = list(study.cases), study.cases[0].config.laps
-    warm_kernels(cases[0].config)
-    folder = out / "in-process"
-    shutil.rmtree(folder, ignore_errors=True)
-    folder.mkdir(parents=True)
-    started = time.perf_counter()
-    for case in cases:
-        run_case(case.config, str(folder / case.case_id))
-    in_process = time.perf_counter() - started
-    per_case = in_process / len(cases)
-    rows = [{"name": "in_process", "workers": 0, "cases": len(cases), "laps": laps,
-             "start_s": 0.0, "warm_s": 0.0, "cases_s": in_process,
-             "cases_per_s": len(cases) / in_process, "per_case_s": per_case,
-             "overhead_pct": 0.0, "speedup": float("nan"), "compiles": 0}]
-    for n in sorted({1, max(workers, 2)}):
-        folder = out / f"workers-{n}"
+    k = len(cases)
+
+    def fresh(name: str) -> Path:
+        folder = out / name
         shutil.rmtree(folder, ignore_errors=True)
         (folder / "cases").mkdir(parents=True)
+        return folder / "cases"
+
+    warm_kernels(cases[0].config)
+    walls, cpus = [], []
+    for r in range(repeats):
+        folder = fresh(f"in-process-{r}")
+        wall0, cpu0 = time.perf_counter(), _cpu_s()
+        for case in cases:
+            run_case(case.config, str(folder / case.case_id))
+        walls.append(time.perf_counter() - wall0)
+        cpus.append(_cpu_s() - cpu0)
+    rows = [_row("in_process", 0, k, laps, 0.0, 0.0, walls, min(cpus), 0)]
+    for n in sorted({1, max(workers, 2)}):
         t0 = time.perf_counter()
         with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                           dashboard_address="127.0.0.1:0",
@@ -126,35 +144,53 @@ def benchmark_sweep(study: Study, out: str | Path, *, workers: int = 2,
             client.run(_warm_worker, cases[0].config)
             client.run(_watch_compiles)
             t2 = time.perf_counter()
-            _execute(client, cases, folder / "cases", False, {}, progress=False)
-            t3 = time.perf_counter()
+            walls, cpus = [], []
+            for r in range(repeats):
+                folder = fresh(f"workers-{n}-{r}")
+                worker_cpu0, cpu0 = sum(client.run(_cpu_s).values()), _cpu_s()
+                wall0 = time.perf_counter()
+                _execute(client, cases, folder, False, {}, progress=False)
+                walls.append(time.perf_counter() - wall0)
+                cpus.append(sum(client.run(_cpu_s).values()) - worker_cpu0 + _cpu_s() - cpu0)
             compiles = sum(client.run(_compiles).values())
-        seconds = t3 - t2
-        rows.append({"name": f"local_cluster_{n}", "workers": n, "cases": len(cases),
-                     "laps": laps, "start_s": t1 - t0, "warm_s": t2 - t1, "cases_s": seconds,
-                     "cases_per_s": len(cases) / seconds, "per_case_s": seconds / len(cases),
-                     "overhead_pct": 100.0 * (seconds / len(cases) * n - per_case) / per_case
-                     if n == 1 else float("nan"),
-                     "speedup": float("nan"), "compiles": compiles})
-    one = next(r for r in rows if r["workers"] == 1)
-    for row in rows:
-        if row["workers"] > 1:
-            row["speedup"] = row["cases_per_s"] / one["cases_per_s"]
+        rows.append(_row(f"local_cluster_{n}", n, k, laps, t1 - t0, t2 - t1, walls, min(cpus),
+                         compiles))
+    inproc, one = rows[0], rows[1]
+    for row in rows[1:]:
+        row["cpu_overhead_pct"] = 100.0 * (row["cpu_s_per_case"] / inproc["cpu_s_per_case"]
+                                           - 1.0)
+        row["speedup"] = row["cases_per_s"] / one["cases_per_s"]
+    one["overhead_pct"] = 100.0 * (one["per_case_s"] / inproc["per_case_s"] - 1.0)
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
     echo(f"machine: {platform.system()} {platform.machine()}, {os.cpu_count()} cores, load "
-         f"average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (after the benchmark)")
-    echo(f"{len(cases)} cases of {laps} laps, no figures ({study.source})")
-    echo(f"{'run':<18}{'start s':>9}{'warm s':>8}{'cases s':>9}{'cases/s':>9}"
-         f"{'s/case':>8}{'overhead':>10}{'speed-up':>10}{'compiles':>10}")
+         f"average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (1, 5, 15 min, at the end)")
+    echo(f"{k} cases of {laps} laps, no figures ({study.source}); best of {repeats} runs "
+         f"(median in brackets)")
+    echo(f"{'run':<17}{'start s':>8}{'warm s':>7}{'cases s':>16}{'cases/s':>8}{'s/case':>7}"
+         f"{'overhead':>9}{'CPU s/case':>11}{'CPU ovh':>8}{'speed-up':>9}{'compiles':>9}")
+
+    def cell(value, form, unit):
+        return "" if value != value else format(value, form) + unit  # NaN: not applicable
+
     for r in rows:
-        overhead = f"{r['overhead_pct']:+.1f}%" if r["overhead_pct"] == r["overhead_pct"] else ""
-        speedup = f"{r['speedup']:.2f}x" if r["speedup"] == r["speedup"] else ""
-        echo(f"{r['name']:<18}{r['start_s']:9.2f}{r['warm_s']:8.2f}{r['cases_s']:9.2f}"
-             f"{r['cases_per_s']:9.2f}{r['per_case_s']:8.3f}{overhead:>10}{speedup:>10}"
-             f"{r['compiles']:>10}")
+        echo(f"{r['name']:<17}{r['start_s']:8.2f}{r['warm_s']:7.2f}"
+             f"{r['cases_s']:9.2f} ({r['cases_s_median']:5.2f}){r['cases_per_s']:8.2f}"
+             f"{r['per_case_s']:7.3f}{cell(r['overhead_pct'], '+.1f', '%'):>9}"
+             f"{r['cpu_s_per_case']:11.3f}{cell(r['cpu_overhead_pct'], '+.1f', '%'):>8}"
+             f"{cell(r['speedup'], '.2f', 'x'):>9}{r['compiles']:>9}")
     with open(out / "bench_sweep.csv", "w", newline="") as handle:
         writer = csv.writer(handle, lineterminator="\n")
         writer.writerow(BENCH_SWEEP_COLUMNS)
         writer.writerows([r[c] for c in BENCH_SWEEP_COLUMNS] for r in rows)
     echo(f"written {out / 'bench_sweep.csv'}")
     return rows
+
+
+def _row(name: str, workers: int, cases: int, laps: int, start_s: float, warm_s: float,
+         walls: list[float], cpu_s: float, compiles: int) -> dict:
+    best = min(walls)
+    return {"name": name, "workers": workers, "cases": cases, "laps": laps,
+            "start_s": start_s, "warm_s": warm_s, "cases_s": best,
+            "cases_s_median": statistics.median(walls), "cases_per_s": cases / best,
+            "per_case_s": best / cases, "overhead_pct": math.nan, "cpu_s_per_case": cpu_s / cases,
+            "cpu_overhead_pct": math.nan, "speedup": math.nan, "compiles": compiles}

@@ -318,7 +318,7 @@ def run_study(study: Study, out: str | Path, *, scheduler: str | None = None,
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 1):
         raise ConfigurationError(f"--workers must be a positive integer, got {workers!r}")
-    out = Path(out)
+    out = Path(os.path.abspath(out))  # the workers write there: not relative to their cwd
     cases_dir = out / "cases"
     try:
         cases_dir.mkdir(parents=True, exist_ok=True)

@@ -138,8 +138,9 @@ def plot_response(rows: list[dict], study: Study, path: str | Path) -> Path:
                 if len(set(series.seeds)) > 1:
                     figure.colorbar(points, ax=ax, label="seed")
                 continue
-            below = [m - lo for m, lo in zip(series.mean, series.low, strict=True)]
-            above = [hi - m for m, hi in zip(series.mean, series.high, strict=True)]
+            # the mean of equal gains can round a hair past them: no negative bar
+            below = [max(m - lo, 0.0) for m, lo in zip(series.mean, series.low, strict=True)]
+            above = [max(hi - m, 0.0) for m, hi in zip(series.mean, series.high, strict=True)]
             ax.errorbar(x, series.mean, yerr=[below, above], marker="o", capsize=3,
                         label=series.label or None)
         if not numeric:
