@@ -306,15 +306,18 @@ def run_study(study: Study, out: str | Path, *, scheduler: str | None = None,
     Raises
     ------
     ConfigurationError
-        ``workers`` with ``scheduler``, ``workers`` below 1, a scheduler that cannot be
-        reached, or a folder that cannot be written.
+        ``workers`` with ``scheduler``, either with ``client``, ``workers`` below 1, a
+        scheduler that cannot be reached, or a folder that cannot be written.
     FlexILCError
         Dask or pyarrow is not installed.
     """
     require_dask()
-    if scheduler is not None and (workers is not None or client is not None):
+    if scheduler is not None and workers is not None:
         raise ConfigurationError("--workers starts a local cluster: with --scheduler the "
                                  "scheduler's own workers run the study")
+    if client is not None and (scheduler is not None or workers is not None):
+        raise ConfigurationError("run_study(client=...) runs on that client's cluster: give "
+                                 "no scheduler or workers with it")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 1):
         raise ConfigurationError(f"--workers must be a positive integer, got {workers!r}")
