@@ -579,3 +579,21 @@ def test_ctrl_c_stops_the_study_and_the_next_run_finishes_it(tmp_path, local_cli
     assert (again.ran, again.failed) == (8 - len(done), 0)
     final = table(out / "results.csv")
     assert len(final) == 8 and all(row in final for row in done)
+
+
+def test_a_scheduler_without_workers_is_told_and_waited_for(tmp_path):
+    study = load_study(write_study(tmp_path / "s", 'base = "base.toml"\nlaps = 2\n'))
+    lines, result = [], {}
+    with distributed.LocalCluster(n_workers=0, processes=False, dashboard_address="127.0.0.1:0",
+                                  silence_logs=logging.ERROR) as cluster, \
+            distributed.Client(cluster) as client:
+        thread = threading.Thread(target=lambda: result.setdefault("outcome", run_study(
+            study, tmp_path / "out", client=client, progress=False, echo=lines.append)))
+        thread.start()
+        deadline = time.monotonic() + 60
+        while not any("no workers yet" in line for line in lines):
+            assert time.monotonic() < deadline and thread.is_alive()
+            time.sleep(0.01)
+        cluster.scale(1)
+        thread.join(timeout=60)
+    assert result["outcome"].ran == 1 and result["outcome"].failed == 0

@@ -345,6 +345,9 @@ def run_study(study: Study, out: str | Path, *, scheduler: str | None = None,
         with _connect(scheduler, workers, client, connect_timeout_s) as dask_client:
             where = _describe(dask_client)
             echo(f"flexilc: running on {where}")
+            if where.startswith("0 workers"):
+                echo("flexilc: the scheduler has no workers yet: the cases wait for them "
+                     "(start some with `dask worker ADDRESS --nthreads 1`)")
             interrupted = _execute(dask_client, to_run, cases_dir, study.figures, rows,
                                    progress)
         if interrupted:  # cases finished on disk whose results had not come back yet
