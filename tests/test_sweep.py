@@ -597,3 +597,22 @@ def test_a_scheduler_without_workers_is_told_and_waited_for(tmp_path):
         cluster.scale(1)
         thread.join(timeout=60)
     assert result["outcome"].ran == 1 and result["outcome"].failed == 0
+
+
+def _worker_settings():
+    import dask
+
+    return (dask.config.get("distributed.worker.profile.enabled"),
+            dask.config.get("distributed.admin.tick.interval"),
+            signal.getsignal(signal.SIGINT) == signal.SIG_IGN)
+
+
+def test_the_local_cluster_workers_ignore_ctrl_c_and_do_not_profile():
+    from flexilc.study.execute import start_local_cluster
+
+    before = signal.getsignal(signal.SIGINT)
+    with start_local_cluster(1) as cluster, distributed.Client(cluster) as client:
+        assert list(client.run(_worker_settings).values()) == [(False, "1s", True)]
+        info = client.scheduler_info()["workers"]
+        assert [w["nthreads"] for w in info.values()] == [1]
+    assert signal.getsignal(signal.SIGINT) is before  # this process: as it was

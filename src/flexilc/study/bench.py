@@ -1,8 +1,9 @@
 """``flexilc sweep --bench``: cases per second on 1 and N workers, and the cost of Dask per case.
 
 The same cases run three ways, each into fresh folders: one after the other in this
-process (:func:`~flexilc.study.execute.run_case`, what a worker runs), then on a
-:class:`distributed.LocalCluster` of 1 and of N single-threaded worker processes. For the
+process (:func:`~flexilc.study.execute.run_case`, what a worker runs), then on the local
+cluster of ``flexilc sweep`` (:func:`~flexilc.study.execute.start_local_cluster`) with 1 and
+with N single-threaded worker processes. For the
 clusters, starting them and loading the kernels on their workers are timed apart from the
 cases (a fixed cost per study, not per case), and numba is watched on the workers: a
 compile there means a case did not find the kernels in the disk cache.
@@ -109,11 +110,9 @@ def benchmark_sweep(study: Study, out: str | Path, *, workers: int = 2, repeats:
     list of dict
         The rows of ``bench_sweep.csv`` (:data:`BENCH_SWEEP_COLUMNS`).
     """
-    import logging
+    from distributed import Client
 
-    from distributed import Client, LocalCluster
-
-    from .execute import _execute, run_case, warm_kernels
+    from .execute import _execute, run_case, start_local_cluster, warm_kernels
 
     out = Path(out)
     cases, laps = list(study.cases), study.cases[0].config.laps
@@ -137,9 +136,7 @@ def benchmark_sweep(study: Study, out: str | Path, *, workers: int = 2, repeats:
     rows = [_row("in_process", 0, k, laps, 0.0, 0.0, walls, min(cpus), 0)]
     for n in sorted({1, max(workers, 2)}):
         t0 = time.perf_counter()
-        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                          dashboard_address="127.0.0.1:0",
-                          silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+        with start_local_cluster(n) as cluster, Client(cluster) as client:
             t1 = time.perf_counter()
             client.run(_warm_worker, cases[0].config)
             client.run(_watch_compiles)

@@ -33,10 +33,18 @@ from .spec import Study, StudyCase
 from .table import CASE_INFO, result_columns, result_row, write_results
 
 __all__ = ["StudyOutcome", "run_study", "run_case", "finished_row", "require_dask",
-           "warm_kernels", "INSTALL_HINT"]
+           "warm_kernels", "start_local_cluster", "LOCAL_CLUSTER_CONFIG", "INSTALL_HINT"]
 
 INSTALL_HINT = "pip install 'flexilc[dask]'"
 _CONNECT_TIMEOUT_S = 10.0
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,  # a stack sample of every thread each 10 ms
+    "distributed.admin.tick.interval": "1s",  # event-loop lag check, default each 20 ms
+    "distributed.worker.memory.monitor-interval": "1s",  # RSS polls (worker, nanny): 100 ms
+    "distributed.admin.system-monitor.interval": "5s",  # dashboard system stats: 500 ms
+    "distributed.scheduler.work-stealing": False,  # queued on the scheduler: nothing to steal
+}
+"""The Dask configuration of the local cluster of a study (:func:`start_local_cluster`)."""
 # tqdm puts ", " before the postfix itself
 _BAR_FORMAT = ("{percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} cases done{postfix} "
                "[{elapsed} elapsed, {remaining} left]")
@@ -232,9 +240,7 @@ def _connect(scheduler: str | None, workers: int | None, client, timeout_s: floa
     if client is not None:
         yield client
         return
-    import logging
-
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if scheduler is not None:
         try:
@@ -247,12 +253,7 @@ def _connect(scheduler: str | None, workers: int | None, client, timeout_s: floa
         finally:
             client.close()
         return
-    # the scheduler's HTTP server (and dashboard, with bokeh) on a free port of this host
-    # only: 8787 may be another cluster's
-    with _ctrl_c_ignored():  # inherited by the workers: Ctrl-C stops the study in the client
-        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                               processes=True, dashboard_address="127.0.0.1:0",
-                               silence_logs=logging.ERROR)
+    cluster = start_local_cluster(workers or os.cpu_count() or 1)
     try:
         client = Client(cluster)
         try:
@@ -261,6 +262,35 @@ def _connect(scheduler: str | None, workers: int | None, client, timeout_s: floa
             client.close()
     finally:
         cluster.close()
+
+
+def start_local_cluster(workers: int):
+    """The local cluster of a study: ``workers`` single-threaded worker processes.
+
+    Dask's diagnostics that wake every process many times a second are off or slowed
+    (:data:`LOCAL_CLUSTER_CONFIG`): measured on 25-lap cases, they took 14 % of a case's CPU
+    time (the workers' statistical profiler alone about 6 %), 5-8 % with these settings. The
+    scheduler's HTTP server (and dashboard, with bokeh) listens on a free port of this host
+    only (8787 may be another cluster's). The workers start with SIGINT ignored: a Ctrl-C at
+    the terminal, sent to every process of the group, stops the study through the client.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes.
+
+    Returns
+    -------
+    distributed.LocalCluster
+    """
+    import logging
+
+    import dask
+    from distributed import LocalCluster
+
+    with _ctrl_c_ignored(), dask.config.set(LOCAL_CLUSTER_CONFIG):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
 
 
 def _describe(client) -> str:
@@ -393,7 +423,7 @@ def _execute(client, to_run: list[StudyCase], cases_dir: Path, figures: bool,
                         running = _running(client, keys)
                         refreshed = time.monotonic()
                         bar.set_postfix_str(f"{running} running, {failed} failed")
-                    time.sleep(0.02)
+                    time.sleep(0.1)  # the workers get their next case from the scheduler
                     continue
                 for future in pending.next_batch(block=False):
                     case = futures[future]
