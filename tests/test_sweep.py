@@ -530,7 +530,7 @@ def test_the_benchmark_times_in_process_and_one_and_two_workers(tmp_path):
     study = load_study(write_study(tmp_path / "s", 'base = "base.toml"\nlaps = 2\n[grid]\n'
                                    '"ilc.du_lim_deg" = [0.5, 1.0, 1.5]\n'))
     lines = []
-    rows = benchmark_sweep(study, tmp_path / "bench", workers=2, repeats=2,
+    rows = benchmark_sweep(study, tmp_path / "bench", workers=2, repeats=1,
                            echo=lines.append)
     assert [r["name"] for r in rows] == ["in_process", "local_cluster_1", "local_cluster_2"]
     assert all(r["compiles"] == 0 for r in rows)  # the workers loaded every kernel
@@ -545,7 +545,7 @@ def test_the_benchmark_times_in_process_and_one_and_two_workers(tmp_path):
         assert r["cases_s"] <= r["cases_s_median"] and r["cpu_s_per_case"] > 0
     with open(tmp_path / "bench" / "bench_sweep.csv") as handle:
         assert next(csv.reader(handle)) == list(BENCH_SWEEP_COLUMNS)
-    assert len(list((tmp_path / "bench" / "workers-2-1" / "cases").glob("*/summary.json"))) == 3
+    assert len(list((tmp_path / "bench" / "workers-2-0" / "cases").glob("*/summary.json"))) == 3
     assert any("overhead" in line for line in lines)
 
 

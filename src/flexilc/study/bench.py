@@ -86,9 +86,10 @@ def benchmark_sweep(study: Study, out: str | Path, *, workers: int = 2, repeats:
                     echo=print) -> list[dict]:
     """Time the study's cases in-process and on local clusters of 1 and ``workers``.
 
-    Each way runs the whole study ``repeats`` times, into fresh folders; the best time is
-    reported (the machine may be shared: the best is the least disturbed) with the median
-    beside it. CPU seconds are counted too (this process, which holds the local cluster's
+    Each way runs the whole study ``repeats`` times, round by round (in-process, then a new
+    cluster of 1 worker, then one of ``workers``, then again), into fresh folders; the best
+    time is reported (the machine may be shared: the best is the least disturbed) with the
+    median beside it. CPU seconds are counted too (this process, which holds the local cluster's
     scheduler and nannies, plus every worker process): unlike wall time they hardly change
     with what else the machine runs.
 
@@ -125,33 +126,42 @@ def benchmark_sweep(study: Study, out: str | Path, *, workers: int = 2, repeats:
         return folder / "cases"
 
     warm_kernels(cases[0].config)
-    walls, cpus = [], []
+    sizes = sorted({1, max(workers, 2)})
+    names = ["in_process"] + [f"local_cluster_{n}" for n in sizes]
+    walls = {name: [] for name in names}
+    cpus = {name: [] for name in names}
+    starts = {name: [] for name in names}
+    warms = {name: [] for name in names}
+    compiles = dict.fromkeys(names, 0)
+    # round by round, each way once a round: a load that comes and goes on a shared machine
+    # falls on every way alike
     for r in range(repeats):
         folder = fresh(f"in-process-{r}")
         wall0, cpu0 = time.perf_counter(), _cpu_s()
         for case in cases:
             run_case(case.config, str(folder / case.case_id))
-        walls.append(time.perf_counter() - wall0)
-        cpus.append(_cpu_s() - cpu0)
-    rows = [_row("in_process", 0, k, laps, 0.0, 0.0, walls, min(cpus), 0)]
-    for n in sorted({1, max(workers, 2)}):
-        t0 = time.perf_counter()
-        with start_local_cluster(n) as cluster, Client(cluster) as client:
-            t1 = time.perf_counter()
-            client.run(_warm_worker, cases[0].config)
-            client.run(_watch_compiles)
-            t2 = time.perf_counter()
-            walls, cpus = [], []
-            for r in range(repeats):
+        walls["in_process"].append(time.perf_counter() - wall0)
+        cpus["in_process"].append(_cpu_s() - cpu0)
+        for n, name in zip(sizes, names[1:], strict=True):
+            t0 = time.perf_counter()
+            with start_local_cluster(n) as cluster, Client(cluster) as client:
+                t1 = time.perf_counter()
+                client.run(_warm_worker, cases[0].config)
+                client.run(_watch_compiles)
+                t2 = time.perf_counter()
                 folder = fresh(f"workers-{n}-{r}")
                 worker_cpu0, cpu0 = sum(client.run(_cpu_s).values()), _cpu_s()
                 wall0 = time.perf_counter()
                 _execute(client, cases, folder, False, {}, progress=False)
-                walls.append(time.perf_counter() - wall0)
-                cpus.append(sum(client.run(_cpu_s).values()) - worker_cpu0 + _cpu_s() - cpu0)
-            compiles = sum(client.run(_compiles).values())
-        rows.append(_row(f"local_cluster_{n}", n, k, laps, t1 - t0, t2 - t1, walls, min(cpus),
-                         compiles))
+                walls[name].append(time.perf_counter() - wall0)
+                cpus[name].append(sum(client.run(_cpu_s).values()) - worker_cpu0
+                                  + _cpu_s() - cpu0)
+                compiles[name] += sum(client.run(_compiles).values())
+            starts[name].append(t1 - t0)
+            warms[name].append(t2 - t1)
+    rows = [_row(name, n, k, laps, min(starts[name], default=0.0),
+                 min(warms[name], default=0.0), walls[name], min(cpus[name]), compiles[name])
+            for n, name in zip([0, *sizes], names, strict=True)]
     inproc, one = rows[0], rows[1]
     for row in rows[1:]:
         row["cpu_overhead_pct"] = 100.0 * (row["cpu_s_per_case"] / inproc["cpu_s_per_case"]
