@@ -616,3 +616,16 @@ def test_the_local_cluster_workers_ignore_ctrl_c_and_do_not_profile():
         info = client.scheduler_info()["workers"]
         assert [w["nthreads"] for w in info.values()] == [1]
     assert signal.getsignal(signal.SIGINT) is before  # this process: as it was
+
+
+def test_a_second_sweep_in_the_same_folder_is_refused(tmp_path):
+    import fcntl
+
+    study = load_study(write_study(tmp_path / "s"))
+    out = tmp_path / "out"
+    out.mkdir()
+    with open(out / ".sweep.lock", "a+") as handle:  # as a running sweep holds it
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(ConfigurationError, match="another flexilc sweep is running"):
+            run_study(study, out, workers=1, progress=False, echo=quiet)
+    assert not list((out / "cases").iterdir())

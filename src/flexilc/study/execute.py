@@ -358,40 +358,41 @@ def run_study(study: Study, out: str | Path, *, scheduler: str | None = None,
     except OSError as error:
         raise ConfigurationError(f"--out {out}: cannot write there "
                                  f"({error.strerror or type(error).__name__})") from error
-    rows: dict[str, dict] = {}
-    to_run: list[StudyCase] = []
-    for case in study.cases:
-        row = finished_row(case, cases_dir / case.case_id)
-        if row is None:
-            to_run.append(case)
-        else:
-            rows[case.case_id] = row
-    skipped = len(rows)
-    echo(f"flexilc: study {study.source}: {len(study.cases)} cases, {skipped} finished "
-         f"already (skipped), {len(to_run)} to run -> {out}")
-    where, interrupted = "", False
-    if to_run:
-        warm_kernels(to_run[0].config)
-        with _connect(scheduler, workers, client, connect_timeout_s) as dask_client:
-            where = _describe(dask_client)
-            echo(f"flexilc: running on {where}")
-            if where.startswith("0 workers"):
-                echo("flexilc: the scheduler has no workers yet: the cases wait for them "
-                     "(start some with `dask worker ADDRESS --nthreads 1`)")
-            interrupted = _execute(dask_client, to_run, cases_dir, study.figures, rows,
-                                   progress)
-        if interrupted:  # cases finished on disk whose results had not come back yet
-            for case in to_run:
-                if case.case_id not in rows:
-                    row = finished_row(case, cases_dir / case.case_id)
-                    if row is not None:
-                        rows[case.case_id] = row
-    table = [rows[case.case_id] for case in study.cases if case.case_id in rows]
-    write_results(out, table, result_columns(study))
-    if table:
-        from .figure import plot_response
+    with _study_lock(out):  # two studies in one folder would overwrite each other's cases
+        rows: dict[str, dict] = {}
+        to_run: list[StudyCase] = []
+        for case in study.cases:
+            row = finished_row(case, cases_dir / case.case_id)
+            if row is None:
+                to_run.append(case)
+            else:
+                rows[case.case_id] = row
+        skipped = len(rows)
+        echo(f"flexilc: study {study.source}: {len(study.cases)} cases, {skipped} finished "
+             f"already (skipped), {len(to_run)} to run -> {out}")
+        where, interrupted = "", False
+        if to_run:
+            warm_kernels(to_run[0].config)
+            with _connect(scheduler, workers, client, connect_timeout_s) as dask_client:
+                where = _describe(dask_client)
+                echo(f"flexilc: running on {where}")
+                if where.startswith("0 workers"):
+                    echo("flexilc: the scheduler has no workers yet: the cases wait for them "
+                         "(start some with `dask worker ADDRESS --nthreads 1`)")
+                interrupted = _execute(dask_client, to_run, cases_dir, study.figures, rows,
+                                       progress)
+            if interrupted:  # cases finished on disk whose results had not come back yet
+                for case in to_run:
+                    if case.case_id not in rows:
+                        row = finished_row(case, cases_dir / case.case_id)
+                        if row is not None:
+                            rows[case.case_id] = row
+        table = [rows[case.case_id] for case in study.cases if case.case_id in rows]
+        write_results(out, table, result_columns(study))
+        if table:
+            from .figure import plot_response
 
-        plot_response(table, study, out / "response.png")
+            plot_response(table, study, out / "response.png")
     failed = sum(row["stopped_reason"] != "completed" for row in table)
     return StudyOutcome(out, table, len(table) - skipped, skipped, failed, interrupted, where)
 
@@ -447,6 +448,25 @@ def _execute(client, to_run: list[StudyCase], cases_dir: Path, figures: bool,
         if stop:
             client.cancel([future for future in futures if future.key in keys])
     return bool(stop)
+
+
+@contextlib.contextmanager
+def _study_lock(out: Path):
+    """Hold ``out/.sweep.lock`` (an advisory lock) while a study runs in ``out``."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        yield
+        return
+    with open(out / ".sweep.lock", "a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigurationError(f"--out {out}: another flexilc sweep is running in this "
+                                     f"folder; wait for it, or give another --out") from None
+        except OSError:  # a file system without locks (some network mounts): go on
+            pass
+        yield
 
 
 @contextlib.contextmanager
