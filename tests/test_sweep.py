@@ -629,3 +629,38 @@ def test_a_second_sweep_in_the_same_folder_is_refused(tmp_path):
         with pytest.raises(ConfigurationError, match="another flexilc sweep is running"):
             run_study(study, out, workers=1, progress=False, echo=quiet)
     assert not list((out / "cases").iterdir())
+
+
+def _study_public_objects():
+    import importlib
+    import inspect
+    import pkgutil
+
+    import flexilc.study
+
+    modules = [flexilc.study] + [importlib.import_module(f"flexilc.study.{info.name}")
+                                 for info in pkgutil.iter_modules(flexilc.study.__path__)]
+    seen = {}
+    for module in modules:
+        for name in getattr(module, "__all__", ()):
+            obj = getattr(module, name)
+            if callable(obj):
+                seen.setdefault(id(obj), (f"{module.__name__}.{name}", obj))
+                if inspect.isclass(obj):
+                    for method, member in vars(obj).items():
+                        if not method.startswith("_") and inspect.isfunction(member):
+                            seen.setdefault(id(member), (f"{name}.{method}", member))
+    return [pytest.param(obj, id=label) for label, obj in seen.values()]
+
+
+@pytest.mark.parametrize("obj", _study_public_objects())
+def test_the_study_api_documents_every_argument(obj):
+    import inspect
+
+    from test_docs import _docstring, _documented_arguments
+
+    doc = _docstring(obj)
+    assert doc.strip(), "no docstring"
+    arguments = [p for p in inspect.signature(obj).parameters if p not in ("self", "cls")]
+    missing = [a for a in arguments if a not in _documented_arguments(doc)]
+    assert not missing, f"undocumented arguments: {missing}"

@@ -148,7 +148,7 @@ def plot_response(rows: list[dict], study: Study, path: str | Path) -> Path:
         ax.set_xlabel(key)
         ax.set_ylabel("EAR gain, last lap over first (%)")
         ax.grid(alpha=0.3)
-        handles, labels = ax.get_legend_handles_labels()
+        labels = ax.get_legend_handles_labels()[1]
         if labels and len(labels) <= 8:
             ax.legend(fontsize=7)
     spread = "bars: min-max over seeds" if study.seeds and len(study.seeds) > 1 else ""

@@ -17,8 +17,7 @@ from pathlib import Path
 
 from .spec import Study, StudyCase
 
-__all__ = ["RESULT_COLUMNS", "result_columns", "result_row", "write_results", "read_results",
-           "CASE_INFO"]
+__all__ = ["RESULT_COLUMNS", "result_columns", "result_row", "write_results", "CASE_INFO"]
 
 RESULT_COLUMNS = ("seed", "laps", "ear_first", "ear_last", "ear_gain_pct", "lap_time_ratio",
                   "all_waypoints_inside", "max_prediction_error_m", "stopped_reason", "wall_s",
@@ -130,21 +129,6 @@ def write_results(out: str | Path, rows: list[dict], columns: list[str]) -> tupl
     parquet_path = out / "results.parquet"
     _atomic(parquet_path, lambda path: pq.write_table(table, path))
     return csv_path, parquet_path
-
-
-def read_results(path: str | Path) -> list[dict]:
-    """The rows of a ``results.csv`` as strings (for comparisons and the figure).
-
-    Parameters
-    ----------
-    path : str or Path
-
-    Returns
-    -------
-    list of dict
-    """
-    with open(path, newline="") as handle:
-        return list(csv.DictReader(handle))
 
 
 def _atomic(path: Path, write) -> None:
