@@ -1,4 +1,4 @@
-"""Command line: ``flexilc run``, ``flexilc plot``, ``flexilc bench``."""
+"""Command line: ``flexilc run``, ``flexilc plot``, ``flexilc bench``, ``flexilc optimum``."""
 
 from __future__ import annotations
 
@@ -110,6 +110,34 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_optimum(args) -> int:
+    from .config import load_config
+    from .optimum import best_lap, write_optimum
+
+    config = load_config(args.config, args.set, None, args.mode)
+    objective = config.params.objective
+    print(f"flexilc: best lap, {config.mode} operation, objective {objective}, "
+          f"N = {args.intervals} (and 2N) -> {args.out}")
+    result = best_lap(config, config.mode, objective, args.intervals, init=args.init)
+    write_optimum(args.out, result)
+    inits = f"from lap 1: EAR {result.ear_from_nominal_init:.3f}"
+    if result.ear_from_run_init is not None:
+        inits += f", from {args.init}: EAR {result.ear_from_run_init:.3f}"
+    print(f"EAR {result.ear:.3f} ({result.ipopt_status}, {result.iterations} iterations, "
+          f"{result.solve_s:.1f} s), lap time {result.lap_time_s:.3f} s; at 2N: EAR "
+          f"{result.ear_at_2n:.3f} ({result.ipopt_status_at_2n}); {inits}")
+    replay = result.replay
+    if "error" in replay:
+        print(f"flexilc: warning: the replay in the closed loop lost the lap: "
+              f"{replay['error']}", file=sys.stderr)
+    else:
+        print(f"replayed in the closed loop: EAR {replay['ear']:.3f}, lap time "
+              f"{replay['lap_time_s']:.3f} s, boxes missed {replay['box_misses']}, max "
+              f"distance from the optimal lap {replay['max_distance_from_optimal_m']:.3f} m")
+    print(f"results and figure written to {args.out}")
+    return 0 if result.solution.success else 2
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``flexilc`` command.
 
@@ -148,6 +176,17 @@ def main(argv: list[str] | None = None) -> int:
     bench = sub.add_parser("bench", help="time the ILC update and the simulator")
     bench.add_argument("--out", help="directory for bench.csv")
     bench.add_argument("--quick", action="store_true", help="fewer repeats (for tests)")
+    optimum = sub.add_parser("optimum", help="the best lap (CasADi + IPOPT: the bound of "
+                                             "the learning)")
+    optimum.add_argument("config", nargs="?", help="configuration TOML (every key optional)")
+    optimum.add_argument("--mode", choices=("discrete", "continuous"), help="operation mode")
+    optimum.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                         help="override one configuration key (repeatable)")
+    optimum.add_argument("--intervals", type=int, default=200,
+                         help="intervals N of the lap (default 200; also solved at 2N)")
+    optimum.add_argument("--init", metavar="RUN_DIR",
+                         help="also start from the last learned lap of this run folder")
+    optimum.add_argument("--out", required=True, help="output directory")
     args = parser.parse_args(argv)
 
     from .core import FlexILCError
@@ -157,8 +196,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with warnings.catch_warnings():  # restored on return (main may be called in-process)
             warnings.showwarning = _show_warning
-            code = {"run": _cmd_run, "plot": _cmd_plot,
-                    "bench": _cmd_bench}[args.command](args)
+            code = {"run": _cmd_run, "plot": _cmd_plot, "bench": _cmd_bench,
+                    "optimum": _cmd_optimum}[args.command](args)
     except FlexILCError as error:
         print(f"flexilc: error: {error}", file=sys.stderr)
         code = 2

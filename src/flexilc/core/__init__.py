@@ -27,6 +27,20 @@ from .lap import LapRecord, SparseLapWarning, reparameterize
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
 from .loop import MODES, LapResult, LapStart, RunResult, run_laps
 from .path_dynamics import path_dynamics, path_jacobians
+from .optimal_control import (
+    OPTIMAL_OBJECTIVES,
+    BoundaryBox,
+    LapGuess,
+    NodeConstraint,
+    NominalPath,
+    OptimalLapProblem,
+    OptimalLapResult,
+    casadi_path,
+    guess_from_trajectory,
+    require_casadi,
+    rk4_rollout,
+    solve_optimal_lap,
+)
 from .paths import LissajousPath, Path, SplinePath, periodic_spline_coefficients
 from .plant import CompiledModel, Plant, complex_step_jacobians, finite_difference_jacobians
 from .projection import (
@@ -66,4 +80,7 @@ __all__ = [
     "path_position", "path_rate", "periodic_spline_coefficients", "propagate", "reparameterize",
     "rk4_step", "run_laps", "terminal_window", "track_path_positions", "waypoint_box",
     "waypoint_selector", "wrap_angle", "zoh_discretize",
+    "BoundaryBox", "LapGuess", "NodeConstraint", "NominalPath", "OPTIMAL_OBJECTIVES",
+    "OptimalLapProblem", "OptimalLapResult", "casadi_path", "guess_from_trajectory",
+    "require_casadi", "rk4_rollout", "solve_optimal_lap",
 ]
