@@ -26,7 +26,6 @@ from .ilc import FlexibleTimeILC, ILCSettings, ILCUpdate
 from .lap import LapRecord, SparseLapWarning, reparameterize
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
 from .loop import MODES, LapResult, LapStart, RunResult, run_laps
-from .path_dynamics import path_dynamics, path_jacobians
 from .optimal_control import (
     OPTIMAL_OBJECTIVES,
     BoundaryBox,
@@ -41,6 +40,7 @@ from .optimal_control import (
     rk4_rollout,
     solve_optimal_lap,
 )
+from .path_dynamics import path_dynamics, path_jacobians
 from .paths import LissajousPath, Path, SplinePath, periodic_spline_coefficients
 from .plant import CompiledModel, Plant, complex_step_jacobians, finite_difference_jacobians
 from .projection import (
