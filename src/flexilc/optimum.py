@@ -32,10 +32,12 @@ from .config import RunConfig
 from .core import (
     ConfigurationError,
     Feedforward,
+    LapGuess,
     OptimalLapResult,
     PathLostError,
     Reference,
     SplinePath,
+    refine_solution,
     require_casadi,
     rk4_rollout,
     solve_optimal_lap,
@@ -80,8 +82,8 @@ class OptimumResult:
     lap_time_at_2n_s, ipopt_status_at_2n, iterations_at_2n, solve_at_2n_s :
         The 2N solve's lap time (s), status, iterations and wall time (s).
     init : str
-        Which guess gave the lap: 'nominal' (pure-pursuit lap 1) or 'run' (the run's last
-        learned lap).
+        Which guess gave the lap: 'nominal' (pure-pursuit lap 1), 'run' (the run's last
+        learned lap) or, for objectives other than 'ear', 'ear_optimum' (the best-EAR lap).
     ear_from_nominal_init, ear_from_run_init : float or None
         EAR of the solve from each guess (None for a guess not tried), and their statuses in
         ``status_from_nominal_init``, ``status_from_run_init``.
@@ -333,6 +335,15 @@ def best_lap(config: RunConfig | AWEParameters | None = None, mode: str = "discr
                                     lap1.path_position)}
     if init is not None:
         guesses["run"] = _run_guess(problem, case, Path(init))
+    if objective != "ear":
+        # the objective is not convex in the lap: its solve from lap 1 can stop in a local
+        # optimum that the best-EAR lap beats (measured: a lap time of 10.77 s from lap 1,
+        # 10.59 s for the best-EAR lap, N = 40), so the best-EAR lap is a third start
+        ear_lap = solve_optimal_lap(awe_optimal_problem(case, mode, "ear", n_intervals),
+                                    guesses["nominal"])
+        sigma = track_path_positions(case.path, ear_lap.state[:, :2], 0.0, window=0.05)
+        guesses["ear_optimum"] = LapGuess(ear_lap.state, ear_lap.control,
+                                          ear_lap.phase_durations, sigma)
     solved = {name: solve_optimal_lap(problem, guess) for name, guess in guesses.items()}
     ears = {name: optimal_lap_ear(case, r) for name, r in solved.items()}
     sense = 1.0 if objective == "lap_time" else -1.0
@@ -345,8 +356,8 @@ def best_lap(config: RunConfig | AWEParameters | None = None, mode: str = "discr
     solution = solved[chosen]
     fine = None
     if refine:
-        fine = solve_optimal_lap(awe_optimal_problem(case, mode, objective, 2 * n_intervals),
-                                 solution.refined(2))
+        fine_problem = awe_optimal_problem(case, mode, objective, 2 * n_intervals)
+        fine = solve_optimal_lap(fine_problem, refine_solution(fine_problem, solution))
     omega = np.append(solution.control[:, 0], solution.control[-1, 0])
     return OptimumResult(
         objective=objective, mode=mode, ear=ears[chosen], lap_time_s=solution.lap_time,

@@ -36,6 +36,7 @@ from .optimal_control import (
     OptimalLapResult,
     casadi_path,
     guess_from_trajectory,
+    refine_solution,
     require_casadi,
     rk4_rollout,
     solve_optimal_lap,
@@ -82,5 +83,5 @@ __all__ = [
     "waypoint_selector", "wrap_angle", "zoh_discretize",
     "BoundaryBox", "LapGuess", "NodeConstraint", "NominalPath", "OPTIMAL_OBJECTIVES",
     "OptimalLapProblem", "OptimalLapResult", "casadi_path", "guess_from_trajectory",
-    "require_casadi", "rk4_rollout", "solve_optimal_lap",
+    "refine_solution", "require_casadi", "rk4_rollout", "solve_optimal_lap",
 ]

@@ -44,7 +44,7 @@ from .paths import LissajousPath, Path
 __all__ = [
     "BoundaryBox", "NodeConstraint", "NominalPath", "OptimalLapProblem", "OptimalLapResult",
     "LapGuess", "require_casadi", "casadi_path", "solve_optimal_lap", "guess_from_trajectory",
-    "rk4_rollout", "OPTIMAL_OBJECTIVES",
+    "rk4_rollout", "refine_solution", "OPTIMAL_OBJECTIVES",
 ]
 
 OPTIMAL_OBJECTIVES = ("lap_time", "time_average", "path_average")
@@ -185,6 +185,11 @@ class OptimalLapProblem:
         RK4 steps per interval.
     phase_time_bounds : (float, float)
         Bounds on each phase duration (s).
+    control_weight : float
+        Adds ``control_weight (1/T) sum_k h_k |w_k|^2`` to the minimised cost: a small
+        weight regularises a problem whose optimum turns without limit (the best-EAR lap
+        without a turn-rate cap), at a cost to the objective of the weight times the mean
+        square control. 0 (default) for none.
     """
 
     dynamics: Any
@@ -204,6 +209,7 @@ class OptimalLapProblem:
     nominal: NominalPath | None = None
     substeps: int = 2
     phase_time_bounds: tuple[float, float] = (1e-3, 1e3)
+    control_weight: float = 0.0
 
     def __post_init__(self) -> None:
         n_phases = len(self.boundaries)
@@ -322,26 +328,6 @@ class OptimalLapResult:
         """
         return LapGuess(self.state.copy(), self.control.copy(), self.phase_durations.copy(),
                         None if self.sigma is None else self.sigma.copy())
-
-    def refined(self, factor: int = 2) -> LapGuess:
-        """This solution as a guess on a grid with ``factor`` times the intervals per phase.
-
-        Parameters
-        ----------
-        factor : int
-            Each interval is split into ``factor`` (states interpolated linearly, controls
-            repeated).
-
-        Returns
-        -------
-        LapGuess
-        """
-        K = len(self.control)
-        fine = np.arange(K * factor + 1) / factor
-        state = np.column_stack([np.interp(fine, np.arange(K + 1), c) for c in self.state.T])
-        sigma = None if self.sigma is None else np.interp(fine, np.arange(K + 1), self.sigma)
-        return LapGuess(state, np.repeat(self.control, factor, axis=0),
-                        self.phase_durations.copy(), sigma)
 
 
 def casadi_path(path: Path, samples: int = 2048):
@@ -507,6 +493,49 @@ def guess_from_trajectory(problem: OptimalLapProblem, time_s: ArrayLike, state: 
     return LapGuess(Xg, Ug, np.diff(bounds), sigma)
 
 
+def refine_solution(problem: OptimalLapProblem, solution: OptimalLapResult) -> LapGuess:
+    """A coarse solution as a guess for ``problem``, a grid with an integer multiple of its
+    intervals in every phase: each control repeated, the states integrated again with the
+    problem's own RK4 (so the guess is a lap of the finer grid, not an interpolation that
+    cuts the corners of fast turns), the path positions interpolated.
+
+    Parameters
+    ----------
+    problem : OptimalLapProblem
+        The finer problem.
+    solution : OptimalLapResult
+        The coarser solution (same phases).
+
+    Returns
+    -------
+    LapGuess
+
+    Raises
+    ------
+    ConfigurationError
+        A phase of ``problem`` does not have a multiple of the solution's intervals.
+    """
+    ca = require_casadi()
+    coarse = np.diff(np.concatenate([[0], np.searchsorted(
+        solution.time, np.cumsum(solution.phase_durations) - 1e-9 * solution.lap_time)]))
+    fine = np.asarray(problem.intervals, int)
+    if len(coarse) != len(fine) or np.any(fine % coarse):
+        raise ConfigurationError(f"cannot refine intervals {list(coarse)} onto "
+                                 f"{list(fine)}: each phase needs a multiple")
+    factors = np.repeat(fine // coarse, coarse)
+    control = np.repeat(solution.control, factors, axis=0)
+    step = _rk4_function(ca, problem)
+    h = np.repeat(np.diff(solution.time) / factors, factors)
+    states = [solution.state[0]]
+    for u, dt in zip(control, h, strict=True):
+        states.append(np.asarray(step(states[-1], u, dt)[0], float).reshape(-1))
+    sigma = None
+    if solution.sigma is not None:
+        t_fine = np.concatenate([[0.0], np.cumsum(h)])
+        sigma = np.interp(t_fine, solution.time, solution.sigma)
+    return LapGuess(np.asarray(states), control, solution.phase_durations.copy(), sigma)
+
+
 def _corridor_nodes(sigma_guess: NDArray, lo: float, hi: float) -> tuple[int, int] | None:
     """First and last node of the corridor's range (None: every node)."""
     if lo <= 0.0 and hi >= 1.0:
@@ -635,7 +664,10 @@ def solve_optimal_lap(problem: OptimalLapProblem, guess: LapGuess, *,
             L = problem.integrand.map(K + 1)(X, ca.horzcat(U, U[:, K - 1]))
             J = ca.sum2(0.5 * (L[:K] + L[1:]) * (sigma[1:] - sigma[:K]))
         sense = -1.0 if problem.maximize else 1.0
-    opti.minimize(sense * J)
+    cost = sense * J
+    if problem.control_weight > 0:
+        cost = cost + problem.control_weight * ca.sum2(H * ca.sum1(U ** 2)) / lap_time
+    opti.minimize(cost)
     opti.set_initial(X, guess.state.T)
     opti.set_initial(U, guess.control.T)
     opti.set_initial(T, np.asarray(guess.phase_durations, float))

@@ -34,6 +34,12 @@ __all__ = ["casadi_polar", "awe_casadi_dynamics", "awe_turn_rate_dynamics",
            "DegenerateOptimumWarning"]
 
 V_INDEX, PSI_INDEX = 2, 3
+# Weight of the turn-rate regulariser (OptimalLapProblem.control_weight): without a cap the
+# best lap turns within an interval at up to ~100 rad/s, and the NLP with a corridor became
+# ill-conditioned (IPOPT failed after 150 s at N = 400 with a 5 m corridor); 1e-5 times the
+# mean square turn rate costs the EAR less than 1e-3 (docs/optimum.md) and that solve
+# succeeds in 13 s. The EAR reported is the lap's own, without the regulariser.
+CONTROL_WEIGHT = 1e-5
 
 
 class DegenerateOptimumWarning(UserWarning):
@@ -242,7 +248,8 @@ def awe_optimal_problem(case, mode: str = "discrete", objective: str = "ear",
                   input_bounds=(-turn_limit, turn_limit),
                   n_states=4, n_inputs=1, boundaries=boxes, boundary_positions=tuple(waypoints),
                   intervals=tuple(int(n) for n in intervals), node_constraints=node_constraints,
-                  nominal=nominal, substeps=substeps)
+                  nominal=nominal, substeps=substeps,
+                  control_weight=CONTROL_WEIGHT)
     if objective == "ear":
         common.update(objective="time_average", integrand=par_integrand(p.wind_mps))
     elif objective == "speed_sum":

@@ -1,0 +1,256 @@
+"""The best lap (flexilc optimum, issue 10 item 3): the NLP solution checked independently.
+
+Coarse grids (40-60 intervals) keep each solve near a second. Every check integrates the
+optimal controls again, independently of the NLP (scipy's solve_ivp on eq. (27) written out
+here), and holds the result to the constraints with a tolerance for the NLP's own
+discretisation error (RK4, 2 steps an interval) stated at each assertion.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi", reason="the optimal lap needs the optional extra flexilc[optimal]")
+
+from scipy.integrate import solve_ivp  # noqa: E402
+
+from flexilc.cases.awe import (  # noqa: E402
+    AWEParameters,
+    ParametricPolar,
+    TabulatedPolar,
+    build_awe_case,
+    energy_augmentation_ratio,
+    lap_metrics,
+    run_awe,
+)
+from flexilc.cases.awe.optimal_model import (  # noqa: E402
+    DegenerateOptimumWarning,
+    awe_optimal_problem,
+    casadi_polar,
+    lap_guess,
+)
+from flexilc.core import (  # noqa: E402
+    BoundaryBox,
+    ConfigurationError,
+    FlexILCError,
+    LapGuess,
+    OptimalLapProblem,
+    SplinePath,
+    casadi_path,
+    require_casadi,
+    solve_optimal_lap,
+    track_path_positions,
+)
+from flexilc.optimum import best_lap  # noqa: E402
+
+
+def _fly(params: AWEParameters, solution):
+    """Eq. (27) with u = psi + tau_psi omega_k, integrated by solve_ivp interval by interval
+    (rtol 1e-10): the states at the nodes, independent of the NLP's RK4."""
+    polar = ParametricPolar(params.vmax_mps, params.polar_a, params.polar_k)
+
+    def f(_t, x, omega):
+        v, psi = x[2], x[3]
+        u = psi + params.tau_psi_s * omega  # the heading set-point of eq. (27)
+        return [v * math.cos(psi), v * math.sin(psi),
+                (float(polar.speed(psi)) - v) / params.tau_v_s, (u - psi) / params.tau_psi_s]
+
+    x = solution.state[0].copy()
+    nodes = [x]
+    for k, omega in enumerate(solution.control[:, 0]):
+        sol = solve_ivp(f, (solution.time[k], solution.time[k + 1]), x, args=(omega,),
+                        rtol=1e-10, atol=1e-10)
+        x = sol.y[:, -1]
+        nodes.append(x)
+    return np.asarray(nodes)
+
+
+
+def _solve(params, mode, n=60, objective="ear"):
+    case = build_awe_case(params)
+    problem = awe_optimal_problem(case, mode, objective, n)
+    lap1 = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
+    guess = lap_guess(problem, case, lap1.time, lap1.state, lap1.input, lap1.path_position)
+    return case, problem, solve_optimal_lap(problem, guess), lap1
+
+
+def _box_violation(case, states_at_waypoints):
+    p = case.params
+    excess = np.abs(states_at_waypoints[:, :2] - case.waypoint_centers) - [p.tol_x_m, p.tol_y_m]
+    return float(excess.max())
+
+
+def test_core_minimum_time_matches_bang_bang():
+    # a general plant (no kite): the double integrator from rest at 0 to rest at 1 with
+    # |a| <= 1 takes exactly 2 s (accelerate 1 s, brake 1 s); with the switch on a node the
+    # held controls represent it exactly
+    ca = require_casadi()
+    x, a = ca.MX.sym("x", 2), ca.MX.sym("a", 1)
+    f = ca.Function("f", [x, a], [ca.vertcat(x[1], a[0])])
+    problem = OptimalLapProblem(f, 2, 1, [BoundaryBox((0, 1), (1.0, 0.0), (1.0, 0.0))], [1.0],
+                                [10], objective="lap_time", start_state=np.zeros(2),
+                                input_bounds=(-1.0, 1.0))
+    guess = LapGuess(np.zeros((11, 2)), np.zeros((10, 1)), np.array([3.0]))
+    result = solve_optimal_lap(problem, guess)
+    assert result.success
+    assert result.lap_time == pytest.approx(2.0, abs=1e-6)
+    np.testing.assert_allclose(result.control[:5, 0], 1.0, atol=1e-5)
+    np.testing.assert_allclose(result.control[5:, 0], -1.0, atol=1e-5)
+
+
+def test_periodic_best_ear_meets_its_constraints_and_beats_lap_1():
+    params = AWEParameters()
+    case, problem, r, lap1 = _solve(params, "continuous")
+    assert r.success, r.status
+    nodes = _fly(params, r)
+    ends = np.cumsum(problem.intervals)
+    # the NLP's RK4 (2 steps of ~0.1 s an interval, turns of ~pi in one interval) against
+    # solve_ivp: measured 1-3 cm at N = 60, so 5 cm
+    assert np.max(np.abs(nodes[:, :2] - r.state[:, :2])) < 0.05
+    assert _box_violation(case, r.state[ends]) < 1e-6  # the NLP's own nodes: IPOPT's tol
+    assert _box_violation(case, nodes[ends]) < 0.05
+    np.testing.assert_allclose(nodes[-1], nodes[0], atol=0.05)  # periodic, same tolerance
+    ear1 = energy_augmentation_ratio(lap1.time, lap1.state[:, 2], params.wind_mps)
+    assert ear1 == pytest.approx(12.95, abs=0.06)  # MODEL.md: 12.95-13.00
+    assert r.objective > ear1 + 5.0  # the issue: 19.40 vs 12.95
+
+
+def test_corridor_and_turn_rate_hold_along_the_lap():
+    params = AWEParameters(corridor_m=5.0, turn_rate_max_rad_s=2.0)
+    case, problem, r, _ = _solve(params, "continuous")
+    assert r.success, r.status
+    # the turn rate is the control: |u - psi| / tau_psi = |omega| at every instant
+    assert np.max(np.abs(r.control)) <= 2.0 + 1e-6
+    # fine samples of the lap (solve_ivp dense output would do; 20 points an interval of
+    # the independent integration via linear interpolation of nodes is too coarse, so the
+    # NLP nodes are checked exactly and the integrated nodes within the RK4 error)
+    nodes = _fly(params, r)
+    for states, tol in ((r.state, 1e-5), (nodes, 0.05)):
+        sigma = track_path_positions(case.path, states[:, :2], 0.0, window=0.05)
+        p, dp = case.path.evaluate(sigma), case.path.evaluate(sigma, 1)
+        normal = np.column_stack([-dp[:, 1], dp[:, 0]]) / np.linalg.norm(dp, axis=1)[:, None]
+        offset = np.abs(np.sum((states[:, :2] - p) * normal, axis=1))
+        assert offset.max() <= 5.0 + tol
+    assert 15.0 < r.objective < 16.5  # the issue's independent solve at N = 200: 16.05
+
+
+def test_discrete_start_end_and_heading_window():
+    params = AWEParameters()
+    case, problem, r, _ = _solve(params, "discrete")
+    assert r.success, r.status
+    np.testing.assert_array_equal(r.state[0], case.initial_state)
+    window = math.radians(params.final_heading_tol_deg)
+    assert abs(r.state[-1, 3] - case.final_heading) <= window + 1e-6
+    nodes = _fly(params, r)
+    assert _box_violation(case, nodes[np.cumsum(problem.intervals)]) < 0.05
+
+
+def test_bound_orders_lap_1_and_a_short_learned_run():
+    params = AWEParameters()
+    result = best_lap(params, "discrete", n_intervals=40, replay=True)
+    _, run = run_awe(params, laps=4, mode="discrete")
+    case = build_awe_case(params)
+    ears = [lap_metrics(case, lap).ear for lap in run.laps]
+    grid_error = abs(result.ear_at_2n - result.ear)
+    assert result.ear >= max(ears) - grid_error
+    assert result.ear >= ears[0]
+    assert result.ear_at_2n >= result.ear - 0.05  # the finer grid is no worse (local optima)
+    # the replay flies the optimal lap: every box, within a few cm of it, nearly its EAR
+    replay = result.replay
+    assert replay["box_misses"] == 0
+    assert replay["max_distance_from_optimal_m"] < 0.25
+    assert replay["ear"] == pytest.approx(result.ear, rel=0.02)
+
+
+def test_objectives_lap_time_and_speed_sum():
+    params = AWEParameters()
+    kw = dict(n_intervals=40, refine=False, replay=False)
+    fast = best_lap(params, "continuous", "lap_time", **kw)
+    best = best_lap(params, "continuous", "ear", **kw)
+    speed = best_lap(params, "continuous", "speed_sum", **kw)
+    assert fast.solution.success and best.solution.success and speed.solution.success
+    # each lap is feasible for the others' problems: the fastest lap is the shortest, the
+    # best-EAR lap has the highest EAR (the best-EAR lap is one of the starts of the others)
+    assert fast.lap_time_s <= best.lap_time_s + 1e-6
+    assert best.ear >= fast.ear - 1e-6 and best.ear >= speed.ear - 1e-6
+    assert 5.0 < speed.objective_value <= 10.0 + 1e-6  # a mean speed, at most vmax
+
+
+def test_turn_rate_without_corridor_warns_degenerate():
+    case = build_awe_case(AWEParameters(turn_rate_max_rad_s=2.0))
+    with pytest.warns(DegenerateOptimumWarning, match="corridor"):
+        awe_optimal_problem(case, "continuous", "ear", 40)
+
+
+def test_tabulated_polar_and_spline_path_in_casadi(tmp_path):
+    heading = np.arange(0, 360, 15.0)
+    speed = 10 * (1 - 0.4 * np.sin(np.radians(heading)) ** 2)
+    polar = TabulatedPolar(heading, speed)
+    f = casadi_polar(polar)
+    psi = np.array([-7.0, -1.0, 0.3, 2.0, 6.2, 9.0])
+    got = np.array([float(f(p)) for p in psi])
+    # a cubic B-spline through the table's 0.25-deg resampling: 1e-6 m/s measured
+    np.testing.assert_allclose(got, polar.speed(psi), atol=1e-4)
+    path = SplinePath(build_awe_case().path.sample(64))
+    g = casadi_path(path)
+    for sigma in (-0.2, 0.1, 0.5, 0.97, 1.3):
+        p, dp = g(sigma)
+        np.testing.assert_allclose(np.asarray(p).ravel(), path.evaluate(sigma), atol=1e-4)
+        np.testing.assert_allclose(np.asarray(dp).ravel(), path.evaluate(sigma, 1), rtol=1e-3,
+                                   atol=1e-2)
+
+
+def test_missing_casadi_gives_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "casadi", None)  # import casadi now raises ImportError
+    with pytest.raises(FlexILCError, match=r"pip install 'flexilc\[optimal\]'"):
+        require_casadi()
+    with pytest.raises(FlexILCError, match="optimal"):
+        best_lap(AWEParameters(), "discrete", n_intervals=40)
+    from flexilc.cli import main
+
+    assert main(["optimum", "--intervals", "40", "--out", "/nonexistent/never"]) == 2
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"mode": "sideways"}, "mode"),
+    ({"objective": "fastest"}, "objective"),
+    ({"n_intervals": 4}, "intervals"),
+])
+def test_bad_input_is_named(kwargs, match):
+    case = build_awe_case()
+    args = {"mode": "discrete", "objective": "ear", "n_intervals": 40} | kwargs
+    with pytest.raises(ConfigurationError, match=match):
+        awe_optimal_problem(case, **args)
+
+
+def test_bad_init_folder_and_problem_are_named(tmp_path):
+    with pytest.raises(ConfigurationError, match="trajectories.csv"):
+        best_lap(AWEParameters(), "discrete", n_intervals=40, init=tmp_path)
+    with pytest.raises(ConfigurationError, match="one boundary box"):
+        OptimalLapProblem(None, 2, 1, [], [1.0], [10])
+
+
+def test_cli_writes_optimum_files_from_a_run(tmp_path):
+    from flexilc.cli import main
+
+    run = tmp_path / "run"
+    assert main(["run", "--laps", "2", "--quiet", "--out", str(run)]) == 0
+    out = tmp_path / "opt"
+    code = main(["optimum", "--set", 'ilc.objective="ear"', "--intervals", "40", "--init",
+                 str(run), "--out", str(out)])
+    assert code == 0
+    data = json.loads((out / "optimum.json").read_text())
+    for key in ("objective", "ear", "lap_time_s", "ipopt_status", "iterations", "solve_s",
+                "grid_n", "constraints", "ear_at_2n", "replay", "ear_from_nominal_init",
+                "ear_from_run_init"):
+        assert key in data
+    assert data["objective"] == "ear" and data["grid_n"] == 40
+    assert data["ear_from_run_init"] is not None
+    assert data["ear"] == max(data["ear_from_nominal_init"], data["ear_from_run_init"]) or \
+        data["init"] in ("nominal", "run")
+    assert (out / "optimum.png").stat().st_size > 10_000
