@@ -254,3 +254,38 @@ def test_cli_writes_optimum_files_from_a_run(tmp_path):
     assert data["ear"] == max(data["ear_from_nominal_init"], data["ear_from_run_init"]) or \
         data["init"] in ("nominal", "run")
     assert (out / "optimum.png").stat().st_size > 10_000
+
+
+def test_speed_floor_and_corridor_over_part_of_the_lap():
+    # a floor above the unconstrained lap's slowest node (at N = 40: below 9.5 m/s in its
+    # turns) binds
+    case, _, r, _ = _solve(AWEParameters(speed_min_mps=9.5), "continuous", 40)
+    assert r.success and r.state[:-1, 2].min() >= 9.5 - 1e-6
+    _, _, free, _ = _solve(AWEParameters(), "continuous", 40)
+    assert r.objective < free.objective  # the floor costs EAR
+    # a 2 m corridor over s in [0.25, 0.75] only: the nodes in that range keep it, the EAR
+    # lies between the corridor everywhere and none
+    part_params = AWEParameters(corridor_m=2.0, corridor_s=(0.25, 0.75))
+    case, _, part, _ = _solve(part_params, "continuous", 40)
+    _, _, full, _ = _solve(AWEParameters(corridor_m=2.0), "continuous", 40)
+    assert part.success and full.success
+    inside = (part.sigma >= 0.25) & (part.sigma <= 0.75)
+    p, dp = case.path.evaluate(part.sigma), case.path.evaluate(part.sigma, 1)
+    normal = np.column_stack([-dp[:, 1], dp[:, 0]]) / np.linalg.norm(dp, axis=1)[:, None]
+    offset = np.abs(np.sum((part.state[:, :2] - p) * normal, axis=1))
+    assert offset[inside].max() <= 2.0 + 1e-6
+    assert offset[~inside].max() > 2.0  # outside the range the lap leaves the corridor
+    assert full.objective - 1e-6 <= part.objective <= free.objective + 1e-6
+
+
+def test_tabulated_polar_gives_the_parametric_bound(tmp_path):
+    heading = np.arange(0, 360, 10.0)
+    speed = 10 * (1 - 0.5 * np.sin(np.radians(heading)) ** 2)  # the default polar, tabulated
+    table = tmp_path / "polar.csv"
+    table.write_text("heading_deg,speed_mps\n" + "".join(
+        f"{h:g},{v:.12g}\n" for h, v in zip(heading, speed, strict=True)))
+    _, _, tab, _ = _solve(AWEParameters(polar_csv=str(table)), "continuous", 40)
+    _, _, par, _ = _solve(AWEParameters(), "continuous", 40)
+    assert tab.success
+    # the spline through 36 rows matches the formula to ~1e-3 m/s
+    assert tab.objective == pytest.approx(par.objective, abs=0.02)

@@ -132,8 +132,9 @@ def _cmd_optimum(args) -> int:
               f"{replay['error']}", file=sys.stderr)
     else:
         print(f"replayed in the closed loop: EAR {replay['ear']:.3f}, lap time "
-              f"{replay['lap_time_s']:.3f} s, boxes missed {replay['box_misses']}, max "
-              f"distance from the optimal lap {replay['max_distance_from_optimal_m']:.3f} m")
+              f"{replay['lap_time_s']:.3f} s, boxes missed {replay['box_misses']} (by at most "
+              f"{1000 * replay['worst_box_excess_m']:.1f} mm), max distance from the optimal "
+              f"lap {replay['max_distance_from_optimal_m']:.3f} m")
     print(f"results and figure written to {args.out}")
     return 0 if result.solution.success else 2
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,7 +28,12 @@ from .cases.awe import (
     energy_augmentation_ratio,
     waypoint_passes,
 )
-from .cases.awe.optimal_model import awe_optimal_problem, heading_setpoints, lap_guess
+from .cases.awe.optimal_model import (
+    DegenerateOptimumWarning,
+    awe_optimal_problem,
+    heading_setpoints,
+    lap_guess,
+)
 from .config import RunConfig
 from .core import (
     ConfigurationError,
@@ -223,6 +229,7 @@ def replay_optimal_lap(case: AWECase, solution: OptimalLapResult) -> dict:
     -------
     dict
         ear, lap_time_s, box_misses (boxes of +-tol not entered), worst_waypoint_miss_m,
+        worst_box_excess_m (how far outside its box the worst pass stays, 0 inside),
         max_distance_from_optimal_m, final_heading_error_deg; or ``{"error": message}``
         when the lap is lost.
     """
@@ -241,13 +248,30 @@ def replay_optimal_lap(case: AWECase, solution: OptimalLapResult) -> dict:
     passes = waypoint_passes(lap.state[:, :2], lap.path_position, p.waypoints,
                              case.waypoint_centers, (p.tol_x_m, p.tol_y_m))
     distance = np.linalg.norm(lap.state[:, :2] - path.evaluate(lap.path_position), axis=1)
+    excess = [_box_excess(lap.state[:, :2], lap.path_position, s_w, c, (p.tol_x_m, p.tol_y_m))
+              for s_w, c in zip(p.waypoints, case.waypoint_centers, strict=True)]
     psi_end = float(np.interp(1.0, lap.path_position, lap.state[:, 3]))
     return {"ear": energy_augmentation_ratio(lap.time, lap.state[:, 2], p.wind_mps),
             "lap_time_s": lap.lap_time,
             "box_misses": int(sum(not q.inside_box for q in passes)),
             "worst_waypoint_miss_m": float(max(q.miss_m for q in passes)),
+            "worst_box_excess_m": float(max(excess)),
             "max_distance_from_optimal_m": float(distance.max()),
             "final_heading_error_deg": math.degrees(psi_end - case.final_heading)}
+
+
+def _box_excess(points, s, s_w, center, tol, window: float = 0.05) -> float:
+    """How far (m, the larger of x and y) the closest pass of a waypoint lies outside its
+    box; 0 inside. The polyline near s_w is resampled 50 times finer, so that an edge
+    grazed between two samples (5 cm apart at 10 m/s) is measured, not the samples."""
+    near = np.flatnonzero(np.abs(s - s_w) <= window)
+    if not near.size:
+        return float("inf")
+    rows = np.arange(max(near[0] - 1, 0), min(near[-1] + 2, len(s)))
+    fine = np.linspace(rows[0], rows[-1], 50 * len(rows))
+    xy = np.column_stack([np.interp(fine, rows, points[rows, i]) for i in (0, 1)])
+    outside = np.max(np.abs(xy - center) - np.asarray(tol), axis=1)
+    return float(max(outside.min(), 0.0))
 
 
 def _run_guess(problem, case: AWECase, run_dir: Path):
@@ -339,8 +363,10 @@ def best_lap(config: RunConfig | AWEParameters | None = None, mode: str = "discr
         # the objective is not convex in the lap: its solve from lap 1 can stop in a local
         # optimum that the best-EAR lap beats (measured: a lap time of 10.77 s from lap 1,
         # 10.59 s for the best-EAR lap, N = 40), so the best-EAR lap is a third start
-        ear_lap = solve_optimal_lap(awe_optimal_problem(case, mode, "ear", n_intervals),
-                                    guesses["nominal"])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DegenerateOptimumWarning)
+            ear_problem = awe_optimal_problem(case, mode, "ear", n_intervals)
+        ear_lap = solve_optimal_lap(ear_problem, guesses["nominal"])
         sigma = track_path_positions(case.path, ear_lap.state[:, :2], 0.0, window=0.05)
         guesses["ear_optimum"] = LapGuess(ear_lap.state, ear_lap.control,
                                           ear_lap.phase_durations, sigma)
@@ -356,7 +382,9 @@ def best_lap(config: RunConfig | AWEParameters | None = None, mode: str = "discr
     solution = solved[chosen]
     fine = None
     if refine:
-        fine_problem = awe_optimal_problem(case, mode, objective, 2 * n_intervals)
+        with warnings.catch_warnings():  # warned once, for N
+            warnings.simplefilter("ignore", DegenerateOptimumWarning)
+            fine_problem = awe_optimal_problem(case, mode, objective, 2 * n_intervals)
         fine = solve_optimal_lap(fine_problem, refine_solution(fine_problem, solution))
     omega = np.append(solution.control[:, 0], solution.control[-1, 0])
     return OptimumResult(
