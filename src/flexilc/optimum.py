@@ -415,6 +415,14 @@ def _figure(result: OptimumResult):
     ax = fig.add_axes((0.06, 0.12, 0.5, 0.78))
     nominal = case.path.evaluate(np.linspace(0, 1, 801))
     ax.plot(nominal[:, 0], nominal[:, 1], color="0.6", lw=1, label="nominal path")
+    if p.corridor_m > 0:
+        lo, hi = p.corridor_s
+        sigma = np.linspace(lo, hi, 801)
+        centre, dp = case.path.evaluate(sigma), case.path.evaluate(sigma, 1)
+        normal = np.column_stack([-dp[:, 1], dp[:, 0]]) / np.linalg.norm(dp, axis=1)[:, None]
+        for side, label in ((1, f"corridor +-{p.corridor_m:g} m"), (-1, None)):
+            edge = centre + side * p.corridor_m * normal
+            ax.plot(edge[:, 0], edge[:, 1], color="0.6", lw=0.8, ls="--", label=label)
     t, X, _, _ = _dense_lap(case, sol)
     ax.plot(X[:, 0], X[:, 1], color="C3", lw=1.5, label=f"optimal lap (EAR {result.ear:.2f})")
     for c in case.waypoint_centers:

@@ -42,7 +42,7 @@ from .errors import ConfigurationError, FlexILCError
 from .paths import LissajousPath, Path
 
 __all__ = [
-    "BoundaryBox", "NodeConstraint", "NominalPath", "OptimalLapProblem", "OptimalLapResult",
+    "BoundaryBox", "OptimalNodeConstraint", "NominalPath", "OptimalLapProblem", "OptimalLapResult",
     "LapGuess", "require_casadi", "casadi_path", "solve_optimal_lap", "guess_from_trajectory",
     "rk4_rollout", "refine_solution", "OPTIMAL_OBJECTIVES",
 ]
@@ -100,7 +100,7 @@ class BoundaryBox:
 
 
 @dataclass(frozen=True)
-class NodeConstraint:
+class OptimalNodeConstraint:
     """``lower <= g(x_k, u_k) <= upper`` at the start of every interval k.
 
     Parameters
@@ -175,7 +175,7 @@ class OptimalLapProblem:
         once per lap); zeros by default.
     terminal : sequence of BoundaryBox
         Further bounds on the state at the end of the lap (a terminal window, eq. 32).
-    node_constraints : sequence of NodeConstraint
+    node_constraints : sequence of OptimalNodeConstraint
         Path constraints at every interval start.
     input_bounds : (float, float)
         Bounds on every input (+-inf by default).
@@ -204,7 +204,7 @@ class OptimalLapProblem:
     start_state: ArrayLike | None = None
     periodic_offset: ArrayLike | None = None
     terminal: Sequence[BoundaryBox] = field(default_factory=tuple)
-    node_constraints: Sequence[NodeConstraint] = field(default_factory=tuple)
+    node_constraints: Sequence[OptimalNodeConstraint] = field(default_factory=tuple)
     input_bounds: tuple[float, float] = (-np.inf, np.inf)
     nominal: NominalPath | None = None
     substeps: int = 2

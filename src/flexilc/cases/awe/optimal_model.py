@@ -19,9 +19,9 @@ import numpy as np
 from flexilc.core import (
     BoundaryBox,
     ConfigurationError,
-    NodeConstraint,
     NominalPath,
     OptimalLapProblem,
+    OptimalNodeConstraint,
     casadi_path,
     guess_from_trajectory,
     require_casadi,
@@ -238,7 +238,8 @@ def awe_optimal_problem(case, mode: str = "discrete", objective: str = "ear",
                       DegenerateOptimumWarning, stacklevel=2)
     if p.speed_min_mps > 0:
         speed = ca.Function("speed_floor", [x, u], [x[V_INDEX]])
-        node_constraints.append(NodeConstraint(speed, p.speed_min_mps, np.inf, "speed floor"))
+        node_constraints.append(OptimalNodeConstraint(speed, p.speed_min_mps, np.inf,
+                                                      "speed floor"))
     nominal = None
     if p.corridor_m > 0 or objective == "speed_sum":
         nominal = NominalPath(casadi_path(case.path), (0, 1), corridor=p.corridor_m,
