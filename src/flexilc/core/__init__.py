@@ -9,6 +9,7 @@ from .compiled import (
     kernel,
     typed_kernel,
 )
+from .constraints import Corridor, NodeConstraint
 from .discretization import expm_batch, zoh_discretize
 from .economic_lp import (
     EconomicLP,
@@ -26,6 +27,12 @@ from .ilc import FlexibleTimeILC, ILCSettings, ILCUpdate
 from .lap import LapRecord, SparseLapWarning, reparameterize
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
 from .loop import MODES, LapResult, LapStart, RunResult, run_laps
+from .objectives import (
+    LapObjective,
+    LapTimeObjective,
+    ObjectiveLinearization,
+    TimeAverageObjective,
+)
 from .path_dynamics import path_dynamics, path_jacobians
 from .paths import LissajousPath, Path, SplinePath, periodic_spline_coefficients
 from .plant import CompiledModel, Plant, complex_step_jacobians, finite_difference_jacobians
@@ -50,6 +57,8 @@ from .simulate import (
 )
 
 __all__ = [
+    "Corridor", "NodeConstraint", "LapObjective", "LapTimeObjective", "ObjectiveLinearization",
+    "TimeAverageObjective",
     "CompiledFeedback", "CompiledModel", "DYNAMICS_SIGNATURE", "FEEDBACK_SIGNATURE",
     "FEEDBACK_WORK_SIZE",
     "JACOBIANS_SIGNATURE", "LapStart", "SparseLapWarning", "feedback_jacobians", "kernels",

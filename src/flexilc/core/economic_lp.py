@@ -6,6 +6,16 @@ deviation is ``dx = G du + Phi dx_0`` (:mod:`flexilc.core.lifting`) and the LP i
     maximise (or minimise)   Psi_x dx + Psi_u du                       (eqs. 21, 24)
     subject to               lower <= x^k(s_w) + dx(s_w) <= upper       (eq. 25, region constraints)
                              b_lo  <= du <= b_hi                          (eq. 26)
+                             node rows on x^k + dx, u^k + du at every node (NodeConstraint,
+                             Corridor; :mod:`flexilc.core.constraints`)
+
+**Soft region constraints** (``EconomicProblem.region_slack_penalty`` > 0, issue 9): each
+region row gets two slacks ``sigma+, sigma- >= 0``, ``lower <= x + dx + sigma- - sigma+ <=
+upper``, and the LP minimises ``-objective + penalty * sum(sigma)`` (or ``objective + ...``
+when minimising). An LP that no ``du`` could make feasible is then solved with the smallest
+penalised miss; by the exact-penalty theorem, a penalty above the largest dual of the hard
+LP (in objective units per unit of the row's state) leaves a feasible LP's optimum unchanged
+with zero slack.
 
 **Region constraints on the absolute state.** Eq. (25) bounds ``Psi_w dx`` alone. A box on the
 deviation lets the path walk by up to the tolerance every lap; the boxes here bound the
@@ -28,8 +38,10 @@ import highspy
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .constraints import Corridor, NodeConstraint
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
+from .objectives import LapObjective
 
 __all__ = [
     "RegionConstraint",
@@ -243,9 +255,11 @@ class EconomicProblem:
 
     Parameters
     ----------
-    objective : LinearObjective
-    constraints : sequence of RegionConstraint
-        Waypoint boxes and terminal windows.
+    objective : LinearObjective or LapObjective
+        Fixed weights (eq. 21), or an objective linearised about each lap
+        (:class:`~flexilc.core.LapTimeObjective`, :class:`~flexilc.core.TimeAverageObjective`).
+    constraints : sequence of RegionConstraint, NodeConstraint or Corridor
+        Waypoint boxes and terminal windows; rows at every node in a range of s.
     du_limit : float or array_like, shape (m,)
         Symmetric bound ``|du| <= du_limit`` at every step (eq. 26, Table I: 1 deg).
     input_lower, input_upper : array_like, shape (m,), optional
@@ -256,6 +270,11 @@ class EconomicProblem:
         bounds the change of the *applied* input ``u^k`` (feedforward plus feedback); the
         next feedforward is ``u^k + du``, so without this bound it moves by ``du`` plus
         this lap's feedback. None (default): no such bound.
+    region_slack_penalty : float
+        0 (default): region constraints (waypoint boxes, terminal windows) are hard. A
+        positive value makes them soft: the LP may miss a row by a slack, at this cost per
+        unit of slack (objective units per unit of the row's state, e.g. per metre of a
+        box) added to the minimised objective (module docstring). Node rows stay hard.
 
     Raises
     ------
@@ -271,8 +290,13 @@ class EconomicProblem:
     input_lower: ArrayLike | None = None
     input_upper: ArrayLike | None = None
     feedforward_change_limit: float | ArrayLike | None = None
+    region_slack_penalty: float = 0.0
 
     def __post_init__(self) -> None:
+        penalty = self.region_slack_penalty
+        if not (isinstance(penalty, int | float) and np.isfinite(penalty) and penalty >= 0):
+            raise ConfigurationError(f"region_slack_penalty must be a non-negative finite "
+                                     f"number (0: hard region constraints), got {penalty!r}")
         if np.any(np.asarray(self.du_limit, dtype=float) < 0):
             raise ConfigurationError(f"du_limit must be non-negative, got {self.du_limit}")
         if self.feedforward_change_limit is not None:
@@ -341,6 +365,9 @@ class LPResult:
     input_bound_conflicts : list of str
         When not solved because an input bound excludes the recorded input by more than the
         input-change limit: each input so affected, its first step, the bound and the value.
+    row_slack : ndarray
+        Per row, how far the solution misses it by soft-box slack (the row's unit; zero
+        for hard rows and node rows).
     """
 
     status: str
@@ -360,6 +387,12 @@ class LPResult:
     row_reachable_lower: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     row_reachable_upper: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     input_bound_conflicts: list[str] = field(default_factory=list)
+    row_slack: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def max_slack(self) -> float:
+        """Largest slack of any row (0 without soft rows)."""
+        return float(self.row_slack.max()) if self.row_slack.size else 0.0
 
     def explain_infeasibility(self, state_names: Sequence[str] = ()) -> str:
         """Why the LP has no solution, in words: what cannot be met, and by how much.
@@ -416,10 +449,11 @@ class LPResult:
             return (f"{len(unmet)} of {R} constraint rows cannot be met, even alone, by any "
                     f"input change within the input bounds (du_limit and the absolute "
                     f"input bounds): " + "; ".join(shown) + more + ".")
-        names = [label(r) for r in range(R)]
+        names = [label(r) for r in range(min(R, 4 * _LISTED_ROWS))]
+        more = f", and {R - len(names)} more" if R > len(names) else ""
         return ("The constraints are jointly infeasible: each row alone can be met within "
                 "the input bounds, but not all of them at once (rows: "
-                + ", ".join(names) + ").")
+                + ", ".join(names) + more + ").")
 
     def max_violation(self) -> float:
         """Largest predicted violation of a region constraint (0 when all hold)."""
@@ -480,11 +514,27 @@ class EconomicLP:
     and row bounds and the row coefficients (rows replaced in bulk), and HiGHS starts from the
     previous basis.
 
+    **Two formulations.** *Condensed* (``method='adjoint'`` or ``'full'``): the variables are
+    ``du`` alone and each row is a functional of ``dx = G du + Phi dx_0`` (module docstring).
+    *Sparse* (``method='sparse'``, and ``'adjoint'`` whenever the problem has node rows,
+    :class:`NodeConstraint` or :class:`Corridor`): the forced state deviations ``y_0..y_N``
+    are variables too, tied by the discretised dynamics as equality rows
+    ``y_{q+1} - A_q y_q - B_q du_q = 0``, ``y_0 = 0``, and ``dx = y + z`` with ``z`` the free
+    response to ``dx_0`` (through ``Ad_free`` when given); every row then has O(1) nonzeros,
+    so N node rows cost O(N) instead of the condensed form's dense triangle. ``'full'``
+    builds node rows from the explicit G (O(N^2), for checking).
+
     Parameters
     ----------
     problem : EconomicProblem
     n_steps, n_states, n_inputs : int
         N, n and m.
+
+    Raises
+    ------
+    ConfigurationError
+        A constraint on a state or input the plant does not have, or whose coefficients do
+        not match n or m.
     """
 
     def __init__(self, problem: EconomicProblem, n_steps: int, n_states: int, n_inputs: int):
@@ -492,10 +542,16 @@ class EconomicLP:
         self.n_steps, self.n_states, self.n_inputs = n_steps, n_states, n_inputs
         N, n, m = n_steps, n_states, n_inputs
         wx, self._wu = problem.objective.weights(N, n, m)
+        self._base_weights = (wx.copy(), self._wu.copy())
+        self._lap_objective = isinstance(problem.objective, LapObjective)
         rows: list[tuple[int, int]] = []  # (grid index, state)
         self.row_names: list[str] = []
         lower, upper = [], []
+        node_specs = []  # (constraint, nodes)
         for c in problem.constraints:
+            if isinstance(c, (NodeConstraint, Corridor)):
+                node_specs.append((c, self._check_node_constraint(c)))
+                continue
             q = grid_index(c.s, N, f"constraint {c.name!r}")
             for state, lo, hi in zip(c.states, c.lower, c.upper, strict=True):
                 if not 0 <= state < n:
@@ -509,6 +565,7 @@ class EconomicLP:
         self._row_lower = np.asarray(lower, dtype=float)
         self._row_upper = np.asarray(upper, dtype=float)
         R = len(rows)
+        self._setup_node_rows(node_specs)
         # functional 0 is the objective, 1..R the constrained states
         self._weights = np.zeros((N + 1, n, R + 1))
         self._weights[:, :, 0] = wx
@@ -516,16 +573,13 @@ class EconomicLP:
             self._weights[q, state, r + 1] = 1.0
         self._sign = -1.0 if problem.objective.sense == "maximize" else 1.0
         self._highs: highspy.Highs | None = None
+        self._structure: tuple | None = None  # what the HiGHS model was built as
         self._row_q = np.array([q for q, _ in rows], dtype=np.intp)
         self._row_state = np.array([state for _, state in rows], dtype=np.intp)
-        self._col_index = np.arange(N * m, dtype=np.int32)
-        self._row_index = np.arange(R, dtype=np.int32)
-        # the rows are dense: row r holds every column
-        self._row_starts = np.arange(0, R * N * m, N * m, dtype=np.int32)
-        self._row_columns = np.tile(np.arange(N * m, dtype=np.int32), R)
         self._basis: highspy.HighsBasis | None = None
         self._wu_flat = self._wu.ravel()
-        self._active_tolerance = 1e-7 * (1.0 + np.abs(self._row_upper - self._row_lower))
+        self._penalty = float(problem.region_slack_penalty)
+        self._n_slack = 2 * R if self._penalty > 0 else 0  # (sigma+, sigma-) per region row
         lim = _per_input(problem.du_limit, m, "du_limit")
         self._du_limit = lim
         self._du_lo = np.tile(-lim, N)  # eq. (26), flattened like du
@@ -537,14 +591,131 @@ class EconomicLP:
         self._ff_limit = (None if problem.feedforward_change_limit is None else
                           _per_input(problem.feedforward_change_limit, m,
                                      "feedforward_change_limit"))
+        self._condensed_pattern()
+        self._sparse_pattern = None
+
+    # ---- structure ------------------------------------------------------------------------
+
+    def _check_node_constraint(self, c) -> NDArray[np.intp]:
+        n, m = self.n_states, self.n_inputs
+        if isinstance(c, Corridor):
+            bad = [i for i in c.position_indices if not 0 <= i < n]
+            if bad:
+                raise ConfigurationError(f"corridor {c.name!r}: position state {bad[0]} not in "
+                                         f"0..{n - 1}")
+        else:
+            if len(c.state_coef) != n:
+                raise ConfigurationError(f"node constraint {c.name!r}: state_coef has "
+                                         f"{len(c.state_coef)} entries, the plant {n} states")
+            if c.input_coef is not None and len(c.input_coef) != m:
+                raise ConfigurationError(f"node constraint {c.name!r}: input_coef has "
+                                         f"{len(c.input_coef)} entries, the plant {m} inputs")
+        return c.nodes(self.n_steps)
+
+    def _setup_node_rows(self, specs) -> None:
+        """Arrays of the node rows, in the order of the constraints: node q, state and input
+        coefficients (a corridor's are filled in per lap), bounds, which rows hold an input."""
+        n, m, N = self.n_states, self.n_inputs, self.n_steps
+        self._node_specs = specs
+        K = sum(len(q) for _, q in specs)
+        self._node_q = np.zeros(K, dtype=np.intp)
+        self._node_a = np.zeros((K, n))
+        self._node_b = np.zeros((K, m))
+        self._node_lower = np.zeros(K)
+        self._node_upper = np.zeros(K)
+        self._node_slices = []
+        start = 0
+        for c, q in specs:
+            sl = slice(start, start + len(q))
+            self._node_slices.append(sl)
+            self._node_q[sl] = q
+            if isinstance(c, NodeConstraint):
+                self._node_a[sl] = c.state_coef
+                if c.input_coef is not None:
+                    self._node_b[sl] = c.input_coef
+                self._node_lower[sl], self._node_upper[sl] = c.lower, c.upper
+            self.row_names += [f"{c.name} s={qq / N:.4f}" for qq in q]
+            start = sl.stop
+        self._node_input_q = np.minimum(self._node_q, N - 1)  # state-only rows: b = 0
 
     @property
     def n_rows(self) -> int:
-        return len(self._rows)
+        """Number of constraint rows (region rows and node rows; not the dynamics)."""
+        return len(self._rows) + len(self._node_q)
+
+    @property
+    def n_node_rows(self) -> int:
+        """Number of node rows (:class:`NodeConstraint` and :class:`Corridor`)."""
+        return len(self._node_q)
+
+    def _condensed_pattern(self) -> None:
+        """CSR pattern of the condensed rows: each region row holds every du column (and,
+        with soft boxes, its own two slack columns)."""
+        N, m, R = self.n_steps, self.n_inputs, len(self._rows)
+        n_cols = N * m + self._n_slack
+        self._col_index = np.arange(n_cols, dtype=np.int32)
+        self._row_index = np.arange(R, dtype=np.int32)
+        if self._n_slack == 0:
+            # the rows are dense: row r holds every column
+            self._row_starts = np.arange(0, R * N * m, N * m, dtype=np.int32)
+            self._row_columns = np.tile(np.arange(N * m, dtype=np.int32), R)
+            return
+        per = N * m + 2
+        self._row_starts = np.arange(0, R * per, per, dtype=np.int32)
+        cols = np.empty((R, per), dtype=np.int32)
+        cols[:, :N * m] = np.arange(N * m)
+        cols[:, N * m] = N * m + np.arange(R)  # sigma+: value - sigma+ <= upper
+        cols[:, N * m + 1] = N * m + R + np.arange(R)  # sigma-: value + sigma- >= lower
+        self._row_columns = cols.ravel()
+
+    def _make_sparse_pattern(self):
+        """CSR pattern of the sparse LP: columns du (N m) | y_0..y_N ((N+1) n) | slack; rows
+        region | node | dynamics (region and node rows first, so that rows 0..R-1 are the
+        constraint rows of LPResult)."""
+        N, n, m, R = self.n_steps, self.n_states, self.n_inputs, len(self._rows)
+        K = len(self._node_q)
+        ycol = N * m  # column of y_0[0]
+        scol = N * m + (N + 1) * n
+        index, counts = [], []
+        # region rows: y_q[state] (+ slack)
+        reg = ycol + self._row_q * n + self._row_state
+        if self._n_slack:
+            index.append(np.stack([reg, scol + np.arange(R), scol + R + np.arange(R)],
+                                  axis=1).ravel())
+            counts.append(np.full(R, 3))
+        else:
+            index.append(reg)
+            counts.append(np.ones(R, dtype=int))
+        # node rows: y_q[0..n-1], du_q[0..m-1]
+        node = np.concatenate([ycol + self._node_q[:, None] * n + np.arange(n),
+                               self._node_input_q[:, None] * m + np.arange(m)], axis=1)
+        index.append(node.ravel())
+        counts.append(np.full(K, n + m))
+        # dynamics rows (q, a): y_{q+1}[a], y_q[0..n-1], du_q[0..m-1]
+        q = np.repeat(np.arange(N), n)
+        a = np.tile(np.arange(n), N)
+        dyn = np.concatenate([(ycol + (q + 1) * n + a)[:, None],
+                              ycol + q[:, None] * n + np.arange(n),
+                              q[:, None] * m + np.arange(m)], axis=1)
+        index.append(dyn.ravel())
+        counts.append(np.full(N * n, 1 + n + m))
+        counts = np.concatenate(counts)
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
+        n_cols = scol + self._n_slack
+        n_rows = R + K + N * n
+        region_values = (np.tile([1.0, -1.0, 1.0], R) if self._n_slack else np.ones(R))
+        self._sparse_pattern = dict(starts=starts, index=np.concatenate(index).astype(np.int32),
+                                    n_cols=n_cols, n_rows=n_rows, ycol=ycol,
+                                    region_values=region_values,
+                                    col_index=np.arange(n_cols, dtype=np.int32),
+                                    row_index=np.arange(n_rows, dtype=np.int32))
+        return self._sparse_pattern
+
+    # ---- coefficients ---------------------------------------------------------------------
 
     def functional_coefficients(self, Ad, Bd, method: str = "adjoint"
                                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Coefficients of the objective and constraint rows on ``du`` and ``dx_0``.
+        """Coefficients of the objective and the region rows on ``du`` and ``dx_0``.
 
         ``method='adjoint'`` uses one backward sweep (O(N)); ``'full'`` forms the lifted
         matrix G and the selector explicitly (O(N^2), for checking and for users who want G).
@@ -561,16 +732,54 @@ class EconomicLP:
         input_coefficients : ndarray, shape (R+1, N m)
         initial_coefficients : ndarray, shape (R+1, n)
         """
+        return self._functionals(Ad, Bd, method, self._weights)
+
+    def _functionals(self, Ad, Bd, method, weights):
         N, n, m = self.n_steps, self.n_states, self.n_inputs
         if method == "adjoint":
-            cu, c0 = adjoint_functionals(Ad, Bd, self._weights)
+            cu, c0 = adjoint_functionals(Ad, Bd, weights)
             return cu.reshape(-1, N * m), c0
         if method == "full":
             G = lifted_matrix(Ad, Bd)
             Phi = free_response_matrix(Ad)
-            W = self._weights.transpose(2, 0, 1).reshape(-1, (N + 1) * n)
+            W = weights.transpose(2, 0, 1).reshape(-1, (N + 1) * n)
             return W[:, n:] @ G, W[:, :n] + W[:, n:] @ Phi
-        raise ValueError(f"unknown LP build method {method!r}; use 'adjoint' or 'full'")
+        raise ValueError(f"unknown LP build method {method!r}; use 'adjoint', 'full' or "
+                         f"'sparse'")
+
+    def _lap_node_rows(self, x_nominal) -> None:
+        """A corridor's coefficients and bounds about this lap (its foot points move)."""
+        for (c, q), sl in zip(self._node_specs, self._node_slices, strict=True):
+            if isinstance(c, Corridor):
+                pos = list(c.position_indices)
+                normal, lo, hi = c.rows(np.ascontiguousarray(x_nominal[:, pos]), q)
+                self._node_a[sl] = 0.0
+                self._node_a[sl, pos[0]], self._node_a[sl, pos[1]] = normal[:, 0], normal[:, 1]
+                self._node_lower[sl], self._node_upper[sl] = lo, hi
+
+    def _set_objective(self, objective_weights) -> None:
+        N, n, m = self.n_steps, self.n_states, self.n_inputs
+        if objective_weights is None:
+            if self._lap_objective:
+                raise ConfigurationError(
+                    f"the problem's objective ({type(self.problem.objective).__name__}) is "
+                    f"linearised about each lap: solve needs objective_weights, from its "
+                    f"linearize() (FlexibleTimeILC.update passes them)")
+            wx, wu = self._base_weights
+        else:
+            wx = np.asarray(objective_weights[0], dtype=float)
+            wu = np.asarray(objective_weights[1], dtype=float)
+            if wx.shape != (N + 1, n) or wu.shape != (N, m):
+                raise ConfigurationError(f"objective_weights must have shapes ({N + 1}, {n}) "
+                                         f"and ({N}, {m}), got {wx.shape} and {wu.shape}")
+            if not (np.isfinite(wx).all() and np.isfinite(wu).all()):
+                raise FlexILCError("economic LP: the objective's weights on this lap are NaN "
+                                   "or inf")
+        self._weights[:, :, 0] = wx
+        self._wu = wu
+        self._wu_flat = wu.ravel()
+
+    # ---- solve ----------------------------------------------------------------------------
 
     def solve(
         self,
@@ -582,6 +791,7 @@ class EconomicLP:
         method: str = "adjoint",
         u_feedforward: NDArray[np.float64] | None = None,
         Ad_free: NDArray[np.float64] | None = None,
+        objective_weights: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
     ) -> LPResult:
         """Solve the LP about a nominal lap.
 
@@ -595,7 +805,10 @@ class EconomicLP:
             Nominal inputs on the path steps (for absolute input bounds).
         dx0 : ndarray, shape (n,), optional
             Deviation of the next lap's start state; zero as in the paper if omitted.
-        method : {'adjoint', 'full'}
+        method : {'adjoint', 'full', 'sparse'}
+            The formulation (class docstring): 'adjoint' is O(N) (condensed without node
+            rows, sparse with them), 'full' the condensed form from the explicit G, 'sparse'
+            the states as variables with the dynamics as equality rows.
         u_feedforward : ndarray, shape (N, m), optional
             The feedforward the lap was flown with, on the path steps; needed (only) with
             the problem's ``feedforward_change_limit``.
@@ -605,12 +818,17 @@ class EconomicLP:
             acts on the deviation from the next reference (``ILCSettings`` option
             ``start_deviation_model='closed_loop'``). ``dx`` is then the forced response
             to ``du`` (through ``Ad``) plus the free response to ``dx0`` (through it).
+        objective_weights : (ndarray, ndarray), optional
+            ``(Psi_x, Psi_u)`` of shapes (N+1, n) and (N, m) for this lap, replacing the
+            problem's; required when its objective is a :class:`LapObjective` (from its
+            ``linearize``).
 
         Returns
         -------
         LPResult
             Also when HiGHS finds no optimum (``success`` False): its status, and what the
             input bounds allow each row alone, for :meth:`LPResult.explain_infeasibility`.
+            ``dx`` is recomputed from ``du`` by :func:`propagate` in either formulation.
 
         Raises
         ------
@@ -621,24 +839,24 @@ class EconomicLP:
             than ``du_limit`` (a column with lower bound above its upper bound): the
             message names the input, the step, the bound and the recorded value; ``result``
             is the unsolved LP.
+        ConfigurationError
+            A lap objective without ``objective_weights``, or weights of the wrong shape.
         """
-        N, n, m = self.n_steps, self.n_states, self.n_inputs
-        dx0 = np.zeros(n) if dx0 is None else np.asarray(dx0, dtype=float)
-        coeff_u, coeff_0 = self.functional_coefficients(Ad, Bd, method)
-        if Ad_free is not None:  # dx0 propagates through its own model: its own sweep
-            coeff_0 = self.functional_coefficients(Ad_free, Bd, method)[1]
-        free = coeff_0 @ dx0  # effect of dx_0 on every functional
-        cost = self._sign * (coeff_u[0] + self._wu_flat)
-        A_rows = coeff_u[1:]
-        nominal_rows = x_nominal[self._row_q, self._row_state]
-        offset = nominal_rows + free[1:]
-        if not (np.isfinite(cost).all() and np.isfinite(A_rows).all()
-                and np.isfinite(offset).all()):
-            raise FlexILCError("economic LP: the linearised model or the nominal lap contains "
-                               "NaN or inf (check the plant's dynamics and Jacobians on this "
-                               "lap, and the start deviation dx_0)")
-        row_lo = self._row_lower - offset
-        row_hi = self._row_upper - offset
+        if method not in ("adjoint", "full", "sparse"):
+            raise ValueError(f"unknown LP build method {method!r}; use 'adjoint', 'full' or "
+                             f"'sparse'")
+        self._set_objective(objective_weights)
+        if self.n_node_rows:
+            self._lap_node_rows(x_nominal)
+        if method == "sparse" or (method == "adjoint" and self.n_node_rows):
+            return self._solve_sparse(Ad, Bd, x_nominal, u_nominal, dx0, u_feedforward,
+                                      Ad_free)
+        return self._solve_condensed(Ad, Bd, x_nominal, u_nominal, dx0, method, u_feedforward,
+                                     Ad_free)
+
+    def _input_columns(self, u_nominal, u_feedforward):
+        """Bounds of the du columns (eq. 26, absolute input bounds, feedforward change)."""
+        m = self.n_inputs
         col_lo, col_hi = self._column_bounds(u_nominal)
         if self._ff_limit is not None:
             col_lo, col_hi = self._feedforward_change_bounds(u_nominal, u_feedforward, col_lo,
@@ -647,59 +865,224 @@ class EconomicLP:
             bad = int(np.flatnonzero(np.isnan(col_lo) | np.isnan(col_hi))[0])
             raise FlexILCError(f"economic LP: the input bound of du[{bad // m}, {bad % m}] is "
                                f"NaN (the nominal input u^k there is NaN)")
+        return col_lo, col_hi
+
+    def _refuse_crossed(self, col_lo, col_hi, u_nominal, offset, objective, Ad, Bd, dx0):
         if (col_lo > col_hi).any():
             # an absolute input bound beyond the reach of du: HiGHS would call the LP
             # infeasible, and nothing about the rows would say why
             conflicts = self._input_bound_conflicts(u_nominal, col_lo > col_hi)
-            result = self._unsolved("Infeasible", Ad, Bd, dx0, offset, float(free[0]))
+            result = self._unsolved("Infeasible", Ad, Bd, dx0, offset, objective)
             result.input_bound_conflicts = conflicts
             raise InfeasibleUpdateError(f"economic LP: {conflicts[0]}"
                                         + (f" (and {len(conflicts) - 1} more input"
                                            f"{'s' if len(conflicts) > 2 else ''})"
                                            if len(conflicts) > 1 else ""), result)
 
+    def _node_offset(self, x_abs, u_abs) -> NDArray[np.float64]:
+        """``a . x_q + b . u_q`` of every node row."""
+        return (np.einsum("kj,kj->k", self._node_a, x_abs[self._node_q])
+                + np.einsum("kj,kj->k", self._node_b, u_abs[self._node_input_q]))
+
+    def _solve_condensed(self, Ad, Bd, x_nominal, u_nominal, dx0, method, u_feedforward,
+                         Ad_free) -> LPResult:
+        N, n, m = self.n_steps, self.n_states, self.n_inputs
+        dx0 = np.zeros(n) if dx0 is None else np.asarray(dx0, dtype=float)
+        K = self.n_node_rows
+        weights = self._weights
+        if K:  # node rows as functionals ('full' only: the dense triangle, for checking)
+            weights = np.concatenate([weights, np.zeros((N + 1, n, K))], axis=2)
+            weights[self._node_q, :, len(self._rows) + 1 + np.arange(K)] = self._node_a
+        coeff_u, coeff_0 = self._functionals(Ad, Bd, method, weights)
+        if Ad_free is not None:  # dx0 propagates through its own model: its own sweep
+            coeff_0 = self._functionals(Ad_free, Bd, method, weights)[1]
+        free = coeff_0 @ dx0  # effect of dx_0 on every functional
+        cost = self._sign * (coeff_u[0] + self._wu_flat)
+        A_rows = coeff_u[1:]
+        nominal_rows = x_nominal[self._row_q, self._row_state]
+        if K:
+            A_rows = A_rows.copy()
+            cols = self._node_input_q[:, None] * m + np.arange(m)
+            A_rows[len(self._rows) + np.arange(K)[:, None], cols] += self._node_b
+            nominal_rows = np.concatenate([nominal_rows, self._node_offset(x_nominal,
+                                                                           u_nominal)])
+        offset = nominal_rows + free[1:]
+        if not (np.isfinite(cost).all() and np.isfinite(A_rows).all()
+                and np.isfinite(offset).all()):
+            raise FlexILCError("economic LP: the linearised model or the nominal lap contains "
+                               "NaN or inf (check the plant's dynamics and Jacobians on this "
+                               "lap, and the start deviation dx_0)")
+        lower, upper = self._all_lower(), self._all_upper()
+        row_lo = lower - offset
+        row_hi = upper - offset
+        col_lo, col_hi = self._input_columns(u_nominal, u_feedforward)
+        self._refuse_crossed(col_lo, col_hi, u_nominal, offset, float(free[0]), Ad, Bd, dx0)
+
+        R, S = self.n_rows, self._n_slack
+        if K:  # every row dense over du and the slack columns (explicit zeros: checking only)
+            block = np.zeros((R, N * m + S))
+            block[:, :N * m] = A_rows
+            if S:
+                R0 = len(self._rows)
+                block[np.arange(R0), N * m + np.arange(R0)] = -1.0
+                block[np.arange(R0), N * m + R0 + np.arange(R0)] = 1.0
+            values = block.ravel()
+            starts = np.arange(0, R * (N * m + S), N * m + S, dtype=np.int32)
+            index = np.tile(np.arange(N * m + S, dtype=np.int32), R)
+        elif S:
+            block = np.empty((R, N * m + 2))
+            block[:, :N * m] = A_rows
+            block[:, N * m], block[:, N * m + 1] = -1.0, 1.0
+            values, starts, index = block.ravel(), self._row_starts, self._row_columns
+        else:
+            values, starts, index = A_rows.ravel(), self._row_starts, self._row_columns
+        if S:
+            cost = np.concatenate([cost, np.full(S, self._penalty)])
+            col_lo = np.concatenate([col_lo, np.zeros(S)])
+            col_hi = np.concatenate([col_hi, np.full(S, np.inf)])
         t0 = time.perf_counter()
-        h = self._load(cost, col_lo, col_hi, A_rows, row_lo, row_hi)
+        h = self._load(("condensed", K), cost, col_lo, col_hi, row_lo, row_hi, starts, index,
+                       values)
         h.run()
         solve_ms = (time.perf_counter() - t0) * 1e3
         status = h.modelStatusToString(h.getModelStatus())
         success = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
-        R = self.n_rows
         if success:
             self._basis = h.getBasis()
             sol = h.getSolution()
-            du = np.asarray(sol.col_value, dtype=float)
+            cols = np.asarray(sol.col_value, dtype=float)
+            du, slack = cols[:N * m], cols[N * m:]
             duals = np.asarray(sol.row_dual, dtype=float)
         else:
-            du = np.zeros(N * m)
+            du, slack = np.zeros(N * m), np.zeros(S)
             duals = np.zeros(R)
-        activity = A_rows @ du if R else np.zeros(0)
-        row_values = activity + offset
-        scale = self._active_tolerance
-        active = []
-        for r in range(R):
-            if abs(activity[r] - row_lo[r]) <= scale[r]:
-                active.append(self.row_names[r] + " lower")
-            elif abs(activity[r] - row_hi[r]) <= scale[r]:
-                active.append(self.row_names[r] + " upper")
-        at_bound = int(np.sum((np.abs(du - col_lo) <= 1e-9) | (np.abs(du - col_hi) <= 1e-9)))
+        row_values = (A_rows @ du if R else np.zeros(0)) + offset
         if Ad_free is None:
             dx = propagate(Ad, Bd, du.reshape(N, m), dx0)
         else:
             dx = (propagate(Ad, Bd, du.reshape(N, m), np.zeros(n))
                   + propagate(Ad_free, Bd, np.zeros((N, m)), dx0))
         objective = float(coeff_u[0] @ du + self._wu_flat @ du + free[0])
-        result = LPResult(
-            status=status, success=success, objective=objective, du=du.reshape(N, m), dx=dx,
-            row_names=list(self.row_names), row_values=row_values,
-            row_lower=self._row_lower.copy(), row_upper=self._row_upper.copy(),
-            active_constraints=active, inputs_at_bound=at_bound if success else 0,
-            row_duals=duals, solve_ms=solve_ms, row_states=self._row_state.copy(),
-        )
+        result = self._result(status, success, objective, du, dx, row_values, duals, solve_ms,
+                              col_lo[:N * m], col_hi[:N * m], slack)
         if not success:
             result.row_reachable_lower, result.row_reachable_upper = _row_reach(
-                A_rows, col_lo, col_hi, offset)
+                A_rows, col_lo[:N * m], col_hi[:N * m], offset)
         return result
+
+    def _solve_sparse(self, Ad, Bd, x_nominal, u_nominal, dx0, u_feedforward, Ad_free
+                      ) -> LPResult:
+        N, n, m = self.n_steps, self.n_states, self.n_inputs
+        P = self._sparse_pattern or self._make_sparse_pattern()
+        dx0 = np.zeros(n) if dx0 is None else np.asarray(dx0, dtype=float)
+        free = propagate(Ad if Ad_free is None else Ad_free, Bd, np.zeros((N, m)), dx0)
+        wx = self._weights[:, :, 0]
+        R0, K, S = len(self._rows), self.n_node_rows, self._n_slack
+        # absolute value of each row without du: the nominal lap plus the free response
+        offset = np.concatenate([x_nominal[self._row_q, self._row_state]
+                                 + free[self._row_q, self._row_state],
+                                 self._node_offset(x_nominal + free, u_nominal)])
+        dyn = np.concatenate([np.ones((N, n, 1)), -Ad, -Bd], axis=2).ravel()
+        values = np.concatenate([P["region_values"],
+                                 np.concatenate([self._node_a, self._node_b], axis=1).ravel(),
+                                 dyn])
+        if not (np.isfinite(values).all() and np.isfinite(offset).all()
+                and np.isfinite(wx).all()):
+            raise FlexILCError("economic LP: the linearised model or the nominal lap contains "
+                               "NaN or inf (check the plant's dynamics and Jacobians on this "
+                               "lap, and the start deviation dx_0)")
+        free_objective = float(np.sum(wx * free))
+        col_lo, col_hi = self._input_columns(u_nominal, u_feedforward)
+        self._refuse_crossed(col_lo, col_hi, u_nominal, offset, free_objective, Ad, Bd, dx0)
+        y_lo = np.full((N + 1) * n, -np.inf)
+        y_hi = np.full((N + 1) * n, np.inf)
+        y_lo[:n] = y_hi[:n] = 0.0  # y_0 = 0: the start deviation is in the free response
+        cost = np.concatenate([self._sign * self._wu_flat, self._sign * wx.ravel(),
+                               np.full(S, self._penalty)])
+        lo = np.concatenate([col_lo, y_lo, np.zeros(S)])
+        hi = np.concatenate([col_hi, y_hi, np.full(S, np.inf)])
+        zeros = np.zeros(N * n)
+        row_lo = np.concatenate([self._all_lower() - offset, zeros])
+        row_hi = np.concatenate([self._all_upper() - offset, zeros])
+        t0 = time.perf_counter()
+        h = self._load(("sparse",), cost, lo, hi, row_lo, row_hi, P["starts"], P["index"],
+                       values, P["col_index"], P["row_index"])
+        h.run()
+        solve_ms = (time.perf_counter() - t0) * 1e3
+        status = h.modelStatusToString(h.getModelStatus())
+        success = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
+        R = R0 + K
+        if success:
+            self._basis = h.getBasis()
+            sol = h.getSolution()
+            cols = np.asarray(sol.col_value, dtype=float)
+            du, slack = cols[:N * m], cols[P["n_cols"] - S:]
+            duals = np.asarray(sol.row_dual, dtype=float)[:R]
+        else:
+            du, slack, duals = np.zeros(N * m), np.zeros(S), np.zeros(R)
+        forced = propagate(Ad, Bd, du.reshape(N, m), np.zeros(n))
+        dx = forced + free
+        row_values = np.concatenate([x_nominal[self._row_q, self._row_state]
+                                     + dx[self._row_q, self._row_state],
+                                     self._node_offset(x_nominal + dx,
+                                                       u_nominal + du.reshape(N, m))])
+        objective = float(np.sum(wx * dx) + self._wu_flat @ du)
+        result = self._result(status, success, objective, du, dx, row_values, duals, solve_ms,
+                              col_lo, col_hi, slack)
+        if not success:
+            result.row_reachable_lower, result.row_reachable_upper = self._sparse_reach(
+                Ad, Bd, col_lo, col_hi, offset)
+        return result
+
+    def _sparse_reach(self, Ad, Bd, col_lo, col_hi, offset):
+        """Each row's reachable range for an infeasibility message, by the adjoint sweep
+        (region rows always; node rows when their functionals fit in ~40 MB, else +-inf:
+        not named alone)."""
+        N, n, m = self.n_steps, self.n_states, self.n_inputs
+        R0, K = len(self._rows), self.n_node_rows
+        include = K if (N + 1) * n * (R0 + K) * 8 <= 40e6 else 0
+        weights = np.zeros((N + 1, n, R0 + include))
+        weights[self._row_q, self._row_state, np.arange(R0)] = 1.0
+        if include:
+            weights[self._node_q, :, R0 + np.arange(K)] = self._node_a
+        A = self._functionals(Ad, Bd, "adjoint", weights)[0]
+        if include:
+            cols = self._node_input_q[:, None] * m + np.arange(m)
+            A[R0 + np.arange(K)[:, None], cols] += self._node_b
+        lo, hi = _row_reach(A, col_lo, col_hi, offset[:R0 + include])
+        pad = R0 + K - lo.size
+        return (np.concatenate([lo, np.full(pad, -np.inf)]),
+                np.concatenate([hi, np.full(pad, np.inf)]))
+
+    def _all_lower(self) -> NDArray[np.float64]:
+        return (np.concatenate([self._row_lower, self._node_lower]) if self.n_node_rows
+                else self._row_lower)
+
+    def _all_upper(self) -> NDArray[np.float64]:
+        return (np.concatenate([self._row_upper, self._node_upper]) if self.n_node_rows
+                else self._row_upper)
+
+    def _result(self, status, success, objective, du, dx, row_values, duals, solve_ms, col_lo,
+                col_hi, slack) -> LPResult:
+        N, m, R0 = self.n_steps, self.n_inputs, len(self._rows)
+        lower, upper = self._all_lower(), self._all_upper()
+        tol = 1e-7 * (1.0 + np.abs(upper - lower))
+        at_lo = np.abs(row_values - lower) <= tol
+        at_hi = ~at_lo & (np.abs(row_values - upper) <= tol)
+        active = [self.row_names[r] + (" lower" if at_lo[r] else " upper")
+                  for r in np.flatnonzero(at_lo | at_hi)]
+        at_bound = int(np.sum((np.abs(du - col_lo) <= 1e-9) | (np.abs(du - col_hi) <= 1e-9)))
+        row_slack = np.zeros(R0 + self.n_node_rows)
+        if self._n_slack and success:
+            row_slack[:R0] = slack[:R0] + slack[R0:2 * R0]
+        states = np.concatenate([self._row_state, np.full(self.n_node_rows, -1, np.intp)])
+        return LPResult(
+            status=status, success=success, objective=objective, du=du.reshape(N, m), dx=dx,
+            row_names=list(self.row_names), row_values=row_values,
+            row_lower=lower.copy(), row_upper=upper.copy(),
+            active_constraints=active, inputs_at_bound=at_bound if success else 0,
+            row_duals=duals, solve_ms=solve_ms, row_states=states, row_slack=row_slack,
+        )
 
     def _unsolved(self, status: str, Ad, Bd, dx0, offset, objective: float) -> LPResult:
         """The result of an LP not passed to HiGHS: du = 0."""
@@ -707,9 +1090,11 @@ class EconomicLP:
         return LPResult(
             status=status, success=False, objective=objective, du=du,
             dx=propagate(Ad, Bd, du, dx0), row_names=list(self.row_names),
-            row_values=offset.copy(), row_lower=self._row_lower.copy(),
-            row_upper=self._row_upper.copy(), row_duals=np.zeros(self.n_rows),
-            row_states=self._row_state.copy())
+            row_values=offset.copy(), row_lower=self._all_lower().copy(),
+            row_upper=self._all_upper().copy(), row_duals=np.zeros(self.n_rows),
+            row_states=np.concatenate([self._row_state,
+                                       np.full(self.n_node_rows, -1, np.intp)]),
+            row_slack=np.zeros(self.n_rows))
 
     def _input_bound_conflicts(self, u_nominal, crossed) -> list[str]:
         """One sentence per input whose absolute bound the recorded input misses by more
@@ -770,31 +1155,36 @@ class EconomicLP:
                 f"together ({empty.size} of {N * m} inputs)")
         return lo2, hi2
 
-    def _load(self, cost, col_lo, col_hi, A_rows, row_lo, row_hi) -> highspy.Highs:
+    def _load(self, structure, cost, col_lo, col_hi, row_lo, row_hi, starts, index, values,
+              col_index=None, row_index=None) -> highspy.Highs:
         # numpy's +-inf is HiGHS's infinity (highspy.kHighsInf == inf): bounds pass as they are
-        n_cols, R = cost.size, A_rows.shape[0]
-        starts, index = self._row_starts, self._row_columns
+        n_cols, n_rows = cost.size, row_lo.size
+        if self._highs is not None and structure != self._structure:
+            self._highs, self._basis = None, None  # another formulation: a new model
         if self._highs is None:
             h = _QuietHighs()
             h.setOptionValue("output_flag", False)
-            h.setOptionValue("presolve", "off")  # tiny dense LP: presolve only costs time
+            h.setOptionValue("presolve", "off")  # small LP, warm-started: presolve only costs
             h.setOptionValue("solver", "simplex")
             h.addCols(n_cols, cost, col_lo, col_hi, 0, np.zeros(0, np.int32),
                       np.zeros(0, np.int32), np.zeros(0))
-            if R:
-                h.addRows(R, row_lo, row_hi, R * n_cols, starts, index, A_rows.ravel())
-            self._highs = h
+            if n_rows:
+                h.addRows(n_rows, row_lo, row_hi, values.size, starts, index, values)
+            self._highs, self._structure = h, structure
             return h
         h = self._highs
-        statuses = [h.changeColsCost(n_cols, self._col_index, cost),
-                    h.changeColsBounds(n_cols, self._col_index, col_lo, col_hi)]
-        if R:
-            statuses += [h.deleteRows(R, self._row_index),
-                         h.addRows(R, row_lo, row_hi, R * n_cols, starts, index, A_rows.ravel())]
+        col_index = np.arange(n_cols, dtype=np.int32) if col_index is None else col_index
+        row_index = np.arange(n_rows, dtype=np.int32) if row_index is None else row_index
+        statuses = [h.changeColsCost(n_cols, col_index, cost),
+                    h.changeColsBounds(n_cols, col_index, col_lo, col_hi)]
+        if n_rows:
+            statuses += [h.deleteRows(n_rows, row_index),
+                         h.addRows(n_rows, row_lo, row_hi, values.size, starts, index, values)]
         if highspy.HighsStatus.kError in statuses:
             # a half-changed model would be solved with last lap's data: start afresh
             self._highs, self._basis = None, None
-            return self._load(cost, col_lo, col_hi, A_rows, row_lo, row_hi)
+            return self._load(structure, cost, col_lo, col_hi, row_lo, row_hi, starts, index,
+                              values, col_index, row_index)
         if self._basis is not None:
             # re-added rows come back basic; the last optimal basis (which constraints were
             # active) is usually a few pivots from the next one

@@ -36,6 +36,7 @@ from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
 from .kernels import regrid_on_normals
 from .lap import LapRecord, interpolate, interpolation_weights
 from .lifting import propagate
+from .objectives import LapObjective
 from .path_dynamics import path_jacobians
 from .paths import Path
 from .plant import Plant
@@ -63,8 +64,10 @@ class ILCSettings:
         Path discretisation Delta_s (Table I: 0.005, so N = 200). ``1 / ds`` must be an integer.
     linearization : {'midpoint', 'node'}
         Where in each path step A(s), B(s) are evaluated (see module docstring).
-    lp_method : {'adjoint', 'full'}
-        Build the LP rows by O(N) adjoint sweeps or from the full lifted matrix G.
+    lp_method : {'adjoint', 'full', 'sparse'}
+        Build the LP rows by O(N) adjoint sweeps (the sparse formulation when the problem
+        has node rows), from the full lifted matrix G, or always in the sparse formulation
+        (states as variables, the dynamics as equality rows; :class:`EconomicLP`).
     feedforward_interpolation : {'linear', 'zoh'}
         How the time-domain lookup interpolates the feedforward (Section II.C).
     path_parameterization : {'previous', 'nominal', 'predicted'}
@@ -113,8 +116,8 @@ class ILCSettings:
         if self.linearization not in ("midpoint", "node"):
             raise ConfigurationError(f"linearization must be 'midpoint' or 'node', "
                                      f"got {self.linearization!r}")
-        if self.lp_method not in ("adjoint", "full"):
-            raise ConfigurationError(f"lp_method must be 'adjoint' or 'full', "
+        if self.lp_method not in ("adjoint", "full", "sparse"):
+            raise ConfigurationError(f"lp_method must be 'adjoint', 'full' or 'sparse', "
                                      f"got {self.lp_method!r}")
         if self.path_parameterization not in ("previous", "nominal", "predicted"):
             raise ConfigurationError(f"path_parameterization must be 'previous', 'nominal' or "
@@ -151,7 +154,9 @@ class ILCUpdate:
     state_predicted : ndarray, shape (N+1, n)
         ``x^k + dx``: the linear model's prediction of the next lap on the grid.
     nominal_objective, predicted_objective : float
-        ``Psi_x x + Psi_u u`` of this lap and predicted for the next.
+        ``Psi_x x + Psi_u u`` of this lap and predicted for the next; for a
+        :class:`LapObjective`, its value on this lap and that value plus the LP's
+        first-order change.
     timings_ms : dict
         Wall time of each part of the update.
     """
@@ -338,8 +343,13 @@ class FlexibleTimeILC:
                       else (x_nodes[:-1], self.s_nodes[:-1]))
             K = feedback_jacobians(self.feedback, xs, ss, reference.path, plant.n_inputs)
             Ad_free = zoh_discretize(A + B @ K, B, settings.ds)[0]
+        objective = None
+        if isinstance(self.problem.objective, LapObjective):  # weights about this lap
+            objective = self.problem.objective.linearize(plant, reference.path, self.s_nodes,
+                                                         x_nodes, u_steps)
         lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method, u_feedforward,
-                           Ad_free)
+                           Ad_free, objective_weights=None if objective is None else
+                           (objective.state_weights, objective.input_weights))
         timings["lp_solve"] = lp.solve_ms
         lap_time("lp_total")
         timings["lp_build"] = timings["lp_total"] - lp.solve_ms
@@ -374,8 +384,10 @@ class FlexibleTimeILC:
         return ILCUpdate(
             reference=Reference(path_next, feedforward), lp=lp, s_nodes=self.s_nodes,
             state_nominal=x_nodes, input_nominal=u_steps, state_predicted=predicted,
-            nominal_objective=self.objective_value(x_nodes, u_steps),
-            predicted_objective=self.objective_value(raw_predicted, raw_u_next),
+            nominal_objective=(self.objective_value(x_nodes, u_steps) if objective is None
+                               else objective.value),
+            predicted_objective=(self.objective_value(raw_predicted, raw_u_next)
+                                 if objective is None else objective.value + lp.objective),
             timings_ms=timings,
         )
 

@@ -1,0 +1,230 @@
+"""Constraints on every node of the lap: linear rows on states and inputs, and a corridor.
+
+Both are rows of the economic LP (:class:`~flexilc.core.EconomicLP`) on the *predicted
+absolute* lap ``x^k + dx``, ``u^k + du``, at every grid node ``s_q = q ds`` in a range of s:
+
+* :class:`NodeConstraint`: ``lower <= a . x_q + b . u_q <= upper``. With input coefficients
+  the row pairs step q's input (held over ``[s_q, s_{q+1})``) with the state at the step's
+  start, ``q = 0..N-1``; without, it bounds the state at the nodes ``q = 1..N`` (node 0 is
+  the start state, which no input changes). For a plant ``psi' = (u - psi) / tau``, the
+  turn rate ``|u - psi| / tau <= omega`` is ``a = -e_psi / tau, b = 1 / tau`` in
+  ``[-omega, omega]``: over a step with a constant input the rate decays from its value at
+  the step's start, so that is where it is largest.
+* :class:`Corridor`: the signed distance of the predicted position from a fixed (nominal)
+  path within ``+-half_width``, linearised about the lap: the offset along the nominal
+  normal at the nominal foot point ``phi_q`` of the lap's node (eq. 4, tracked node by node),
+  ``|n(phi_q) . (r_q + dr_q - p(phi_q))| <= d``. Its gradient in ``r`` is exactly
+  ``n(phi_q)``, so the row is the distance to first order; ``phi_q`` and ``n`` are
+  recomputed every lap. Planar paths only (a tube around a 3-D path is not linear).
+
+Per-node rows make the condensed LP (rows in ``du`` through the lifted G) dense and
+lower-triangular, O(N^2); with them the LP keeps the states as variables and the
+discretised dynamics as equality rows (O(N) nonzeros, see :mod:`flexilc.core.economic_lp`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import ConfigurationError
+from .paths import Path
+from .projection import track_path_positions
+
+__all__ = ["NodeConstraint", "Corridor"]
+
+_S_TOL = 1e-12  # a node at the end of s_range counts as inside
+
+
+def _check_range(s_range, name: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in s_range)
+    except (TypeError, ValueError):
+        raise ConfigurationError(f"{name}: s_range must be two path positions (start, end), "
+                                 f"got {s_range!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi <= 1.0):
+        raise ConfigurationError(f"{name}: s_range must satisfy 0 <= start < end <= 1, got "
+                                 f"({lo:g}, {hi:g})")
+    return lo, hi
+
+
+def _nodes_in(s_range: tuple[float, float], n_steps: int, first: int, last: int,
+              name: str) -> NDArray[np.intp]:
+    q = np.arange(first, last + 1)
+    s = q / n_steps
+    q = q[(s >= s_range[0] - _S_TOL) & (s <= s_range[1] + _S_TOL)]
+    if q.size == 0:
+        raise ConfigurationError(f"{name}: no grid node of the N={n_steps} grid lies in "
+                                 f"s_range {s_range}")
+    return q.astype(np.intp)
+
+
+@dataclass(frozen=True)
+class NodeConstraint:
+    """``lower <= state_coef . x_q + input_coef . u_q <= upper`` at every node in ``s_range``.
+
+    On the predicted absolute lap ``x^k + dx`` and ``u^k + du`` (module docstring for which
+    nodes: with input coefficients the steps q = 0..N-1 and the state at each step's start;
+    without, the nodes q = 1..N).
+
+    Parameters
+    ----------
+    state_coef : array_like, shape (n,)
+        Coefficients ``a`` on the state.
+    input_coef : array_like, shape (m,), optional
+        Coefficients ``b`` on the input of the step; None for a row on the state alone.
+    lower, upper : float
+        Bounds (+-inf for one-sided).
+    s_range : (float, float)
+        The path positions ``[start, end]`` whose nodes carry the row, ``0 <= start < end
+        <= 1`` (default the whole lap).
+    name : str
+        Label of the rows (``'<name> s=<s_q>'`` in :attr:`LPResult.row_names`).
+
+    Raises
+    ------
+    ConfigurationError
+        NaN coefficients or bounds, ``lower > upper``, all coefficients zero, or a bad
+        ``s_range``.
+    """
+
+    state_coef: ArrayLike
+    input_coef: ArrayLike | None = None
+    lower: float = -math.inf
+    upper: float = math.inf
+    s_range: tuple[float, float] = (0.0, 1.0)
+    name: str = "node constraint"
+
+    def __post_init__(self) -> None:
+        label = repr(self.name)
+        a = np.atleast_1d(np.asarray(self.state_coef, dtype=float))
+        b = None if self.input_coef is None else np.atleast_1d(
+            np.asarray(self.input_coef, dtype=float))
+        if a.ndim != 1 or (b is not None and b.ndim != 1):
+            raise ConfigurationError(f"node constraint {label}: coefficients must be vectors")
+        if not np.isfinite(a).all() or (b is not None and not np.isfinite(b).all()):
+            raise ConfigurationError(f"node constraint {label}: a coefficient is NaN or inf")
+        if math.isnan(self.lower) or math.isnan(self.upper):
+            raise ConfigurationError(f"node constraint {label}: a bound is NaN (use +-inf for "
+                                     f"none)")
+        if self.lower > self.upper:
+            raise ConfigurationError(f"node constraint {label}: lower {self.lower:g} > upper "
+                                     f"{self.upper:g}")
+        if not a.any() and (b is None or not b.any()):
+            raise ConfigurationError(f"node constraint {label}: no coefficient is nonzero")
+        object.__setattr__(self, "state_coef", tuple(a))
+        object.__setattr__(self, "input_coef", None if b is None or not b.any() else tuple(b))
+        object.__setattr__(self, "s_range", _check_range(self.s_range,
+                                                         f"node constraint {label}"))
+
+    def nodes(self, n_steps: int) -> NDArray[np.intp]:
+        """Grid indices q of the rows.
+
+        Parameters
+        ----------
+        n_steps : int
+            N.
+
+        Returns
+        -------
+        ndarray of int
+            Steps 0..N-1 in ``s_range`` with input coefficients, nodes 1..N without.
+        """
+        first, last = (0, n_steps - 1) if self.input_coef is not None else (1, n_steps)
+        return _nodes_in(self.s_range, n_steps, first, last, f"node constraint {self.name!r}")
+
+
+@dataclass(frozen=True)
+class Corridor:
+    """The predicted position within ``+-half_width`` of ``path`` along its normal.
+
+    Linearised about each lap at the nominal foot points of its nodes (module docstring),
+    at the nodes q = 1..N in ``s_range``.
+
+    Parameters
+    ----------
+    path : Path
+        The fixed path the corridor runs along (the nominal one), planar.
+    half_width : float
+        ``d`` (the unit of the positions), positive and finite.
+    position_indices : sequence of int
+        The two state indices of the position (:attr:`Plant.position_indices`).
+    s_range : (float, float)
+        The path positions ``[start, end]`` it applies over (default the whole lap).
+    name : str
+        Label of the rows.
+
+    Raises
+    ------
+    ConfigurationError
+        A half-width that is not positive and finite, a path that is not planar, not two
+        position indices, or a bad ``s_range``.
+    """
+
+    path: Path
+    half_width: float
+    position_indices: Sequence[int]
+    s_range: tuple[float, float] = (0.0, 1.0)
+    name: str = "corridor"
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.half_width) and self.half_width > 0):
+            raise ConfigurationError(f"corridor {self.name!r}: half_width must be positive and "
+                                     f"finite, got {self.half_width!r}")
+        if self.path.dim != 2:
+            raise ConfigurationError(f"corridor {self.name!r}: needs a planar path (a normal "
+                                     f"offset), got a {self.path.dim}-D path; bound other "
+                                     f"directions with NodeConstraint rows")
+        if len(self.position_indices) != 2:
+            raise ConfigurationError(f"corridor {self.name!r}: needs the two position "
+                                     f"indices of the planar position, got "
+                                     f"{tuple(self.position_indices)}")
+        object.__setattr__(self, "position_indices",
+                           tuple(int(i) for i in self.position_indices))
+        object.__setattr__(self, "s_range", _check_range(self.s_range,
+                                                         f"corridor {self.name!r}"))
+
+    def nodes(self, n_steps: int) -> NDArray[np.intp]:
+        """Grid indices q = 1..N in ``s_range`` of the rows.
+
+        Parameters
+        ----------
+        n_steps : int
+            N.
+
+        Returns
+        -------
+        ndarray of int
+        """
+        return _nodes_in(self.s_range, n_steps, 1, n_steps, f"corridor {self.name!r}")
+
+    def rows(self, positions: NDArray[np.float64], nodes: NDArray[np.intp]
+             ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """The rows about a lap: ``lower <= normal . r_q <= upper``.
+
+        Parameters
+        ----------
+        positions : ndarray, shape (N+1, 2)
+            The lap's positions at the grid nodes (s_q = q / N on its own path).
+        nodes : ndarray of int
+            The rows' nodes (:meth:`nodes`).
+
+        Returns
+        -------
+        normal : ndarray, shape (K, 2)
+            Unit normal of ``path`` at each node's foot point.
+        lower, upper : ndarray, shape (K,)
+            ``normal . p(phi_q) -+ half_width``.
+        """
+        # tracked from s = 0 node by node, which keeps each foot point on the lap's own
+        # branch at a crossing; the bracket spans two grid steps (at least 0.02 of a lap)
+        window = max(0.02, 2.0 / (len(positions) - 1))
+        phi = track_path_positions(self.path, positions, 0.0, window)[nodes]
+        p, t = self.path.evaluate(phi), self.path.evaluate(phi, 1)
+        normal = np.stack([-t[:, 1], t[:, 0]], axis=1) / np.linalg.norm(t, axis=1)[:, None]
+        centre = np.sum(normal * p, axis=1)
+        return normal, centre - self.half_width, centre + self.half_width
