@@ -327,25 +327,31 @@ def test_awe_defaults_have_no_node_rows():
 
 
 def test_awe_turn_rate_speed_floor_and_corridor_hold_on_the_prediction():
-    """At du 4 deg the unconstrained LP turns faster than 1.2 rad/s and slows below 7.5 m/s
-    somewhere; with the caps, the predicted next lap keeps |u - psi| / tau_psi <= 1.2 rad/s at
-    every step, v >= 7.5 m/s at every node and the corridor of 0.3 m."""
+    """At du 4 deg the unconstrained LP's next lap turns at 2.55 rad/s and leaves the nominal
+    path by 1.36 m (lap 1 flies at most 1.92 rad/s, 0.07 m off, v >= 6.48 m/s); with a cap of
+    2.2 rad/s, a 0.5 m corridor and a 6.6 m/s floor the predicted next lap keeps
+    |u - psi| / tau_psi <= 2.2 at every step, v >= 6.6 at every node and the corridor."""
     free_case, free = _awe_lap_and_update(du_lim_deg=4.0)
     tau = free_case.params.tau_psi_s
     rate = (free.input_nominal[:, 0] + free.lp.du[:, 0]
             - (free.state_nominal[:-1, 3] + free.lp.dx[:-1, 3])) / tau
-    assert np.abs(rate).max() > 1.2
-    case, upd = _awe_lap_and_update(du_lim_deg=4.0, turn_rate_max_rad_s=1.2,
-                                    speed_min_mps=7.5, corridor_m=0.3)
+    assert np.abs(rate).max() > 2.4
+    assert _nominal_offsets(free_case.path, free.state_nominal + free.lp.dx).max() > 1.0
+    case, upd = _awe_lap_and_update(du_lim_deg=4.0, turn_rate_max_rad_s=2.2,
+                                    speed_min_mps=6.6, corridor_m=0.5)
     assert upd.lp.success and case.ilc.lp.n_node_rows == 200 + 200 + 200
     # lp.dx is recomputed by propagate from du (not read from the sparse LP's state
     # variables; test_node_rows_hold_and_sparse_equals_dense checks that on its own)
     x = upd.state_nominal + upd.lp.dx
     u = upd.input_nominal + upd.lp.du
-    assert np.abs((u[:, 0] - x[:-1, 3]) / tau).max() <= 1.2 + FEAS
-    assert x[1:, 2].min() >= 7.5 - FEAS
+    assert np.abs((u[:, 0] - x[:-1, 3]) / tau).max() <= 2.2 + FEAS
+    assert x[1:, 2].min() >= 6.6 - FEAS
     offsets = _nominal_offsets(case.path, x)
-    assert offsets[1:].max() <= 0.3 + 1e-3  # linear in dx: the foot point moves (1e-3 m)
+    # the row is the distance linearised at the lap's foot points: the predicted point's own
+    # foot point differs by O(offset * dx / radius of curvature), ~1e-6 m here
+    assert offsets[1:].max() <= 0.5 + 1e-5
+    assert any(a.startswith("corridor") for a in upd.lp.active_constraints)
+    assert any(a.startswith("turn rate") for a in upd.lp.active_constraints)
     assert upd.lp.objective < free.lp.objective
 
 
@@ -358,3 +364,35 @@ def _nominal_offsets(path, x):
         out[q] = abs(np.array([-t[1], t[0]]) @ (x[q, :2] - path.evaluate(phi))
                      / np.linalg.norm(t))
     return out
+
+
+def test_config_keys_reach_the_lp_and_laps_csv(tmp_path):
+    """[constraints] and ilc.box_slack_penalty from a configuration: the rows exist, a run
+    writes box_slack_m / max_turn_rate_rad_s / max_nominal_offset_m, and bad values are
+    named by their key."""
+    import csv
+
+    from flexilc.config import config_from_dict
+    from flexilc.runner import run_to_folder
+
+    with pytest.raises(ConfigurationError, match="ilc.box_slack_penalty"):
+        config_from_dict({"ilc": {"box_slack_penalty": -1.0}})
+    with pytest.raises(ConfigurationError, match="constraints.corridor_m"):
+        config_from_dict({"constraints": {"corridor_m": -5.0}})
+    with pytest.raises(ConfigurationError, match="corridor_s"):
+        config_from_dict({"constraints": {"corridor_s": [0.8, 0.2]}})
+    config = config_from_dict({"constraints": {"corridor_m": 5.0, "turn_rate_max_rad_s": 2.0},
+                               "ilc": {"box_slack_penalty": 1000.0, "du_lim_deg": 4.0},
+                               "run": {"laps": 3}})
+    assert config.params.box_slack_penalty == 1000.0
+    outcome = run_to_folder(config, tmp_path / "run")
+    assert outcome.result.error is None
+    with open(tmp_path / "run" / "laps.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 3
+    for r in rows:
+        # a penalty of 1000 (m/s summed) per metre is far above the boxes' duals: no slack
+        assert float(r["box_slack_m"]) == 0.0
+        assert 0.5 < float(r["max_turn_rate_rad_s"]) < 2.5
+        assert float(r["max_nominal_offset_m"]) < 5.0
+    assert "box_slack_penalty = 1000.0" in (tmp_path / "run" / "config.toml").read_text()

@@ -206,8 +206,8 @@ def test_the_final_heading_window_is_kept_with_its_margin_and_reported(tmp_path,
     assert main(["run", "--laps", "45", "--out", str(out), "--quiet"]) == 0
     rows = _laps(out)
     header = (out / "laps.csv").read_text().splitlines()[0].split(",")
-    assert header[-1] == "final_heading_inside"
-    assert all(row.split(",")[-1] == "True" for row in rows)
+    inside = header.index("final_heading_inside")
+    assert all(row.split(",")[inside] == "True" for row in rows)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["all_final_headings_inside"] and summary["final_heading_outside_laps"] == []
     errors = [float(row.split(",")[header.index("final_heading_error_deg")]) for row in rows]

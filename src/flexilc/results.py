@@ -51,9 +51,11 @@ LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear
                 "max_waypoint_miss_m", "final_heading_error_deg", "lp_status", "update_ms",
                 "waypoints_inside", "predicted_performance_index", "max_path_distance_m",
                 "prediction_error_m", "prediction_error_waypoint_m",
-                "performance_index_prediction_error", "final_heading_inside")
+                "performance_index_prediction_error", "final_heading_inside", "box_slack_m",
+                "max_turn_rate_rad_s", "max_nominal_offset_m")
 TRAJECTORY_COLUMNS = ("lap", "t_s", "s", "rx_m", "ry_m", "v_mps", "psi_rad", "u_rad")
 ITERATION_COLUMNS = ("lap", "s", "u_ff_rad", "path_x_m", "path_y_m")
+_V = 2  # the speed v in the AWE state [r_x, r_y, v, psi]
 _CHUNK_ROWS = 20_000  # rows formatted at once by _format_rows (bounds its memory)
 CHECKPOINT = "checkpoint.npz"
 
@@ -104,7 +106,13 @@ def _prediction(lap: LapResult) -> tuple[np.ndarray, float] | None:
     its objective (None when the update failed)."""
     if lap.update is None:
         return None
-    return lap.update.state_predicted, lap.update.predicted_objective
+    return lap.update.state_predicted, _predicted_speed_sum(lap.update)
+
+
+def _predicted_speed_sum(update) -> float:
+    """The predicted sum of v over the path steps (eq. 29's objective, whatever the LP
+    optimised): N times the next lap's predicted performance index."""
+    return float(np.sum(update.state_nominal[1:, _V] + update.lp.dx[1:, _V]))
 
 
 def _lap_row(case: AWECase, lap: LapResult, metrics: LapMetrics | None,
@@ -264,7 +272,9 @@ def _read_lap_rows(path: Path) -> list[LapRow]:
             values = {}
             for name in LAPS_COLUMNS:
                 kind = types[name]
-                text = record[name]
+                text = record.get(name)
+                if text is None:  # a column appended after the run was written: its default
+                    continue
                 values[name] = (int(text) if kind in (int, "int") else
                                 text == "True" if kind in (bool, "bool") else
                                 text if kind in (str, "str") else float(text))
@@ -417,7 +427,7 @@ class RunWriter:
                  start_state=start.state, start_s_guess=start.s_guess,
                  lead_state=lead_state, lead_input=lead_input,
                  predicted_state=lap.update.state_predicted,
-                 predicted_objective=lap.update.predicted_objective)
+                 predicted_objective=_predicted_speed_sum(lap.update))
         _atomic_write(self.out / CHECKPOINT, buffer.getvalue())
 
     # -- resume and finish -----------------------------------------------------------------

@@ -1066,7 +1066,8 @@ class EconomicLP:
                 col_hi, slack) -> LPResult:
         N, m, R0 = self.n_steps, self.n_inputs, len(self._rows)
         lower, upper = self._all_lower(), self._all_upper()
-        tol = 1e-7 * (1.0 + np.abs(upper - lower))
+        width = np.abs(upper - lower)
+        tol = 1e-7 * (1.0 + np.where(np.isfinite(width), width, 0.0))  # one-sided: 1e-7
         at_lo = np.abs(row_values - lower) <= tol
         at_hi = ~at_lo & (np.abs(row_values - upper) <= tol)
         active = [self.row_names[r] + (" lower" if at_lo[r] else " upper")

@@ -3,16 +3,19 @@
 from .case import (
     AWECase,
     LapMetrics,
+    awe_objective,
     build_awe_case,
     ellipse_path,
     figure_eight_path,
     lap_metrics,
+    physical_constraints,
     run_awe,
 )
 from .defaults import AWEParameters
 from .fast_simulator import AWESimulator
 from .metrics import (
     closest_approach,
+    ear_objective,
     energy_augmentation_ratio,
     passes_through_box,
     power_augmentation_ratio,
@@ -25,7 +28,8 @@ from .pursuit import PurePursuit
 
 __all__ = [
     "AWECase", "AWEParameters", "AWESimulator", "LapMetrics", "ParametricPolar", "PurePursuit",
-    "TabulatedPolar", "awe_plant", "build_awe_case", "closest_approach", "ellipse_path",
+    "TabulatedPolar", "awe_objective", "awe_plant", "build_awe_case", "closest_approach",
+    "ear_objective", "ellipse_path", "physical_constraints",
     "energy_augmentation_ratio", "figure_eight_path", "lap_metrics", "passes_through_box",
     "power_augmentation_ratio", "run_awe", "time_average", "waypoint_passes",
 ]

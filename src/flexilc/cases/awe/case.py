@@ -10,29 +10,33 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flexilc.core import (
+    Corridor,
     EconomicProblem,
     FlexibleTimeILC,
     ILCSettings,
     LapResult,
+    LapTimeObjective,
     LinearObjective,
     LissajousPath,
+    NodeConstraint,
     Path,
     Reference,
     RunResult,
     run_laps,
     terminal_window,
+    track_path_positions,
     waypoint_box,
 )
 
 from .defaults import AWEParameters
 from .fast_simulator import AWESimulator
-from .metrics import energy_augmentation_ratio, time_average, waypoint_passes
+from .metrics import ear_objective, energy_augmentation_ratio, time_average, waypoint_passes
 from .plant import awe_plant
 from .polar import ParametricPolar, TabulatedPolar
 from .pursuit import PurePursuit
 
 __all__ = ["AWECase", "build_awe_case", "figure_eight_path", "ellipse_path", "lap_metrics",
-           "LapMetrics", "run_awe"]
+           "LapMetrics", "run_awe", "awe_objective", "physical_constraints"]
 
 V_INDEX, PSI_INDEX = 2, 3
 
@@ -121,6 +125,65 @@ class AWECase:
         return self.ilc.plant
 
 
+def awe_objective(params: AWEParameters):
+    """The LP objective of ``params.objective``.
+
+    Parameters
+    ----------
+    params : AWEParameters
+        ``objective``: 'speed_sum' (eq. 29: ``Psi_v`` sums dv over the path steps, maximised),
+        'lap_time' (minimised) or 'ear' (eq. 34 with ``wind_mps``, maximised).
+
+    Returns
+    -------
+    LinearObjective, LapTimeObjective or TimeAverageObjective
+    """
+    if params.objective == "lap_time":
+        return LapTimeObjective()
+    if params.objective == "ear":
+        return ear_objective(params.wind_mps, V_INDEX)
+    weights = np.zeros(4)
+    weights[V_INDEX] = 1.0  # Psi_v of eq. (29): sum of dv over the path steps
+    return LinearObjective(weights, sense="maximize")
+
+
+def physical_constraints(params: AWEParameters, path: Path) -> list:
+    """The rows that keep a learned lap physical, from ``[constraints]`` (all off by default).
+
+    * corridor: the signed distance from the nominal ``path`` (along its normal at the foot
+      point) within ``+-corridor_m`` at the nodes in ``corridor_s``;
+    * turn rate: ``|u_q - psi_q| / tau_psi <= turn_rate_max_rad_s`` at every path step q,
+      with u_q the applied heading set-point of the step (the LP's ``u^k + du``) and psi_q the
+      heading at the step's start, where eq. (27)'s commanded rate ``psi' = (u - psi) /
+      tau_psi`` is largest for a held set-point;
+    * speed floor: ``v_q >= speed_min_mps`` at the nodes q = 1..N.
+
+    Parameters
+    ----------
+    params : AWEParameters
+        ``corridor_m``, ``corridor_s``, ``turn_rate_max_rad_s``, ``speed_min_mps`` (0: off)
+        and ``tau_psi_s``.
+    path : Path
+        The nominal path.
+
+    Returns
+    -------
+    list of Corridor and NodeConstraint
+    """
+    rows: list = []
+    if params.corridor_m > 0:
+        rows.append(Corridor(path, params.corridor_m, (0, 1), tuple(params.corridor_s),
+                             name="corridor"))
+    if params.turn_rate_max_rad_s > 0:
+        k = 1.0 / params.tau_psi_s
+        rows.append(NodeConstraint((0.0, 0.0, 0.0, -k), (k,), -params.turn_rate_max_rad_s,
+                                   params.turn_rate_max_rad_s, name="turn rate"))
+    if params.speed_min_mps > 0:
+        rows.append(NodeConstraint((0.0, 0.0, 1.0, 0.0), None, params.speed_min_mps,
+                                   math.inf, name="speed floor"))
+    return rows
+
+
 def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True,
                    settings: ILCSettings | None = None) -> AWECase:
     """Assemble the AWE case of Section III from ``params`` (Table I defaults).
@@ -169,13 +232,13 @@ def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True
     heading_tol = math.radians(params.final_heading_tol_deg - params.final_heading_margin_deg)
     constraints.append(terminal_window(PSI_INDEX, psi_end - heading_tol, psi_end + heading_tol,
                                        name="final heading"))
-    weights = np.zeros(4)
-    weights[V_INDEX] = 1.0  # Psi_v of eq. (29): sum of dv over the path steps
-    problem = EconomicProblem(LinearObjective(weights, sense="maximize"), constraints,
+    constraints += physical_constraints(params, path)
+    problem = EconomicProblem(awe_objective(params), constraints,
                               du_limit=math.radians(params.du_lim_deg),
                               feedforward_change_limit=(math.radians(params.ff_change_lim_deg)
                                                         if params.ff_change_lim_deg > 0
-                                                        else None))
+                                                        else None),
+                              region_slack_penalty=params.box_slack_penalty)
     ilc = FlexibleTimeILC(plant, problem, settings or ILCSettings(ds=params.ds),
                           feedback=pursuit.feedback)
     simulator = AWESimulator(plant, pursuit, polar, params.tau_v_s, params.tau_psi_s,
@@ -228,6 +291,14 @@ class LapMetrics:
     final_heading_inside : bool
         The heading at s = 1 is within the final-heading window of eq. (32), ``+-
         final_heading_tol_deg`` around the nominal tangent (without the LP's margin).
+    box_slack_m : float
+        Largest slack the update's LP gave a waypoint box (m; 0 with hard boxes, NaN when
+        the update failed): how far it let the predicted next lap miss a box.
+    max_turn_rate_rad_s : float
+        Largest commanded turn rate flown, ``max |u - psi| / tau_psi`` over the lap's
+        samples (rad/s).
+    max_nominal_offset_m : float
+        Largest distance of the lap from the nominal path (m; the corridor's measure).
     """
 
     lap: int
@@ -243,6 +314,9 @@ class LapMetrics:
     predicted_performance_index: float
     max_path_distance_m: float
     final_heading_inside: bool
+    box_slack_m: float = 0.0
+    max_turn_rate_rad_s: float = math.nan
+    max_nominal_offset_m: float = math.nan
 
 
 def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
@@ -272,24 +346,45 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
     psi_end = float(np.interp(1.0, s, tr.state[:, PSI_INDEX]))
     heading_error_deg = math.degrees(psi_end - case.final_heading)
     path_points = lap.reference.path.evaluate(s[rows])
-    n_steps = case.ilc.settings.n_steps
     upd = lap.update
     return LapMetrics(
         lap=lap.index,
         lap_time_s=tr.lap_time,
         mean_speed_mps=time_average(t, v),
-        performance_index=upd.nominal_objective / n_steps if upd else float("nan"),
+        # the mean of v over the path steps whatever the LP optimises (eq. 29's sum / N)
+        performance_index=(float(np.mean(upd.state_nominal[1:, V_INDEX])) if upd
+                           else float("nan")),
         ear=energy_augmentation_ratio(t, v, case.params.wind_mps),
         max_waypoint_miss_m=max(p.miss_m for p in passes),
         final_heading_error_deg=heading_error_deg,
         lp_status=upd.lp.status if upd else "not solved",
         update_ms=upd.total_ms if upd else float("nan"),
         waypoints_inside=sum(p.inside_box for p in passes),
-        predicted_performance_index=upd.predicted_objective / n_steps if upd else float("nan"),
+        predicted_performance_index=(float(np.mean(upd.state_nominal[1:, V_INDEX]
+                                               + upd.lp.dx[1:, V_INDEX])) if upd
+                                     else float("nan")),
         max_path_distance_m=float(np.max(np.linalg.norm(tr.state[rows, :2] - path_points,
                                                         axis=1))),
         final_heading_inside=bool(abs(heading_error_deg) <= case.params.final_heading_tol_deg),
+        box_slack_m=_box_slack(upd.lp) if upd else float("nan"),
+        max_turn_rate_rad_s=float(np.max(np.abs(tr.input[rows, 0] - tr.state[rows, PSI_INDEX]))
+                                  / case.params.tau_psi_s),
+        max_nominal_offset_m=_nominal_offset(case.path, tr.state[rows, :2]),
     )
+
+
+def _box_slack(lp) -> float:
+    """Largest slack of a waypoint-box row (x or y) of an LP result."""
+    if lp.row_slack.size == 0:
+        return 0.0
+    boxes = [r for r, name in enumerate(lp.row_names) if name.startswith("waypoint")]
+    return float(lp.row_slack[boxes].max()) if boxes else 0.0
+
+
+def _nominal_offset(path: Path, positions: NDArray) -> float:
+    """Largest distance of a lap's positions from ``path``, tracked along it from s = 0."""
+    phi = track_path_positions(path, np.ascontiguousarray(positions), 0.0)
+    return float(np.max(np.linalg.norm(positions - path.evaluate(phi), axis=1)))
 
 
 def run_awe(params: AWEParameters | None = None, laps: int = 25, mode: str = "discrete",

@@ -121,6 +121,12 @@ class AWEParameters:
         ``|u - psi| / tau_psi`` at every path step.
     speed_min_mps : float
         Not in the paper, default 0 (none): a speed floor ``v >= speed_min_mps`` at every node.
+    box_slack_penalty : float
+        Not in the paper, default 0 (hard boxes): makes the waypoint boxes and the
+        final-heading window soft (issue 9). The LP may then miss them by a slack at this cost
+        per metre (per radian for the heading window), in the units of the objective: m/s of
+        summed speed for 'speed_sum', s of lap time for 'lap_time', EAR for 'ear'. A penalty
+        above the hard LP's largest box dual (docs/constraints.md) keeps feasible laps exact.
     """
 
     path_kind: str = "figure8"
@@ -151,6 +157,7 @@ class AWEParameters:
     corridor_s: tuple[float, ...] = (0.0, 1.0)
     turn_rate_max_rad_s: float = 0.0
     speed_min_mps: float = 0.0
+    box_slack_penalty: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waypoints", tuple(float(w) for w in self.waypoints))
@@ -163,7 +170,8 @@ class AWEParameters:
                 raise ConfigurationError(f"{name} must be a positive number, got {value!r}")
         non_negative = ("tol_x_m", "tol_y_m", "waypoint_margin_m", "final_heading_tol_deg",
                         "du_lim_deg", "final_heading_margin_deg", "ff_change_lim_deg",
-                        "corridor_m", "turn_rate_max_rad_s", "speed_min_mps")
+                        "corridor_m", "turn_rate_max_rad_s", "speed_min_mps",
+                        "box_slack_penalty")
         for name in non_negative:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):

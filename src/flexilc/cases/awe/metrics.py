@@ -13,7 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from flexilc.core import TimeAverageObjective
+
 __all__ = [
+    "ear_objective",
     "power_augmentation_ratio",
     "energy_augmentation_ratio",
     "time_average",
@@ -44,6 +47,36 @@ def power_augmentation_ratio(speed: ArrayLike, wind: float) -> NDArray[np.float6
     """
     v = np.asarray(speed, dtype=float)
     return ((wind**2 + v**2) / wind**2) ** 1.5
+
+
+def ear_objective(wind: float, speed_index: int = 2) -> TimeAverageObjective:
+    """The lap's EAR (eq. 34) as an LP objective: the time average of PAR, maximised.
+
+    ``EAR = int PAR(v) / sigma ds / int 1 / sigma ds`` (sigma = ds/dt, eq. 6), linearised
+    about each lap by :class:`~flexilc.core.TimeAverageObjective`.
+
+    Parameters
+    ----------
+    wind : float
+        Wind speed v_wind (m/s, Table I: 4 m/s), nonzero.
+    speed_index : int
+        Index of the speed v in the state (2 for eq. (27)'s ``[r_x, r_y, v, psi]``).
+
+    Returns
+    -------
+    TimeAverageObjective
+        With ``dPAR/dv = 3 v / v_w^2 ((v_w^2 + v^2) / v_w^2)^(1/2)``.
+    """
+    w2 = float(wind) ** 2
+
+    def par(x, u):
+        v = x[:, speed_index]
+        base = (w2 + v * v) / w2
+        grad = np.zeros_like(x)
+        grad[:, speed_index] = 3.0 * v / w2 * np.sqrt(base)
+        return base**1.5, grad, np.zeros_like(u)
+
+    return TimeAverageObjective(par, "maximize")
 
 
 def time_average(time: ArrayLike, values: ArrayLike) -> float:
