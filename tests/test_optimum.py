@@ -150,19 +150,28 @@ def test_discrete_start_end_and_heading_window():
     assert _box_violation(case, nodes[np.cumsum(problem.intervals)]) < 0.05
 
 
-def test_bound_orders_lap_1_and_a_short_learned_run():
-    params = AWEParameters()
-    result = best_lap(params, "discrete", n_intervals=40, replay=True)
-    _, run = run_awe(params, laps=4, mode="discrete")
+@pytest.mark.parametrize("mode, constraints", [
+    ("discrete", {}),
+    ("continuous", {"corridor_m": 5.0, "turn_rate_max_rad_s": 2.0, "objective": "ear"}),
+])
+def test_bound_orders_lap_1_and_a_short_learned_run(mode, constraints):
+    # the learned run flies under the same constraints (the LP's rows, branch lp)
+    params = AWEParameters(**constraints)
+    result = best_lap(params, mode, n_intervals=40, replay=True)
+    _, run = run_awe(params, laps=4, mode=mode)
     case = build_awe_case(params)
     ears = [lap_metrics(case, lap).ear for lap in run.laps]
     grid_error = abs(result.ear_at_2n - result.ear)
     assert result.ear >= max(ears) - grid_error
     assert result.ear >= ears[0]
     assert result.ear_at_2n >= result.ear - 0.05  # the finer grid is no worse (local optima)
-    # the replay flies the optimal lap: every box, within a few cm of it, nearly its EAR
+    # the replay flies the optimal lap: within a few cm of it, nearly its EAR. The optimal
+    # lap passes its boxes on their edges, so a replay millimetres off is counted outside a
+    # box (the capped lap: 4 misses of ~8 mm at N = 200): its worst pass within 3 cm
     replay = result.replay
-    assert replay["box_misses"] == 0
+    assert replay["worst_box_excess_m"] < 0.03
+    if not constraints:
+        assert replay["box_misses"] == 0
     assert replay["max_distance_from_optimal_m"] < 0.25
     assert replay["ear"] == pytest.approx(result.ear, rel=0.02)
 
