@@ -298,3 +298,23 @@ def test_tabulated_polar_gives_the_parametric_bound(tmp_path):
     assert tab.success
     # the spline through 36 rows matches the formula to ~1e-3 m/s
     assert tab.objective == pytest.approx(par.objective, abs=0.02)
+
+
+def test_casadi_models_match_the_plant_kernel():
+    # eq. (27) in CasADi (held set-point, and set-point psi + tau_psi omega) against the
+    # compiled plant the simulator flies, at random states: the same numbers to rounding
+    from flexilc.cases.awe.optimal_model import awe_casadi_dynamics, awe_turn_rate_dynamics
+
+    case = build_awe_case(AWEParameters(polar_k=0.3))
+    f_u = awe_casadi_dynamics(case.polar, 1.0, 0.1)
+    f_w = awe_turn_rate_dynamics(case.polar, 1.0, 0.1)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        x = rng.normal(size=4) * [10, 5, 3, 3] + [0, 0, 8, 0]
+        u = rng.normal(size=1) * 3
+        expected = case.plant.dynamics(x, u)
+        np.testing.assert_allclose(np.asarray(f_u(x, u)).ravel(), expected, rtol=1e-12,
+                                   atol=1e-12)
+        omega = (u - x[3]) / 0.1
+        np.testing.assert_allclose(np.asarray(f_w(x, omega)).ravel(), expected, rtol=1e-12,
+                                   atol=1e-12)

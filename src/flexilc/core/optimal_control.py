@@ -640,8 +640,8 @@ def solve_optimal_lap(problem: OptimalLapProblem, guess: LapGuess, *,
                 raise ConfigurationError("a corridor needs a planar path (two position states)")
             normal_offset = (offset_vec[1, :] * D[0, :] - offset_vec[0, :] * D[1, :]) / speed
             lo, hi = nominal.corridor_s
-            span = _corridor_nodes(np.asarray(guess.sigma), lo, hi) if guess.sigma is not None \
-                else None
+            sigma_guess = guess.sigma if guess.sigma is not None else np.linspace(0, 1, K + 1)
+            span = _corridor_nodes(np.asarray(sigma_guess), lo, hi)
             d = float(nominal.corridor)
             if span is None:
                 opti.subject_to(opti.bounded(-d, normal_offset, d))
