@@ -318,3 +318,12 @@ def test_casadi_models_match_the_plant_kernel():
         omega = (u - x[3]) / 0.1
         np.testing.assert_allclose(np.asarray(f_w(x, omega)).ravel(), expected, rtol=1e-12,
                                    atol=1e-12)
+
+
+def test_periodic_heading_turns_once_on_the_ellipse():
+    # eq. (28) as printed: the heading turns by 2 pi a lap, so the periodic lap's heading
+    # ends 2 pi from where it started (on the figure-8: 0, tested above)
+    case, problem, r, _ = _solve(AWEParameters(path_kind="ellipse"), "continuous", 40)
+    assert r.success
+    assert r.state[-1, 3] - r.state[0, 3] == pytest.approx(2 * math.pi, abs=1e-8)
+    np.testing.assert_allclose(r.state[-1, :3], r.state[0, :3], atol=1e-8)
