@@ -49,9 +49,10 @@ from flexilc.core import (  # noqa: E402
 from flexilc.optimum import best_lap  # noqa: E402
 
 
-def _fly(params: AWEParameters, solution):
+def _fly(params: AWEParameters, solution, dense: int = 0):
     """Eq. (27) with u = psi + tau_psi omega_k, integrated by solve_ivp interval by interval
-    (rtol 1e-10): the states at the nodes, independent of the NLP's RK4."""
+    (rtol 1e-10), independent of the NLP's RK4: the states at the nodes, and with ``dense``
+    also ``dense`` samples inside each interval (solve_ivp's dense output)."""
     polar = ParametricPolar(params.vmax_mps, params.polar_a, params.polar_k)
 
     def f(_t, x, omega):
@@ -61,14 +62,16 @@ def _fly(params: AWEParameters, solution):
                 (float(polar.speed(psi)) - v) / params.tau_v_s, (u - psi) / params.tau_psi_s]
 
     x = solution.state[0].copy()
-    nodes = [x]
+    nodes, samples = [x], [x]
     for k, omega in enumerate(solution.control[:, 0]):
-        sol = solve_ivp(f, (solution.time[k], solution.time[k + 1]), x, args=(omega,),
-                        rtol=1e-10, atol=1e-10)
+        t0, t1 = solution.time[k], solution.time[k + 1]
+        sol = solve_ivp(f, (t0, t1), x, args=(omega,), rtol=1e-10, atol=1e-10,
+                        dense_output=bool(dense))
         x = sol.y[:, -1]
         nodes.append(x)
-    return np.asarray(nodes)
-
+        if dense:
+            samples.extend(sol.sol(np.linspace(t0, t1, dense + 1)[1:]).T)
+    return (np.asarray(nodes), np.asarray(samples)) if dense else np.asarray(nodes)
 
 
 def _solve(params, mode, n=60, objective="ear"):
@@ -110,7 +113,7 @@ def test_periodic_best_ear_meets_its_constraints_and_beats_lap_1():
     nodes = _fly(params, r)
     ends = np.cumsum(problem.intervals)
     # the NLP's RK4 (2 steps of ~0.1 s an interval, turns of ~pi in one interval) against
-    # solve_ivp: measured 1-3 cm at N = 60, so 5 cm
+    # solve_ivp: measured 1.5-2.9 cm at N = 60 (box 1.5 cm, periodicity 2.1 cm), so 5 cm
     assert np.max(np.abs(nodes[:, :2] - r.state[:, :2])) < 0.05
     assert _box_violation(case, r.state[ends]) < 1e-6  # the NLP's own nodes: IPOPT's tol
     assert _box_violation(case, nodes[ends]) < 0.05
@@ -121,22 +124,27 @@ def test_periodic_best_ear_meets_its_constraints_and_beats_lap_1():
 
 
 def test_corridor_and_turn_rate_hold_along_the_lap():
-    params = AWEParameters(corridor_m=5.0, turn_rate_max_rad_s=2.0)
+    # 2 m and 2 rad/s: both bind (a 5 m corridor does not, with the cap)
+    params = AWEParameters(corridor_m=2.0, turn_rate_max_rad_s=2.0)
     case, problem, r, _ = _solve(params, "continuous")
     assert r.success, r.status
     # the turn rate is the control: |u - psi| / tau_psi = |omega| at every instant
     assert np.max(np.abs(r.control)) <= 2.0 + 1e-6
-    # fine samples of the lap (solve_ivp dense output would do; 20 points an interval of
-    # the independent integration via linear interpolation of nodes is too coarse, so the
-    # NLP nodes are checked exactly and the integrated nodes within the RK4 error)
-    nodes = _fly(params, r)
-    for states, tol in ((r.state, 1e-5), (nodes, 0.05)):
+
+    def offsets(states):
         sigma = track_path_positions(case.path, states[:, :2], 0.0, window=0.05)
         p, dp = case.path.evaluate(sigma), case.path.evaluate(sigma, 1)
         normal = np.column_stack([-dp[:, 1], dp[:, 0]]) / np.linalg.norm(dp, axis=1)[:, None]
-        offset = np.abs(np.sum((states[:, :2] - p) * normal, axis=1))
-        assert offset.max() <= 5.0 + tol
-    assert 15.0 < r.objective < 16.5  # the issue's independent solve at N = 200: 16.05
+        return np.abs(np.sum((states[:, :2] - p) * normal, axis=1))
+
+    assert offsets(r.state).max() == pytest.approx(2.0, abs=1e-5)  # binds, IPOPT's tol
+    nodes, samples = _fly(params, r, dense=10)
+    # capped turns are smooth, so the NLP's RK4 is accurate (measured 2e-5 m at the nodes);
+    # the corridor is imposed at the nodes only, and between them (0.2 s, 2 m of flight
+    # apart) the lap bulges out by 3.8 mm (measured): 1e-4 m and 1 cm
+    assert offsets(nodes).max() <= 2.0 + 1e-4
+    assert offsets(samples).max() <= 2.0 + 0.01
+    np.testing.assert_allclose(nodes[-1], nodes[0], atol=1e-4)  # periodic
 
 
 def test_discrete_start_end_and_heading_window():
