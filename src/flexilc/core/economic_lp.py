@@ -543,6 +543,7 @@ class EconomicLP:
         N, n, m = n_steps, n_states, n_inputs
         wx, self._wu = problem.objective.weights(N, n, m)
         self._base_weights = (wx.copy(), self._wu.copy())
+        self._overridden = False  # weights of a solve's objective_weights in place
         self._lap_objective = isinstance(problem.objective, LapObjective)
         rows: list[tuple[int, int]] = []  # (grid index, state)
         self.row_names: list[str] = []
@@ -759,12 +760,14 @@ class EconomicLP:
 
     def _set_objective(self, objective_weights) -> None:
         N, n, m = self.n_steps, self.n_states, self.n_inputs
+        if objective_weights is None and self._lap_objective:
+            raise ConfigurationError(
+                f"the problem's objective ({type(self.problem.objective).__name__}) is "
+                f"linearised about each lap: solve needs objective_weights, from its "
+                f"linearize() (FlexibleTimeILC.update passes them)")
+        if objective_weights is None and not self._overridden:
+            return  # the problem's own weights, in place since __init__
         if objective_weights is None:
-            if self._lap_objective:
-                raise ConfigurationError(
-                    f"the problem's objective ({type(self.problem.objective).__name__}) is "
-                    f"linearised about each lap: solve needs objective_weights, from its "
-                    f"linearize() (FlexibleTimeILC.update passes them)")
             wx, wu = self._base_weights
         else:
             wx = np.asarray(objective_weights[0], dtype=float)
@@ -778,6 +781,7 @@ class EconomicLP:
         self._weights[:, :, 0] = wx
         self._wu = wu
         self._wu_flat = wu.ravel()
+        self._overridden = objective_weights is not None
 
     # ---- solve ----------------------------------------------------------------------------
 
@@ -1167,6 +1171,11 @@ class EconomicLP:
             h.setOptionValue("output_flag", False)
             h.setOptionValue("presolve", "off")  # small LP, warm-started: presolve only costs
             h.setOptionValue("solver", "simplex")
+            if structure[0] == "sparse":
+                # Dantzig pricing: dual steepest-edge weights are recomputed after setBasis,
+                # one BTRAN per row, O(rows^2) for the ~6 N rows here (measured at N = 1600:
+                # 877 ms a solve for 7 pivots; 30 ms with Dantzig, 35 ms with Devex)
+                h.setOptionValue("simplex_dual_edge_weight_strategy", 0)
             h.addCols(n_cols, cost, col_lo, col_hi, 0, np.zeros(0, np.int32),
                       np.zeros(0, np.int32), np.zeros(0))
             if n_rows:
