@@ -1012,6 +1012,14 @@ class EconomicLP:
         h = self._load(("sparse",), cost, lo, hi, row_lo, row_hi, P["starts"], P["index"],
                        values, P["col_index"], P["row_index"])
         h.run()
+        if h.getModelStatus() not in (highspy.HighsModelStatus.kOptimal,
+                                      highspy.HighsModelStatus.kInfeasible):
+            # Dantzig pricing can stall on a badly scaled LP (a du bound of 1e-7 did):
+            # once more from scratch with HiGHS's own choice of pricing
+            h.setOptionValue("simplex_dual_edge_weight_strategy", -1)
+            h.clearSolver()
+            h.run()
+            h.setOptionValue("simplex_dual_edge_weight_strategy", 0)
         solve_ms = (time.perf_counter() - t0) * 1e3
         status = h.modelStatusToString(h.getModelStatus())
         success = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
