@@ -142,26 +142,25 @@ def _inverse_rate(plant: Plant, path: Path, x: NDArray, u: NDArray, s: NDArray):
 
 
 def _trapezoid(plant, path, s_nodes, x, u, integrand=None):
-    """``sum_q ds/2 (g_q^start + g_q^end)`` with ``g = h w`` (``w`` alone without h), and its
-    gradient: (value, d/dx (N+1, n), d/du (N, m))."""
+    """``T = sum_q ds/2 (w_q^start + w_q^end)`` and, with an integrand h, ``I_h`` (the same
+    with ``h w``), each with its gradient: ``[(value, d/dx (N+1, n), d/du (N, m)), ...]``."""
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
     s = np.asarray(s_nodes, dtype=float)
     half = 0.5 * np.diff(s)
-    value, gx, gu = 0.0, np.zeros_like(x), np.zeros_like(u)
+    sums = [[0.0, np.zeros_like(x), np.zeros_like(u)] for _ in range(1 + (integrand is not None))]
     for rows, nodes in ((slice(0, -1), s[:-1]), (slice(1, None), s[1:])):
         w, wx, wu = _inverse_rate(plant, path, x[rows], u, nodes)
-        if integrand is None:
-            g, g_x, g_u = w, wx, wu
-        else:
+        terms = [(w, wx, wu)]
+        if integrand is not None:
             h, hx, hu = integrand(x[rows], u)
-            g = h * w
-            g_x = hx * w[:, None] + h[:, None] * wx
-            g_u = hu * w[:, None] + h[:, None] * wu
-        value += float(np.sum(half * g))
-        gx[rows] += half[:, None] * g_x
-        gu += half[:, None] * g_u
-    return value, gx, gu
+            terms.append((h * w, hx * w[:, None] + h[:, None] * wx,
+                          hu * w[:, None] + h[:, None] * wu))
+        for total, (g, g_x, g_u) in zip(sums, terms, strict=True):
+            total[0] += float(np.sum(half * g))
+            total[1][rows] += half[:, None] * g_x
+            total[2] += half[:, None] * g_u
+    return [tuple(t) for t in sums]
 
 
 class LapTimeObjective(LapObjective):
@@ -203,7 +202,7 @@ class LapTimeObjective(LapObjective):
         ConfigurationError
             Where ds/dt is not positive (the lap's time is undefined).
         """
-        value, gx, gu = _trapezoid(plant, path, s_nodes, state_nodes, input_steps)
+        value, gx, gu = _trapezoid(plant, path, s_nodes, state_nodes, input_steps)[0]
         return ObjectiveLinearization(value, gx, gu)
 
 
@@ -251,9 +250,8 @@ class TimeAverageObjective(LapObjective):
         -------
         ObjectiveLinearization
         """
-        total, hx, hu = _trapezoid(plant, path, s_nodes, state_nodes, input_steps,
-                                   self.integrand)
-        time, tx, tu = _trapezoid(plant, path, s_nodes, state_nodes, input_steps)
+        (time, tx, tu), (total, hx, hu) = _trapezoid(plant, path, s_nodes, state_nodes,
+                                                     input_steps, self.integrand)
         average = total / time
         return ObjectiveLinearization(average, (hx - average * tx) / time,
                                       (hu - average * tu) / time)
