@@ -396,3 +396,18 @@ def test_config_keys_reach_the_lp_and_laps_csv(tmp_path):
         assert 0.5 < float(r["max_turn_rate_rad_s"]) < 2.5
         assert float(r["max_nominal_offset_m"]) < 5.0
     assert "box_slack_penalty = 1000.0" in (tmp_path / "run" / "config.toml").read_text()
+
+
+@pytest.mark.parametrize("name", ["turn_rate_corridor", "corridor"])
+def test_example_configs_load_and_set_the_rows(name):
+    from pathlib import Path
+
+    from flexilc.cases.awe import build_awe_case
+    from flexilc.config import load_config
+
+    path = Path(__file__).parent.parent / "examples" / "configs" / f"{name}.toml"
+    config = load_config(path)
+    assert config.params.corridor_m == 5.0
+    assert config.params.turn_rate_max_rad_s == (2.0 if name == "turn_rate_corridor" else 0.0)
+    lp = build_awe_case(config.params).ilc.lp
+    assert lp.n_node_rows == (400 if name == "turn_rate_corridor" else 200)

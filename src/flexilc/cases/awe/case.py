@@ -151,7 +151,8 @@ def physical_constraints(params: AWEParameters, path: Path) -> list:
     """The rows that keep a learned lap physical, from ``[constraints]`` (all off by default).
 
     * corridor: the signed distance from the nominal ``path`` (along its normal at the foot
-      point) within ``+-corridor_m`` at the nodes in ``corridor_s``;
+      point) within ``+-corridor_m`` at the nodes in ``corridor_s`` (inside the LP narrowed by
+      ``waypoint_margin_m``, by at most half, as the boxes are);
     * turn rate: ``|u_q - psi_q| / tau_psi <= turn_rate_max_rad_s`` at every path step q,
       with u_q the applied heading set-point of the step (the LP's ``u^k + du``) and psi_q the
       heading at the step's start, where eq. (27)'s commanded rate ``psi' = (u - psi) /
@@ -172,7 +173,11 @@ def physical_constraints(params: AWEParameters, path: Path) -> list:
     """
     rows: list = []
     if params.corridor_m > 0:
-        rows.append(Corridor(path, params.corridor_m, (0, 1), tuple(params.corridor_s),
+        # narrowed inside the LP by the boxes' margin, as they are (the LP puts the lap on
+        # the corridor's edge and the flown lap misses the prediction by mm: 5.008 m flown
+        # in a 5 m corridor without it), by at most half the corridor
+        half_width = max(params.corridor_m - params.waypoint_margin_m, 0.5 * params.corridor_m)
+        rows.append(Corridor(path, half_width, (0, 1), tuple(params.corridor_s),
                              name="corridor"))
     if params.turn_rate_max_rad_s > 0:
         k = 1.0 / params.tau_psi_s
