@@ -71,10 +71,12 @@ def _node_rows(x_nom, u_nom, m):
 
 
 def _check_rows(problem, result, Ad, Bd, x_nom, u_nom, dx0):
-    """Every constraint of ``problem`` holds on x^k + dx, dx recomputed by propagate."""
+    """Every constraint of ``problem`` holds on x^k + dx, dx recomputed by propagate (a node
+    row may be exceeded outward by the start deviation's own free response, c = a . z_q)."""
     dx = propagate(Ad, Bd, result.du, dx0)
     assert_allclose(result.dx, dx, rtol=0, atol=1e-12)
     x, u = x_nom + dx, u_nom + result.du
+    z = propagate(Ad, Bd, np.zeros_like(result.du), dx0)
     s = np.arange(N + 1) / N
     worst = 0.0
     for c in problem.constraints:
@@ -86,7 +88,9 @@ def _check_rows(problem, result, Ad, Bd, x_nom, u_nom, dx0):
             else:
                 q = np.flatnonzero(inside[:-1])
                 value = x[q] @ np.asarray(c.state_coef) + u[q] @ np.asarray(c.input_coef)
-            worst = max(worst, float(np.max(c.lower - value)), float(np.max(value - c.upper)))
+            push = z[q] @ np.asarray(c.state_coef)
+            worst = max(worst, float(np.max(c.lower + np.minimum(push, 0) - value)),
+                        float(np.max(value - c.upper - np.maximum(push, 0))))
         else:
             q = round(c.s * N)
             for st, lo, hi in zip(c.states, c.lower, c.upper, strict=True):
@@ -411,3 +415,75 @@ def test_example_configs_load_and_set_the_rows(name):
     assert config.params.turn_rate_max_rad_s == (2.0 if name == "turn_rate_corridor" else 0.0)
     lp = build_awe_case(config.params).ilc.lp
     assert lp.n_node_rows == (400 if name == "turn_rate_corridor" else 200)
+
+
+def test_awe_sparse_lp_method_equals_the_condensed_update():
+    """ilc.lp_method = 'sparse' on the paper's problem: the same update as 'adjoint'."""
+    from flexilc.cases.awe import AWEParameters, build_awe_case
+    from flexilc.core import ILCSettings
+
+    updates = []
+    for method in ("adjoint", "sparse"):
+        case = build_awe_case(AWEParameters(), settings=ILCSettings(lp_method=method))
+        lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
+        updates.append(case.ilc.update(lap, case.initial_reference, case.initial_state))
+    a, s = updates
+    # bang-bang optimum, unique: both end on the same vertex; 1e-9 rad is rounding of the
+    # two bases
+    assert_allclose(s.lp.du, a.lp.du, rtol=0, atol=1e-9)
+    assert s.lp.objective == pytest.approx(a.lp.objective, rel=1e-10)
+
+
+def test_awe_corridor_s_limits_the_rows():
+    from flexilc.cases.awe import AWEParameters, build_awe_case
+
+    lp = build_awe_case(AWEParameters(corridor_m=2.0, corridor_s=(0.2, 0.6))).ilc.lp
+    assert lp.n_node_rows == 81  # nodes q = 40..120 of N = 200
+    assert lp.row_names[9] == "corridor s=0.2000" and lp.row_names[-1] == "corridor s=0.6000"
+
+
+@pytest.mark.parametrize("method", ["sparse", "full"])
+def test_a_step_zero_row_the_start_puts_out_of_reach_asks_for_the_nearest(rng, method):
+    """u_0 - x_3(0) <= c with x_3(0) given and |du| <= 0.05: a c that du_0 cannot reach is
+    relaxed to what it can (du_0 at its bound), the later steps keep the bound."""
+    m = 1
+    Ad, Bd, x_nom, u_nom, _ = _data(rng, m)
+    diff = u_nom[:, 0] - x_nom[:-1, 3]
+    cap = float(np.max(np.abs(diff[1:]))) + 1.0  # every later step inside the cap
+    u_nom[0, 0] = x_nom[0, 3] + cap + 0.2  # step 0 over it by 0.2, du_0 reaches 0.05
+    row = NodeConstraint([0, 0, 0, -1.0], [1.0], -cap, cap, name="rate")
+    problem = EconomicProblem(_objective(rng, m), [row], du_limit=0.05)
+    r = EconomicLP(problem, N, n, m).solve(Ad, Bd, x_nom, u_nom, method=method)
+    assert r.success
+    assert r.du[0, 0] == pytest.approx(-0.05, abs=1e-9)
+    x = x_nom + propagate(Ad, Bd, r.du)
+    later = u_nom[1:, 0] + r.du[1:, 0] - x[1:-1, 3]
+    assert np.abs(later).max() <= cap + FEAS
+
+
+@pytest.mark.parametrize("method", ["sparse", "full"])
+def test_the_start_deviation_transient_may_push_node_rows_outward(method):
+    """x_3 follows u (x3' = 0.5 x3 + 0.5 u a step); the next lap starts 1.0 off in x_3
+    (continuous operation): no du within 0.05 keeps |u - x_3| <= 0.1 while that decays
+    (1.0, 0.5, 0.25, ...). The rows then bound what the inputs make, the forced response,
+    and allow the free transient on top, outward only."""
+    m = 1
+    Ad = np.tile(np.diag([1.0, 1.0, 1.0, 0.5]), (N, 1, 1))
+    Bd = np.zeros((N, n, m))
+    Bd[:, 3, 0] = 0.5
+    x_nom = np.zeros((N + 1, n))
+    u_nom = np.zeros((N, m))
+    dx0 = np.array([0.0, 0.0, 0.0, 1.0])
+    row = NodeConstraint([0, 0, 0, -1.0], [1.0], -0.1, 0.1, name="rate")
+    problem = EconomicProblem(LinearObjective(np.zeros(n), [1.0]), [row], du_limit=0.05)
+    r = EconomicLP(problem, N, n, m).solve(Ad, Bd, x_nom, u_nom, dx0, method)
+    assert r.success
+    free = propagate(Ad, Bd, np.zeros((N, m)), dx0)
+    forced = propagate(Ad, Bd, r.du)
+    value = r.du[:, 0] - forced[:-1, 3]  # what the inputs make
+    assert np.abs(value).max() <= 0.1 + FEAS
+    total = value - free[:-1, 3]
+    assert total.max() <= 0.1 + FEAS and total.min() < -0.5  # the transient, outward
+    # without a start deviation the bound is the bound
+    r0 = EconomicLP(problem, N, n, m).solve(Ad, Bd, x_nom, u_nom, None, method)
+    assert np.abs(r0.du[:, 0] - propagate(Ad, Bd, r0.du)[:-1, 3]).max() <= 0.1 + FEAS

@@ -9,7 +9,9 @@ absolute* lap ``x^k + dx``, ``u^k + du``, at every grid node ``s_q = q ds`` in a
   the start state, which no input changes). For a plant ``psi' = (u - psi) / tau``, the
   turn rate ``|u - psi| / tau <= omega`` is ``a = -e_psi / tau, b = 1 / tau`` in
   ``[-omega, omega]``: over a step with a constant input the rate decays from its value at
-  the step's start, so that is where it is largest.
+  the step's start, so that is where it is largest. At step 0 the state is the start state,
+  which no input changes: a row there that ``du_0`` cannot reach (in continuous operation
+  the last lap's end can leave one) asks for the nearest value it can reach instead.
 * :class:`Corridor`: the signed distance of the predicted position from a fixed (nominal)
   path within ``+-half_width``, linearised about the lap: the offset along the nominal
   normal at the nominal foot point ``phi_q`` of the lap's node (eq. 4, tracked node by node),

@@ -921,6 +921,9 @@ class EconomicLP:
         row_hi = upper - offset
         col_lo, col_hi = self._input_columns(u_nominal, u_feedforward)
         self._refuse_crossed(col_lo, col_hi, u_nominal, offset, float(free[0]), Ad, Bd, dx0)
+        self._relax_start_rows(row_lo, row_hi, col_lo, col_hi)
+        if K:
+            self._allow_start_transient(row_lo, row_hi, free[1 + len(self._rows):])
 
         R, S = self.n_rows, self._n_slack
         if K:  # every row dense over du and the slack columns (explicit zeros: checking only)
@@ -968,7 +971,8 @@ class EconomicLP:
                   + propagate(Ad_free, Bd, np.zeros((N, m)), dx0))
         objective = float(coeff_u[0] @ du + self._wu_flat @ du + free[0])
         result = self._result(status, success, objective, du, dx, row_values, duals, solve_ms,
-                              col_lo[:N * m], col_hi[:N * m], slack)
+                              col_lo[:N * m], col_hi[:N * m], slack,
+                              (row_lo + offset, row_hi + offset))
         if not success:
             result.row_reachable_lower, result.row_reachable_upper = _row_reach(
                 A_rows, col_lo[:N * m], col_hi[:N * m], offset)
@@ -1008,6 +1012,10 @@ class EconomicLP:
         zeros = np.zeros(N * n)
         row_lo = np.concatenate([self._all_lower() - offset, zeros])
         row_hi = np.concatenate([self._all_upper() - offset, zeros])
+        self._relax_start_rows(row_lo, row_hi, col_lo, col_hi)
+        if K:
+            self._allow_start_transient(row_lo, row_hi,
+                                        self._node_offset(free, np.zeros((N, m))))
         t0 = time.perf_counter()
         h = self._load(("sparse",), cost, lo, hi, row_lo, row_hi, P["starts"], P["index"],
                        values, P["col_index"], P["row_index"])
@@ -1040,7 +1048,7 @@ class EconomicLP:
                                                        u_nominal + du.reshape(N, m))])
         objective = float(np.sum(wx * dx) + self._wu_flat @ du)
         result = self._result(status, success, objective, du, dx, row_values, duals, solve_ms,
-                              col_lo, col_hi, slack)
+                              col_lo, col_hi, slack, (row_lo[:R] + offset, row_hi[:R] + offset))
         if not success:
             result.row_reachable_lower, result.row_reachable_upper = self._sparse_reach(
                 Ad, Bd, col_lo, col_hi, offset)
@@ -1066,6 +1074,35 @@ class EconomicLP:
         return (np.concatenate([lo, np.full(pad, -np.inf)]),
                 np.concatenate([hi, np.full(pad, np.inf)]))
 
+    def _relax_start_rows(self, row_lo, row_hi, col_lo, col_hi) -> None:
+        """Node rows at step 0 with input coefficients, in place: the state there is the
+        start state, which no du changes, so a row it puts beyond the reach of du_0 (in
+        continuous operation, the last lap's end) asks for the nearest value du_0 can
+        reach instead of making the LP infeasible."""
+        first = np.flatnonzero((self._node_q == 0) & self._node_b.any(axis=1))
+        if not first.size:
+            return
+        m = self.n_inputs
+        b = self._node_b[first]
+        lo, hi = col_lo[:m], col_hi[:m]  # du_0's bounds
+        with np.errstate(invalid="ignore"):
+            reach_lo = np.where(b > 0, b * lo, np.where(b < 0, b * hi, 0.0)).sum(axis=1)
+            reach_hi = np.where(b > 0, b * hi, np.where(b < 0, b * lo, 0.0)).sum(axis=1)
+        rows = len(self._rows) + first
+        row_lo[rows] = np.minimum(row_lo[rows], reach_hi)
+        row_hi[rows] = np.maximum(row_hi[rows], reach_lo)
+
+    def _allow_start_transient(self, row_lo, row_hi, start_effect) -> None:
+        """Node rows, in place: the free response to the start deviation (``a . z_q``, which
+        no du of this LP changes; zero in discrete operation) may push a row outward, by its
+        own size: ``lower + min(c, 0) <= value <= upper + max(c, 0)``. In continuous
+        operation the next lap starts with the last one's end heading; at the AWE case's
+        turn-rate cap the open-loop transient of that offset made every LP from lap 5 on
+        infeasible."""
+        rows = len(self._rows) + np.arange(self.n_node_rows)
+        row_lo[rows] += np.minimum(start_effect, 0.0)
+        row_hi[rows] += np.maximum(start_effect, 0.0)
+
     def _all_lower(self) -> NDArray[np.float64]:
         return (np.concatenate([self._row_lower, self._node_lower]) if self.n_node_rows
                 else self._row_lower)
@@ -1075,9 +1112,11 @@ class EconomicLP:
                 else self._row_upper)
 
     def _result(self, status, success, objective, du, dx, row_values, duals, solve_ms, col_lo,
-                col_hi, slack) -> LPResult:
+                col_hi, slack, effective) -> LPResult:
+        """The LPResult; ``effective``: the rows' absolute bounds as the LP had them (node
+        rows widened at the start, :meth:`_allow_start_transient`), for what is active."""
         N, m, R0 = self.n_steps, self.n_inputs, len(self._rows)
-        lower, upper = self._all_lower(), self._all_upper()
+        lower, upper = effective
         width = np.abs(upper - lower)
         tol = 1e-7 * (1.0 + np.where(np.isfinite(width), width, 0.0))  # one-sided: 1e-7
         at_lo = np.abs(row_values - lower) <= tol
@@ -1092,7 +1131,7 @@ class EconomicLP:
         return LPResult(
             status=status, success=success, objective=objective, du=du.reshape(N, m), dx=dx,
             row_names=list(self.row_names), row_values=row_values,
-            row_lower=lower.copy(), row_upper=upper.copy(),
+            row_lower=self._all_lower().copy(), row_upper=self._all_upper().copy(),
             active_constraints=active, inputs_at_bound=at_bound if success else 0,
             row_duals=duals, solve_ms=solve_ms, row_states=states, row_slack=row_slack,
         )
