@@ -487,3 +487,20 @@ def test_the_start_deviation_transient_may_push_node_rows_outward(method):
     # without a start deviation the bound is the bound
     r0 = EconomicLP(problem, N, n, m).solve(Ad, Bd, x_nom, u_nom, None, method)
     assert np.abs(r0.du[:, 0] - propagate(Ad, Bd, r0.du)[:-1, 3]).max() <= 0.1 + FEAS
+
+
+def test_soft_boxes_with_node_rows_sparse_equals_dense(rng):
+    """Slack columns and node rows together: the sparse LP and the dense condensed one agree,
+    and both miss the unreachable box by the same slack."""
+    hard, (Ad, Bd, x_nom, u_nom, dx0) = _unreachable(rng, 1, 0.0)
+    rows = _node_rows(x_nom, u_nom, 1)
+    soft = EconomicProblem(hard.objective, list(hard.constraints) + rows, du_limit=0.01,
+                           region_slack_penalty=100.0)
+    s = EconomicLP(soft, N, n, 1).solve(Ad, Bd, x_nom, u_nom, dx0, "sparse")
+    f = EconomicLP(soft, N, n, 1).solve(Ad, Bd, x_nom, u_nom, dx0, "full")
+    assert s.success and f.success
+    assert_allclose(s.objective, f.objective, rtol=1e-9, atol=1e-9)
+    assert_allclose(s.row_slack, f.row_slack, rtol=0, atol=1e-8)
+    assert s.max_slack > 0.3
+    assert _check_rows(EconomicProblem(hard.objective, rows), s, Ad, Bd, x_nom, u_nom,
+                       dx0) < FEAS  # node rows stay hard
