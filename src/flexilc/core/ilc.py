@@ -235,6 +235,9 @@ class FlexibleTimeILC:
     def objective_value(self, state_nodes: NDArray, input_steps: NDArray) -> float:
         """``Psi_x x + Psi_u u`` of a lap on the grid (eq. 21 with the absolute values).
 
+        For a :class:`LapObjective` (weights that change every lap) this is zero; its value
+        is ``problem.objective.linearize(...).value``, as :attr:`ILCUpdate.nominal_objective`.
+
         Parameters
         ----------
         state_nodes : ndarray, shape (N+1, n)
