@@ -9,6 +9,7 @@ from .compiled import (
     kernel,
     typed_kernel,
 )
+from .constraints import Corridor, NodeConstraint
 from .discretization import expm_batch, zoh_discretize
 from .economic_lp import (
     EconomicLP,
@@ -26,6 +27,27 @@ from .ilc import FlexibleTimeILC, ILCSettings, ILCUpdate
 from .lap import LapRecord, SparseLapWarning, reparameterize
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
 from .loop import MODES, LapResult, LapStart, RunResult, run_laps
+from .objectives import (
+    LapObjective,
+    LapTimeObjective,
+    ObjectiveLinearization,
+    TimeAverageObjective,
+)
+from .optimal_control import (
+    OPTIMAL_OBJECTIVES,
+    BoundaryBox,
+    LapGuess,
+    NominalPath,
+    OptimalLapProblem,
+    OptimalLapResult,
+    OptimalNodeConstraint,
+    casadi_path,
+    guess_from_trajectory,
+    refine_solution,
+    require_casadi,
+    rk4_rollout,
+    solve_optimal_lap,
+)
 from .path_dynamics import path_dynamics, path_jacobians
 from .paths import LissajousPath, Path, SplinePath, periodic_spline_coefficients
 from .plant import CompiledModel, Plant, complex_step_jacobians, finite_difference_jacobians
@@ -50,6 +72,8 @@ from .simulate import (
 )
 
 __all__ = [
+    "Corridor", "NodeConstraint", "LapObjective", "LapTimeObjective", "ObjectiveLinearization",
+    "TimeAverageObjective",
     "CompiledFeedback", "CompiledModel", "DYNAMICS_SIGNATURE", "FEEDBACK_SIGNATURE",
     "FEEDBACK_WORK_SIZE",
     "JACOBIANS_SIGNATURE", "LapStart", "SparseLapWarning", "feedback_jacobians", "kernels",
@@ -66,4 +90,7 @@ __all__ = [
     "path_position", "path_rate", "periodic_spline_coefficients", "propagate", "reparameterize",
     "rk4_step", "run_laps", "terminal_window", "track_path_positions", "waypoint_box",
     "waypoint_selector", "wrap_angle", "zoh_discretize",
+    "BoundaryBox", "LapGuess", "OptimalNodeConstraint", "NominalPath", "OPTIMAL_OBJECTIVES",
+    "OptimalLapProblem", "OptimalLapResult", "casadi_path", "guess_from_trajectory",
+    "refine_solution", "require_casadi", "rk4_rollout", "solve_optimal_lap",
 ]
