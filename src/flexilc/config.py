@@ -11,7 +11,8 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
     [constraints] corridor_m, corridor_s, turn_rate_max_rad_s, speed_min_mps
     [control] lead, dt_s, max_path_distance_m, max_lap_time_s
     [run]     laps, mode ('discrete' | 'continuous'), convergence_tol, on_update_error
-              ('stop' | 'keep_feedforward')
+              ('stop' | 'keep_feedforward'), method ('flexible_time' | 'feedback_only' |
+              'fixed_time': the learning method or a baseline, docs/compare.md)
     [disturbance] seed (the seed of every random disturbance of the run)
 
 An unknown section or key, a key outside any section, a value of the wrong type or out of
@@ -37,7 +38,12 @@ import tomli_w
 from .cases.awe import AWEParameters
 from .core import MODES, ConfigurationError, ILCSettings
 
-__all__ = ["RunConfig", "load_config", "config_from_dict", "read_toml", "SCHEMA"]
+__all__ = ["RunConfig", "load_config", "config_from_dict", "read_toml", "SCHEMA", "METHODS"]
+
+METHODS = ("flexible_time", "feedback_only", "fixed_time")
+"""What ``run.method`` may be: the paper's flexible-time ILC (default), or a baseline on the
+same plant, path, waypoints and feedback -- no learning, or fixed-time point-to-point ILC
+(:mod:`flexilc.core.fixed_time`)."""
 
 # section -> key -> (target, field name, type)
 _AWE, _ILC, _RUN = "awe", "ilc", "run"
@@ -70,14 +76,19 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
                 "max_lap_time_s": (_AWE, "max_lap_time_s", float)},
     "run": {"laps": (_RUN, "laps", int), "mode": (_RUN, "mode", str),
             "convergence_tol": (_RUN, "convergence_tol", float),
-            "on_update_error": (_RUN, "on_update_error", str)},
+            "on_update_error": (_RUN, "on_update_error", str),
+            "method": (_RUN, "method", str)},
     "disturbance": {"seed": (_RUN, "seed", int)},
 }
 
 
 @dataclass(frozen=True)
 class RunConfig:
-    """A resolved configuration: the AWE parameters, the ILC settings and the run."""
+    """A resolved configuration: the AWE parameters, the ILC settings and the run.
+
+    ``method`` (``run.method``, one of :data:`METHODS`) chooses the learning method or a
+    baseline; the other fields are the keys of their sections.
+    """
 
     params: AWEParameters = field(default_factory=AWEParameters)
     ilc: ILCSettings = field(default_factory=ILCSettings)
@@ -86,13 +97,15 @@ class RunConfig:
     convergence_tol: float = 0.005
     on_update_error: str = "stop"
     seed: int = 0
+    method: str = "flexible_time"
 
     def to_toml(self) -> str:
         """The configuration with every key, as TOML (written to ``config.toml``)."""
         sources = {_AWE: asdict(self.params), _ILC: asdict(self.ilc),
                    _RUN: {"laps": self.laps, "mode": self.mode,
                           "convergence_tol": self.convergence_tol,
-                          "on_update_error": self.on_update_error, "seed": self.seed}}
+                          "on_update_error": self.on_update_error, "seed": self.seed,
+                          "method": self.method}}
         doc = {section: {key: (list(sources[target][name]) if typ is list
                                else sources[target][name])
                          for key, (target, name, typ) in keys.items()}
@@ -340,6 +353,9 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
     if config.on_update_error not in ("stop", "keep_feedforward"):
         raise ConfigurationError(f"run.on_update_error must be 'stop' or 'keep_feedforward', "
                                  f"got {config.on_update_error!r}")
+    if config.method not in METHODS:
+        raise ConfigurationError(f"{key_of('method')}: method must be one of {METHODS}, got "
+                                 f"{config.method!r}")
     if not params.du_lim_deg > 0:
         raise ConfigurationError(f"ilc.du_lim_deg: du_lim_deg must be positive (0 allows no "
                                  f"change of the input: nothing can be learned), got "

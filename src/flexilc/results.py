@@ -397,10 +397,12 @@ class RunWriter:
                 handle.write(_format_rows(columns, block))
         with open(self.out / "laps.csv", "a") as handle:  # last: the record of whole laps
             handle.write(",".join(_format(getattr(row, c)) for c in LAPS_COLUMNS) + "\n")
-        if lap.update is not None and lap.next_start is not None:
+        if (lap.update is not None and lap.next_start is not None
+                and self.config.method == "flexible_time"):
             self._checkpoint(lap)
         # a lap whose update failed is not checkpointed: a resumed run flies it again from
-        # the checkpoint before it, and fails (or keeps its feedforward) the same way
+        # the checkpoint before it, and fails (or keeps its feedforward) the same way; nor is
+        # a baseline's lap (run.method: they cannot be resumed)
         self.rows.append(row)
         return row
 

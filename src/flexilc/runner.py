@@ -1,5 +1,8 @@
 """Run one configured AWE case into a run folder: what ``flexilc run`` does, as a function.
 
+``run.method`` chooses what flies the laps: the flexible-time ILC of the case (default), or
+a baseline on the same plant, path, waypoints and feedback (:func:`fly_laps`).
+
 ``flexilc run``, the sweeps of ``flexilc sweep`` and the scenario tables of the study commands
 all run a case through :func:`run_to_folder`, so that a case gives the same numbers and the
 same files whichever of them runs it.
@@ -13,10 +16,17 @@ from pathlib import Path
 
 from .cases.awe import AWECase, build_awe_case, lap_metrics
 from .config import RunConfig, load_config
-from .core import ConfigurationError, RunResult, run_laps
+from .core import (
+    ConfigurationError,
+    FeedbackOnly,
+    FixedTimeILC,
+    RunResult,
+    run_fixed_time_laps,
+    run_laps,
+)
 from .results import RunWriter
 
-__all__ = ["RunOutcome", "run_to_folder", "LAP_LINE_HEADER"]
+__all__ = ["RunOutcome", "run_to_folder", "fly_laps", "LAP_LINE_HEADER"]
 
 LAP_LINE_HEADER = (f"{'lap':>4} {'time s':>8} {'EAR':>8} {'perf m/s':>9} {'miss m':>7} "
                    f"{'boxes':>5} {'hdg err':>8} {'LP':>8} {'upd ms':>7}")
@@ -96,6 +106,11 @@ def run_to_folder(config: RunConfig | None, out: str | Path, *, how: str = "new"
         if not (out / "config.toml").is_file():
             raise ConfigurationError(f"--resume {out}: no config.toml there (not a run folder)")
         config = load_config(out / "config.toml", [], laps, None)
+        if config.method != "flexible_time":
+            raise ConfigurationError(f"--resume {out}: a run of run.method = "
+                                     f"{config.method!r} cannot be resumed (only "
+                                     f"'flexible_time' runs checkpoint their reference); "
+                                     f"run it again")
     elif config is None:
         raise ConfigurationError("run_to_folder: a configuration is needed unless resuming")
     case = build_awe_case(config.params, settings=config.ilc)
@@ -123,10 +138,59 @@ def run_to_folder(config: RunConfig | None, out: str | Path, *, how: str = "new"
             on_lap_done()
 
     if remaining > 0:
-        result = run_laps(case.simulator, case.ilc, reference, case.initial_state, remaining,
-                          config.mode, on_lap, first_lap=done + 1, start=start, keep_laps=1,
-                          on_update_error=config.on_update_error)
+        result = fly_laps(case, config, remaining, on_lap, reference=reference,
+                          first_lap=done + 1, start=start)
     else:
         result = RunResult(mode=config.mode)
     summary = writer.finish(result)
     return RunOutcome(out, config, case, result, summary, done)
+
+
+def fly_laps(case: AWECase, config: RunConfig, laps: int, on_lap=None, *, reference=None,
+             first_lap: int = 1, start=None, keep_laps: int | None = 1) -> RunResult:
+    """Fly ``laps`` laps of ``case`` with the method of ``config.method``.
+
+    * ``'flexible_time'``: the case's flexible-time ILC (:func:`~flexilc.core.run_laps`);
+    * ``'feedback_only'``: every lap flies lap 1's reference (nominal path, plain-pursuit
+      feedforward), :class:`~flexilc.core.FeedbackOnly`;
+    * ``'fixed_time'``: fixed-time point-to-point ILC (:mod:`flexilc.core.fixed_time`),
+      lifted in time over lap 1's duration with the case's LP problem (objective, boxes,
+      final-heading window, du limit) at lap 1's arrival times, N time steps.
+
+    Parameters
+    ----------
+    case : AWECase
+        The case (plant, simulator, ILC problem, lap 1's reference and start state).
+    config : RunConfig
+        Its configuration (``method``, ``mode``, ``on_update_error``).
+    laps : int
+        Laps to fly.
+    on_lap : callable, optional
+        Called with each lap as soon as it is complete.
+    reference : Reference, optional
+        The first lap's reference (default the case's; a resumed flexible-time run's own).
+    first_lap : int
+        Number of the first lap (a resumed flexible-time run).
+    start : LapStart, optional
+        Where the first lap starts (a resumed flexible-time run).
+    keep_laps : int, optional
+        Laps kept in the result (default the last one; None keeps all).
+
+    Returns
+    -------
+    RunResult
+    """
+    reference = case.initial_reference if reference is None else reference
+    if config.method == "fixed_time":
+        settings = case.ilc.settings
+        ilc = FixedTimeILC(case.plant, case.ilc.problem, settings.n_steps,
+                           lp_method=settings.lp_method,
+                           feedforward_interpolation=settings.feedforward_interpolation,
+                           use_start_deviation=settings.use_start_deviation)
+        return run_fixed_time_laps(case.simulator, ilc, reference, case.initial_state, laps,
+                                   config.mode, on_lap, keep_laps=keep_laps,
+                                   on_update_error=config.on_update_error)
+    updater = FeedbackOnly(case.ilc) if config.method == "feedback_only" else case.ilc
+    return run_laps(case.simulator, updater, reference, case.initial_state, laps,
+                    config.mode, on_lap, first_lap=first_lap, start=start, keep_laps=keep_laps,
+                    on_update_error=config.on_update_error)

@@ -1,6 +1,7 @@
 """The general flexible-time economic ILC method (paper Section II). Knows nothing of kites."""
 
 from . import kernels
+from .baselines import NO_UPDATE, FeedbackOnly
 from .compiled import (
     DYNAMICS_SIGNATURE,
     FEEDBACK_SIGNATURE,
@@ -22,6 +23,14 @@ from .economic_lp import (
     waypoint_selector,
 )
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathLostError
+from .fixed_time import (
+    FixedTimeILC,
+    FixedTimeSimulator,
+    TimeReference,
+    TimeSchedule,
+    fixed_time_lap,
+    run_fixed_time_laps,
+)
 from .ilc import FlexibleTimeILC, ILCSettings, ILCUpdate
 from .lap import LapRecord, SparseLapWarning, reparameterize
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
@@ -50,6 +59,8 @@ from .simulate import (
 )
 
 __all__ = [
+    "FeedbackOnly", "FixedTimeILC", "FixedTimeSimulator", "NO_UPDATE", "TimeReference",
+    "TimeSchedule", "fixed_time_lap", "run_fixed_time_laps",
     "CompiledFeedback", "CompiledModel", "DYNAMICS_SIGNATURE", "FEEDBACK_SIGNATURE",
     "FEEDBACK_WORK_SIZE",
     "JACOBIANS_SIGNATURE", "LapStart", "SparseLapWarning", "feedback_jacobians", "kernels",
