@@ -481,6 +481,39 @@ class FixedTimeILC:
         self.schedule = TimeSchedule.from_anchors(N, anchors, times)
         return self.schedule
 
+    def linearize(self, lap: LapRecord) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """The lap on the time grid and the plant's ZOH model along it (eqs. 13-15 in time).
+
+        Parameters
+        ----------
+        lap : LapRecord
+            The lap, with sample times from its start covering [0, T] (:attr:`schedule`).
+
+        Returns
+        -------
+        state_nodes : ndarray, shape (N+1, n)
+            ``x^k(t_q)``, interpolated linearly in time.
+        input_steps : ndarray, shape (N, m)
+            The applied input at the step middles.
+        Ad, Bd : ndarrays, shapes (N, n, n), (N, n, m)
+            ``exp(A dt_q)`` and ``int_0^dt_q exp(A tau) dtau B`` with ``A, B = df/dx, df/du``
+            at the step middle (state and input there).
+        """
+        if self.schedule is None:
+            raise FlexILCError("no time schedule: fix it first (fix_schedule or update)")
+        plant, schedule, N = self.plant, self.schedule, self.n_steps
+        lap.validate(plant.n_states, plant.n_inputs)
+        i, w = interpolation_weights(lap.time, np.concatenate([schedule.times,
+                                                                schedule.step_middles]))
+        states = interpolate(lap.state, i, w)
+        x_nodes, x_steps = states[:N + 1], states[N + 1:]
+        u_steps = interpolate(lap.input, i[N + 1:], w[N + 1:])
+        # eq. (13-14) in time: the ZOH over each step's own length (exp(A dt) = exp((A dt) 1))
+        A, B = plant.evaluate_jacobians(x_steps, u_steps)
+        dt = schedule.step_lengths[:, None, None]
+        Ad, Bd = zoh_discretize(np.asarray(A) * dt, np.asarray(B) * dt, 1.0)
+        return x_nodes, u_steps, Ad, Bd
+
     def objective_value(self, state_nodes: NDArray, input_steps: NDArray) -> float:
         """``Psi_x x + Psi_u u`` of a lap on the time grid (eq. 21 with absolute values).
 
@@ -529,16 +562,8 @@ class FixedTimeILC:
         if self.schedule is None:
             self.fix_schedule(lap, getattr(lap, "lap_time", None) or None)
         plant, schedule, N = self.plant, self.schedule, self.n_steps
-        lap.validate(plant.n_states, plant.n_inputs)
+        x_nodes, u_steps, Ad, Bd = self.linearize(lap)
         t_mid = schedule.step_middles
-        i, w = interpolation_weights(lap.time, np.concatenate([schedule.times, t_mid]))
-        states = interpolate(lap.state, i, w)
-        x_nodes, x_steps = states[:N + 1], states[N + 1:]
-        u_steps = interpolate(lap.input, i[N + 1:], w[N + 1:])
-        # eq. (13-14) in time: the ZOH over each step's own length (exp(A dt) = exp((A dt) 1))
-        A, B = plant.evaluate_jacobians(x_steps, u_steps)
-        dt = schedule.step_lengths[:, None, None]
-        Ad, Bd = zoh_discretize(np.asarray(A) * dt, np.asarray(B) * dt, 1.0)
         dx0 = None
         if next_initial_state is not None and self.use_start_deviation:
             dx0 = plant.state_difference(next_initial_state, x_nodes[0])
