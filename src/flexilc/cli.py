@@ -1,4 +1,4 @@
-"""Command line: ``flexilc run``, ``flexilc plot``, ``flexilc bench``."""
+"""Command line: ``flexilc run``, ``flexilc plot``, ``flexilc bench``, ``flexilc compare``."""
 
 from __future__ import annotations
 
@@ -110,6 +110,19 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_compare(args) -> int:
+    from .compare import compare_methods
+
+    out = Path(args.out)
+    rows = compare_methods(args.config, out, overrides=args.set, laps=args.laps,
+                           modes=args.mode or ("discrete", "continuous"),
+                           bound_grid=args.bound_grid, overwrite=args.overwrite,
+                           on_line=print)
+    print(f"compare.csv, compare.json and compare.png written to {out} ({len(rows)} runs "
+          f"under {out / 'runs'})")
+    return 0 if rows and all(r.stopped_reason == "completed" for r in rows) else 2
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``flexilc`` command.
 
@@ -148,6 +161,19 @@ def main(argv: list[str] | None = None) -> int:
     bench = sub.add_parser("bench", help="time the ILC update and the simulator")
     bench.add_argument("--out", help="directory for bench.csv")
     bench.add_argument("--quick", action="store_true", help="fewer repeats (for tests)")
+    compare = sub.add_parser("compare", help="every method in both modes against the "
+                             "best-EAR bound (compare.csv, compare.png)")
+    compare.add_argument("config", nargs="?", help="configuration TOML (every key optional)")
+    compare.add_argument("--laps", type=int, help="laps of every run (default run.laps)")
+    compare.add_argument("--out", required=True, help="output directory")
+    compare.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                         help="override one configuration key for every run (repeatable)")
+    compare.add_argument("--mode", action="append", choices=("discrete", "continuous"),
+                         help="only this mode (repeatable; default both)")
+    compare.add_argument("--bound-grid", type=int, metavar="N",
+                         help="intervals of the bound's optimal-control grid")
+    compare.add_argument("--overwrite", action="store_true",
+                         help="replace the comparison already in --out")
     args = parser.parse_args(argv)
 
     from .core import FlexILCError
@@ -157,8 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with warnings.catch_warnings():  # restored on return (main may be called in-process)
             warnings.showwarning = _show_warning
-            code = {"run": _cmd_run, "plot": _cmd_plot,
-                    "bench": _cmd_bench}[args.command](args)
+            code = {"run": _cmd_run, "plot": _cmd_plot, "bench": _cmd_bench,
+                    "compare": _cmd_compare}[args.command](args)
     except FlexILCError as error:
         print(f"flexilc: error: {error}", file=sys.stderr)
         code = 2
@@ -166,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         print("flexilc: interrupted", file=sys.stderr)
         code = 130
     else:
-        if args.command == "run":
+        if args.command in ("run", "compare"):
             print(f"done in {time.perf_counter() - started:.2f} s")
     if args.as_program:
         # the interpreter exits next: its final collection would walk the ~180,000 objects
