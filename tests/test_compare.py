@@ -12,12 +12,13 @@ from flexilc.compare import COLUMNS, Bound, compare_methods, method_overrides, r
 from flexilc.core import ConfigurationError
 
 LAPS = 4
+BOUND_GRID = 40  # a coarse grid for the bound (seconds); its grid error says how coarse
 
 
 @pytest.fixture(scope="module")
 def compared(tmp_path_factory):
     out = tmp_path_factory.mktemp("compare")
-    rows = compare_methods(None, out, laps=LAPS)
+    rows = compare_methods(None, out, laps=LAPS, bound_grid=BOUND_GRID)
     return out, rows
 
 

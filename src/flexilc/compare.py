@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import SCHEMA, RunConfig, load_config
-from .core import MODES, ConfigurationError
+from .core import MODES, ConfigurationError, FlexILCError
 from .runner import run_to_folder
 
 __all__ = ["COLUMNS", "Bound", "CompareRow", "best_ear_bound", "compare_methods",
@@ -44,6 +44,7 @@ COLUMNS = ("method", "mode", "constraints", "laps", "ear_first", "ear_last",
            "boxes_kept_all_laps", "worst_waypoint_miss_m", "median_update_ms")
 _CONSTRAINT_KEYS = ("corridor_m", "corridor_s", "turn_rate_max_rad_s", "speed_min_mps")
 LEARNING = ("flexible_time", "flexible_time_trust_region", "fixed_time")
+_SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")  # IPOPT's return statuses
 
 
 def method_overrides() -> dict[str, list[str]]:
@@ -107,11 +108,26 @@ def best_ear_bound(config: RunConfig, mode: str, grid_n: int | None = None) -> B
         ``ear`` None, with the reason, when the bound cannot be computed here.
     """
     try:
-        from . import optimum  # noqa: F401 - issue 10 item 3, not in every build
+        from .optimum import best_lap
     except ImportError:
         return Bound(None, None, "the best-EAR bound needs flexilc.optimum (issue 10 item 3), "
                                  "which this build does not have")
-    return Bound(None, None, "flexilc.optimum has no best-EAR function this compare knows")
+    try:
+        result = best_lap(config, mode, objective="ear", n_intervals=grid_n or 200,
+                          refine=True, replay=False)
+    except FlexILCError as error:  # casadi missing, or the solve failed outright
+        return Bound(None, None, f"the best-EAR bound could not be computed: {error}")
+    details = {"ipopt_status": result.ipopt_status, "iterations": result.iterations,
+               "solve_s": result.solve_s, "grid_n": result.grid_n,
+               "ear_at_2n": result.ear_at_2n, "ipopt_status_at_2n": result.ipopt_status_at_2n,
+               "lap_time_s": result.lap_time_s}
+    if result.ipopt_status not in _SOLVED:
+        return Bound(None, None, f"IPOPT did not solve the best lap at N={result.grid_n}: "
+                                 f"{result.ipopt_status}", details)
+    grid_error = None
+    if result.ear_at_2n is not None and result.ipopt_status_at_2n in _SOLVED:
+        grid_error = abs(result.ear_at_2n - result.ear)
+    return Bound(float(result.ear), grid_error, "", details)
 
 
 @dataclass
