@@ -182,3 +182,5 @@ def test_run_method_runs_the_baselines_into_a_folder(tmp_path):
             run_to_folder(None, tmp_path / method, how="resume")
     with pytest.raises(ConfigurationError, match=r"run\.method"):
         load_config(None, ["run.method=learn_harder"])
+    with pytest.raises(ConfigurationError, match=r"ilc\.objective"):
+        load_config(None, ["run.method=fixed_time", "ilc.objective=lap_time"])

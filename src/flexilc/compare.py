@@ -296,6 +296,11 @@ def compare_methods(config_path: str | Path | None, out: str | Path, *,
     if (out / "compare.csv").exists() and not overwrite:
         raise ConfigurationError(f"--out {out} already holds a comparison (compare.csv); "
                                  f"replace it with --overwrite")
+    base = load_config(config_path, list(overrides), laps)
+    if "fixed_time" in chosen and base.params.objective != "speed_sum":
+        chosen.remove("fixed_time")
+        say(f"compare: fixed-time ILC optimises eq. (29) in time only; with ilc.objective = "
+            f"{base.params.objective!r} its row is left out")
     configs = {(method, mode): load_config(config_path, [*overrides, *available[method]],
                                            laps, mode)
                for method in chosen for mode in modes}

@@ -49,6 +49,7 @@ from .ilc import ILCUpdate
 from .kernels import locate_on_path
 from .lap import LapRecord, interpolate, interpolation_weights, reparameterize
 from .loop import MODES, LapResult, LapStart, RunResult
+from .objectives import LapObjective
 from .paths import Path
 from .plant import Plant
 from .reference import FEEDFORWARD_INTERPOLATIONS, Feedforward, Reference, path_through_prediction
@@ -411,8 +412,8 @@ class FixedTimeILC:
     n_steps : int
         N, the number of time steps of a lap (the path grid's N: the constraints' s must
         lie on the grid ``q / N``).
-    lp_method : {'adjoint', 'full'}
-        How the LP rows are built (:meth:`EconomicLP.functional_coefficients`).
+    lp_method : {'adjoint', 'full', 'sparse'}
+        How the LP is built (:class:`EconomicLP`).
     feedforward_interpolation : {'linear', 'zoh'}
         How the feedforward is interpolated between the step middles.
     use_start_deviation : bool
@@ -424,9 +425,14 @@ class FixedTimeILC:
     def __init__(self, plant: Plant, problem: EconomicProblem, n_steps: int,
                  lp_method: str = "adjoint", feedforward_interpolation: str = "linear",
                  use_start_deviation: bool = True, schedule: TimeSchedule | None = None):
-        if lp_method not in ("adjoint", "full"):
-            raise ConfigurationError(f"lp_method must be 'adjoint' or 'full', got "
+        if lp_method not in ("adjoint", "full", "sparse"):
+            raise ConfigurationError(f"lp_method must be 'adjoint', 'full' or 'sparse', got "
                                      f"{lp_method!r}")
+        if isinstance(problem.objective, LapObjective):
+            raise ConfigurationError(
+                "fixed-time ILC needs a LinearObjective (eq. 29 in time: weights on the states "
+                "at the time nodes); a lap objective such as the lap time is linearised in the "
+                "path domain, and a fixed-time lap's duration does not change")
         if feedforward_interpolation not in FEEDFORWARD_INTERPOLATIONS:
             raise ConfigurationError(f"feedforward_interpolation must be one of "
                                      f"{FEEDFORWARD_INTERPOLATIONS}")
