@@ -184,3 +184,19 @@ def test_run_method_runs_the_baselines_into_a_folder(tmp_path):
         load_config(None, ["run.method=learn_harder"])
     with pytest.raises(ConfigurationError, match=r"ilc\.objective"):
         load_config(None, ["run.method=fixed_time", "ilc.objective=lap_time"])
+
+
+def test_fixed_time_keeps_the_corridor_and_turn_rate_rows():
+    # the node rows of [constraints] hold in time too: a 0.5 m corridor binds from lap 4
+    config = load_config(None, ["constraints.corridor_m=0.5", "constraints.turn_rate_max_rad_s=2"])
+    case = build_awe_case(config.params)
+    ilc = fixed_time_ilc(case)
+    result = run_fixed_time_laps(case.simulator, ilc, case.initial_reference,
+                                 case.initial_state, 6, "discrete")
+    assert result.completed
+    metrics = [lap_metrics(case, lap) for lap in result.laps]
+    # 1 cm: the linear prediction misses the flown lap by millimetres (measured 2.5 mm)
+    assert all(m.max_nominal_offset_m <= 0.5 + 0.01 for m in metrics)
+    assert max(m.max_nominal_offset_m for m in metrics) > 0.49  # it binds
+    assert all(m.max_turn_rate_rad_s <= 2.0 + 0.01 and m.waypoints_inside == 4
+               for m in metrics)

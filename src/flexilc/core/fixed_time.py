@@ -43,7 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .compiled import FEEDBACK_WORK_SIZE, DynamicsFunction, FeedbackFunction, typed_kernel
 from .discretization import zoh_discretize
-from .economic_lp import EconomicLP, EconomicProblem, grid_index
+from .economic_lp import EconomicLP, EconomicProblem, RegionConstraint, grid_index
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathLostError
 from .ilc import ILCUpdate
 from .kernels import locate_on_path
@@ -60,6 +60,8 @@ from .simulate import (
     ClosedLoopSimulator,
     LapTrajectory,
 )
+
+_NO_VERDICT = ("Not Set", "Unknown")  # HiGHS model statuses that say nothing about the LP
 
 __all__ = ["TimeSchedule", "TimeReference", "FixedTimeSimulator", "FixedTimeILC",
            "fixed_time_lap", "run_fixed_time_laps"]
@@ -479,8 +481,11 @@ class FixedTimeILC:
             raise FlexILCError(f"fixing a time schedule needs a lap that moves forward along "
                                f"its path to s = 1 (this one ends at s={s[-1]:.4f})")
         N = self.n_steps
+        # the region constraints (boxes, windows) sit at path positions; node rows (corridor,
+        # turn rate) hold at every node and anchor nothing
         anchors = sorted({grid_index(c.s, N, f"constraint {c.name!r}")
-                          for c in self.problem.constraints} - {0} | {N})
+                          for c in self.problem.constraints
+                          if isinstance(c, RegionConstraint)} - {0} | {N})
         times = np.interp(np.asarray(anchors) / N, s, lap.time)
         if duration is not None:
             times[-1] = float(duration)
@@ -581,6 +586,12 @@ class FixedTimeILC:
                 u_feedforward = reference.feedforward(
                     reparameterize(lap.time, lap.path_position[:, None], t_mid)[:, 0])
         lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, self.lp_method, u_feedforward)
+        if lp.status in _NO_VERDICT:
+            # HiGHS stopped without a verdict on the LP (seen warm-started from the last
+            # lap's basis with node rows: 'Not Set' where a fresh model is 'Optimal'); solve
+            # once more from a fresh model
+            self.lp = EconomicLP(self.problem, N, plant.n_states, plant.n_inputs)
+            lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, self.lp_method, u_feedforward)
         timings["lp_solve"] = lp.solve_ms
         if not lp.success:
             raise InfeasibleUpdateError(
