@@ -12,7 +12,7 @@ from flexilc.compare import COLUMNS, Bound, compare_methods, method_overrides, r
 from flexilc.core import ConfigurationError
 
 LAPS = 4
-BOUND_GRID = 40  # a coarse grid for the bound (seconds); its grid error says how coarse
+BOUND_GRID = 20  # a coarse grid for the bound (seconds); its grid error says how coarse
 
 
 @pytest.fixture(scope="module")

@@ -121,11 +121,14 @@ def best_ear_bound(config: RunConfig, mode: str, grid_n: int | None = None) -> B
                "solve_s": result.solve_s, "grid_n": result.grid_n,
                "ear_at_2n": result.ear_at_2n, "ipopt_status_at_2n": result.ipopt_status_at_2n,
                "lap_time_s": result.lap_time_s}
-    if result.ipopt_status not in _SOLVED:
+    solution = getattr(result, "solution", None)
+    solved = solution.success if solution is not None else result.ipopt_status in _SOLVED
+    if not solved:
         return Bound(None, None, f"IPOPT did not solve the best lap at N={result.grid_n}: "
                                  f"{result.ipopt_status}", details)
     grid_error = None
     if result.ear_at_2n is not None and result.ipopt_status_at_2n in _SOLVED:
+        # |EAR(N) - EAR(2N)|: an estimate only (on coarse grids it can be far off)
         grid_error = abs(result.ear_at_2n - result.ear)
     return Bound(float(result.ear), grid_error, "", details)
 
@@ -334,6 +337,11 @@ def compare_methods(config_path: str | Path | None, out: str | Path, *,
                 f"{values['ear_last']:.4f}, bound fraction {_cell(values['bound_fraction_last'])},"
                 f" boxes kept {values['boxes_kept_all_laps']}, {outcome.result.stopped_reason}")
     _write(out, rows, bounds, configs)
+    for mode, check in order_checks(rows, bounds).items():
+        say(f"checks, {mode}: learning not below feedback only: "
+            f"{check['learning_not_below_feedback_only']}; laps above the bound (beyond its "
+            f"grid error): " + (str(len(check["laps_above_bound"])) if check["bound"]
+                                is not None else "bound missing"))
     plot_compare(rows, bounds, configs, out / "compare.png")
     return rows
 
