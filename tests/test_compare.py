@@ -105,7 +105,8 @@ def test_best_ear_bound_on_a_coarse_grid_holds_over_every_lap(compared):
 
 def test_compare_command(tmp_path, capsys):
     out = tmp_path / "c"
-    assert main(["compare", "--laps", "2", "--mode", "discrete", "--out", str(out)]) == 0
+    assert main(["compare", "--laps", "2", "--mode", "discrete", "--out", str(out),
+                 "--bound-grid", "12"]) == 0
     assert "compare.csv" in capsys.readouterr().out
     with pytest.raises(ConfigurationError, match="already holds a comparison"):
         compare_methods(None, out, laps=2, modes=("discrete",))
