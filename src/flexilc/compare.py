@@ -314,7 +314,7 @@ def compare_methods(config_path: str | Path | None, out: str | Path, *,
         base = configs[(chosen[0], mode)]
         bounds[mode] = bound(base, mode, bound_grid)
         b = bounds[mode]
-        say(f"bound, {mode}: " + (f"EAR {b.ear:.4f} (grid error {b.grid_error})"
+        say(f"bound, {mode}: " + (f"EAR {b.ear:.4f} (grid error {_cell(b.grid_error)})"
                                   if b.ear is not None else f"missing: {b.reason}"))
     rows: list[CompareRow] = []
     for method in chosen:
