@@ -459,14 +459,18 @@ def test_awe_regression_against_stored_reference():
     np.testing.assert_array_equal(now["waypoints_inside"], stored["waypoints_inside"])
 
 
-def test_a_folded_prediction_is_named():
+def test_a_folded_prediction_is_told_apart():
+    # a fold no longer raises (docs/learning.md): the re-gridding says so (None) and the
+    # update halves its step or keeps the prediction's own parameterisation
     case = build_awe_case()
     lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
     update = case.ilc.update(lap, case.initial_reference, case.initial_state)
     raw = (update.state_nominal + update.lp.dx).copy()
+    assert case.ilc._to_path_coordinates(case.initial_reference.path, raw,
+                                         update.input_nominal) is not None
     raw[[60, 61]] = raw[[61, 60]]  # two predicted points swapped: the path folds back
-    with pytest.raises(FlexILCError, match="folds back .* node 60"):
-        case.ilc._to_path_coordinates(case.initial_reference.path, raw, update.input_nominal)
+    assert case.ilc._to_path_coordinates(case.initial_reference.path, raw,
+                                         update.input_nominal) is None
 
 
 def test_previous_parameterization_puts_each_predicted_point_on_the_normal():

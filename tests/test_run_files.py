@@ -84,19 +84,21 @@ def test_keep_laps_keeps_memory_flat_and_counts_every_lap():
     assert result.n_laps == 4 and [lap.index for lap in result.laps] == [4]
 
 
-def test_a_fold_in_the_cli_keeps_every_lap_and_says_why(tmp_path):
-    # du 4 deg: the predicted path folds (measured: at lap 59); every lap flown is written
+def test_a_failed_update_in_the_cli_keeps_every_lap_and_says_why(tmp_path):
+    # boxes of +-5 mm inside the LP (0.015 - 0.01 margin) that a 0.01 deg step cannot reach
+    # from lap 1 (it misses by 20 mm): the first update is infeasible. (Before the fold
+    # recovery of docs/learning.md this test used the fold of du 4 deg at lap 59, which
+    # no longer stops a run.)
     out = tmp_path / "run"
-    done = subprocess.run(FLEXILC + ["run", "--set", "ilc.du_lim_deg=4", "--laps", "70",
-                                     "--out", str(out), "--quiet"], capture_output=True,
-                          text=True)
+    done = subprocess.run(FLEXILC + ["run", "--set", "ilc.tol_x_m=0.015", "--set",
+                                     "ilc.du_lim_deg=0.01", "--laps", "3", "--out", str(out),
+                                     "--quiet"], capture_output=True, text=True)
     assert done.returncode == 2
-    assert "folds back" in done.stderr and "Traceback" not in done.stderr
+    assert "Infeasible" in done.stderr and "Traceback" not in done.stderr
     laps = _laps(out)
-    assert len(laps) > 40 and laps[-1].split(",")[7] == "not solved"
-    assert all(row.split(",")[7] == "Optimal" for row in laps[:-1])
+    assert len(laps) == 1 and laps[-1].split(",")[7] == "not solved"
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["stopped_reason"].startswith("FlexILCError: the predicted path folds back")
+    assert summary["stopped_reason"].startswith("InfeasibleUpdateError")
     assert summary["converged"] is False and summary["laps"] == len(laps)
     assert all((out / name).exists() for name in ("paths.png", "ear.png"))
 
@@ -206,8 +208,8 @@ def test_the_final_heading_window_is_kept_with_its_margin_and_reported(tmp_path,
     assert main(["run", "--laps", "45", "--out", str(out), "--quiet"]) == 0
     rows = _laps(out)
     header = (out / "laps.csv").read_text().splitlines()[0].split(",")
-    assert header[-1] == "final_heading_inside"
-    assert all(row.split(",")[-1] == "True" for row in rows)
+    column = header.index("final_heading_inside")  # columns appended after it since
+    assert all(row.split(",")[column] == "True" for row in rows)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["all_final_headings_inside"] and summary["final_heading_outside_laps"] == []
     errors = [float(row.split(",")[header.index("final_heading_error_deg")]) for row in rows]
@@ -233,14 +235,15 @@ def test_plot_warnings_are_one_line_each_and_figures_replaced_whole(tmp_path, ca
 
 
 def test_on_update_error_keep_feedforward_flies_on_and_records_each_failure(tmp_path):
-    # the fold of du 4 deg (lap 59) with run.on_update_error = "keep_feedforward": the run
-    # goes on with the last feedforward, every lap after flies the same reference (the
-    # same lap, the same fold), and each failure is recorded in its row
+    # the infeasible first update of the test above, with run.on_update_error =
+    # "keep_feedforward": the run goes on with the last feedforward, every lap after flies
+    # the same reference (the same lap, the same failure), and each failure is recorded
     out = tmp_path / "run"
-    assert main(["run", "--laps", "64", "--out", str(out), "--quiet", "--set",
-                 "ilc.du_lim_deg=4", "--set", 'run.on_update_error="keep_feedforward"']) == 0
+    assert main(["run", "--laps", "4", "--out", str(out), "--quiet", "--set",
+                 "ilc.tol_x_m=0.015", "--set", "ilc.du_lim_deg=0.01", "--set",
+                 'run.on_update_error="keep_feedforward"']) == 0
     rows = [row.split(",") for row in _laps(out)]
-    assert len(rows) == 64
+    assert len(rows) == 4
     failed = [row for row in rows if row[7] == "not solved"]
     assert failed and rows[-1][7] == "not solved"
     first = rows.index(failed[0])

@@ -7,7 +7,9 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
     [ilc]     waypoints, tol_x_m, tol_y_m, waypoint_margin_m, final_heading_tol_deg,
               du_lim_deg, ds, linearization, feedforward_interpolation,
               path_parameterization, lp_method, start_deviation_model,
-              final_heading_margin_deg, ff_change_lim_deg, objective
+              final_heading_margin_deg, ff_change_lim_deg, objective, step_rule
+              ('fixed' | 'trust_region'), step_du_min_deg, step_du_max_deg, step_grow,
+              step_shrink, step_position_tol_m
     [constraints] corridor_m, corridor_s, turn_rate_max_rad_s, speed_min_mps
     [control] lead, dt_s, max_path_distance_m, max_lap_time_s
     [run]     laps, mode ('discrete' | 'continuous'), convergence_tol, on_update_error
@@ -60,7 +62,13 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
             "path_parameterization": (_ILC, "path_parameterization", str),
             "start_deviation_model": (_ILC, "start_deviation_model", str),
             "lp_method": (_ILC, "lp_method", str),
-            "objective": (_AWE, "objective", str)},
+            "objective": (_AWE, "objective", str),
+            "step_rule": (_AWE, "step_rule", str),
+            "step_du_min_deg": (_AWE, "step_du_min_deg", float),
+            "step_du_max_deg": (_AWE, "step_du_max_deg", float),
+            "step_grow": (_AWE, "step_grow", float),
+            "step_shrink": (_AWE, "step_shrink", float),
+            "step_position_tol_m": (_AWE, "step_position_tol_m", float)},
     "constraints": {"corridor_m": (_AWE, "corridor_m", float),
                     "corridor_s": (_AWE, "corridor_s", list),
                     "turn_rate_max_rad_s": (_AWE, "turn_rate_max_rad_s", float),

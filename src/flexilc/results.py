@@ -4,7 +4,8 @@ are fixed; columns are only ever added at the end).
 * ``laps.csv`` -- one row a lap: lap, lap_time_s, mean_speed_mps, performance_index, ear,
   max_waypoint_miss_m, final_heading_error_deg, lp_status, update_ms, then waypoints_inside,
   predicted_performance_index, max_path_distance_m, prediction_error_m,
-  prediction_error_waypoint_m, performance_index_prediction_error, final_heading_inside.
+  prediction_error_waypoint_m, performance_index_prediction_error, final_heading_inside,
+  du_limit_deg, step_ratio, parameterization, fold_halvings.
 * ``trajectories.csv`` -- every integration step: lap, t_s, s, rx_m, ry_m, v_mps, psi_rad, u_rad.
 * ``iterations.csv`` -- the feedforward and reference path each lap used: lap, s, u_ff_rad,
   path_x_m, path_y_m.
@@ -51,7 +52,8 @@ LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear
                 "max_waypoint_miss_m", "final_heading_error_deg", "lp_status", "update_ms",
                 "waypoints_inside", "predicted_performance_index", "max_path_distance_m",
                 "prediction_error_m", "prediction_error_waypoint_m",
-                "performance_index_prediction_error", "final_heading_inside")
+                "performance_index_prediction_error", "final_heading_inside", "du_limit_deg",
+                "step_ratio", "parameterization", "fold_halvings")
 TRAJECTORY_COLUMNS = ("lap", "t_s", "s", "rx_m", "ry_m", "v_mps", "psi_rad", "u_rad")
 ITERATION_COLUMNS = ("lap", "s", "u_ff_rad", "path_x_m", "path_y_m")
 _CHUNK_ROWS = 20_000  # rows formatted at once by _format_rows (bounds its memory)
@@ -417,7 +419,9 @@ class RunWriter:
                  start_state=start.state, start_s_guess=start.s_guess,
                  lead_state=lead_state, lead_input=lead_input,
                  predicted_state=lap.update.state_predicted,
-                 predicted_objective=lap.update.predicted_objective)
+                 predicted_objective=lap.update.predicted_objective,
+                 step_scale=self.case.ilc.step.scale,
+                 step_nominal_objective=lap.update.nominal_objective)
         _atomic_write(self.out / CHECKPOINT, buffer.getvalue())
 
     # -- resume and finish -----------------------------------------------------------------
@@ -470,6 +474,11 @@ class RunWriter:
         lead = ((state["lead_state"], state["lead_input"]) if state["lead_state"].size
                 else None)
         start = LapStart(state["start_state"], float(state["start_s_guess"]), lead)
+        if "step_scale" in state:  # the step rule goes on where it was (docs/learning.md)
+            step = self.case.ilc.step
+            step.scale = float(state["step_scale"])
+            step.record(float(state["step_nominal_objective"]),
+                        float(state["predicted_objective"]), state["predicted_state"])
         return done, Reference(path, feedforward), start
 
     def finish(self, result: RunResult) -> dict:

@@ -48,6 +48,7 @@ from .simulate import (
     rk4_step,
     wrap_angle,
 )
+from .step_rule import STEP_RULES, StepDecision, TrustRegion, improvement_ratio
 
 __all__ = [
     "CompiledFeedback", "CompiledModel", "DYNAMICS_SIGNATURE", "FEEDBACK_SIGNATURE",
@@ -66,4 +67,5 @@ __all__ = [
     "path_position", "path_rate", "periodic_spline_coefficients", "propagate", "reparameterize",
     "rk4_step", "run_laps", "terminal_window", "track_path_positions", "waypoint_box",
     "waypoint_selector", "wrap_angle", "zoh_discretize",
+    "STEP_RULES", "StepDecision", "TrustRegion", "improvement_ratio",
 ]

@@ -582,6 +582,7 @@ class EconomicLP:
         method: str = "adjoint",
         u_feedforward: NDArray[np.float64] | None = None,
         Ad_free: NDArray[np.float64] | None = None,
+        du_limit: float | ArrayLike | None = None,
     ) -> LPResult:
         """Solve the LP about a nominal lap.
 
@@ -605,6 +606,9 @@ class EconomicLP:
             acts on the deviation from the next reference (``ILCSettings`` option
             ``start_deviation_model='closed_loop'``). ``dx`` is then the forced response
             to ``du`` (through ``Ad``) plus the free response to ``dx0`` (through it).
+        du_limit : float or array_like, shape (m,), optional
+            This solve's bound ``|du| <= du_limit`` instead of the problem's (a step rule
+            that changes the limit from lap to lap, :class:`~flexilc.core.TrustRegion`).
 
         Returns
         -------
@@ -639,7 +643,7 @@ class EconomicLP:
                                "lap, and the start deviation dx_0)")
         row_lo = self._row_lower - offset
         row_hi = self._row_upper - offset
-        col_lo, col_hi = self._column_bounds(u_nominal)
+        col_lo, col_hi = self._column_bounds(u_nominal, du_limit)
         if self._ff_limit is not None:
             col_lo, col_hi = self._feedforward_change_bounds(u_nominal, u_feedforward, col_lo,
                                                              col_hi)
@@ -738,9 +742,14 @@ class EconomicLP:
                        f"steps of input {j})")
         return out
 
-    def _column_bounds(self, u_nominal: NDArray[np.float64]
+    def _column_bounds(self, u_nominal: NDArray[np.float64], du_limit=None
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         lo, hi = self._du_lo, self._du_hi
+        if du_limit is not None:
+            lim = _per_input(du_limit, self.n_inputs, "du_limit")
+            if not np.all(lim >= 0):  # NaN included
+                raise ConfigurationError(f"du_limit must be non-negative, got {du_limit}")
+            lo, hi = np.tile(-lim, self.n_steps), np.tile(lim, self.n_steps)
         if self._u_lower is not None:
             lo = np.maximum(lo, (self._u_lower - u_nominal).ravel())
         if self._u_upper is not None:

@@ -24,6 +24,7 @@ the feedforward stores it. Over 25 AWE laps neither predicted the next lap clear
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -41,6 +42,7 @@ from .paths import Path
 from .plant import Plant
 from .reference import FEEDFORWARD_INTERPOLATIONS, Feedforward, Reference, path_through_prediction
 from .simulate import FeedbackLaw, feedback_jacobians
+from .step_rule import StepController, TrustRegion
 from .warmup import UpdateWarmUp
 
 __all__ = ["ILCSettings", "ILCUpdate", "FlexibleTimeILC"]
@@ -48,10 +50,9 @@ __all__ = ["ILCSettings", "ILCUpdate", "FlexibleTimeILC"]
 # half-width (in path variable) of the bracket in which a predicted point is projected
 # near its own grid node: 4 grid steps at N = 200, far more than a lap's prediction moves
 _REGRID_WINDOW = 0.02
-_FOLDED = ("the predicted path folds back on the previous one at node {q} (s={s:.4f}): its "
-           "projections onto the path the lap was flown on do not increase there, so the "
-           "next reference cannot be parameterised on its normals (path_parameterization "
-           "'predicted' does not need them)")
+# a prediction that folds is solved again with the step halved, at most this many times
+# (down to 1/16 of it), before the lap's next reference keeps the raw parameterisation
+_FOLD_HALVINGS = 4
 
 @dataclass(frozen=True)
 class ILCSettings:
@@ -154,6 +155,26 @@ class ILCUpdate:
         ``Psi_x x + Psi_u u`` of this lap and predicted for the next.
     timings_ms : dict
         Wall time of each part of the update.
+    du_limit : ndarray, shape (m,)
+        The input-change limit of this update's LP (eq. 26): the problem's ``du_limit``,
+        times ``step_scale`` under a :class:`TrustRegion`.
+    step_scale : float
+        That limit over the problem's (1 with the fixed limit).
+    step_ratio : float
+        How well the previous update predicted this lap: the improvement of the objective
+        flown over the one predicted (:func:`~flexilc.core.step_rule.improvement_ratio`;
+        NaN for the first lap).
+    step_position_error : float
+        Largest distance on the path grid between this lap's positions and the predicted
+        ones (NaN for the first lap).
+    parameterization : str
+        How the next reference path was parameterised: ``settings.path_parameterization``,
+        or ``'predicted'`` when the prediction folded back on the path it is re-gridded on
+        at every step tried (see ``fold_halvings``).
+    fold_halvings : int
+        How many times the LP was solved again with the input-change limit halved because
+        its prediction folded back on that path (0: it did not fold); ``du_limit`` is the
+        limit of the LP that was kept.
     """
 
     reference: Reference
@@ -165,6 +186,12 @@ class ILCUpdate:
     nominal_objective: float
     predicted_objective: float
     timings_ms: dict[str, float] = field(default_factory=dict)
+    du_limit: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    step_scale: float = 1.0
+    step_ratio: float = float("nan")
+    step_position_error: float = float("nan")
+    parameterization: str = "previous"
+    fold_halvings: int = 0
 
     @property
     def total_ms(self) -> float:
@@ -189,6 +216,9 @@ class FlexibleTimeILC:
     feedback : FeedbackLaw, optional
         The feedback that flies the laps (the simulator's); needed for
         ``start_deviation_model='closed_loop'``.
+    step_rule : TrustRegion, optional
+        How the input-change limit changes from lap to lap (:mod:`flexilc.core.step_rule`);
+        None (default) keeps the problem's ``du_limit`` on every lap, as the paper.
 
     Examples
     --------
@@ -198,7 +228,8 @@ class FlexibleTimeILC:
     """
 
     def __init__(self, plant: Plant, problem: EconomicProblem, settings: ILCSettings | None = None,
-                 nominal_path: Path | None = None, feedback: FeedbackLaw | None = None):
+                 nominal_path: Path | None = None, feedback: FeedbackLaw | None = None,
+                 step_rule: TrustRegion | None = None):
         self.plant = plant
         self.feedback = feedback
         self.nominal_path = nominal_path
@@ -219,6 +250,14 @@ class FlexibleTimeILC:
         self._s_query = np.concatenate([self.s_nodes, self.s_steps])
         wx, wu = problem.objective.weights(N, plant.n_states, plant.n_inputs)
         self._objective_weights = (wx, wu)
+        if step_rule is not None and not isinstance(step_rule, TrustRegion):
+            raise ConfigurationError(f"step_rule must be a TrustRegion or None, got "
+                                     f"{type(step_rule).__name__}")
+        if step_rule is not None and not np.all(np.isfinite(np.asarray(problem.du_limit,
+                                                                        dtype=float))):
+            raise ConfigurationError("a TrustRegion scales the problem's du_limit: it must "
+                                     "be finite")
+        self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
         # pay for loading compiled kernels now, not at the end of the first lap (~40 ms)
         # (with an empty numba cache they compile in a second process meanwhile)
         self._warm_up = UpdateWarmUp(plant.n_states, plant.n_inputs)
@@ -308,7 +347,32 @@ class FlexibleTimeILC:
         x_nodes, x_steps = states[:N1], states[N1:]
         u_steps = interpolate(lap.input, i[N1:], w[N1:])
         lap_time("reparameterize")
+        nominal_objective = self.objective_value(x_nodes, u_steps)
+        step = self.step.decide(nominal_objective, x_nodes)
+        du_limit = np.broadcast_to(np.asarray(self.problem.du_limit, dtype=float) * step.scale,
+                                   (plant.n_inputs,)).copy()  # inf: no limit (fixed rule)
+        try:
+            update = self._solve(lap, reference, next_initial_state, x_nodes, x_steps, u_steps,
+                                 du_limit, timings, lap_time)
+        except BaseException:
+            self.step.record(nominal_objective, nominal_objective, None)
+            raise
+        update.nominal_objective = nominal_objective
+        if update.fold_halvings and self.step.rule is not None:
+            # the step that did not fold is the trust region's from now on
+            self.step.scale = max(step.scale * 0.5 ** update.fold_halvings,
+                                  self.step.rule.scale_min)
+        update.step_scale = step.scale
+        update.step_ratio, update.step_position_error = step.ratio, step.position_error
+        self.step.record(nominal_objective, update.predicted_objective, update.state_predicted)
+        timings["total"] = (time.perf_counter() - t_start) * 1e3
+        return update
 
+    def _solve(self, lap, reference, next_initial_state, x_nodes, x_steps, u_steps, du_limit,
+               timings, lap_time) -> ILCUpdate:
+        """Steps 2-5 of :meth:`update` (module docstring) with this lap's input-change
+        limit; ``nominal_objective`` and the step fields are filled in by the caller."""
+        settings, plant = self.settings, self.plant
         if settings.linearization == "midpoint":
             A, B = path_jacobians(plant, reference.path, x_steps, u_steps, self.s_steps)
         else:  # eq. (13) as printed: at the node s_q, with the step's (held) input
@@ -338,31 +402,48 @@ class FlexibleTimeILC:
                       else (x_nodes[:-1], self.s_nodes[:-1]))
             K = feedback_jacobians(self.feedback, xs, ss, reference.path, plant.n_inputs)
             Ad_free = zoh_discretize(A + B @ K, B, settings.ds)[0]
-        lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method, u_feedforward,
-                           Ad_free)
-        timings["lp_solve"] = lp.solve_ms
-        lap_time("lp_total")
-        timings["lp_build"] = timings["lp_total"] - lp.solve_ms
-        if not lp.success:
-            raise InfeasibleUpdateError(
-                f"economic LP not solved: HiGHS status {lp.status!r}. "
-                f"{lp.explain_infeasibility(plant.state_names)}", lp)
-
-        predicted = raw_predicted = x_nodes + lp.dx  # x^k + dx on the grid, before re-gridding
-        u_next = raw_u_next = u_steps + lp.du
-        free = None
-        if Ad_free is not None:
-            # the next reference is the forced response (where the feedback takes the lap);
-            # the lap itself is predicted to start dx0 off it and converge onto it
-            forced = propagate(Ad, Bd, lp.du, np.zeros(plant.n_states))
-            free = lp.dx - forced
-            predicted = x_nodes + forced
         if self.nominal_path is None:
             self.nominal_path = reference.path
-        if settings.path_parameterization != "predicted":
-            anchor = (self.nominal_path if settings.path_parameterization == "nominal"
-                      else reference.path)
-            predicted, u_next = self._to_path_coordinates(anchor, predicted, u_next)
+        parameterization = settings.path_parameterization
+        anchor = self.nominal_path if parameterization == "nominal" else reference.path
+        limit = None if self.step.rule is None else du_limit
+        regrid_s = 0.0  # the re-gridding is timed as part of the next reference
+        for halvings in range(_FOLD_HALVINGS + 1):
+            if halvings:
+                # the prediction folds back on the path it is re-gridded on: the step is
+                # too large for the model there; the same lap, half the step
+                limit = 0.5 * (du_limit if limit is None else limit)
+            lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method,
+                               u_feedforward, Ad_free, du_limit=limit)
+            if not lp.success:
+                raise InfeasibleUpdateError(
+                    f"economic LP not solved: HiGHS status {lp.status!r}. "
+                    f"{lp.explain_infeasibility(plant.state_names)}", lp)
+            predicted = raw_predicted = x_nodes + lp.dx  # x^k + dx, before re-gridding
+            u_next = raw_u_next = u_steps + lp.du
+            free = None
+            if Ad_free is not None:
+                # the next reference is the forced response (where the feedback takes the
+                # lap); the lap itself is predicted to start dx0 off it and converge onto it
+                forced = propagate(Ad, Bd, lp.du, np.zeros(plant.n_states))
+                free = lp.dx - forced
+                predicted = x_nodes + forced
+            if parameterization == "predicted":
+                break
+            t_regrid = time.perf_counter()
+            on_grid = self._to_path_coordinates(anchor, predicted, u_next)
+            regrid_s += time.perf_counter() - t_regrid
+            if on_grid is not None:
+                predicted, u_next = on_grid
+                break
+        else:
+            # folded at every step tried: this lap's next reference keeps the prediction's
+            # own parameterisation (the next update re-grids on its normals again)
+            parameterization = "predicted"
+        timings["lp_solve"] = lp.solve_ms
+        lap_time("lp_total")
+        timings["lp_total"] -= regrid_s * 1e3
+        timings["lp_build"] = timings["lp_total"] - lp.solve_ms
         path_next = path_through_prediction(predicted[:, list(plant.position_indices)])
         if free is not None:
             predicted = predicted + free
@@ -370,22 +451,25 @@ class FlexibleTimeILC:
         feedforward = Feedforward(u_next, 0.5 * settings.ds, settings.ds,
                                   settings.feedforward_interpolation)
         lap_time("next_reference")
-        timings["total"] = (time.perf_counter() - t_start) * 1e3
+        timings["next_reference"] += regrid_s * 1e3
         return ILCUpdate(
             reference=Reference(path_next, feedforward), lp=lp, s_nodes=self.s_nodes,
             state_nominal=x_nodes, input_nominal=u_steps, state_predicted=predicted,
-            nominal_objective=self.objective_value(x_nodes, u_steps),
+            nominal_objective=math.nan,
             predicted_objective=self.objective_value(raw_predicted, raw_u_next),
-            timings_ms=timings,
+            timings_ms=timings, parameterization=parameterization, fold_halvings=halvings,
+            du_limit=du_limit if limit is None else np.asarray(limit, dtype=float),
         )
 
     def _to_path_coordinates(self, path: Path, predicted: NDArray, u_next: NDArray
-                             ) -> tuple[NDArray, NDArray]:
+                             ) -> tuple[NDArray, NDArray] | None:
         """Re-grid the prediction so that its point at s_q lies on ``path``'s normal at s_q.
 
         Each predicted position is projected onto ``path`` (its path variable phi_q, close
         to s_q); states and inputs are then interpolated from phi to the grid, and the
-        tangential remainder of each position offset is removed.
+        tangential remainder of each position offset is removed. None when the prediction
+        folds back on ``path``: its projections do not increase at some node, so the next
+        reference cannot be parameterised on ``path``'s normals.
         """
         pos = list(self.plant.position_indices)
         if not np.isfinite(predicted).all() or not np.isfinite(u_next).all():
@@ -399,5 +483,5 @@ class FlexibleTimeILC:
             np.ascontiguousarray(predicted), np.ascontiguousarray(u_next), self.s_nodes,
             np.asarray(pos, dtype=np.intp), _REGRID_WINDOW)
         if bad >= 0:
-            raise FlexILCError(_FOLDED.format(q=bad, s=self.s_nodes[bad]))
+            return None
         return on_grid, u_grid

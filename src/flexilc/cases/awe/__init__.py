@@ -8,6 +8,7 @@ from .case import (
     figure_eight_path,
     lap_metrics,
     run_awe,
+    trust_region,
 )
 from .defaults import AWEParameters
 from .fast_simulator import AWESimulator
@@ -28,4 +29,5 @@ __all__ = [
     "TabulatedPolar", "awe_plant", "build_awe_case", "closest_approach", "ellipse_path",
     "energy_augmentation_ratio", "figure_eight_path", "lap_metrics", "passes_through_box",
     "power_augmentation_ratio", "run_awe", "time_average", "waypoint_passes",
+    "trust_region",
 ]

@@ -19,6 +19,7 @@ from flexilc.core import (
     Path,
     Reference,
     RunResult,
+    TrustRegion,
     run_laps,
     terminal_window,
     waypoint_box,
@@ -32,7 +33,7 @@ from .polar import ParametricPolar, TabulatedPolar
 from .pursuit import PurePursuit
 
 __all__ = ["AWECase", "build_awe_case", "figure_eight_path", "ellipse_path", "lap_metrics",
-           "LapMetrics", "run_awe"]
+           "LapMetrics", "run_awe", "trust_region"]
 
 V_INDEX, PSI_INDEX = 2, 3
 
@@ -177,7 +178,7 @@ def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True
                                                         if params.ff_change_lim_deg > 0
                                                         else None))
     ilc = FlexibleTimeILC(plant, problem, settings or ILCSettings(ds=params.ds),
-                          feedback=pursuit.feedback)
+                          feedback=pursuit.feedback, step_rule=trust_region(params))
     simulator = AWESimulator(plant, pursuit, polar, params.tau_v_s, params.tau_psi_s,
                              compiled=compiled, dt=params.dt_s,
                              max_lap_time=params.max_lap_time_s,
@@ -187,6 +188,27 @@ def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True
     initial_state = np.array([p0[0], p0[1], float(polar.speed(psi0)), psi0])
     return AWECase(params, polar, path, pursuit, ilc, simulator, reference, initial_state,
                    centers, psi_end)
+
+
+def trust_region(params: AWEParameters) -> TrustRegion | None:
+    """The step rule of ``params`` (None for the paper's fixed ``du_lim_deg``).
+
+    Parameters
+    ----------
+    params : AWEParameters
+        ``step_rule`` and the ``step_*`` fields, in degrees relative to ``du_lim_deg``.
+
+    Returns
+    -------
+    TrustRegion or None
+    """
+    if params.step_rule == "fixed":
+        return None
+    du = params.du_lim_deg
+    return TrustRegion(scale_min=params.step_du_min_deg / du,
+                       scale_max=params.step_du_max_deg / du, scale_initial=1.0,
+                       grow=params.step_grow, shrink=params.step_shrink,
+                       position_tolerance=params.step_position_tol_m or math.inf)
 
 
 @dataclass(frozen=True)
@@ -228,6 +250,18 @@ class LapMetrics:
     final_heading_inside : bool
         The heading at s = 1 is within the final-heading window of eq. (32), ``+-
         final_heading_tol_deg`` around the nominal tangent (without the LP's margin).
+    du_limit_deg : float
+        The input-change limit of the update from this lap (deg): ``du_lim_deg``, or the
+        trust region's (``step_rule``).
+    step_ratio : float
+        The objective's improvement flown over the one predicted for this lap (NaN for
+        lap 1; :func:`~flexilc.core.improvement_ratio`).
+    parameterization : str
+        How the next reference was parameterised ('previous', 'nominal', 'predicted'; ''
+        if not updated): ``path_parameterization``, or 'predicted' for a lap whose
+        prediction folded at every step tried.
+    fold_halvings : int
+        How often the update halved its step because the prediction folded (0: none).
     """
 
     lap: int
@@ -243,6 +277,10 @@ class LapMetrics:
     predicted_performance_index: float
     max_path_distance_m: float
     final_heading_inside: bool
+    du_limit_deg: float
+    step_ratio: float
+    parameterization: str
+    fold_halvings: int
 
 
 def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
@@ -289,6 +327,10 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
         max_path_distance_m=float(np.max(np.linalg.norm(tr.state[rows, :2] - path_points,
                                                         axis=1))),
         final_heading_inside=bool(abs(heading_error_deg) <= case.params.final_heading_tol_deg),
+        du_limit_deg=math.degrees(float(upd.du_limit[0])) if upd else float("nan"),
+        step_ratio=upd.step_ratio if upd else float("nan"),
+        parameterization=upd.parameterization if upd else "",
+        fold_halvings=upd.fold_halvings if upd else 0,
     )
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from flexilc.core import ConfigurationError
+from flexilc.core import STEP_RULES, ConfigurationError
 
 __all__ = ["AWEParameters"]
 
@@ -121,6 +121,20 @@ class AWEParameters:
         ``|u - psi| / tau_psi`` at every path step.
     speed_min_mps : float
         Not in the paper, default 0 (none): a speed floor ``v >= speed_min_mps`` at every node.
+    step_rule : {'fixed', 'trust_region'}
+        Not in the paper. 'fixed' (default, the paper): every update's input-change limit is
+        ``du_lim_deg``. 'trust_region': it starts at ``du_lim_deg`` and changes after every
+        lap by how well the model predicted it (:class:`~flexilc.core.TrustRegion`,
+        docs/learning.md), within [``step_du_min_deg``, ``step_du_max_deg``].
+    step_du_min_deg, step_du_max_deg : float
+        Bounds of the trust region's limit (deg, default 0.25 and 16); ``step_du_min_deg <=
+        du_lim_deg <= step_du_max_deg``.
+    step_grow, step_shrink : float
+        Largest factors by which the trust region's limit grows (> 1, default 2) or shrinks
+        (in (0, 1), default 0.25) in one lap.
+    step_position_tol_m : float
+        The trust region also shrinks when a lap's positions are farther than this from the
+        predicted ones (m, over the path grid; default 0.05 m); 0 for no position test.
     """
 
     path_kind: str = "figure8"
@@ -151,19 +165,27 @@ class AWEParameters:
     corridor_s: tuple[float, ...] = (0.0, 1.0)
     turn_rate_max_rad_s: float = 0.0
     speed_min_mps: float = 0.0
+    step_rule: str = "fixed"
+    step_du_min_deg: float = 0.25
+    step_du_max_deg: float = 16.0
+    step_grow: float = 2.0
+    step_shrink: float = 0.25
+    step_position_tol_m: float = 0.05
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waypoints", tuple(float(w) for w in self.waypoints))
         object.__setattr__(self, "corridor_s", tuple(float(w) for w in self.corridor_s))
         positive = ("width_m", "height_m", "vmax_mps", "tau_v_s", "tau_psi_s", "wind_mps",
-                    "ds", "lead", "dt_s", "max_path_distance_m", "max_lap_time_s")
+                    "ds", "lead", "dt_s", "max_path_distance_m", "max_lap_time_s",
+                    "step_du_min_deg", "step_du_max_deg", "step_grow", "step_shrink")
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ConfigurationError(f"{name} must be a positive number, got {value!r}")
         non_negative = ("tol_x_m", "tol_y_m", "waypoint_margin_m", "final_heading_tol_deg",
                         "du_lim_deg", "final_heading_margin_deg", "ff_change_lim_deg",
-                        "corridor_m", "turn_rate_max_rad_s", "speed_min_mps")
+                        "corridor_m", "turn_rate_max_rad_s", "speed_min_mps",
+                        "step_position_tol_m")
         for name in non_negative:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -215,6 +237,19 @@ class AWEParameters:
                 and 0.0 <= lo_hi[0] < lo_hi[1] <= 1.0):
             raise ConfigurationError(f"corridor_s must be two path positions [start, end] "
                                      f"with 0 <= start < end <= 1, got {list(lo_hi)}")
+        if self.step_rule not in STEP_RULES:
+            raise ConfigurationError(f"step_rule must be one of {STEP_RULES}, "
+                                     f"got {self.step_rule!r}")
+        if self.step_rule == "trust_region" and not (
+                self.step_du_min_deg <= self.du_lim_deg <= self.step_du_max_deg):
+            raise ConfigurationError(
+                f"step_du_min_deg <= du_lim_deg <= step_du_max_deg is needed by the trust "
+                f"region (it starts at du_lim_deg), got {self.step_du_min_deg:g}, "
+                f"{self.du_lim_deg:g}, {self.step_du_max_deg:g}")
+        if not self.step_grow > 1.0:
+            raise ConfigurationError(f"step_grow must be above 1, got {self.step_grow:g}")
+        if not self.step_shrink < 1.0:
+            raise ConfigurationError(f"step_shrink must be in (0, 1), got {self.step_shrink:g}")
         if not self.lead < 0.25:
             raise ConfigurationError(f"lead must be below 0.25 of the path, got {self.lead}")
         for w in self.waypoints:

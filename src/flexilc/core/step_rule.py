@@ -1,0 +1,254 @@
+"""How large a step each update may take: the fixed input-change limit, or a trust region.
+
+The economic LP (eqs. 21-26) is linear, so it always moves the input as far as the
+input-change limit ``|du| <= du_lim`` (eq. 26) and the constraints allow; the limit is the
+only thing that keeps the step inside the region where the lifted model holds. The paper
+fixes it. :class:`TrustRegion` changes it from lap to lap by how well the model predicted
+the lap just flown:
+
+* **ratio** ``rho = (J^k - J^{k-1}) / (P^{k-1} - J^{k-1})``: the improvement of the economic
+  objective flown from lap k-1 to lap k over the improvement the update after lap k-1
+  predicted (``J`` the objective of a lap's nodes, :meth:`FlexibleTimeILC.objective_value`;
+  ``P`` the update's ``predicted_objective``; signs so that an improvement is positive for
+  a maximised and a minimised objective alike). ``rho = 1``: the model held.
+* **Why the step follows ``1 / (2 (1 - rho))``.** Along the LP's direction the objective
+  flown after a step of length t is, to second order, ``a t - b t^2``, while the linear
+  model predicts ``a t``: so ``rho = 1 - (b / a) t``. The most a lap can gain along that
+  direction is at ``t* = a / (2 b) = t / (2 (1 - rho))``, where ``rho = 1/2``. The rule
+  scales the limit by that factor, clipped to ``[shrink, grow]`` per lap: a model that holds
+  (rho near 1) lets the limit grow, one that over-predicts (rho below 1/2) shrinks it, a lap
+  that lost objective (rho < 0) shrinks it by the most.
+* **Position.** A lap that ends up elsewhere than predicted (the largest distance over the
+  path grid between its positions and the predicted ones above ``position_tolerance``) says
+  the model does not hold either, whatever the objective did: the error of a linear model
+  grows with the square of the step, so the limit is scaled by
+  ``sqrt(position_tolerance / error)`` (clipped as above) when that is smaller.
+* The limit stays within ``[scale_min, scale_max]`` times the problem's ``du_limit``.
+
+A predicted improvement that is zero or below round-off gives no ratio (NaN): the limit
+is then set by the position test alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ConfigurationError
+
+__all__ = ["STEP_RULES", "TrustRegion", "StepDecision", "StepController", "improvement_ratio"]
+
+STEP_RULES = ("fixed", "trust_region")
+
+
+def improvement_ratio(previous_objective: float, predicted_objective: float,
+                      objective: float, sense: str = "maximize") -> float:
+    """``rho``: the improvement flown over the improvement predicted (module docstring).
+
+    Parameters
+    ----------
+    previous_objective : float
+        ``J^{k-1}``, the objective of the lap the last update started from.
+    predicted_objective : float
+        ``P^{k-1}``, what that update predicted for the lap flown next.
+    objective : float
+        ``J^k``, the objective of the lap flown next.
+    sense : {'maximize', 'minimize'}
+        The objective's sense (:class:`LinearObjective`).
+
+    Returns
+    -------
+    float
+        NaN when the predicted improvement is not above round-off
+        (``1e-12 (1 + |J^{k-1}|)``) or a value is not finite.
+    """
+    sign = 1.0 if sense == "maximize" else -1.0
+    predicted = sign * (predicted_objective - previous_objective)
+    flown = sign * (objective - previous_objective)
+    if not (math.isfinite(predicted) and math.isfinite(flown)):
+        return math.nan
+    if predicted <= 1e-12 * (1.0 + abs(previous_objective)):
+        return math.nan
+    return flown / predicted
+
+
+@dataclass(frozen=True)
+class TrustRegion:
+    """A trust region on the input-change limit (module docstring).
+
+    The limit of each update is ``scale * du_limit`` (the problem's, eq. 26); ``scale``
+    starts at ``scale_initial`` and changes after every lap.
+
+    Parameters
+    ----------
+    scale_min, scale_max : float
+        Bounds on the scale (``0 < scale_min <= scale_initial <= scale_max``).
+    scale_initial : float
+        Scale of the first update (1: the problem's ``du_limit``).
+    grow : float
+        Largest factor by which the scale grows in one lap (> 1).
+    shrink : float
+        Smallest factor by which it shrinks in one lap (in (0, 1)).
+    position_tolerance : float
+        Largest distance (the plant's position units) between a lap's positions on the
+        path grid and the ones predicted for it before the limit shrinks; ``inf`` (default)
+        for none.
+    """
+
+    scale_min: float = 0.25
+    scale_max: float = 16.0
+    scale_initial: float = 1.0
+    grow: float = 2.0
+    shrink: float = 0.25
+    position_tolerance: float = math.inf
+
+    def __post_init__(self) -> None:
+        for name in ("scale_min", "scale_max", "scale_initial", "grow", "shrink"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ConfigurationError(f"{name} must be a positive finite number, "
+                                         f"got {value!r}")
+        if not self.scale_min <= self.scale_initial <= self.scale_max:
+            raise ConfigurationError(
+                f"the trust region needs scale_min <= scale_initial <= scale_max, got "
+                f"{self.scale_min:g}, {self.scale_initial:g}, {self.scale_max:g}")
+        if not self.grow > 1.0:
+            raise ConfigurationError(f"grow must be above 1 (the factor by which the limit "
+                                     f"may grow in a lap), got {self.grow:g}")
+        if not self.shrink < 1.0:
+            raise ConfigurationError(f"shrink must be in (0, 1) (the factor by which the "
+                                     f"limit may shrink in a lap), got {self.shrink:g}")
+        tol = self.position_tolerance
+        if not (isinstance(tol, int | float) and not math.isnan(tol) and tol > 0):
+            raise ConfigurationError(f"position_tolerance must be positive (inf for none), "
+                                     f"got {tol!r}")
+
+    def factor(self, ratio: float, position_error: float) -> float:
+        """The factor by which the scale changes after a lap with these diagnostics.
+
+        Parameters
+        ----------
+        ratio : float
+            ``rho`` of the lap (NaN: none).
+        position_error : float
+            Largest distance between the lap's and the predicted positions (NaN: none).
+
+        Returns
+        -------
+        float
+            ``1 / (2 (1 - rho))`` (``grow`` for rho >= 1), the smaller
+            ``sqrt(position_tolerance / position_error)`` where the error is above the
+            tolerance, clipped to ``[shrink, grow]``; 1 when neither is known.
+        """
+        factor = 1.0
+        if not math.isnan(ratio):
+            factor = self.grow if ratio >= 1.0 else 1.0 / (2.0 * (1.0 - ratio))
+        if position_error > self.position_tolerance:  # NaN compares False
+            factor = min(factor, math.sqrt(self.position_tolerance / position_error))
+        return min(max(factor, self.shrink), self.grow)
+
+    def next_scale(self, scale: float, ratio: float, position_error: float) -> float:
+        """The scale of the next update.
+
+        Parameters
+        ----------
+        scale : float
+            The scale of the update that produced the lap.
+        ratio, position_error : float
+            As for :meth:`factor`.
+
+        Returns
+        -------
+        float
+            ``scale * factor``, within ``[scale_min, scale_max]``.
+        """
+        return min(max(scale * self.factor(ratio, position_error), self.scale_min),
+                   self.scale_max)
+
+
+@dataclass(frozen=True)
+class StepDecision:
+    """The step of one update.
+
+    Attributes
+    ----------
+    scale : float
+        The input-change limit of the update over the problem's ``du_limit``.
+    ratio : float
+        ``rho`` of the lap the update starts from (NaN for the first lap, or when the
+        previous update predicted no improvement).
+    position_error : float
+        Largest distance on the path grid between that lap's positions and the ones
+        predicted for it (NaN for the first lap).
+    """
+
+    scale: float
+    ratio: float
+    position_error: float
+
+
+class StepController:
+    """The state of a step rule between updates (held by :class:`FlexibleTimeILC`).
+
+    Parameters
+    ----------
+    rule : TrustRegion or None
+        None for the paper's fixed limit (the scale stays 1; the ratio is still measured).
+    sense : {'maximize', 'minimize'}
+        The objective's sense.
+    position_indices : sequence of int
+        The position states (for the position error).
+    """
+
+    def __init__(self, rule: TrustRegion | None, sense: str, position_indices):
+        self.rule, self.sense = rule, sense
+        self.position_indices = list(position_indices)
+        self.scale = 1.0 if rule is None else rule.scale_initial
+        # what the last update predicted: (its nominal objective, the predicted objective,
+        # the predicted positions on the grid); None before the first update or after one
+        # that failed (the next lap then repeats a feedforward nothing predicted)
+        self.last: tuple[float, float, NDArray[np.float64]] | None = None
+
+    def decide(self, objective: float, state_nodes: NDArray[np.float64]) -> StepDecision:
+        """Measure the lap against the last prediction and set the scale of this update.
+
+        Parameters
+        ----------
+        objective : float
+            ``J^k`` of the lap.
+        state_nodes : ndarray, shape (N+1, n)
+            The lap on the path grid.
+
+        Returns
+        -------
+        StepDecision
+        """
+        ratio = error = math.nan
+        if self.last is not None:
+            previous, predicted, positions = self.last
+            ratio = improvement_ratio(previous, predicted, objective, self.sense)
+            error = float(np.max(np.linalg.norm(
+                state_nodes[:, self.position_indices] - positions, axis=1)))
+            if self.rule is not None:
+                self.scale = self.rule.next_scale(self.scale, ratio, error)
+        return StepDecision(self.scale, ratio, error)
+
+    def record(self, nominal_objective: float, predicted_objective: float,
+               state_predicted: NDArray[np.float64] | None) -> None:
+        """Remember an update's prediction (``state_predicted`` None: the update failed).
+
+        Parameters
+        ----------
+        nominal_objective, predicted_objective : float
+            The update's ``J^k`` and ``P^k``.
+        state_predicted : ndarray, shape (N+1, n), or None
+            Its predicted next lap on the grid.
+        """
+        if state_predicted is None:
+            self.last = None
+            return
+        self.last = (float(nominal_objective), float(predicted_objective),
+                     np.array(state_predicted[:, self.position_indices]))
