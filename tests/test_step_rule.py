@@ -208,7 +208,7 @@ def test_no_saw_tooth_on_a_moderate_run():
     assert ear[19] > 18.3  # fixed 4 deg: 18.263 at lap 20, fixed 1 deg: 15.594
     limits = np.array([r.du_limit_deg for r in rows])
     assert limits.max() > 4.0 and limits[-1] < limits.max()  # grew, then shrank
-    assert np.all((limits >= 0.25 - 1e-12) & (limits <= 16.0 + 1e-12))
+    assert np.all((limits >= 1.0 - 1e-12) & (limits <= 16.0 + 1e-12))
 
 
 def test_the_fixed_rule_is_the_paper_and_still_measures_the_ratio():

@@ -127,8 +127,11 @@ class AWEParameters:
         lap by how well the model predicted it (:class:`~flexilc.core.TrustRegion`,
         docs/learning.md), within [``step_du_min_deg``, ``step_du_max_deg``].
     step_du_min_deg, step_du_max_deg : float
-        Bounds of the trust region's limit (deg, default 0.25 and 16); ``step_du_min_deg <=
-        du_lim_deg <= step_du_max_deg``.
+        Bounds of the trust region's limit (deg, default 1 and 16); ``step_du_min_deg <=
+        du_lim_deg <= step_du_max_deg``. Below about 1 deg the lap-to-lap model error of a
+        learned AWE lap outweighs what a step gains: with a floor of 0.25 deg the limit
+        reached it by lap 25 and the EAR fell from 18.46 to 18.37 by lap 100 (floor 1 deg:
+        18.53 at lap 100; docs/learning.md).
     step_grow, step_shrink : float
         Largest factors by which the trust region's limit grows (> 1, default 2) or shrinks
         (in (0, 1), default 0.25) in one lap.
@@ -166,7 +169,7 @@ class AWEParameters:
     turn_rate_max_rad_s: float = 0.0
     speed_min_mps: float = 0.0
     step_rule: str = "fixed"
-    step_du_min_deg: float = 0.25
+    step_du_min_deg: float = 1.0
     step_du_max_deg: float = 16.0
     step_grow: float = 2.0
     step_shrink: float = 0.25
