@@ -191,11 +191,8 @@ def test_main_prints_a_lap_table(capsys):
 
 
 def test_continuous_operation_learns():
-    """Continuous laps (each starts where the last ended; dx_0 = 0, see ``build``).
-
-    Measured: objective per step 1.980, 2.170, 2.361, 2.550; lap time 19.54, 18.20, 17.01,
-    15.80 s; worst waypoint offset 0.2829 m (< 0.3 m).
-    """
+    """Continuous laps (each starts where the last ended; dx_0 through the closed loop, see
+    ``build``): objective up and lap time down every lap, every box kept."""
     result, setup = unicycle.run(laps=4, mode="continuous")
     assert result.completed, result.error
     assert [lap.update.lp.status for lap in result.laps] == ["Optimal"] * 4
@@ -232,11 +229,10 @@ def test_angle_states_take_the_start_deviation_on_the_nearest_branch():
 
 
 
-def test_why_continuous_operation_drops_the_start_deviation():
-    """``build`` sets dx_0 = 0 in continuous mode: after one learned lap the circuit ends
-    0.28 m from where it starts (measured: dy = -0.282 m, dv = +0.200 m/s), and the lifted
-    model, open loop in that offset, makes the second update infeasible; with dx_0 = 0 it is
-    optimal (test_continuous_operation_learns)."""
+def test_why_continuous_operation_uses_the_closed_loop_start_deviation():
+    """After one learned lap the circuit ends 0.28 m from where it starts (measured: dy =
+    -0.282 m, dv = +0.200 m/s), and the lifted model, open loop in that offset (the paper's),
+    makes the second update infeasible; through the closed loop (``build``) it is optimal."""
     settings = flexilc.ILCSettings(ds=unicycle.build().ilc.settings.ds)  # dx_0 used
     setup = unicycle.build(mode="continuous")
     ilc = flexilc.FlexibleTimeILC(setup.plant, setup.problem, settings)
@@ -295,3 +291,27 @@ def test_closed_loop_model_needs_the_feedback():
                         ILCSettings(ds=setup.settings.ds, start_deviation_model="closed_loop"))
     with pytest.raises(ConfigurationError, match="start_deviation_model"):
         ILCSettings(start_deviation_model="closed")
+
+
+def test_fifty_continuous_laps_keep_every_box_with_centimetre_predictions():
+    """Issue 9's target: 50 continuous laps with the start deviation used, every box kept,
+    prediction error at most 2 cm. Measured 2026-12-15: worst waypoint offset 0.2833 m
+    (box 0.30 m), prediction error 1.3-15.5 mm (lap 3, 0.28 m off its reference at the start:
+    2.8 mm; it was 27 mm before the start's shift of s was taken along the next reference's
+    normal). With ``path_parameterization='previous'`` the boxes broke from lap 25 (0.305 m,
+    0.45 m by lap 34: the re-gridding moves the LP's waypoint node along the path)."""
+    result, setup = unicycle.run(laps=50, mode="continuous")
+    assert result.completed, result.error
+    assert setup.ilc.settings.start_deviation_model == "closed_loop"
+    assert setup.ilc.settings.use_start_deviation
+    assert all(lap.update.lp.status == "Optimal" for lap in result.laps)
+    worst = max(np.abs(unicycle.waypoint_positions(lap, setup.settings.waypoints)
+                       - setup.waypoint_centers).max() for lap in result.laps)
+    assert worst <= setup.settings.tolerance_m, worst
+    errors = [np.linalg.norm(b.update.state_nominal[:, :2] - a.update.state_predicted[:, :2],
+                             axis=1).max() for a, b in zip(result.laps[:-1], result.laps[1:],
+                                                           strict=True)]
+    assert max(errors) <= 0.02, (int(np.argmax(errors)) + 2, max(errors))
+    assert max(errors[1:3]) < 0.01  # laps 2-3, where the start is 0.28 m off
+    n_steps = setup.ilc.settings.n_steps
+    assert result.laps[-1].update.nominal_objective / n_steps > 2.95  # it learned (from 1.98)

@@ -87,15 +87,17 @@ def build(settings: CircuitSettings | None = None,
           vehicle: VehicleParameters | None = None, mode: str = "discrete") -> UnicycleSetup:
     """Assemble plant, circuit, LP, updater and simulator for ``mode`` operation.
 
-    In continuous operation each lap starts where the last one ended, and the updater is
-    told so: but ``dx_0`` is switched off (as the paper prints it) for this plant. The heading
-    winding up by 2 pi a lap is not the reason any more (the plant declares theta an angle,
-    ``angle_states``); the reason is that the learned circuit ends up to 0.28 m from where it
-    starts, and the lifted model is linearised about the applied input with the feedback
-    folded in: it propagates such a start offset open loop, where the path follower would
-    correct it, predicts metres of error at the far waypoints, and the LP is infeasible
-    (measured on the second continuous lap; tests). In discrete operation every lap starts
-    from the same state and ``dx_0`` is a few micrometres.
+    In continuous operation each lap starts where the last one ended (the learned circuit
+    ends up to 0.28 m from where it starts), and the updater uses that start deviation
+    ``dx_0`` through the closed loop of the path follower (``start_deviation_model=
+    'closed_loop'``; the paper's open-loop propagation predicts metres of error at the far
+    waypoints and the LP is infeasible on the second lap), with the next reference path
+    parameterised as predicted (``path_parameterization='predicted'``: re-gridded on the
+    normals of the previous path, the waypoint the LP put on a box edge moves along the
+    path with the lap's start, and the boxes broke from lap 25; docs/learning.md). Measured
+    2026-12-15: 50 continuous laps, every box kept (worst 0.2833 m of 0.30 m), prediction
+    error at most 15.5 mm. In discrete operation every lap starts from the same state and
+    ``dx_0`` is a few micrometres (the defaults).
     """
     cfg = settings or CircuitSettings()
     plant = unicycle_plant(vehicle)
@@ -116,9 +118,11 @@ def build(settings: CircuitSettings | None = None,
         du_limit=np.array([cfg.du_speed_mps, cfg.du_curvature_per_m]),
         input_upper=np.array([cfg.v_max_mps, np.inf]),
     )
-    ilc = FlexibleTimeILC(plant, problem,
-                          ILCSettings(ds=cfg.ds, use_start_deviation=mode != "continuous"))
     feedback = PathFollower()
+    settings_ilc = (ILCSettings(ds=cfg.ds, start_deviation_model="closed_loop",
+                                path_parameterization="predicted")
+                    if mode == "continuous" else ILCSettings(ds=cfg.ds))
+    ilc = FlexibleTimeILC(plant, problem, settings_ilc, feedback=feedback.feedback)
     # compiled: the plant and the feedback are kernels (model.py, controller.py)
     simulator = ClosedLoopSimulator(plant, feedback.feedback, dt=cfg.dt_s,
                                     max_path_distance=cfg.max_path_distance_m)

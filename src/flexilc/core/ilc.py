@@ -88,7 +88,10 @@ class ILCSettings:
         ``A_cl(s) = A(s) + B(s) K(s)`` with ``K`` the feedback law's Jacobian with respect to
         the state on the reference path (central differences; needs the ``feedback`` of
         :class:`FlexibleTimeILC`): the feedback pulls a lap that starts off the next
-        reference back onto it, which the open loop over-predicts.
+        reference back onto it, which the open loop over-predicts. The part of ``dx_0``
+        along the path is a shift of s: the start state is moved along its motion
+        (``f(x_0, u)``) to the normal of the next reference at s = 0, whose tangent is known
+        once the LP has chosen ``du``, so the LP is solved a second time with it.
     single_thread : bool
         Kept for compatibility; no effect. The update once limited BLAS/OpenMP pools to one
         thread; since its batched linear algebra runs in compiled kernels it makes no BLAS
@@ -197,6 +200,23 @@ class ILCUpdate:
     def total_ms(self) -> float:
         """Wall time of the whole update."""
         return self.timings_ms.get("total", float("nan"))
+
+
+def _along_the_lap(offset: NDArray, rate: NDArray, direction: NDArray, pos: list[int]
+                   ) -> NDArray:
+    """The start deviation ``offset`` moved in time along the next lap's motion (``rate``,
+    the state's time derivative at the start) until its position offset is normal to
+    ``direction``, the tangent of the next reference at s = 0: the part of a start offset
+    along the path is a shift of s, not a deviation (closed-loop start-deviation model)."""
+    dt = float(offset[pos] @ direction / (rate[pos] @ direction))
+    return offset - dt * rate
+
+
+def _seam_tangent(nodes: NDArray, pos: list[int]) -> NDArray:
+    """The tangent at s = 0 of a path through ``nodes``' positions that is periodic up to the
+    translation ``nodes[N] - nodes[0]`` (as :func:`path_through_prediction` fits it): a
+    central difference across the seam, not the one-sided ``nodes[1] - nodes[0]``."""
+    return nodes[1, pos] - nodes[-2, pos] + nodes[-1, pos] - nodes[0, pos]
 
 
 class FlexibleTimeILC:
@@ -382,16 +402,18 @@ class FlexibleTimeILC:
         Ad, Bd = zoh_discretize(A, B, settings.ds)
         lap_time("discretize")
 
-        dx0 = None
+        dx0 = offset0 = None
+        pos = list(plant.position_indices)
         if next_initial_state is not None and settings.use_start_deviation:
             dx0 = plant.state_difference(next_initial_state, x_nodes[0])
             if settings.start_deviation_model == "closed_loop":
                 # a start offset along the path is a shift of s, not a deviation: the
-                # deviation at s = 0 is the start state moved back along the lap by it
-                pos = list(plant.position_indices)
-                tangent = (x_nodes[1, pos] - x_nodes[0, pos]) / settings.ds
-                shift = float(dx0[pos] @ tangent / (tangent @ tangent))
-                dx0 = dx0 - shift * (x_nodes[1] - x_nodes[0]) / settings.ds
+                # deviation at s = 0 is the start state moved along its motion to the
+                # normal of the next reference at s = 0 (first: normal to this lap's start)
+                offset0 = dx0
+                start = np.asarray(next_initial_state, dtype=float)[None]
+                rate = np.asarray(plant.dynamics(start, u_steps[:1]), dtype=float)[0]
+                dx0 = _along_the_lap(offset0, rate, x_nodes[1, pos] - x_nodes[0, pos], pos)
         u_feedforward = (reference.feedforward(self.s_steps)
                          if self.problem.feedforward_change_limit is not None else None)
         Ad_free = None
@@ -413,21 +435,33 @@ class FlexibleTimeILC:
                 # the prediction folds back on the path it is re-gridded on: the step is
                 # too large for the model there; the same lap, half the step
                 limit = 0.5 * (du_limit if limit is None else limit)
-            lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method,
-                               u_feedforward, Ad_free, du_limit=limit)
-            if not lp.success:
-                raise InfeasibleUpdateError(
-                    f"economic LP not solved: HiGHS status {lp.status!r}. "
-                    f"{lp.explain_infeasibility(plant.state_names)}", lp)
-            predicted = raw_predicted = x_nodes + lp.dx  # x^k + dx, before re-gridding
-            u_next = raw_u_next = u_steps + lp.du
-            free = None
-            if Ad_free is not None:
+            for attempt in range(2):
+                lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method,
+                                   u_feedforward, Ad_free, du_limit=limit)
+                if not lp.success:
+                    raise InfeasibleUpdateError(
+                        f"economic LP not solved: HiGHS status {lp.status!r}. "
+                        f"{lp.explain_infeasibility(plant.state_names)}", lp)
+                predicted = raw_predicted = x_nodes + lp.dx  # x^k + dx, before re-gridding
+                u_next = raw_u_next = u_steps + lp.du
+                free = None
+                if Ad_free is None:
+                    break
                 # the next reference is the forced response (where the feedback takes the
                 # lap); the lap itself is predicted to start dx0 off it and converge onto it
                 forced = propagate(Ad, Bd, lp.du, np.zeros(plant.n_states))
                 free = lp.dx - forced
                 predicted = x_nodes + forced
+                if attempt == 1:
+                    break
+                # the start crosses the next reference's normal at s = 0, not this lap's:
+                # once that reference is known, dx0 is taken there and the LP solved again
+                # (measured on the unicycle's third continuous lap, 0.28 m off its
+                # reference: 27 mm prediction error with this lap's tangent, 3 mm with it)
+                refined = _along_the_lap(offset0, rate, _seam_tangent(predicted, pos), pos)
+                if np.max(np.abs(refined - dx0)) <= 1e-9 * (1.0 + np.max(np.abs(offset0))):
+                    break
+                dx0 = refined
             if parameterization == "predicted":
                 break
             t_regrid = time.perf_counter()
