@@ -5,7 +5,8 @@
   boundary from the finished lap and the state the next lap starts in.
 
 Errors do not lose work: if a lap loses the path, an update fails (an infeasible LP, a
-folded prediction, NaN in the model, or any other exception) or the run is interrupted
+NaN in the model, or any other exception; a prediction that folds is not one: the update
+halves its step instead, docs/learning.md) or the run is interrupted
 (Ctrl-C), :func:`run_laps` stops and returns every lap completed so far, with the cause in
 :attr:`RunResult.error` and :attr:`RunResult.stopped_reason`.
 """
@@ -171,7 +172,7 @@ def run_laps(
         Keep only the last ``keep_laps`` laps in :attr:`RunResult.laps` (memory flat in the
         number of laps, for long runs streamed to disk by ``on_lap``); all by default.
     on_update_error : {'stop', 'keep_feedforward'}
-        What a failed update (an infeasible LP, a fold, NaN in the model...) does: 'stop'
+        What a failed update (an infeasible LP, NaN in the model...) does: 'stop'
         the run (default), or 'keep_feedforward': fly the next lap with the same reference
         and go on (the lap records the error in :attr:`LapResult.update_error`).
 
