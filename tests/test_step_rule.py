@@ -197,18 +197,33 @@ def test_trust_region_grows_the_limit_while_the_model_holds():
 
 
 def test_no_saw_tooth_on_a_moderate_run():
-    # 30 laps (measured 2026-12-15: EAR 12.953 -> 18.47, 94 % of the discrete bound's gain
-    # by lap 20; worst lap-to-lap change -0.002 %); the target: no lap loses more than
+    # 30 laps (measured 2026-12-15: EAR 12.953 -> 18.46, 93.7 % of the discrete bound's gain
+    # by lap 20; worst lap-to-lap change -0.007 % over 100 laps); the target: no lap loses more than
     # 0.2 % EAR to the lap before, every box kept, every update optimal
     _, result, rows = _run(30, step_rule="trust_region")
     ear = np.array([r.ear for r in rows])
     assert np.all(np.diff(ear) / ear[:-1] > -0.002), np.diff(ear) / ear[:-1]
     assert all(r.waypoints_inside == 4 and r.final_heading_inside for r in rows)
     assert all(r.lp_status == "Optimal" for r in rows)
-    assert ear[19] > 18.3  # fixed 4 deg: 18.263 at lap 20, fixed 1 deg: 15.594
+    assert ear[19] > 18.3  # measured 18.434; fixed 4 deg: 18.263 at lap 20, 1 deg: 15.594
     limits = np.array([r.du_limit_deg for r in rows])
     assert limits.max() > 4.0 and limits[-1] < limits.max()  # grew, then shrank
-    assert np.all((limits >= 1.0 - 1e-12) & (limits <= 16.0 + 1e-12))
+    assert np.all((limits >= 1.0 - 1e-12) & (limits <= 8.0 + 1e-12))
+
+
+def test_trust_region_keeps_every_box_with_the_turn_rate_cap_and_corridor():
+    # 2 rad/s within 5 m, the EAR objective (examples/configs/turn_rate_corridor.toml with
+    # du 1 deg). Measured: the default 8 deg cap keeps every box (worst lap-to-lap EAR change
+    # -0.006 %, EAR 14.89 at lap 10); a 16 deg cap broke the s = 0.75 box on lap 6 and lost
+    # 0.69 % EAR there, which is why the default cap is 8 deg
+    _, result, rows = _run(10, step_rule="trust_region", objective="ear", corridor_m=5.0,
+                           turn_rate_max_rad_s=2.0)
+    ear = np.array([r.ear for r in rows])
+    assert all(r.waypoints_inside == 4 for r in rows)
+    assert np.all(np.diff(ear) / ear[:-1] > -0.002), np.diff(ear) / ear[:-1]
+    assert max(r.du_limit_deg for r in rows) == pytest.approx(8.0)
+    assert all(r.max_turn_rate_rad_s <= 2.0 * 1.1 for r in rows)  # the cap, to 10 %
+    assert ear[-1] > 14.8
 
 
 def test_the_fixed_rule_is_the_paper_and_still_measures_the_ratio():

@@ -133,9 +133,13 @@ class AWEParameters:
         lap by how well the model predicted it (:class:`~flexilc.core.TrustRegion`,
         docs/learning.md), within [``step_du_min_deg``, ``step_du_max_deg``].
     step_du_min_deg, step_du_max_deg : float
-        Bounds of the trust region's limit (deg, default 1 and 16); ``step_du_min_deg <=
-        du_lim_deg <= step_du_max_deg``. Below about 1 deg the lap-to-lap model error of a
-        learned AWE lap outweighs what a step gains: with a floor of 0.25 deg the limit
+        Bounds of the trust region's limit (deg, default 1 and 8); ``step_du_min_deg <=
+        du_lim_deg <= step_du_max_deg``. A cap of 16 deg learned as fast (94.0 against
+        93.7 % of the discrete bound's gain at lap 20) but its 16 deg step broke a box with
+        the turn-rate cap and corridor, and in continuous operation the EAR drifted down
+        from 18.91 (lap 20) to 18.75 (lap 100); with 8 deg it stays at 18.97-18.99. Below
+        about 1 deg the lap-to-lap model error of a learned AWE lap outweighs what a step
+        gains: with a floor of 0.25 deg the limit
         reached it by lap 25 and the EAR fell from 18.46 to 18.37 by lap 100 (floor 1 deg:
         18.53 at lap 100; docs/learning.md).
     step_grow, step_shrink : float
@@ -177,7 +181,7 @@ class AWEParameters:
     box_slack_penalty: float = 0.0
     step_rule: str = "fixed"
     step_du_min_deg: float = 1.0
-    step_du_max_deg: float = 16.0
+    step_du_max_deg: float = 8.0
     step_grow: float = 2.0
     step_shrink: float = 0.25
     step_position_tol_m: float = 0.05
