@@ -33,6 +33,21 @@ from .objectives import (
     ObjectiveLinearization,
     TimeAverageObjective,
 )
+from .optimal_control import (
+    OPTIMAL_OBJECTIVES,
+    BoundaryBox,
+    LapGuess,
+    NominalPath,
+    OptimalLapProblem,
+    OptimalLapResult,
+    OptimalNodeConstraint,
+    casadi_path,
+    guess_from_trajectory,
+    refine_solution,
+    require_casadi,
+    rk4_rollout,
+    solve_optimal_lap,
+)
 from .path_dynamics import path_dynamics, path_jacobians
 from .paths import LissajousPath, Path, SplinePath, periodic_spline_coefficients
 from .plant import CompiledModel, Plant, complex_step_jacobians, finite_difference_jacobians
@@ -76,5 +91,8 @@ __all__ = [
     "path_position", "path_rate", "periodic_spline_coefficients", "propagate", "reparameterize",
     "rk4_step", "run_laps", "terminal_window", "track_path_positions", "waypoint_box",
     "waypoint_selector", "wrap_angle", "zoh_discretize",
+    "BoundaryBox", "LapGuess", "OptimalNodeConstraint", "NominalPath", "OPTIMAL_OBJECTIVES",
+    "OptimalLapProblem", "OptimalLapResult", "casadi_path", "guess_from_trajectory",
+    "refine_solution", "require_casadi", "rk4_rollout", "solve_optimal_lap",
     "STEP_RULES", "StepDecision", "TrustRegion", "improvement_ratio",
 ]
