@@ -79,6 +79,7 @@ from .simulate import (
     rk4_step,
     wrap_angle,
 )
+from .step_rule import STEP_RULES, StepDecision, TrustRegion, improvement_ratio
 
 __all__ = [
     "FeedbackOnly", "FixedTimeILC", "FixedTimeSimulator", "NO_UPDATE", "TimeReference",
@@ -104,4 +105,5 @@ __all__ = [
     "BoundaryBox", "LapGuess", "OptimalNodeConstraint", "NominalPath", "OPTIMAL_OBJECTIVES",
     "OptimalLapProblem", "OptimalLapResult", "casadi_path", "guess_from_trajectory",
     "refine_solution", "require_casadi", "rk4_rollout", "solve_optimal_lap",
+    "STEP_RULES", "StepDecision", "TrustRegion", "improvement_ratio",
 ]

@@ -10,6 +10,7 @@ from .case import (
     lap_metrics,
     physical_constraints,
     run_awe,
+    trust_region,
 )
 from .defaults import AWEParameters
 from .fast_simulator import AWESimulator
@@ -32,4 +33,5 @@ __all__ = [
     "ear_objective", "ellipse_path", "physical_constraints",
     "energy_augmentation_ratio", "figure_eight_path", "lap_metrics", "passes_through_box",
     "power_augmentation_ratio", "run_awe", "time_average", "waypoint_passes",
+    "trust_region",
 ]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from flexilc.core import ConfigurationError
+from flexilc.core import STEP_RULES, ConfigurationError
 
 __all__ = ["AWEParameters"]
 
@@ -127,6 +127,27 @@ class AWEParameters:
         per metre (per radian for the heading window), in the units of the objective: m/s of
         summed speed for 'speed_sum', s of lap time for 'lap_time', EAR for 'ear'. A penalty
         above the hard LP's largest box dual (docs/constraints.md) keeps feasible laps exact.
+    step_rule : {'fixed', 'trust_region'}
+        Not in the paper. 'fixed' (default, the paper): every update's input-change limit is
+        ``du_lim_deg``. 'trust_region': it starts at ``du_lim_deg`` and changes after every
+        lap by how well the model predicted it (:class:`~flexilc.core.TrustRegion`,
+        docs/learning.md), within [``step_du_min_deg``, ``step_du_max_deg``].
+    step_du_min_deg, step_du_max_deg : float
+        Bounds of the trust region's limit (deg, default 1 and 8); ``step_du_min_deg <=
+        du_lim_deg <= step_du_max_deg``. A cap of 16 deg learned as fast (94.0 against
+        93.7 % of the discrete bound's gain at lap 20) but its 16 deg step broke a box with
+        the turn-rate cap and corridor, and in continuous operation the EAR drifted down
+        from 18.91 (lap 20) to 18.75 (lap 100); with 8 deg it stays at 18.97-18.99. Below
+        about 1 deg the lap-to-lap model error of a learned AWE lap outweighs what a step
+        gains: with a floor of 0.25 deg the limit
+        reached it by lap 25 and the EAR fell from 18.46 to 18.37 by lap 100 (floor 1 deg:
+        18.53 at lap 100; docs/learning.md).
+    step_grow, step_shrink : float
+        Largest factors by which the trust region's limit grows (> 1, default 2) or shrinks
+        (in (0, 1), default 0.25) in one lap.
+    step_position_tol_m : float
+        The trust region also shrinks when a lap's positions are farther than this from the
+        predicted ones (m, over the path grid; default 0.05 m); 0 for no position test.
     """
 
     path_kind: str = "figure8"
@@ -158,12 +179,19 @@ class AWEParameters:
     turn_rate_max_rad_s: float = 0.0
     speed_min_mps: float = 0.0
     box_slack_penalty: float = 0.0
+    step_rule: str = "fixed"
+    step_du_min_deg: float = 1.0
+    step_du_max_deg: float = 8.0
+    step_grow: float = 2.0
+    step_shrink: float = 0.25
+    step_position_tol_m: float = 0.05
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waypoints", tuple(float(w) for w in self.waypoints))
         object.__setattr__(self, "corridor_s", tuple(float(w) for w in self.corridor_s))
         positive = ("width_m", "height_m", "vmax_mps", "tau_v_s", "tau_psi_s", "wind_mps",
-                    "ds", "lead", "dt_s", "max_path_distance_m", "max_lap_time_s")
+                    "ds", "lead", "dt_s", "max_path_distance_m", "max_lap_time_s",
+                    "step_du_min_deg", "step_du_max_deg", "step_grow", "step_shrink")
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -171,7 +199,7 @@ class AWEParameters:
         non_negative = ("tol_x_m", "tol_y_m", "waypoint_margin_m", "final_heading_tol_deg",
                         "du_lim_deg", "final_heading_margin_deg", "ff_change_lim_deg",
                         "corridor_m", "turn_rate_max_rad_s", "speed_min_mps",
-                        "box_slack_penalty")
+                        "box_slack_penalty", "step_position_tol_m")
         for name in non_negative:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -223,6 +251,19 @@ class AWEParameters:
                 and 0.0 <= lo_hi[0] < lo_hi[1] <= 1.0):
             raise ConfigurationError(f"corridor_s must be two path positions [start, end] "
                                      f"with 0 <= start < end <= 1, got {list(lo_hi)}")
+        if self.step_rule not in STEP_RULES:
+            raise ConfigurationError(f"step_rule must be one of {STEP_RULES}, "
+                                     f"got {self.step_rule!r}")
+        if self.step_rule == "trust_region" and not (
+                self.step_du_min_deg <= self.du_lim_deg <= self.step_du_max_deg):
+            raise ConfigurationError(
+                f"step_du_min_deg <= du_lim_deg <= step_du_max_deg is needed by the trust "
+                f"region (it starts at du_lim_deg), got {self.step_du_min_deg:g}, "
+                f"{self.du_lim_deg:g}, {self.step_du_max_deg:g}")
+        if not self.step_grow > 1.0:
+            raise ConfigurationError(f"step_grow must be above 1, got {self.step_grow:g}")
+        if not self.step_shrink < 1.0:
+            raise ConfigurationError(f"step_shrink must be in (0, 1), got {self.step_shrink:g}")
         if not self.lead < 0.25:
             raise ConfigurationError(f"lead must be below 0.25 of the path, got {self.lead}")
         for w in self.waypoints:
