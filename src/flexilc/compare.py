@@ -172,16 +172,16 @@ def read_laps(path: Path) -> dict[str, list]:
     Returns
     -------
     dict
-        Column name -> values.
+        Column name -> values (floats; text for a column that is not all numbers).
     """
     with open(path, newline="") as handle:
         records = list(csv.DictReader(handle))
     out: dict[str, list] = {}
     for name in records[0] if records else ():
-        if name in ("lp_status", "final_heading_inside"):
-            out[name] = [r[name] for r in records]
-        else:
+        try:
             out[name] = [float(r[name]) for r in records]
+        except ValueError:  # a text column (lp_status, parameterization, ...)
+            out[name] = [r[name] for r in records]
     return out
 
 

@@ -55,8 +55,9 @@ class FeedbackOnly:
         Returns
         -------
         ILCUpdate
-            ``lp.status`` is :data:`NO_UPDATE`, ``du`` and ``dx`` are zero, the predicted
-            states and objective are NaN (no prediction is made).
+            ``lp.status`` is :data:`NO_UPDATE`, ``du``, ``dx`` and ``du_limit`` are zero,
+            the predicted states and objective are NaN (no prediction is made),
+            ``parameterization`` is 'unchanged'.
         """
         t0 = time.perf_counter()
         ilc, plant = self.ilc, self.plant
@@ -73,4 +74,5 @@ class FeedbackOnly:
                          state_nominal=x_nodes, input_nominal=u_steps,
                          state_predicted=np.full_like(x_nodes, np.nan),
                          nominal_objective=ilc.objective_value(x_nodes, u_steps),
-                         predicted_objective=float("nan"), timings_ms={"total": total})
+                         predicted_objective=float("nan"), timings_ms={"total": total},
+                         du_limit=np.zeros(m), parameterization="unchanged")

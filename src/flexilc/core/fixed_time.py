@@ -561,7 +561,9 @@ class FixedTimeILC:
         -------
         ILCUpdate
             ``reference`` is a :class:`TimeReference`; ``s_nodes`` holds ``sigma = q / N``;
-            the states and inputs are on the time grid.
+            the states and inputs are on the time grid; ``du_limit`` is the problem's (a
+            fixed step), ``parameterization`` 'time' (the next path is parameterised by
+            ``sigma``).
 
         Raises
         ------
@@ -607,7 +609,9 @@ class FixedTimeILC:
             s_nodes=self.sigma_nodes, state_nominal=x_nodes, input_nominal=u_steps,
             state_predicted=predicted,
             nominal_objective=self.objective_value(x_nodes, u_steps),
-            predicted_objective=self.objective_value(predicted, u_next), timings_ms=timings)
+            predicted_objective=self.objective_value(predicted, u_next), timings_ms=timings,
+            du_limit=np.broadcast_to(np.asarray(self.problem.du_limit, dtype=float),
+                                     (plant.n_inputs,)).copy(), parameterization="time")
 
 
 def run_fixed_time_laps(
