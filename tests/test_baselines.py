@@ -200,3 +200,11 @@ def test_fixed_time_keeps_the_corridor_and_turn_rate_rows():
     assert max(m.max_nominal_offset_m for m in metrics) > 0.49  # it binds
     assert all(m.max_turn_rate_rad_s <= 2.0 + 0.01 and m.waypoints_inside == 4
                for m in metrics)
+
+
+def test_fixed_time_start_deviation_is_used_or_ignored(case, first_lap):
+    start = case.initial_state + np.array([0.1, -0.05, 0.0, 0.0])  # next lap starts off
+    for use, expected in ((True, start - first_lap.state[0]), (False, np.zeros(4))):
+        ilc = FixedTimeILC(case.plant, case.ilc.problem, 200, use_start_deviation=use)
+        update = ilc.update(first_lap, case.initial_reference, start)
+        np.testing.assert_allclose(update.lp.dx[0], expected, atol=1e-12)

@@ -113,3 +113,10 @@ def test_compare_command(tmp_path, capsys):
     assert main(["compare", "--laps", "2", "--mode", "discrete", "--out", str(out),
                  "--overwrite", "--set", "ilc.du_lim_deg=-1"]) == 2
     assert "ilc.du_lim_deg" in capsys.readouterr().err
+
+
+def test_compare_names_an_unknown_method_or_mode(tmp_path):
+    with pytest.raises(ConfigurationError, match="unknown method"):
+        compare_methods(None, tmp_path, laps=2, methods=("faster_ilc",))
+    with pytest.raises(ConfigurationError, match="modes must be among"):
+        compare_methods(None, tmp_path, laps=2, modes=("batch",))
