@@ -591,7 +591,7 @@ class FixedTimeILC:
         if lp.status in _NO_VERDICT:
             # HiGHS stopped without a verdict on the LP, warm-started from the last lap's
             # basis with node rows ('Not Set' / 'Unknown' where a fresh model is 'Optimal':
-            # without this the turn_rate_corridor example stops at fixed-time laps 21 and 8,
+            # without this the turn_rate_corridor example stops after 87 and 29 fixed-time laps,
             # discrete and continuous); solve once more from a fresh model
             self.lp = EconomicLP(self.problem, N, plant.n_states, plant.n_inputs)
             lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, self.lp_method, u_feedforward)
