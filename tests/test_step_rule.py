@@ -27,6 +27,7 @@ from flexilc.core import (
     EconomicLP,
     EconomicProblem,
     FlexibleTimeILC,
+    FlexILCError,
     TrustRegion,
     improvement_ratio,
     run_laps,
@@ -235,13 +236,12 @@ def test_the_fixed_rule_is_the_paper_and_still_measures_the_ratio():
 
 # -- the fold recovery -----------------------------------------------------------------------
 
-def test_a_fold_halves_the_step_then_keeps_the_prediction(monkeypatch):
+def test_a_fold_halves_the_step_and_an_unrecoverable_fold_fails_the_update(monkeypatch):
     """A synthetic fold: the re-gridding reports one for the first k tries."""
     case = build_awe_case(AWEParameters(du_lim_deg=2.0))
     lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
     regrid = case.ilc._to_path_coordinates
-    for folds, halvings, parameterization in ((1, 1, "previous"), (2, 2, "previous"),
-                                              (99, 4, "predicted")):
+    for folds in (1, 2, 4, 99):
         calls = []
 
         def folding(path, predicted, u_next, folds=folds, calls=calls):
@@ -249,16 +249,19 @@ def test_a_fold_halves_the_step_then_keeps_the_prediction(monkeypatch):
             return None if len(calls) <= folds else regrid(path, predicted, u_next)
 
         monkeypatch.setattr(case.ilc, "_to_path_coordinates", folding)
+        if folds > 4:
+            # folded at every limit down to 2/16 deg: the update fails, naming the fold (a
+            # raw-prediction fallback flew a lap 50 m off its path under disturbances)
+            with pytest.raises(FlexILCError, match=r"folds back .*down to 0\.125 deg"):
+                case.ilc.update(lap, case.initial_reference, case.initial_state)
+            assert len(calls) == 5
+            continue
         update = case.ilc.update(lap, case.initial_reference, case.initial_state)
-        assert update.fold_halvings == halvings and update.parameterization == parameterization
+        assert update.fold_halvings == folds and update.parameterization == "previous"
         assert update.lp.success
-        limit = math.radians(2.0) * 0.5 ** halvings
+        limit = math.radians(2.0) * 0.5 ** folds
         assert_allclose(update.du_limit, [limit], rtol=1e-12)
         assert np.abs(update.lp.du).max() <= limit * (1 + 1e-9)
-        if parameterization == "predicted":
-            # the raw prediction is the next path: its point at s_q is the predicted one
-            points = update.reference.path.evaluate(update.s_nodes)
-            assert_allclose(points, update.state_predicted[:, :2], rtol=0, atol=1e-9)
 
 
 def test_a_forced_fold_no_longer_ends_a_run(tmp_path):

@@ -55,6 +55,11 @@ _REGRID_WINDOW = 0.02
 # (down to 1/16 of it), before the lap's next reference keeps the raw parameterisation
 _FOLD_HALVINGS = 4
 
+
+def _limit_deg(limit) -> str:
+    """An input-change limit (rad, one per input) as degrees for a message."""
+    return ", ".join(f"{np.degrees(v):.3g}" for v in np.atleast_1d(limit))
+
 @dataclass(frozen=True)
 class ILCSettings:
     """Settings of the ILC update.
@@ -488,9 +493,16 @@ class FlexibleTimeILC:
                 predicted, u_next = on_grid
                 break
         else:
-            # folded at every step tried: this lap's next reference keeps the prediction's
-            # own parameterisation (the next update re-grids on its normals again)
-            parameterization = "predicted"
+            # folded at every step tried, down to 1/16 of the limit: the model is not valid
+            # about this lap. The update fails (run.on_update_error decides what follows):
+            # handing on the prediction's own parameterisation instead flew, under
+            # disturbances, a lap 50 m off its reference (docs/robustness.md)
+            raise FlexILCError(
+                f"the predicted path folds back on the path the lap was flown on, at every "
+                f"input-change limit tried (down to {_limit_deg(limit)} deg, "
+                f"{_FOLD_HALVINGS} halvings): the next reference cannot be parameterised on "
+                f"its normals (path_parameterization 'predicted' does not need them; "
+                f"run.on_update_error = 'keep_feedforward' flies the last feedforward again)")
         timings["lp_solve"] = lp.solve_ms
         lap_time("lp_total")
         timings["lp_total"] -= regrid_s * 1e3
