@@ -181,9 +181,9 @@ class ILCUpdate:
         Largest distance on the path grid between this lap's positions and the predicted
         ones (NaN for the first lap).
     parameterization : str
-        How the next reference path was parameterised: ``settings.path_parameterization``,
-        or ``'predicted'`` when the prediction folded back on the path it is re-gridded on
-        at every step tried (see ``fold_halvings``).
+        How the next reference path was parameterised: ``settings.path_parameterization``
+        (a prediction that still folds after every halving of the step, see
+        ``fold_halvings``, fails the update instead).
     fold_halvings : int
         How many times the LP was solved again with the input-change limit halved because
         its prediction folded back on that path (0: it did not fold); ``du_limit`` is the

@@ -334,8 +334,8 @@ class LapMetrics:
         lap 1; :func:`~flexilc.core.improvement_ratio`).
     parameterization : str
         How the next reference was parameterised ('previous', 'nominal', 'predicted'; ''
-        if not updated): ``path_parameterization``, or 'predicted' for a lap whose
-        prediction folded at every step tried.
+        if not updated): ``path_parameterization`` (a prediction that still folds after
+        every halving of the step fails the update instead).
     fold_halvings : int
         How often the update halved its step because the prediction folded (0: none).
     """
