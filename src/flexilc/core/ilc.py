@@ -99,6 +99,16 @@ class ILCSettings:
         Kept for compatibility; no effect. The update once limited BLAS/OpenMP pools to one
         thread; since its batched linear algebra runs in compiled kernels it makes no BLAS
         call that a pool could slow down (median update 1.05-1.13 ms with the limit on or off).
+    feedforward_resolution : int
+        Points per path step at which the next feedforward keeps the applied input of the
+        lap: ``u^{k+1}(s) = u^k(s) + du(s)`` (eq. 20) with ``u^k`` sampled from the lap this
+        many times a step and ``du`` the LP's, held or interpolated over its steps as
+        ``feedforward_interpolation`` says. 1 (default, the paper's grid): ``u^k`` is sampled
+        once a step, at its middle, so each lap re-flies a smoothed copy of the input it
+        learned from; where that input jumps within a step (the AWE lobe-tip turns) the lap
+        loses speed every lap (docs/learning.md). Values above 1 need
+        ``path_parameterization='predicted'``: re-gridding on normals moves the path
+        position of the prediction's points, and the fine samples are not re-gridded.
     """
 
     ds: float = 0.005
@@ -109,6 +119,7 @@ class ILCSettings:
     use_start_deviation: bool = True
     single_thread: bool = True
     start_deviation_model: str = "open_loop"
+    feedforward_resolution: int = 1
 
     def __post_init__(self) -> None:
         if not self.ds > 0:
@@ -132,6 +143,15 @@ class ILCSettings:
         if self.feedforward_interpolation not in FEEDFORWARD_INTERPOLATIONS:
             raise ConfigurationError(f"feedforward_interpolation must be one of "
                                      f"{FEEDFORWARD_INTERPOLATIONS}")
+        if isinstance(self.feedforward_resolution, bool) or not isinstance(
+                self.feedforward_resolution, int) or self.feedforward_resolution < 1:
+            raise ConfigurationError(f"feedforward_resolution must be an integer >= 1, got "
+                                     f"{self.feedforward_resolution!r}")
+        if self.feedforward_resolution > 1 and self.path_parameterization != "predicted":
+            raise ConfigurationError(f"feedforward_resolution={self.feedforward_resolution} "
+                                     f"needs path_parameterization='predicted' (the fine "
+                                     f"samples of the input are not re-gridded), got "
+                                     f"{self.path_parameterization!r}")
 
     @property
     def n_steps(self) -> int:
@@ -501,6 +521,8 @@ class FlexibleTimeILC:
         # step q's input value belongs to [s_q, s_q+1): stored at its middle
         feedforward = Feedforward(u_next, 0.5 * settings.ds, settings.ds,
                                   settings.feedforward_interpolation)
+        if settings.feedforward_resolution > 1:  # 'predicted': u_next = u_steps + lp.du
+            feedforward = self._fine_feedforward(lap, lp.du)
         lap_time("next_reference")
         timings["next_reference"] += regrid_s * 1e3
         return ILCUpdate(
@@ -512,6 +534,16 @@ class FlexibleTimeILC:
             timings_ms=timings, parameterization=parameterization, fold_halvings=halvings,
             du_limit=du_limit if limit is None else np.asarray(limit, dtype=float),
         )
+
+    def _fine_feedforward(self, lap: LapRecord, du: NDArray) -> Feedforward:
+        """``u^k + du`` on ``feedforward_resolution`` points a path step: ``u^k`` sampled
+        from the lap's applied input there, ``du`` looked up on its own steps."""
+        ds, fine = self.settings.ds, self.settings.feedforward_resolution
+        s_fine = (np.arange(fine * self.settings.n_steps) + 0.5) * (ds / fine)
+        i, w = interpolation_weights(lap.path_position, s_fine)
+        du_fine = Feedforward(du, 0.5 * ds, ds, self.settings.feedforward_interpolation)(s_fine)
+        return Feedforward(interpolate(lap.input, i, w) + du_fine, 0.5 * ds / fine, ds / fine,
+                           self.settings.feedforward_interpolation)
 
     def _to_path_coordinates(self, path: Path, predicted: NDArray, u_next: NDArray
                              ) -> tuple[NDArray, NDArray] | None:
