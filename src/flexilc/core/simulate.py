@@ -40,6 +40,7 @@ from .plant import Plant
 from .reference import Reference
 
 __all__ = ["FeedbackLaw", "CompiledFeedback", "LapTrajectory", "ClosedLoopSimulator",
+           "LapDisturbance",
            "closed_loop_lap", "feedback_jacobians", "wrap_angle", "rk4_step"]
 
 FeedbackLaw = Callable[[NDArray[np.float64], float, Path], NDArray[np.float64]]
@@ -172,20 +173,134 @@ def rk4_step(dynamics, x: NDArray, u: NDArray, dt: float) -> NDArray:
 
 STATUS_OK, STATUS_DISTANCE, STATUS_TIME, STATUS_NONFINITE = 0, 1, 2, 3
 
+
+def _vector(values, dtype=float) -> NDArray:
+    return np.ascontiguousarray(np.asarray(values, dtype=dtype).reshape(-1))
+
+
+@dataclass(frozen=True)
+class LapDisturbance:
+    """What disturbs one lap flown by :meth:`ClosedLoopSimulator.simulate_disturbed_lap`.
+
+    Every part is off when its array is empty (the default), and the compiled loop then does
+    exactly the undisturbed arithmetic. :mod:`flexilc.core.disturbance` draws these per lap.
+
+    Parameters
+    ----------
+    noise : array_like, shape (R, n)
+        Measurement noise: recorded row ``i`` of the lap is measured as the true state plus
+        ``noise[i % R]``; the projection on the path, the feedforward look-up and the
+        feedback use the measured state. R = 0: no noise.
+    param_index : array_like of int, shape (P,)
+        Entries of the plant's compiled parameter vector (:attr:`CompiledModel.params`) that
+        vary along the lap; P = 0: none.
+    param_values : array_like, shape (R_p, P)
+        Their values over step ``k`` of the lap (``t = k dt``; row ``min(k, R_p - 1)``).
+    rate_max : array_like, shape (m,) or (0,)
+        Actuator rate limit of each input (per second; inf: none). Length 0: no actuator,
+        the plant receives the commanded input.
+    saturation : array_like, shape (m,) or (0,)
+        Actuator saturation: input j stays within ``saturation[j]`` of its centre (inf:
+        none).
+    saturation_state : array_like of int, shape (m,) or (0,)
+        Centre of input j's saturation: the true state ``saturation_state[j]`` (e.g. a
+        heading set-point within a bound of the heading), or 0 where negative.
+    """
+
+    noise: ArrayLike = ()
+    param_index: ArrayLike = ()
+    param_values: ArrayLike = ()
+    rate_max: ArrayLike = ()
+    saturation: ArrayLike = ()
+    saturation_state: ArrayLike = ()
+
+    def __post_init__(self) -> None:
+        noise = np.ascontiguousarray(np.asarray(self.noise, dtype=float))
+        index = _vector(self.param_index, np.intp)
+        values = np.ascontiguousarray(np.asarray(self.param_values, dtype=float))
+        if noise.size == 0:
+            noise = np.zeros((0, 1))
+        if index.size == 0:
+            values = np.zeros((0, 0))
+        elif values.ndim == 1:
+            values = values.reshape(-1, 1) if index.size == 1 else values.reshape(1, -1)
+        object.__setattr__(self, "noise", noise)
+        object.__setattr__(self, "param_index", index)
+        object.__setattr__(self, "param_values", np.ascontiguousarray(values))
+        for name in ("rate_max", "saturation"):
+            object.__setattr__(self, name, _vector(getattr(self, name)))
+        object.__setattr__(self, "saturation_state", _vector(self.saturation_state, np.intp))
+
+    def check(self, n_states: int, n_inputs: int, n_params: int | None) -> None:
+        """Shapes against a plant of ``n_states`` states, ``n_inputs`` inputs and
+        ``n_params`` compiled parameters (None: a Python plant, which has none).
+
+        Parameters
+        ----------
+        n_states, n_inputs : int
+            n and m of the plant.
+        n_params : int or None
+            Length of the plant's compiled parameter vector.
+
+        Raises
+        ------
+        ConfigurationError
+            Naming the part whose shape does not fit, or a value that is not allowed.
+        """
+        if self.noise.shape[0] and (self.noise.ndim != 2 or self.noise.shape[1] != n_states
+                                    or not np.isfinite(self.noise).all()):
+            raise ConfigurationError(f"LapDisturbance.noise must be finite, of shape (R, "
+                                     f"{n_states}), got shape {self.noise.shape}")
+        if self.param_index.size:
+            if n_params is None:
+                raise ConfigurationError("LapDisturbance: varying plant parameters needs a "
+                                         "plant with a compiled model (Plant.from_kernels)")
+            if self.param_index.min() < 0 or self.param_index.max() >= n_params:
+                raise ConfigurationError(f"LapDisturbance.param_index {self.param_index.tolist()}"
+                                         f" is outside the plant's {n_params} parameters")
+            if (self.param_values.ndim != 2 or self.param_values.shape[0] < 1
+                    or self.param_values.shape[1] != self.param_index.size
+                    or not np.isfinite(self.param_values).all()):
+                raise ConfigurationError(f"LapDisturbance.param_values must be finite, of shape "
+                                         f"(R, {self.param_index.size}), got shape "
+                                         f"{self.param_values.shape}")
+        actuator = (self.rate_max, self.saturation, self.saturation_state)
+        if any(a.size for a in actuator):
+            if any(a.shape != (n_inputs,) for a in actuator):
+                raise ConfigurationError(f"LapDisturbance: rate_max, saturation and "
+                                         f"saturation_state need one value per input "
+                                         f"({n_inputs}), got shapes "
+                                         f"{[a.shape for a in actuator]}")
+            if not (self.rate_max > 0).all() or not (self.saturation > 0).all():
+                raise ConfigurationError(f"LapDisturbance: rate_max and saturation must be "
+                                         f"positive (inf: no bound), got "
+                                         f"{self.rate_max.tolist()}, {self.saturation.tolist()}")
+            if self.saturation_state.max() >= n_states:
+                raise ConfigurationError(f"LapDisturbance.saturation_state "
+                                         f"{self.saturation_state.tolist()}: the plant has "
+                                         f"{n_states} states")
+
+
+_UNDISTURBED = LapDisturbance()
+
 _LAP_SIGNATURE = types.Tuple((types.float64[::1], types.float64[:, ::1], types.float64[:, ::1],
-                              types.float64[::1], types.int64, types.int64))(
+                              types.float64[::1], types.int64, types.int64,
+                              types.float64[:, ::1], types.float64[::1], types.float64[:, ::1]))(
     DynamicsFunction, types.float64[::1], FeedbackFunction, types.float64[::1],
     types.intp[::1], types.float64[::1], types.float64, types.float64[::1], types.float64[::1],
     types.boolean, types.int64, types.float64[::1], types.float64[:, :, ::1],
     types.float64[:, ::1], types.float64, types.float64, types.int64,
-    types.float64, types.float64, types.boolean, types.int64, types.float64)
+    types.float64, types.float64, types.boolean, types.int64, types.float64,
+    types.float64[:, ::1], types.intp[::1], types.float64[:, ::1], types.float64[::1],
+    types.float64[::1], types.intp[::1])
 
 
 @typed_kernel(_LAP_SIGNATURE)
 def closed_loop_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, s_guess,
                     lead_state, lead_input, has_lead, path_kind, path_params, path_coef,
                     ff_values, ff_s0, ff_ds, ff_mode, dt, window, golden, max_steps,
-                    max_distance):  # pragma: no cover - compiled (its py_func is tested)
+                    max_distance, noise, param_index, param_values, rate_max, saturation,
+                    saturation_state):  # pragma: no cover - compiled (its py_func is tested)
     """Fly one lap of the closed loop (Fig. 2): the loop of :class:`ClosedLoopSimulator`.
 
     Written once: compiled when the plant's dynamics and the feedback are kernels of
@@ -198,6 +313,13 @@ def closed_loop_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, 
     path position (eq. 4; Newton, or golden section with ``golden``), the lap ends at the
     first sample with ``s >= 1`` (recorded), the input ``u = u_ff(s) + u_fb(x, s)`` is held
     over the step and the state advances by classical RK4.
+
+    The last six arguments disturb the lap (:class:`LapDisturbance`; each part is off when
+    its array is empty, and the loop then does exactly the undisturbed arithmetic): the
+    controller sees the state plus ``noise`` (projection, feedforward look-up and feedback
+    all use the measured state), the actuator rate-limits and saturates the commanded input
+    before the plant receives it, and the plant's parameters ``param_index`` take the values
+    of ``param_values`` (a row per step, the last row held) along the lap.
 
     Parameters
     ----------
@@ -230,14 +352,33 @@ def closed_loop_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, 
         Steps after which the lap counts as lost (the lap time limit over ``dt``).
     max_distance : float
         Distance from the path beyond which the path counts as lost.
+    noise : ndarray, shape (R, n)
+        Measurement noise added to the state of recorded row ``i`` (row ``i % R``); R = 0:
+        the controller sees the true state.
+    param_index : ndarray of intp, shape (P,)
+        Entries of ``plant_params`` that vary along the lap (P = 0: none).
+    param_values : ndarray, shape (R_p, P)
+        Their values over step ``k`` (row ``min(k, R_p - 1)``).
+    rate_max, saturation : ndarray, shape (m,) or (0,)
+        Actuator: the input the plant receives moves by at most ``rate_max * dt`` a step
+        (from the lead-in input, or the first command) and stays within ``saturation`` of
+        its centre (inf: no bound). Length 0: no actuator, the plant receives the command.
+    saturation_state : ndarray of intp, shape (m,) or (0,)
+        The centre of input j's saturation: state ``saturation_state[j]`` (true state), or
+        0 where it is negative.
 
     Returns
     -------
     time, state, input, path_position : ndarrays, rows ``[:rows]`` valid
+        The true state, the commanded input and the measured path position.
     rows : int
     status : int
         ``STATUS_OK``; ``STATUS_DISTANCE``, ``STATUS_TIME`` or ``STATUS_NONFINITE`` (state
         or input not finite) when the lap was stopped one step after the last row.
+    measured_state, true_path_position, plant_input : ndarrays, rows ``[:rows]`` valid
+        The state the controller saw, the true state's path position and the input the
+        plant received (the same arrays as ``state``, ``path_position``, ``input`` when
+        there is no noise or no actuator).
     """
     n = x0.shape[0]
     m = ff_values.shape[1]
@@ -264,11 +405,35 @@ def closed_loop_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, 
     k2 = np.empty(n)
     k3 = np.empty(n)
     k4 = np.empty(n)
+    n_noise = noise.shape[0]
+    has_noise = n_noise > 0
+    has_schedule = param_index.shape[0] > 0
+    has_actuator = rate_max.shape[0] > 0
+    Y = np.empty((cap, n)) if has_noise else X
+    ST = np.empty(cap) if has_noise else S
+    UA = np.empty((cap, m)) if has_actuator else U
+    xm = np.empty(n) if has_noise else x  # the state the controller sees
+    ua = np.empty(m) if has_actuator else u  # the input the plant receives
+    pp = plant_params.copy() if has_schedule else plant_params
+    rt = np.empty(d)
     for i in range(n):
         x[i] = x0[i]
+    first = 1 if has_lead else 0
+    if has_noise:
+        for i in range(n):
+            xm[i] = x[i] + noise[first % n_noise, i]
     for e in range(d):
-        r[e] = x[pos[e]]
+        r[e] = xm[pos[e]]
     s = locate_on_path(path_kind, path_params, path_coef, r, s_guess, window, golden, p, d1, d2)
+    s_true = s
+    if has_noise:
+        for e in range(d):
+            rt[e] = x[pos[e]]
+        s_true = locate_on_path(path_kind, path_params, path_coef, rt, s_guess, window, golden,
+                                e1, e2, e3)
+    if has_actuator:
+        for j in range(m):
+            ua[j] = lead_input[j]
     row = 0
     if has_lead:
         for e in range(d):
@@ -278,6 +443,18 @@ def closed_loop_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, 
             X[0, i] = lead_state[i]
         for j in range(m):
             U[0, j] = lead_input[j]
+        if has_noise:
+            for e in range(d):
+                rt[e] = r[e]
+            for i in range(n):
+                Y[0, i] = lead_state[i] + noise[0, i]
+            for e in range(d):
+                r[e] = Y[0, pos[e]]
+            ST[0] = locate_on_path(path_kind, path_params, path_coef, rt, s_true, window,
+                                   golden, e1, e2, e3)
+        if has_actuator:
+            for j in range(m):
+                UA[0, j] = lead_input[j]
         S[0] = locate_on_path(path_kind, path_params, path_coef, r, s, window, golden, e1, e2,
                               e3)
         row = 1
@@ -286,16 +463,24 @@ def closed_loop_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, 
     while True:
         t = step * dt
         finite = True
+        if has_noise:
+            for i in range(n):
+                xm[i] = x[i] + noise[row % n_noise, i]
         for i in range(n):
             finite = finite and math.isfinite(x[i])
             if i < d:
-                r[i] = x[pos[i]]
+                r[i] = xm[pos[i]]
         if not finite:
             status = STATUS_NONFINITE
             break
         if step > 0:
             s = locate_on_path(path_kind, path_params, path_coef, r, s, window, golden, p, d1,
                                d2)
+            if has_noise:
+                for e in range(d):
+                    rt[e] = x[pos[e]]
+                s_true = locate_on_path(path_kind, path_params, path_coef, rt, s_true, window,
+                                        golden, e1, e2, e3)
         dist = 0.0
         for e in range(d):
             dist += (r[e] - p[e]) * (r[e] - p[e])
@@ -306,37 +491,53 @@ def closed_loop_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, 
             status = STATUS_TIME
             break
         feedforward_eval(ff_values, ff_s0, ff_ds, ff_mode, s, ff)
-        feedback(x, s, path_kind, path_params, path_coef, feedback_params, work, fb)
+        feedback(xm, s, path_kind, path_params, path_coef, feedback_params, work, fb)
         for j in range(m):
             u[j] = ff[j] + fb[j]
             finite = finite and math.isfinite(u[j])
         if not finite:
             status = STATUS_NONFINITE
             break
+        if has_actuator:
+            for j in range(m):
+                previous = u[j] if step == 0 and not has_lead else ua[j]
+                limit = rate_max[j] * dt
+                value = previous + min(max(u[j] - previous, -limit), limit)
+                centre = x[saturation_state[j]] if saturation_state[j] >= 0 else 0.0
+                ua[j] = min(max(value, centre - saturation[j]), centre + saturation[j])
+                UA[row, j] = ua[j]
         T[row] = t
         for i in range(n):
             X[row, i] = x[i]
         for j in range(m):
             U[row, j] = u[j]
         S[row] = s
+        if has_noise:
+            for i in range(n):
+                Y[row, i] = xm[i]
+            ST[row] = s_true
         row += 1
         if s >= 1.0:
             break
+        if has_schedule:
+            k = min(step, param_values.shape[0] - 1)
+            for j in range(param_index.shape[0]):
+                pp[param_index[j]] = param_values[k, j]
         # RK4, the input held over the step
-        dynamics(x, u, plant_params, k1)
+        dynamics(x, ua, pp, k1)
         for i in range(n):
             xt[i] = x[i] + 0.5 * dt * k1[i]
-        dynamics(xt, u, plant_params, k2)
+        dynamics(xt, ua, pp, k2)
         for i in range(n):
             xt[i] = x[i] + 0.5 * dt * k2[i]
-        dynamics(xt, u, plant_params, k3)
+        dynamics(xt, ua, pp, k3)
         for i in range(n):
             xt[i] = x[i] + dt * k3[i]
-        dynamics(xt, u, plant_params, k4)
+        dynamics(xt, ua, pp, k4)
         for i in range(n):
             x[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         step += 1
-    return T, X, U, S, row, status
+    return T, X, U, S, row, status, Y, ST, UA
 
 
 @typed_kernel(types.float64[:, :, ::1](FeedbackFunction, types.float64[::1],
@@ -553,6 +754,48 @@ class ClosedLoopSimulator:
             exceeds ``max_lap_time`` or the state or input stops being finite; the error
             carries the samples so far.
         """
+        return self.simulate_disturbed_lap(x0, reference, s_guess, lead_in)[0]
+
+    def simulate_disturbed_lap(
+        self,
+        x0: NDArray[np.float64],
+        reference: Reference,
+        s_guess: float = 0.0,
+        lead_in: tuple[NDArray, NDArray] | None = None,
+        disturbance: LapDisturbance | None = None,
+    ) -> tuple[LapTrajectory, LapTrajectory]:
+        """Fly one lap under ``disturbance``: the lap as measured and the lap as flown.
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (n,)
+            True start state.
+        reference : Reference
+        s_guess : float
+            Where on the path ``x0`` is expected.
+        lead_in : (state, input), optional
+            The previous lap's last step as flown (true state, input the plant received).
+        disturbance : LapDisturbance, optional
+            Measurement noise, actuator limits and time-varying plant parameters of this
+            lap; None (or :class:`LapDisturbance` with every part empty) flies the
+            undisturbed lap.
+
+        Returns
+        -------
+        measured : LapTrajectory
+            What the controller saw: the measured states, the commanded inputs and the
+            path positions it computed from the measurements (the lap ends at its first
+            measured ``s >= 1``).
+        flown : LapTrajectory
+            What happened: the true states, the inputs the plant received and the true
+            states' path positions, at the same times. Without noise or actuator the
+            arrays are shared with ``measured`` (the same object when undisturbed).
+
+        Raises
+        ------
+        PathLostError
+            As :meth:`simulate_lap`; the error carries the measured samples so far.
+        """
         plant, path, ff = self.plant, reference.path, reference.feedforward
         n, m = plant.n_states, plant.n_inputs
         x0 = np.ascontiguousarray(x0, dtype=float)
@@ -564,6 +807,8 @@ class ClosedLoopSimulator:
         if path.dim != len(plant.position_indices):
             raise ConfigurationError(f"the path has {path.dim} coordinates, the plant "
                                      f"{len(plant.position_indices)} position states")
+        disturbance = disturbance or _UNDISTURBED
+        disturbance.check(n, m, None if plant.compiled is None else len(plant.compiled.params))
         kind, params, coef = path.kernel_spec()
         if lead_in is not None:
             lead_state = np.ascontiguousarray(lead_in[0], dtype=float).reshape(n)
@@ -578,19 +823,24 @@ class ClosedLoopSimulator:
         else:
             lap, plant_params, feedback_params = closed_loop_lap.py_func, np.zeros(0), np.zeros(0)
             dynamics, feedback = self._python_functions(path)
-        T, X, U, S, rows, status = lap(
+            if len(disturbance.param_index):  # the kernel itself, with its parameters
+                dynamics, plant_params = plant.compiled.dynamics, plant.compiled.params
+        T, X, U, S, rows, status, Y, ST, UA = lap(
             dynamics, plant_params, feedback, feedback_params,
             np.asarray(plant.position_indices, dtype=np.intp), x0, float(s_guess),
             lead_state, lead_input, lead_in is not None, kind,
             np.ascontiguousarray(params, dtype=float), np.ascontiguousarray(coef, dtype=float),
             ff.values, float(ff.s0), float(ff.ds), ff.mode, self.dt, self.projection_window,
             self.projection_method == "golden", max_steps,
-            self.max_path_distance if math.isfinite(self.max_path_distance) else 1e300)
+            self.max_path_distance if math.isfinite(self.max_path_distance) else 1e300,
+            disturbance.noise, disturbance.param_index, disturbance.param_values,
+            disturbance.rate_max, disturbance.saturation, disturbance.saturation_state)
         has_lead = lead_in is not None
+        time_s = T[:rows].copy()
+        lap_time = float(T[rows - 1]) if rows else 0.0
         trajectory = LapTrajectory(
-            time=T[:rows].copy(), state=X[:rows].copy(), input=U[:rows].copy(),
-            path_position=S[:rows].copy(), lap_time=float(T[rows - 1]) if rows else 0.0,
-            n_lead_in=int(has_lead))
+            time=time_s, state=Y[:rows].copy(), input=U[:rows].copy(),
+            path_position=S[:rows].copy(), lap_time=lap_time, n_lead_in=int(has_lead))
         if status != STATUS_OK:
             # the loop stops before recording the failing step: one step after the last row
             t_fail = trajectory.time[-1] + self.dt if rows > has_lead else 0.0
@@ -602,7 +852,14 @@ class ClosedLoopSimulator:
                       STATUS_NONFINITE: "the state or the input is NaN or inf (check the "
                                         "plant's dynamics and the feedback)"}[status]
             raise PathLostError(f"path lost {where}: {reason}", trajectory)
-        return trajectory
+        if Y is X and UA is U:
+            return trajectory, trajectory
+        flown = LapTrajectory(
+            time=time_s, state=X[:rows].copy() if Y is not X else trajectory.state,
+            input=UA[:rows].copy() if UA is not U else trajectory.input,
+            path_position=ST[:rows].copy() if ST is not S else trajectory.path_position,
+            lap_time=lap_time, n_lead_in=int(has_lead))
+        return trajectory, flown
 
     def _python_functions(self, path: Path):
         """The plant and the feedback as Python callables of the loop's signatures."""
