@@ -10,6 +10,16 @@ from .compiled import (
     typed_kernel,
 )
 from .discretization import expm_batch, zoh_discretize
+from .disturbance import (
+    ActuatorLimits,
+    DisturbedLap,
+    DisturbedSimulator,
+    LapSchedule,
+    LoggingDefects,
+    MeasurementNoise,
+    band_limited_noise,
+    band_limited_noise_spectrum,
+)
 from .economic_lp import (
     EconomicLP,
     EconomicProblem,
@@ -22,6 +32,7 @@ from .economic_lp import (
     waypoint_selector,
 )
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathLostError
+from .filtering import FilteredILC, filter_lap
 from .ilc import FlexibleTimeILC, ILCSettings, ILCUpdate
 from .lap import LapRecord, SparseLapWarning, reparameterize
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
@@ -42,6 +53,7 @@ from .simulate import (
     ClosedLoopSimulator,
     CompiledFeedback,
     FeedbackLaw,
+    LapDisturbance,
     LapTrajectory,
     closed_loop_lap,
     feedback_jacobians,
@@ -50,6 +62,9 @@ from .simulate import (
 )
 
 __all__ = [
+    "ActuatorLimits", "DisturbedLap", "DisturbedSimulator", "FilteredILC", "LapDisturbance",
+    "LapSchedule", "LoggingDefects", "MeasurementNoise", "band_limited_noise",
+    "band_limited_noise_spectrum", "filter_lap",
     "CompiledFeedback", "CompiledModel", "DYNAMICS_SIGNATURE", "FEEDBACK_SIGNATURE",
     "FEEDBACK_WORK_SIZE",
     "JACOBIANS_SIGNATURE", "LapStart", "SparseLapWarning", "feedback_jacobians", "kernels",

@@ -207,8 +207,10 @@ def run_laps(
             if mode == "continuous":
                 # the next lap's state at s = 0 is this lap's state at s = 1 (the boundary
                 # sample lies a step past it; using it would bias dx_0 by up to a step)
-                next_start = reparameterize(trajectory.path_position, trajectory.state,
-                                            [1.0])[0]
+                # (between the last two samples, which bracket s = 1: a noisy log's path
+                # position may step back elsewhere)
+                next_start = reparameterize(trajectory.path_position[-2:],
+                                            trajectory.state[-2:], [1.0])[0]
                 following = LapStart(trajectory.state[-1],
                                      float(trajectory.path_position[-1]) - 1.0,
                                      (trajectory.state[-2], trajectory.input[-2]))

@@ -10,6 +10,14 @@ from .case import (
     run_awe,
 )
 from .defaults import AWEParameters
+from .disturbance import (
+    DisturbanceParameters,
+    WindSchedule,
+    awe_flown_dynamics,
+    awe_flown_plant,
+    disturbed_simulator,
+    flown_lap_metrics,
+)
 from .fast_simulator import AWESimulator
 from .metrics import (
     closest_approach,
@@ -24,6 +32,8 @@ from .polar import ParametricPolar, TabulatedPolar
 from .pursuit import PurePursuit
 
 __all__ = [
+    "DisturbanceParameters", "WindSchedule", "awe_flown_dynamics", "awe_flown_plant",
+    "disturbed_simulator", "flown_lap_metrics",
     "AWECase", "AWEParameters", "AWESimulator", "LapMetrics", "ParametricPolar", "PurePursuit",
     "TabulatedPolar", "awe_plant", "build_awe_case", "closest_approach", "ellipse_path",
     "energy_augmentation_ratio", "figure_eight_path", "lap_metrics", "passes_through_box",

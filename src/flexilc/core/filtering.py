@@ -1,0 +1,168 @@
+"""Filtering a noisy logged lap before the update linearises it.
+
+The update re-parameterises a lap by interpolating its samples at the path grid (Section
+II.B.1): with measurement noise, each grid value is one noisy sample, and the controller's
+path position, computed from noisy positions, can step backwards along the path, so that the
+lap cannot be re-parameterised at all. :func:`filter_lap` resamples the log onto a uniform time
+grid (linear interpolation, which bridges dropped samples and absorbs jittered time stamps)
+and low-passes every column with a zero-phase Butterworth filter (``scipy.signal.sosfiltfilt``:
+no lag, so the filtered path position still matches the filtered state); samples whose
+filtered path position does not increase are dropped. :class:`FilteredILC` applies it in
+front of an updater.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ConfigurationError, FlexILCError
+from .lap import LapRecord
+
+__all__ = ["filter_lap", "FilteredILC"]
+
+
+def filter_lap(lap: LapRecord, cutoff_hz: float, *, sample_time: float | None = None,
+               order: int = 2, angle_columns: Sequence[int] = ()) -> LapRecord:
+    """The lap resampled on a uniform time grid and low-passed without phase lag.
+
+    Parameters
+    ----------
+    lap : LapRecord
+        The logged lap (time stamps strictly increasing; samples may be missing).
+    cutoff_hz : float
+        Cutoff of the low-pass (Hz), positive and below the Nyquist frequency of the grid.
+    sample_time : float, optional
+        Spacing of the uniform grid (s); the median spacing of the log by default.
+    order : int
+        Order of the Butterworth filter (applied forwards and backwards: twice the order,
+        zero phase), 1 to 8.
+    angle_columns : sequence of int
+        State columns that are angles modulo 2 pi: unwrapped before filtering and wrapped
+        to [-pi, pi) after.
+
+    Returns
+    -------
+    LapRecord
+        Time, state, input and (when the lap has them) path positions on the grid, filtered;
+        the first and last time stamps are the lap's own.
+
+    Raises
+    ------
+    ConfigurationError
+        A cutoff at or above the grid's Nyquist frequency, a bad order or sample time.
+    FlexILCError
+        A lap too short for the filter.
+    """
+    from scipy.signal import butter, sosfiltfilt
+
+    t = lap.time
+    if len(t) < 2:
+        raise FlexILCError(f"filter_lap: the lap has {len(t)} samples")
+    dt = float(np.median(np.diff(t))) if sample_time is None else float(sample_time)
+    if not (math.isfinite(dt) and dt > 0):
+        raise ConfigurationError(f"filter_lap: sample_time must be positive, got {dt!r}")
+    if not (isinstance(order, int) and 1 <= order <= 8):
+        raise ConfigurationError(f"filter_lap: order must be an integer in [1, 8], got "
+                                 f"{order!r}")
+    nyquist = 0.5 / dt
+    if not (math.isfinite(cutoff_hz) and 0 < cutoff_hz < nyquist):
+        raise ConfigurationError(f"filter_lap: cutoff_hz must be in (0, {nyquist:g}) Hz (the "
+                                 f"Nyquist frequency of a {dt:g} s grid), got {cutoff_hz!r}")
+    count = int(round((t[-1] - t[0]) / dt)) + 1
+    grid = np.linspace(t[0], t[-1], max(count, 2))
+    state = lap.state.copy()
+    angles = [int(j) for j in angle_columns]
+    if angles:
+        state[:, angles] = np.unwrap(state[:, angles], axis=0)
+    columns = [state, lap.input]
+    if lap.path_position is not None:
+        columns.append(lap.path_position[:, None])
+    joined = np.concatenate(columns, axis=1)
+    resampled = np.stack([np.interp(grid, t, joined[:, j]) for j in range(joined.shape[1])],
+                         axis=1)
+    sos = butter(order, cutoff_hz / nyquist, output="sos")
+    # odd extension over three of the filter's time constants (scipy's default, 9 samples,
+    # leaves the start-up transient in the lap: s came out 0.0005 short of 0 at 2 Hz); an
+    # odd extension continues a ramp, so s and the positions keep their end values
+    pad = min(len(grid) - 1, int(math.ceil(3.0 * order / (2 * math.pi * cutoff_hz * dt))))
+    if len(grid) < 2 * order + 2:
+        raise FlexILCError(f"filter_lap: {len(grid)} samples on the grid; the filter needs "
+                           f"at least {2 * order + 2}")
+    smooth = sosfiltfilt(sos, resampled, axis=0, padtype="odd", padlen=pad)
+    n, m = state.shape[1], lap.input.shape[1]
+    x, u = smooth[:, :n], smooth[:, n:n + m]
+    if angles:
+        x[:, angles] = (x[:, angles] + math.pi) % (2 * math.pi) - math.pi
+    s = None
+    if lap.path_position is not None:
+        s = smooth[:, -1]
+        # a sample that does not move forwards along the path cannot be re-parameterised
+        keep = np.ones(len(s), dtype=bool)
+        keep[1:] = s[1:] > np.maximum.accumulate(s)[:-1]
+        grid, x, u, s = grid[keep], x[keep], u[keep], s[keep]
+    return LapRecord(grid, np.ascontiguousarray(x), np.ascontiguousarray(u),
+                     None if s is None else np.ascontiguousarray(s))
+
+
+class FilteredILC:
+    """An updater that filters each lap (:func:`filter_lap`) before updating on it.
+
+    Every attribute other than :meth:`update` is the wrapped updater's (``plant``,
+    ``settings``, ...), so it stands in for it, e.g. in :func:`~flexilc.core.run_laps`.
+
+    Parameters
+    ----------
+    ilc : FlexibleTimeILC
+        The updater.
+    cutoff_hz : float
+        Cutoff of the low-pass (Hz).
+    order : int
+        Butterworth order (zero phase: applied twice).
+    angle_columns : sequence of int, optional
+        Angle states; default the plant's ``angle_states``.
+    """
+
+    def __init__(self, ilc, cutoff_hz: float, order: int = 2,
+                 angle_columns: Sequence[int] | None = None) -> None:
+        if not (math.isfinite(cutoff_hz) and cutoff_hz > 0):
+            raise ConfigurationError(f"FilteredILC: cutoff_hz must be positive, got "
+                                     f"{cutoff_hz!r}")
+        self.ilc, self.cutoff_hz, self.order = ilc, float(cutoff_hz), int(order)
+        plant_angles = getattr(ilc.plant, "angle_states", ()) or ()
+        self.angle_columns = tuple(plant_angles if angle_columns is None else angle_columns)
+
+    def __getattr__(self, name: str):
+        if name == "ilc":
+            raise AttributeError(name)
+        return getattr(self.ilc, name)
+
+    def update(self, lap: LapRecord, reference, next_initial_state: NDArray | None = None):
+        """Filter ``lap`` and update on it (as :meth:`FlexibleTimeILC.update`).
+
+        Parameters
+        ----------
+        lap : LapRecord
+            The lap as logged.
+        reference : Reference
+            The reference it was flown with.
+        next_initial_state : ndarray, optional
+            Where the next lap starts.
+
+        Returns
+        -------
+        ILCUpdate
+            With the filter's wall time in ``timings_ms['filter']`` (and in the total).
+        """
+        t0 = _time.perf_counter()
+        filtered = filter_lap(lap, self.cutoff_hz, order=self.order,
+                              angle_columns=self.angle_columns)
+        filter_ms = (_time.perf_counter() - t0) * 1e3
+        update = self.ilc.update(filtered, reference, next_initial_state)
+        update.timings_ms["filter"] = filter_ms
+        update.timings_ms["total"] = update.timings_ms.get("total", 0.0) + filter_ms
+        return update
