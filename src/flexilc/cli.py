@@ -1,4 +1,4 @@
-"""Command line: ``flexilc run``, ``flexilc plot``, ``flexilc bench``."""
+"""Command line: ``flexilc run``, ``flexilc plot``, ``flexilc bench``, ``flexilc robustness``."""
 
 from __future__ import annotations
 
@@ -110,6 +110,27 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_robustness(args) -> int:
+    from .config import load_config
+    from .robustness import COLUMNS, run_robustness
+
+    config = load_config(args.config, args.set)
+    print(f"flexilc: robustness table, {args.laps} laps x {args.seeds} seeds a scenario, "
+          f"continuous operation -> {args.out}")
+    shown = COLUMNS[:-1]
+    print(" ".join(f"{c[:10]:>10}" for c in shown))
+
+    def on_row(row):
+        print(" ".join(f"{row[c]:>10.4g}" if isinstance(row[c], float) else f"{row[c]!s:>10}"
+                       for c in shown), row["stopped_reason"])
+
+    run_robustness(config, args.out, laps=args.laps, seeds=args.seeds,
+                   scenarios=args.scenarios.split(",") if args.scenarios else None,
+                   workers=args.workers, on_row=on_row)
+    print(f"robustness.csv, robustness.json and robustness.png written to {args.out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``flexilc`` command.
 
@@ -148,6 +169,15 @@ def main(argv: list[str] | None = None) -> int:
     bench = sub.add_parser("bench", help="time the ILC update and the simulator")
     bench.add_argument("--out", help="directory for bench.csv")
     bench.add_argument("--quick", action="store_true", help="fewer repeats (for tests)")
+    robust = sub.add_parser("robustness", help="scenario table: learning under disturbances")
+    robust.add_argument("config", nargs="?", help="configuration TOML of the controller")
+    robust.add_argument("--laps", type=int, default=100, help="laps a run (default 100)")
+    robust.add_argument("--seeds", type=int, default=3, help="seeds a scenario (default 3)")
+    robust.add_argument("--out", required=True, help="output directory")
+    robust.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override one configuration key (repeatable)")
+    robust.add_argument("--scenarios", help="comma-separated subset (nominal always runs)")
+    robust.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     args = parser.parse_args(argv)
 
     from .core import FlexILCError
@@ -158,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         with warnings.catch_warnings():  # restored on return (main may be called in-process)
             warnings.showwarning = _show_warning
             code = {"run": _cmd_run, "plot": _cmd_plot,
-                    "bench": _cmd_bench}[args.command](args)
+                    "bench": _cmd_bench, "robustness": _cmd_robustness}[args.command](args)
     except FlexILCError as error:
         print(f"flexilc: error: {error}", file=sys.stderr)
         code = 2

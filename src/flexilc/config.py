@@ -12,7 +12,13 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
     [control] lead, dt_s, max_path_distance_m, max_lap_time_s
     [run]     laps, mode ('discrete' | 'continuous'), convergence_tol, on_update_error
               ('stop' | 'keep_feedforward')
-    [disturbance] seed (the seed of every random disturbance of the run)
+    [disturbance] seed (the seed of every random disturbance of the run), and the
+              disturbances (DisturbanceParameters, all 0 = off): wind_ramp_mps_per_lap,
+              wind_walk_mps, wind_bound_frac, gust_std_mps, gust_cutoff_hz,
+              noise_position_m, noise_speed_mps, noise_heading_deg, mismatch_tau_v,
+              mismatch_tau_psi, mismatch_polar, heading_rate_max_deg_s,
+              heading_saturation_deg, log_drop_fraction, log_jitter_s
+    [ilc] lap_filter_hz (0 = off): filter each logged lap before the update
 
 An unknown section or key, a key outside any section, a value of the wrong type or out of
 range (NaN and inf included), or a file that is not UTF-8 TOML raises
@@ -29,18 +35,18 @@ import os
 import re
 import reprlib
 import tomllib
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import tomli_w
 
-from .cases.awe import AWEParameters
+from .cases.awe import AWEParameters, DisturbanceParameters
 from .core import MODES, ConfigurationError, ILCSettings
 
 __all__ = ["RunConfig", "load_config", "config_from_dict", "read_toml", "SCHEMA"]
 
 # section -> key -> (target, field name, type)
-_AWE, _ILC, _RUN = "awe", "ilc", "run"
+_AWE, _ILC, _RUN, _DIST = "awe", "ilc", "run", "disturbance"
 SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
     "path": {"kind": (_AWE, "path_kind", str), "width_m": (_AWE, "width_m", float),
              "height_m": (_AWE, "height_m", float)},
@@ -71,8 +77,10 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
     "run": {"laps": (_RUN, "laps", int), "mode": (_RUN, "mode", str),
             "convergence_tol": (_RUN, "convergence_tol", float),
             "on_update_error": (_RUN, "on_update_error", str)},
-    "disturbance": {"seed": (_RUN, "seed", int)},
+    "disturbance": {"seed": (_RUN, "seed", int),
+                    **{f.name: (_DIST, f.name, float) for f in fields(DisturbanceParameters)}},
 }
+SCHEMA["ilc"]["lap_filter_hz"] = (_RUN, "lap_filter_hz", float)
 
 
 @dataclass(frozen=True)
@@ -86,13 +94,17 @@ class RunConfig:
     convergence_tol: float = 0.005
     on_update_error: str = "stop"
     seed: int = 0
+    disturbance: DisturbanceParameters = field(default_factory=DisturbanceParameters)
+    lap_filter_hz: float = 0.0
 
     def to_toml(self) -> str:
         """The configuration with every key, as TOML (written to ``config.toml``)."""
         sources = {_AWE: asdict(self.params), _ILC: asdict(self.ilc),
                    _RUN: {"laps": self.laps, "mode": self.mode,
                           "convergence_tol": self.convergence_tol,
-                          "on_update_error": self.on_update_error, "seed": self.seed}}
+                          "on_update_error": self.on_update_error, "seed": self.seed,
+                          "lap_filter_hz": self.lap_filter_hz},
+                   _DIST: asdict(self.disturbance)}
         doc = {section: {key: (list(sources[target][name]) if typ is list
                                else sources[target][name])
                          for key, (target, name, typ) in keys.items()}
@@ -263,7 +275,7 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
         if isinstance(table, dict):
             table[key] = value
             from_set.add((section, key))
-    values: dict[str, dict[str, object]] = {_AWE: {}, _ILC: {}, _RUN: {}}
+    values: dict[str, dict[str, object]] = {_AWE: {}, _ILC: {}, _RUN: {}, _DIST: {}}
     origin: dict[str, str] = {}
     relative_to: Path | None = None  # set when a relative polar_csv was resolved
     for section, keys in document.items():
@@ -325,7 +337,8 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
     ilc_values.setdefault("ds", params.ds)
     ilc = build(lambda **kw: replace(ILCSettings(), **kw), ilc_values)
     run = values[_RUN]
-    config = RunConfig(params, ilc, **run)
+    disturbance = build(DisturbanceParameters, values[_DIST])
+    config = RunConfig(params, ilc, **run, disturbance=disturbance)
     if config.laps < 1:
         raise ConfigurationError(f"{key_of('laps')}: laps must be at least 1, got {config.laps}")
     if config.mode not in MODES:
@@ -337,6 +350,17 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
     if config.seed < 0:
         raise ConfigurationError(f"disturbance.seed must be a non-negative integer, "
                                  f"got {config.seed}")
+    if not config.lap_filter_hz >= 0:
+        raise ConfigurationError(f"{key_of('lap_filter_hz')}: lap_filter_hz must be 0 (off) or "
+                                 f"a positive cutoff in Hz, got {config.lap_filter_hz:g}")
+    if config.lap_filter_hz and not config.lap_filter_hz < 0.5 / params.dt_s:
+        raise ConfigurationError(f"{key_of('lap_filter_hz')}: lap_filter_hz must be below the "
+                                 f"Nyquist frequency of the log, 1 / (2 control.dt_s) = "
+                                 f"{0.5 / params.dt_s:g} Hz, got {config.lap_filter_hz:g}")
+    if not 2 * disturbance.log_jitter_s < params.dt_s:
+        raise ConfigurationError(f"{key_of('log_jitter_s')}: log_jitter_s must be less than half "
+                                 f"of control.dt_s ({params.dt_s:g} s), or the logged time "
+                                 f"stamps could go back; got {disturbance.log_jitter_s:g}")
     if config.on_update_error not in ("stop", "keep_feedforward"):
         raise ConfigurationError(f"run.on_update_error must be 'stop' or 'keep_feedforward', "
                                  f"got {config.on_update_error!r}")

@@ -11,12 +11,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from .cases.awe import AWECase, build_awe_case, lap_metrics
+from .cases.awe import AWECase, build_awe_case, disturbed_simulator, flown_lap_metrics
 from .config import RunConfig, load_config
-from .core import ConfigurationError, RunResult, run_laps
+from .core import ConfigurationError, FilteredILC, RunResult, run_laps
 from .results import RunWriter
 
-__all__ = ["RunOutcome", "run_to_folder", "LAP_LINE_HEADER"]
+__all__ = ["RunOutcome", "run_to_folder", "build_run", "LAP_LINE_HEADER"]
 
 LAP_LINE_HEADER = (f"{'lap':>4} {'time s':>8} {'EAR':>8} {'perf m/s':>9} {'miss m':>7} "
                    f"{'boxes':>5} {'hdg err':>8} {'LP':>8} {'upd ms':>7}")
@@ -53,6 +53,30 @@ class RunOutcome:
     def laps_written(self) -> int:
         """Laps in the folder now."""
         return int(self.summary.get("laps", 0))
+
+
+def build_run(config: RunConfig) -> tuple[AWECase, object, object]:
+    """The case, the closed loop flown and the updater of a configuration.
+
+    The closed loop is the case's own unless ``[disturbance]`` turns something on (then a
+    :class:`~flexilc.core.DisturbedSimulator` seeded with ``disturbance.seed``); the updater
+    filters each logged lap first when ``ilc.lap_filter_hz`` is positive.
+
+    Parameters
+    ----------
+    config : RunConfig
+        The configuration.
+
+    Returns
+    -------
+    case : AWECase
+    simulator : AWESimulator or DisturbedSimulator
+    ilc : FlexibleTimeILC or FilteredILC
+    """
+    case = build_awe_case(config.params, settings=config.ilc)
+    simulator = disturbed_simulator(case, config.disturbance, config.seed)
+    ilc = FilteredILC(case.ilc, config.lap_filter_hz) if config.lap_filter_hz > 0 else case.ilc
+    return case, simulator, ilc
 
 
 def run_to_folder(config: RunConfig | None, out: str | Path, *, how: str = "new",
@@ -96,9 +120,13 @@ def run_to_folder(config: RunConfig | None, out: str | Path, *, how: str = "new"
         if not (out / "config.toml").is_file():
             raise ConfigurationError(f"--resume {out}: no config.toml there (not a run folder)")
         config = load_config(out / "config.toml", [], laps, None)
+        if config.disturbance.active:
+            raise ConfigurationError(f"--resume {out}: a run with [disturbance] cannot be "
+                                     f"resumed (the wind, noise and actuator states are not "
+                                     f"checkpointed); start it again")
     elif config is None:
         raise ConfigurationError("run_to_folder: a configuration is needed unless resuming")
-    case = build_awe_case(config.params, settings=config.ilc)
+    case, simulator, ilc = build_run(config)
     # the folder is checked (and config.toml written) before the first lap is flown
     writer = RunWriter(out, case, config, how)
     reference, start, done = case.initial_reference, None, 0
@@ -113,7 +141,7 @@ def run_to_folder(config: RunConfig | None, out: str | Path, *, how: str = "new"
         on_line(LAP_LINE_HEADER)
 
     def on_lap(lap):
-        m = lap_metrics(case, lap)
+        m = flown_lap_metrics(case, lap)  # lap_metrics unless disturbed: the lap as flown
         writer.write_lap(lap, m)
         if on_line is not None:
             on_line(f"{m.lap:>4} {m.lap_time_s:8.3f} {m.ear:8.4f} {m.performance_index:9.4f} "
@@ -123,7 +151,7 @@ def run_to_folder(config: RunConfig | None, out: str | Path, *, how: str = "new"
             on_lap_done()
 
     if remaining > 0:
-        result = run_laps(case.simulator, case.ilc, reference, case.initial_state, remaining,
+        result = run_laps(simulator, ilc, reference, case.initial_state, remaining,
                           config.mode, on_lap, first_lap=done + 1, start=start, keep_laps=1,
                           on_update_error=config.on_update_error)
     else:

@@ -274,8 +274,8 @@ class LoggingDefects:
 class LapSchedule:
     """Plant parameters that vary along a lap and from lap to lap (subclass it).
 
-    :class:`DisturbedSimulator` calls :meth:`values` before each lap and :meth:`advance`
-    after it; :meth:`info` is stored with the lap (e.g. the lap's mean wind).
+    :class:`DisturbedSimulator` calls :meth:`values` before each lap, :meth:`advance` after
+    it, and then stores :meth:`info` with the lap (e.g. the lap's mean wind).
     """
 
     def values(self, rng: np.random.Generator, lap_index: int, n_steps: int,
@@ -312,7 +312,7 @@ class LapSchedule:
         """
 
     def info(self) -> dict:
-        """Facts about the lap just scheduled, stored in :attr:`DisturbedLap.info`."""
+        """Facts about the lap just flown, stored in :attr:`DisturbedLap.info`."""
         return {}
 
 
@@ -430,7 +430,6 @@ class DisturbedSimulator:
             index, values = self.schedule.values(self._schedule_rng, self.laps_flown, rows,
                                                  sim.dt)
             parts.update(param_index=index, param_values=values)
-            info = dict(self.schedule.info())
         measured, flown = sim.simulate_disturbed_lap(x0, reference, s_guess, lead_in,
                                                      LapDisturbance(**parts))
         logged = measured if self.logging is None else self.logging.apply(self._log_rng,
@@ -438,6 +437,7 @@ class DisturbedSimulator:
         steps = len(flown.time) - flown.n_lead_in - 1
         if self.schedule is not None:
             self.schedule.advance(steps)
+            info = dict(self.schedule.info())
         if self.noise is not None and self.noise.cutoff_hz > 0:
             self._noise_end = parts["noise"][len(measured.time) - 1]
         self.laps_flown += 1

@@ -12,7 +12,9 @@ and its parts); what is kite-specific lives here:
 * **EAR with the lap's wind.** The power augmentation ratio compares the kite with the wind
   it flies in: with ``v`` proportional to ``w`` it does not change with the wind, so the EAR
   of a disturbed lap is computed with the lap's wind level (:func:`flown_lap_metrics`);
-  with ``w_0`` a 10 % stronger wind alone would read as a 25 % higher EAR.
+  with ``w_0`` a 10 % stronger wind alone would read as a 25 % higher EAR. The lap's wind is
+  its mean over the lap, gusts included (a lap in a gusty 4.3 m/s read 11 % higher with
+  the level of 4 m/s).
 * **Mismatch.** The plant flown has ``tau_v (1 + mismatch_tau_v)``, ``tau_psi (1 +
   mismatch_tau_psi)`` and the polar scaled by ``1 + mismatch_polar``.
 * **Noise** on the measured position (both coordinates), speed and heading; the **actuator**
@@ -204,6 +206,7 @@ class WindSchedule(LapSchedule):
         self.level = self.wind_mps
         self._gust_start: float | None = None
         self._gusts = np.zeros(0)
+        self._mean = self.level
 
     def values(self, rng, lap_index, n_steps, dt):
         """Polar scale ``(1 + mismatch_polar) (level + gust(t)) / w_0`` for each step.
@@ -249,12 +252,16 @@ class WindSchedule(LapSchedule):
         steps_flown : int
             Steps of the lap.
         """
+        self._mean = self.level
         if self._gusts.size:
-            self._gust_start = float(self._gusts[min(steps_flown, self._gusts.size - 1)])
+            end = min(steps_flown, self._gusts.size - 1)
+            self._gust_start = float(self._gusts[end])
+            self._mean = float(np.mean(np.maximum(self.level + self._gusts[:max(end, 1)],
+                                                  0.1 * self.wind_mps)))
 
     def info(self) -> dict:
-        """``{'wind_mps': the lap's wind level}``."""
-        return {"wind_mps": self.level}
+        """``{'wind_mps': the lap's mean wind, 'wind_level_mps': its level without gusts}``."""
+        return {"wind_mps": self._mean, "wind_level_mps": self.level}
 
 
 def disturbed_simulator(case, disturbance: DisturbanceParameters, seed: int = 0):

@@ -1,0 +1,345 @@
+"""``flexilc robustness``: the AWE case learning in a world that is not its model.
+
+A table of scenarios, each flown for N laps in continuous operation over K seeds: the nominal
+case, each disturbance of ``[disturbance]`` at a moderate and a severe level
+(:data:`SCENARIOS`), and all of them together. The controller is the configuration given
+(its ``[disturbance]`` section is replaced by the scenario's); the world of each scenario is
+seeded with the run's seed. Every lap is evaluated as flown (true states, the lap's wind),
+not as logged.
+
+Columns of ``robustness.csv`` (:data:`COLUMNS`):
+
+* ``laps_completed``: laps flown and updated (an update that failed and kept the last
+  feedforward counts: see ``stopped_reason``);
+* ``box_violations``: waypoint passes, over all laps, outside their box (Table I: +-0.25 m in
+  x and in y, no margin); ``worst_box_miss_m``: the largest closest approach of a lap to a
+  waypoint centre (m, eq. 3; a pass through the box is at most 0.354 m away, the corner);
+* ``ear_first``: EAR of lap 1; ``ear_last``: mean EAR of the last 10 % of the laps (at least
+  one), both with the lap's wind; ``ear_gain_pct`` = 100 (ear_last / ear_first - 1);
+  ``gain_vs_nominal``: ``ear_gain_pct`` over the nominal scenario's of the same seed;
+* ``feedforward_drift``: the net change of the feedforward per lap over the last 20 % of
+  the laps, RMS over the path steps (deg per lap): ``rms_s(u_ff^K - u_ff^(K-M)) / M``, M the
+  number of laps in that window less one. A feedforward that has settled, or that only
+  jitters, gives ~0; one that walks away keeps a steady value (the default ``du_lim_deg`` of
+  1 deg bounds it);
+* ``max_prediction_error_m``: the largest distance, over laps 2.., between the position the
+  update predicted for the lap and the position flown, on the path grid;
+* ``median_update_ms``: median wall time of the updates (the lap filter included);
+* ``stopped_reason``: ``completed``, or what stopped the run; ``(N updates failed)``
+  appended when updates failed and the run went on with the last feedforward.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .cases.awe import DisturbanceParameters, flown_lap_metrics
+from .config import RunConfig
+from .core import ConfigurationError, DisturbedLap, reparameterize, run_laps
+from .runner import build_run
+
+__all__ = ["COLUMNS", "SCENARIOS", "LEVELS", "ScenarioRun", "scenario_disturbance",
+           "run_scenario", "run_robustness", "plot_robustness"]
+
+COLUMNS = ("scenario", "level", "seed", "laps_completed", "box_violations", "worst_box_miss_m",
+           "ear_first", "ear_last", "ear_gain_pct", "gain_vs_nominal", "feedforward_drift",
+           "max_prediction_error_m", "median_update_ms", "stopped_reason")
+LEVELS = ("moderate", "severe")
+
+# the disturbance of each scenario at each level; 'mismatch' is a magnitude, its signs
+# drawn from the seed (scenario_disturbance)
+SCENARIOS: dict[str, dict[str, dict[str, float]]] = {
+    "wind": {"moderate": dict(wind_ramp_mps_per_lap=0.004, wind_walk_mps=0.02,
+                              wind_bound_frac=0.15),
+             "severe": dict(wind_ramp_mps_per_lap=0.01, wind_walk_mps=0.06,
+                            wind_bound_frac=0.3)},
+    "gusts": {"moderate": dict(gust_std_mps=0.4, gust_cutoff_hz=0.2),
+              "severe": dict(gust_std_mps=1.0, gust_cutoff_hz=0.5)},
+    "noise": {"moderate": dict(noise_position_m=0.02, noise_speed_mps=0.05,
+                               noise_heading_deg=0.5),
+              "severe": dict(noise_position_m=0.05, noise_speed_mps=0.2, noise_heading_deg=2.0)},
+    "mismatch": {"moderate": dict(mismatch=0.15), "severe": dict(mismatch=0.3)},
+    "actuation": {"moderate": dict(heading_rate_max_deg_s=120.0, heading_saturation_deg=12.0),
+                  "severe": dict(heading_rate_max_deg_s=80.0, heading_saturation_deg=8.0)},
+    "logging": {"moderate": dict(log_drop_fraction=0.05, log_jitter_s=0.0005),
+                "severe": dict(log_drop_fraction=0.3, log_jitter_s=0.002)},
+}
+ALL = "all"
+NOMINAL = "nominal"
+
+
+def scenario_names() -> list[str]:
+    """Every scenario, in table order: nominal, each disturbance, all together."""
+    return [NOMINAL, *SCENARIOS, ALL]
+
+
+def scenario_disturbance(scenario: str, level: str, seed: int) -> DisturbanceParameters:
+    """The world of one scenario, level and seed.
+
+    Parameters
+    ----------
+    scenario : str
+        'nominal', a key of :data:`SCENARIOS`, or 'all' (every disturbance at ``level``).
+    level : {'moderate', 'severe'}
+        Ignored for 'nominal'.
+    seed : int
+        Draws the signs of the mismatch (each of tau_v, tau_psi and the polar is off by
+        +-the level's magnitude).
+
+    Returns
+    -------
+    DisturbanceParameters
+    """
+    if scenario == NOMINAL:
+        return DisturbanceParameters()
+    if scenario not in SCENARIOS and scenario != ALL:
+        raise ConfigurationError(f"unknown scenario {scenario!r}; known: "
+                                 f"{', '.join(scenario_names())}")
+    if level not in LEVELS:
+        raise ConfigurationError(f"unknown level {level!r}; known: {', '.join(LEVELS)}")
+    parts = SCENARIOS if scenario == ALL else {scenario: SCENARIOS[scenario]}
+    values: dict[str, float] = {}
+    for part in parts.values():
+        values.update(part[level])
+    if "mismatch" in values:
+        size = values.pop("mismatch")
+        signs = np.random.default_rng([int(seed), 9]).choice([-1.0, 1.0], 3)
+        values.update(mismatch_tau_v=float(size * signs[0]),
+                      mismatch_tau_psi=float(size * signs[1]),
+                      mismatch_polar=float(size * signs[2]))
+    return DisturbanceParameters(**values)
+
+
+@dataclass
+class ScenarioRun:
+    """One row of robustness.csv and the EAR of every lap.
+
+    Attributes
+    ----------
+    row : dict
+        The columns of :data:`COLUMNS` (``gain_vs_nominal`` filled in by
+        :func:`run_robustness`).
+    ear : list of float
+        EAR of each lap flown (lap's wind).
+    disturbance : DisturbanceParameters
+        The world it was flown in.
+    """
+
+    row: dict
+    ear: list
+    disturbance: DisturbanceParameters
+
+
+def _feedforward_drift(feedforwards: list[np.ndarray]) -> float:
+    """Net change of the feedforward per lap over the last 20 % of the laps, RMS over the
+    path steps (deg per lap); NaN with fewer than 2 laps."""
+    K = len(feedforwards)
+    M = max(1, int(round(0.2 * K)) - 1)
+    if K < 2:
+        return float("nan")
+    M = min(M, K - 1)
+    change = feedforwards[-1] - feedforwards[-1 - M]
+    return float(math.degrees(np.sqrt(np.mean(change**2))) / M)
+
+
+def run_scenario(config: RunConfig, scenario: str, level: str, seed: int,
+                 laps: int) -> ScenarioRun:
+    """Fly one scenario for ``laps`` laps in continuous operation.
+
+    Parameters
+    ----------
+    config : RunConfig
+        The controller (its ``[disturbance]`` is replaced by the scenario's).
+    scenario, level : str
+        As :func:`scenario_disturbance`.
+    seed : int
+        Seed of the world.
+    laps : int
+        Laps to fly.
+
+    Returns
+    -------
+    ScenarioRun
+    """
+    disturbance = scenario_disturbance(scenario, level, seed)
+    run_config = replace(config, laps=laps, mode="continuous", seed=seed,
+                         disturbance=disturbance)
+    case, simulator, ilc = build_run(run_config)
+    n_waypoints = len(case.params.waypoints)
+    state = dict(violations=0, worst=0.0, prediction=0.0, failed=0)
+    ears, feedforwards, update_ms = [], [], []
+    previous = {"predicted": None}
+
+    def on_lap(lap):
+        m = flown_lap_metrics(case, lap)
+        ears.append(m.ear)
+        state["violations"] += n_waypoints - m.waypoints_inside
+        state["worst"] = max(state["worst"], m.max_waypoint_miss_m)
+        feedforwards.append(np.array(lap.reference.feedforward.values[:, 0]))
+        tr = lap.trajectory
+        flown = tr.flown if isinstance(tr, DisturbedLap) and tr.flown is not None else tr
+        predicted = previous["predicted"]
+        if predicted is not None:
+            s_nodes = np.linspace(0.0, 1.0, predicted.shape[0])
+            actual = reparameterize(flown.path_position, flown.state[:, :2], s_nodes)
+            error = np.linalg.norm(actual - predicted[:, :2], axis=1).max()
+            state["prediction"] = max(state["prediction"], float(error))
+        if lap.update is not None:
+            update_ms.append(lap.update.total_ms)
+            previous["predicted"] = lap.update.state_predicted
+        else:
+            state["failed"] += 1
+            # the next lap flies the same feedforward: the prediction of the last update
+            # that solved no longer applies
+            previous["predicted"] = None
+
+    result = run_laps(simulator, ilc, case.initial_reference, case.initial_state, laps,
+                      "continuous", on_lap, keep_laps=1,
+                      on_update_error=run_config.on_update_error)
+    tail = max(1, int(round(0.1 * len(ears))))
+    ear_first = ears[0] if ears else float("nan")
+    ear_last = float(np.mean(ears[-tail:])) if ears else float("nan")
+    reason = result.stopped_reason
+    if state["failed"] and result.error is None:
+        reason += f" ({state['failed']} updates failed)"
+    row = dict(scenario=scenario, level="-" if scenario == NOMINAL else level, seed=seed,
+               laps_completed=result.n_laps, box_violations=state["violations"],
+               worst_box_miss_m=state["worst"], ear_first=ear_first, ear_last=ear_last,
+               ear_gain_pct=100.0 * (ear_last / ear_first - 1.0) if ears else float("nan"),
+               gain_vs_nominal=float("nan"), feedforward_drift=_feedforward_drift(feedforwards),
+               max_prediction_error_m=state["prediction"] if len(ears) > 1 else float("nan"),
+               median_update_ms=float(np.median(update_ms)) if update_ms else float("nan"),
+               stopped_reason=reason.replace("\n", " "))
+    return ScenarioRun(row, ears, disturbance)
+
+
+def _task(args):
+    return run_scenario(*args)
+
+
+def run_robustness(config: RunConfig, out: str | Path, laps: int = 100, seeds: int = 3,
+                   scenarios: list[str] | None = None, workers: int = 1,
+                   on_row=None) -> list[ScenarioRun]:
+    """Run the scenario table and write robustness.csv, robustness.json and robustness.png.
+
+    Parameters
+    ----------
+    config : RunConfig
+        The controller.
+    out : str or Path
+        Output folder (created).
+    laps : int
+        Laps per run (>= 2).
+    seeds : int
+        Seeds 0 .. seeds-1 of each scenario (>= 1).
+    scenarios : list of str, optional
+        A subset of :func:`scenario_names` (the nominal one is always run: the gains are
+        compared with it).
+    workers : int
+        Processes to run the scenarios in (1: this one).
+    on_row : callable, optional
+        Called with each finished row (progress).
+
+    Returns
+    -------
+    list of ScenarioRun
+        In table order.
+    """
+    if laps < 2:
+        raise ConfigurationError(f"--laps must be at least 2, got {laps}")
+    if seeds < 1:
+        raise ConfigurationError(f"--seeds must be at least 1, got {seeds}")
+    if workers < 1:
+        raise ConfigurationError(f"--workers must be at least 1, got {workers}")
+    names = scenario_names() if not scenarios else [NOMINAL] + [
+        s for s in dict.fromkeys(scenarios) if s != NOMINAL]
+    for name in names:
+        if name not in scenario_names():
+            raise ConfigurationError(f"unknown scenario {name!r}; known: "
+                                     f"{', '.join(scenario_names())}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = [(config, name, level, seed, laps) for name in names
+             for level in (("-",) if name == NOMINAL else LEVELS) for seed in range(seeds)]
+    tasks = [(c, n, "moderate" if lv == "-" else lv, s, k) for c, n, lv, s, k in tasks]
+    runs: list[ScenarioRun] = []
+    if workers == 1:
+        for task in tasks:
+            runs.append(_task(task))
+            if on_row is not None:
+                on_row(runs[-1].row)
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for run in pool.map(_task, tasks):
+                runs.append(run)
+                if on_row is not None:
+                    on_row(run.row)
+    nominal = {r.row["seed"]: r.row["ear_gain_pct"] for r in runs if r.row["scenario"] == NOMINAL}
+    for r in runs:
+        base = nominal.get(r.row["seed"], float("nan"))
+        r.row["gain_vs_nominal"] = r.row["ear_gain_pct"] / base if base else float("nan")
+    with open(out / "robustness.csv", "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=COLUMNS)
+        writer.writeheader()
+        for r in runs:
+            writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v)
+                             for k, v in r.row.items()})
+    (out / "robustness.json").write_text(json.dumps({
+        "laps": laps, "seeds": seeds, "mode": "continuous",
+        "controller": config.to_toml(),
+        "scenarios": [dict(scenario=r.row["scenario"], level=r.row["level"],
+                           seed=r.row["seed"], disturbance=asdict(r.disturbance),
+                           ear=r.ear) for r in runs]}, indent=1))
+    plot_robustness(runs, out / "robustness.png")
+    return runs
+
+
+def plot_robustness(runs: list[ScenarioRun], path: str | Path) -> Path:
+    """EAR against lap for every scenario (mean over the seeds), moderate and severe panels.
+
+    Parameters
+    ----------
+    runs : list of ScenarioRun
+        The table's runs.
+    path : str or Path
+        The figure's file.
+
+    Returns
+    -------
+    Path
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
+    groups: dict[tuple[str, str], list[list[float]]] = {}
+    for r in runs:
+        groups.setdefault((r.row["scenario"], r.row["level"]), []).append(r.ear)
+    for ax, level in zip(axes, LEVELS, strict=True):
+        for (name, lv), ears in groups.items():
+            if lv not in (level, "-"):
+                continue
+            n = min(len(e) for e in ears)
+            mean = np.mean([e[:n] for e in ears], axis=0)
+            style = dict(color="black", linewidth=2.0) if name == NOMINAL else {}
+            ax.plot(np.arange(1, n + 1), mean, label=name, **style)
+        ax.set_title(f"{level} disturbances (mean over seeds)")
+        ax.set_xlabel("lap")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("EAR (lap's wind)")
+    axes[1].legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
