@@ -13,6 +13,7 @@ front of an updater.
 
 from __future__ import annotations
 
+import functools
 import math
 import time as _time
 from collections.abc import Sequence
@@ -24,6 +25,16 @@ from .errors import ConfigurationError, FlexILCError
 from .lap import LapRecord
 
 __all__ = ["filter_lap", "FilteredILC"]
+
+
+@functools.lru_cache(maxsize=16)
+def _butterworth(order: int, cutoff: float) -> NDArray[np.float64]:
+    """Second-order sections of a low-pass Butterworth (cutoff over Nyquist), designed once
+    (1.1 ms, half of the filter's time)."""
+    from scipy.signal import butter
+
+    sos = butter(order, cutoff, output="sos")
+    return sos
 
 
 def filter_lap(lap: LapRecord, cutoff_hz: float, *, sample_time: float | None = None,
@@ -58,7 +69,7 @@ def filter_lap(lap: LapRecord, cutoff_hz: float, *, sample_time: float | None = 
     FlexILCError
         A lap too short for the filter.
     """
-    from scipy.signal import butter, sosfiltfilt
+    from scipy.signal import sosfiltfilt
 
     t = lap.time
     if len(t) < 2:
@@ -85,7 +96,7 @@ def filter_lap(lap: LapRecord, cutoff_hz: float, *, sample_time: float | None = 
     joined = np.concatenate(columns, axis=1)
     resampled = np.stack([np.interp(grid, t, joined[:, j]) for j in range(joined.shape[1])],
                          axis=1)
-    sos = butter(order, cutoff_hz / nyquist, output="sos")
+    sos = _butterworth(order, cutoff_hz / nyquist).copy()  # scipy wants it writable
     # odd extension over three of the filter's time constants (scipy's default, 9 samples,
     # leaves the start-up transient in the lap: s came out 0.0005 short of 0 at 2 Hz); an
     # odd extension continues a ramp, so s and the positions keep their end values

@@ -1,0 +1,107 @@
+"""``flexilc robustness`` on a short version: a few laps, one seed, two or three scenarios."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from flexilc.cli import main
+from flexilc.config import load_config
+from flexilc.core import ConfigurationError
+from flexilc.robustness import (
+    COLUMNS,
+    SCENARIOS,
+    _feedforward_drift,
+    run_robustness,
+    scenario_disturbance,
+    scenario_names,
+)
+
+CONTROLLER = ["run.on_update_error=keep_feedforward", "ilc.lap_filter_hz=2"]
+
+
+def _read(path):
+    with open(path, newline="") as handle:
+        reader = csv.DictReader(handle)
+        return reader.fieldnames, list(reader)
+
+
+def test_robustness_table_short(tmp_path):
+    """3 laps, 1 seed, noise and logging: the exact columns, a row per scenario and level
+    (nominal once), every run completes, the nominal gain is its own reference, and the
+    figure and the scenario file are written."""
+    runs = run_robustness(load_config(None, CONTROLLER), tmp_path, laps=3, seeds=1,
+                          scenarios=["noise", "logging"])
+    columns, rows = _read(tmp_path / "robustness.csv")
+    assert tuple(columns) == COLUMNS
+    assert [(r["scenario"], r["level"]) for r in rows] == [
+        ("nominal", "-"), ("noise", "moderate"), ("noise", "severe"),
+        ("logging", "moderate"), ("logging", "severe")]
+    assert all(r["laps_completed"] == "3" and r["stopped_reason"] == "completed" for r in rows)
+    assert float(rows[0]["gain_vs_nominal"]) == pytest.approx(1.0)
+    for run in runs:
+        row = run.row
+        assert row["ear_first"] == pytest.approx(run.ear[0])
+        assert row["ear_last"] == pytest.approx(run.ear[-1])  # last 10 % of 3 laps: one
+        assert row["ear_gain_pct"] == pytest.approx(100 * (run.ear[-1] / run.ear[0] - 1))
+        assert row["max_prediction_error_m"] < 0.2 and row["worst_box_miss_m"] < 0.5
+    assert (tmp_path / "robustness.png").stat().st_size > 10_000
+    saved = json.loads((tmp_path / "robustness.json").read_text())
+    assert saved["scenarios"][1]["disturbance"]["noise_position_m"] == 0.02
+
+
+def test_robustness_command(tmp_path, capsys):
+    code = main(["robustness", "--laps", "2", "--seeds", "1", "--scenarios", "mismatch",
+                 "--out", str(tmp_path), *sum((["--set", s] for s in CONTROLLER), [])])
+    assert code == 0
+    _, rows = _read(tmp_path / "robustness.csv")
+    assert len(rows) == 3
+    assert "robustness.csv" in capsys.readouterr().out
+
+
+def test_robustness_bad_input_is_named(tmp_path):
+    config = load_config(None)
+    with pytest.raises(ConfigurationError, match="unknown scenario 'storm'"):
+        run_robustness(config, tmp_path, laps=2, seeds=1, scenarios=["storm"])
+    with pytest.raises(ConfigurationError, match="--laps"):
+        run_robustness(config, tmp_path, laps=1)
+    with pytest.raises(ConfigurationError, match="--seeds"):
+        run_robustness(config, tmp_path, seeds=0)
+    assert main(["robustness", "--laps", "2", "--scenarios", "storm", "--out",
+                 str(tmp_path)]) == 2
+
+
+def test_scenarios_are_what_the_docs_state():
+    """Each scenario turns on only its own keys; 'all' is their union; the mismatch has the
+    level's magnitude with seed-drawn signs, the same for the same seed."""
+    assert scenario_names() == ["nominal", *SCENARIOS, "all"]
+    assert not scenario_disturbance("nominal", "moderate", 0).active
+    noise = scenario_disturbance("noise", "severe", 0)
+    assert (noise.noise_position_m, noise.noise_speed_mps, noise.noise_heading_deg) == (
+        0.05, 0.2, 2.0)
+    assert noise.gust_std_mps == 0 and noise.mismatch_polar == 0
+    for seed in range(4):
+        m = scenario_disturbance("mismatch", "severe", seed)
+        values = [m.mismatch_tau_v, m.mismatch_tau_psi, m.mismatch_polar]
+        assert np.allclose(np.abs(values), 0.3)
+        assert m == scenario_disturbance("mismatch", "severe", seed)
+    everything = scenario_disturbance("all", "moderate", 1)
+    for part in SCENARIOS.values():
+        for key, value in part["moderate"].items():
+            if key != "mismatch":
+                assert getattr(everything, key) == value
+
+
+def test_feedforward_drift_is_the_net_change_per_lap():
+    """A feedforward moving 0.5 deg a lap everywhere drifts 0.5 deg/lap; one that jitters
+    back and forth between two values over an even window does not drift."""
+    step = math.radians(0.5)
+    walking = [np.full(10, k * step) for k in range(20)]
+    assert _feedforward_drift(walking) == pytest.approx(0.5)
+    jitter = [np.full(10, (k % 2) * step) for k in range(16)]  # M = 2
+    assert _feedforward_drift(jitter) == pytest.approx(0.0)
+    assert math.isnan(_feedforward_drift([np.zeros(3)]))
