@@ -46,7 +46,7 @@ from flexilc.core import (
 NOISE = DisturbanceParameters(noise_position_m=0.02, noise_speed_mps=0.05,
                               noise_heading_deg=0.5)
 EVERYTHING = DisturbanceParameters(
-    wind_ramp_mps_per_lap=0.01, wind_walk_mps=0.02, gust_std_mps=0.4, noise_position_m=0.02,
+    wind_ramp_frac_per_lap=0.0025, wind_walk_frac=0.005, gust_std_mps=0.4, noise_position_m=0.02,
     noise_speed_mps=0.05, noise_heading_deg=0.5, mismatch_tau_v=0.15, mismatch_tau_psi=-0.15,
     mismatch_polar=0.1, heading_rate_max_deg_s=120.0, heading_saturation_deg=12.0,
     log_drop_fraction=0.05, log_jitter_s=0.0005)
@@ -215,14 +215,14 @@ def test_wind_schedule_ramps_walks_within_its_bound_and_gusts(case):
     standard deviation (24,000 steps with 0.8 s correlation: ~190 independent values, 7 %
     relative standard error; bound 30 %)."""
     w0, rng = 4.0, np.random.default_rng(0)
-    ramp = WindSchedule(w0, DisturbanceParameters(wind_ramp_mps_per_lap=0.3,
+    ramp = WindSchedule(w0, DisturbanceParameters(wind_ramp_frac_per_lap=0.075,
                                                   wind_bound_frac=0.2))
     levels = []
     for k in range(5):
         ramp.values(rng, k, 10, 0.005)
         levels.append(ramp.info()["wind_level_mps"])
     assert levels == pytest.approx([4.0, 4.3, 4.6, 4.8, 4.8])
-    walk = WindSchedule(w0, DisturbanceParameters(wind_walk_mps=0.5, wind_bound_frac=0.1))
+    walk = WindSchedule(w0, DisturbanceParameters(wind_walk_frac=0.125, wind_bound_frac=0.1))
     for k in range(200):
         index, values = walk.values(rng, k, 10, 0.005)
         assert 0.9 * w0 - 1e-12 <= walk.level <= 1.1 * w0 + 1e-12
@@ -243,7 +243,7 @@ def test_ear_of_a_disturbed_lap_uses_the_lap_wind(case):
     from flexilc.cases.awe import energy_augmentation_ratio, lap_metrics
     from flexilc.core import LapResult
 
-    sim = disturbed_simulator(case, DisturbanceParameters(wind_ramp_mps_per_lap=0.4,
+    sim = disturbed_simulator(case, DisturbanceParameters(wind_ramp_frac_per_lap=0.1,
                                                           wind_bound_frac=0.1), 0)
     sim.simulate_lap(case.initial_state, case.initial_reference)  # lap 1 at w0
     start = case.initial_state * [1, 1, 1.1, 1]  # at the stronger wind's steady speed
@@ -378,9 +378,10 @@ def test_lap_disturbance_names_bad_shapes(case):
     ("disturbance.noise_position_m=-0.1", "disturbance.noise_position_m"),
     ("disturbance.mismatch_tau_v=0.6", "disturbance.mismatch_tau_v"),
     ("disturbance.gust_cutoff_hz=0", "disturbance.gust_cutoff_hz"),
+    ("disturbance.wind_ramp_frac_per_lap=0.2", "disturbance.wind_ramp_frac_per_lap"),
     ("disturbance.log_drop_fraction=1.0", "disturbance.log_drop_fraction"),
     ("disturbance.log_jitter_s=0.0025", "disturbance.log_jitter_s"),
-    ("disturbance.wind_walk_mps=true", "disturbance.wind_walk_mps"),
+    ("disturbance.wind_walk_frac=true", "disturbance.wind_walk_frac"),
     ("ilc.lap_filter_hz=-1", "ilc.lap_filter_hz"),
     ("ilc.lap_filter_hz=100", "ilc.lap_filter_hz"),
 ])

@@ -13,8 +13,8 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
     [run]     laps, mode ('discrete' | 'continuous'), convergence_tol, on_update_error
               ('stop' | 'keep_feedforward')
     [disturbance] seed (the seed of every random disturbance of the run), and the
-              disturbances (DisturbanceParameters, all 0 = off): wind_ramp_mps_per_lap,
-              wind_walk_mps, wind_bound_frac, gust_std_mps, gust_cutoff_hz,
+              disturbances (DisturbanceParameters, all 0 = off): wind_ramp_frac_per_lap,
+              wind_walk_frac, wind_bound_frac, gust_std_mps, gust_cutoff_hz,
               noise_position_m, noise_speed_mps, noise_heading_deg, mismatch_tau_v,
               mismatch_tau_psi, mismatch_polar, heading_rate_max_deg_s,
               heading_saturation_deg, log_drop_fraction, log_jitter_s

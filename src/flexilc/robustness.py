@@ -55,9 +55,9 @@ LEVELS = ("moderate", "severe")
 # the disturbance of each scenario at each level; 'mismatch' is a magnitude, its signs
 # drawn from the seed (scenario_disturbance)
 SCENARIOS: dict[str, dict[str, dict[str, float]]] = {
-    "wind": {"moderate": dict(wind_ramp_mps_per_lap=0.004, wind_walk_mps=0.02,
+    "wind": {"moderate": dict(wind_ramp_frac_per_lap=0.001, wind_walk_frac=0.005,
                               wind_bound_frac=0.15),
-             "severe": dict(wind_ramp_mps_per_lap=0.01, wind_walk_mps=0.06,
+             "severe": dict(wind_ramp_frac_per_lap=0.0025, wind_walk_frac=0.015,
                             wind_bound_frac=0.3)},
     "gusts": {"moderate": dict(gust_std_mps=0.4, gust_cutoff_hz=0.2),
               "severe": dict(gust_std_mps=1.0, gust_cutoff_hz=0.5)},

@@ -62,10 +62,12 @@ class DisturbanceParameters:
 
     Parameters
     ----------
-    wind_ramp_mps_per_lap : float
-        Change of the wind level from one lap to the next (m/s per lap, any sign).
-    wind_walk_mps : float
-        Standard deviation of a random-walk step of the wind level per lap (m/s), >= 0.
+    wind_ramp_frac_per_lap : float
+        Change of the wind level from one lap to the next, as a fraction of ``w_0`` per
+        lap, in [-0.1, 0.1] (0.001: +10 % over 100 laps).
+    wind_walk_frac : float
+        Standard deviation of a random-walk step of the wind level per lap, as a fraction
+        of ``w_0``, >= 0.
     wind_bound_frac : float
         The wind level stays within ``w_0 (1 +- wind_bound_frac)``, in [0, 0.9] (default
         0.25).
@@ -89,8 +91,8 @@ class DisturbanceParameters:
         Time-stamp jitter (s, uniform in +-), below half of ``control.dt_s``.
     """
 
-    wind_ramp_mps_per_lap: float = 0.0
-    wind_walk_mps: float = 0.0
+    wind_ramp_frac_per_lap: float = 0.0
+    wind_walk_frac: float = 0.0
     wind_bound_frac: float = 0.25
     gust_std_mps: float = 0.0
     gust_cutoff_hz: float = 0.2
@@ -109,15 +111,13 @@ class DisturbanceParameters:
         ranges = {"wind_bound_frac": (0.0, 0.9), "log_drop_fraction": (0.0, 0.9),
                   "mismatch_tau_v": (-0.5, 0.5), "mismatch_tau_psi": (-0.5, 0.5),
                   "mismatch_polar": (-0.5, 0.5),
-                  "wind_ramp_mps_per_lap": (-math.inf, math.inf)}
+                  "wind_ramp_frac_per_lap": (-0.1, 0.1)}
         for f in fields(self):
             value = getattr(self, f.name)
             low, high = ranges.get(f.name, (0.0, math.inf))
             if isinstance(value, bool) or not isinstance(value, int | float) or not (
                     math.isfinite(value) and low <= value <= high):
-                where = (f"in [{low:g}, {high:g}]" if math.isfinite(high) and f.name
-                         != "wind_ramp_mps_per_lap" else "finite" if low < 0 else
-                         "a finite number >= 0")
+                where = f"in [{low:g}, {high:g}]" if math.isfinite(high) else "a number >= 0"
                 raise ConfigurationError(f"{f.name} must be {where}, got {value!r}")
         if not self.gust_cutoff_hz > 0:
             raise ConfigurationError(f"gust_cutoff_hz must be positive, got "
@@ -132,13 +132,7 @@ class DisturbanceParameters:
     @property
     def wind_varies(self) -> bool:
         """Whether the wind changes (from lap to lap or within a lap)."""
-        return bool(self.wind_ramp_mps_per_lap or self.wind_walk_mps or self.gust_std_mps)
-
-    def scaled(self, factor: float) -> DisturbanceParameters:
-        """Every magnitude times ``factor`` (shape parameters kept)."""
-        keep = ("wind_bound_frac", "gust_cutoff_hz")
-        return replace(self, **{f.name: getattr(self, f.name) * factor for f in fields(self)
-                                if f.name not in keep})
+        return bool(self.wind_ramp_frac_per_lap or self.wind_walk_frac or self.gust_std_mps)
 
 
 @typed_kernel(DYNAMICS_SIGNATURE)
@@ -228,9 +222,10 @@ class WindSchedule(LapSchedule):
         """
         d, w0 = self.d, self.wind_mps
         if lap_index > 0:
-            step = d.wind_ramp_mps_per_lap
-            if d.wind_walk_mps:
-                step += d.wind_walk_mps * rng.standard_normal()
+            step = d.wind_ramp_frac_per_lap
+            if d.wind_walk_frac:
+                step += d.wind_walk_frac * rng.standard_normal()
+            step *= w0
             low, high = w0 * (1 - d.wind_bound_frac), w0 * (1 + d.wind_bound_frac)
             self.level = min(max(self.level + step, low), high)
         if d.gust_std_mps:
