@@ -449,3 +449,15 @@ def test_filter_on_an_angle_column_unwraps_it():
     want = (3.0 + 0.5 * out.time + np.pi) % (2 * np.pi) - np.pi
     wrapped = (out.state[:, 0] - want + np.pi) % (2 * np.pi) - np.pi
     assert np.abs(wrapped).max() < 1e-3
+
+
+def test_zero_phase_lowpass_is_scipys_sosfiltfilt():
+    """The filter with its initial state computed once equals scipy's sosfiltfilt (1e-12)."""
+    from scipy.signal import butter, sosfilt_zi, sosfiltfilt
+
+    from flexilc.core.filtering import zero_phase_lowpass
+
+    x = np.random.default_rng(2).standard_normal((500, 3)).cumsum(axis=0)
+    sos = butter(2, 0.05, output="sos")
+    mine = zero_phase_lowpass(x, sos, sosfilt_zi(sos), 40)
+    assert np.abs(mine - sosfiltfilt(sos, x, axis=0, padtype="odd", padlen=40)).max() < 1e-12

@@ -21,7 +21,7 @@ from flexilc.robustness import (
     scenario_names,
 )
 
-CONTROLLER = ["run.on_update_error=keep_feedforward", "ilc.lap_filter_hz=2"]
+CONTROLLER = ["run.on_update_error=keep_feedforward", "ilc.lap_filter_hz=5"]
 
 
 def _read(path):

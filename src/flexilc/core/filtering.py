@@ -24,17 +24,50 @@ from numpy.typing import NDArray
 from .errors import ConfigurationError, FlexILCError
 from .lap import LapRecord
 
-__all__ = ["filter_lap", "FilteredILC"]
+__all__ = ["filter_lap", "FilteredILC", "zero_phase_lowpass"]
 
 
 @functools.lru_cache(maxsize=16)
-def _butterworth(order: int, cutoff: float) -> NDArray[np.float64]:
-    """Second-order sections of a low-pass Butterworth (cutoff over Nyquist), designed once
-    (1.1 ms, half of the filter's time)."""
-    from scipy.signal import butter
+def _butterworth(order: int, cutoff: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Second-order sections of a low-pass Butterworth (cutoff over Nyquist) and their
+    step-response initial state, designed once: the design costs 1.1 ms, and the initial
+    state is a linear solve, whose BLAS threads then spin on the other core for milliseconds
+    (the update after the filter measured 6.2 ms instead of 1.2 ms when scipy computed it
+    on every call)."""
+    from scipy.signal import butter, sosfilt_zi
 
     sos = butter(order, cutoff, output="sos")
-    return sos
+    return sos, sosfilt_zi(sos)
+
+
+def zero_phase_lowpass(values: NDArray, sos: NDArray, zi: NDArray, pad: int) -> NDArray:
+    """``scipy.signal.sosfiltfilt(sos, values, axis=0, padtype='odd', padlen=pad)``, with the
+    initial state ``zi = sosfilt_zi(sos)`` given (computed once by the caller).
+
+    Parameters
+    ----------
+    values : ndarray, shape (K, c)
+        Columns to filter (K > pad).
+    sos : ndarray, shape (n_sections, 6)
+        The filter's second-order sections.
+    zi : ndarray, shape (n_sections, 2)
+        ``scipy.signal.sosfilt_zi(sos)``.
+    pad : int
+        Samples of odd extension at either end.
+
+    Returns
+    -------
+    ndarray, shape (K, c)
+    """
+    from scipy.signal import sosfilt
+
+    x = np.asarray(values, dtype=float)
+    if pad > 0:
+        x = np.concatenate([2 * x[0] - x[pad:0:-1], x, 2 * x[-1] - x[-2:-pad - 2:-1]])
+    state = zi[:, :, None]
+    y = sosfilt(sos, x, axis=0, zi=state * x[0])[0][::-1]
+    y = sosfilt(sos, y, axis=0, zi=state * y[0])[0][::-1]
+    return y[pad:len(y) - pad] if pad > 0 else y
 
 
 def filter_lap(lap: LapRecord, cutoff_hz: float, *, sample_time: float | None = None,
@@ -69,8 +102,6 @@ def filter_lap(lap: LapRecord, cutoff_hz: float, *, sample_time: float | None = 
     FlexILCError
         A lap too short for the filter.
     """
-    from scipy.signal import sosfiltfilt
-
     t = lap.time
     if len(t) < 2:
         raise FlexILCError(f"filter_lap: the lap has {len(t)} samples")
@@ -96,7 +127,7 @@ def filter_lap(lap: LapRecord, cutoff_hz: float, *, sample_time: float | None = 
     joined = np.concatenate(columns, axis=1)
     resampled = np.stack([np.interp(grid, t, joined[:, j]) for j in range(joined.shape[1])],
                          axis=1)
-    sos = _butterworth(order, cutoff_hz / nyquist).copy()  # scipy wants it writable
+    sos, zi = _butterworth(order, cutoff_hz / nyquist)
     # odd extension over three of the filter's time constants (scipy's default, 9 samples,
     # leaves the start-up transient in the lap: s came out 0.0005 short of 0 at 2 Hz); an
     # odd extension continues a ramp, so s and the positions keep their end values
@@ -104,7 +135,7 @@ def filter_lap(lap: LapRecord, cutoff_hz: float, *, sample_time: float | None = 
     if len(grid) < 2 * order + 2:
         raise FlexILCError(f"filter_lap: {len(grid)} samples on the grid; the filter needs "
                            f"at least {2 * order + 2}")
-    smooth = sosfiltfilt(sos, resampled, axis=0, padtype="odd", padlen=pad)
+    smooth = zero_phase_lowpass(resampled, sos, zi, pad)
     n, m = state.shape[1], lap.input.shape[1]
     x, u = smooth[:, :n], smooth[:, n:n + m]
     if angles:
