@@ -461,3 +461,17 @@ def test_zero_phase_lowpass_is_scipys_sosfiltfilt():
     sos = butter(2, 0.05, output="sos")
     mine = zero_phase_lowpass(x, sos, sosfilt_zi(sos), 40)
     assert np.abs(mine - sosfiltfilt(sos, x, axis=0, padtype="odd", padlen=40)).max() < 1e-12
+
+
+def test_filtered_ends_average_the_noise():
+    """Reflected about a line fitted at each end, the filtered end values keep about
+    1 / sqrt(pad) of white noise (here 0.1 / sqrt(39) = 0.016 rms; bound 0.05 on each end
+    of 20 laps), where scipy's odd extension keeps all of it at the end sample."""
+    rng = np.random.default_rng(5)
+    t = np.arange(0, 2, 0.005)
+    ends = []
+    for _ in range(20):
+        x = (0.3 * t + 0.1 * rng.standard_normal(len(t)))[:, None]
+        out = filter_lap(LapRecord(t, np.hstack([x, x]), np.zeros(len(t))), 5.0)
+        ends.append([out.state[0, 0] - 0.0, out.state[-1, 0] - 0.3 * t[-1]])
+    assert np.abs(ends).max() < 0.05

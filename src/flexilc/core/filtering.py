@@ -40,9 +40,15 @@ def _butterworth(order: int, cutoff: float) -> tuple[NDArray[np.float64], NDArra
     return sos, sosfilt_zi(sos)
 
 
-def zero_phase_lowpass(values: NDArray, sos: NDArray, zi: NDArray, pad: int) -> NDArray:
+def zero_phase_lowpass(values: NDArray, sos: NDArray, zi: NDArray, pad: int,
+                       end_fit: bool = False) -> NDArray:
     """``scipy.signal.sosfiltfilt(sos, values, axis=0, padtype='odd', padlen=pad)``, with the
     initial state ``zi = sosfilt_zi(sos)`` given (computed once by the caller).
+
+    The odd extension reflects the signal about its end samples, so the filtered ends keep
+    those samples' noise. With ``end_fit`` it reflects about a straight line fitted to the
+    ``pad + 1`` samples at each end instead: a ramp is still continued, and the end values
+    are averaged over the fit (with white noise, ``1 / sqrt(pad)`` of it is left at the end).
 
     Parameters
     ----------
@@ -54,6 +60,8 @@ def zero_phase_lowpass(values: NDArray, sos: NDArray, zi: NDArray, pad: int) -> 
         ``scipy.signal.sosfilt_zi(sos)``.
     pad : int
         Samples of odd extension at either end.
+    end_fit : bool
+        Reflect about a line fitted at each end instead of the end samples.
 
     Returns
     -------
@@ -63,11 +71,23 @@ def zero_phase_lowpass(values: NDArray, sos: NDArray, zi: NDArray, pad: int) -> 
 
     x = np.asarray(values, dtype=float)
     if pad > 0:
-        x = np.concatenate([2 * x[0] - x[pad:0:-1], x, 2 * x[-1] - x[-2:-pad - 2:-1]])
+        first, last = x[0], x[-1]
+        if end_fit:
+            first, last = _line_end(x[:pad + 1][::-1]), _line_end(x[-pad - 1:])
+        x = np.concatenate([2 * first - x[pad:0:-1], x, 2 * last - x[-2:-pad - 2:-1]])
     state = zi[:, :, None]
     y = sosfilt(sos, x, axis=0, zi=state * x[0])[0][::-1]
     y = sosfilt(sos, y, axis=0, zi=state * y[0])[0][::-1]
     return y[pad:len(y) - pad] if pad > 0 else y
+
+
+def _line_end(x: NDArray) -> NDArray:
+    """Value at the last sample of the least-squares line through the rows of ``x``."""
+    k = np.arange(len(x), dtype=float)
+    k -= k.mean()
+    mean = x.mean(axis=0)
+    slope = (k @ (x - mean)) / (k @ k) if len(x) > 1 else 0.0 * mean
+    return mean + slope * k[-1]
 
 
 def filter_lap(lap: LapRecord, cutoff_hz: float, *, sample_time: float | None = None,
@@ -135,7 +155,7 @@ def filter_lap(lap: LapRecord, cutoff_hz: float, *, sample_time: float | None = 
     if len(grid) < 2 * order + 2:
         raise FlexILCError(f"filter_lap: {len(grid)} samples on the grid; the filter needs "
                            f"at least {2 * order + 2}")
-    smooth = zero_phase_lowpass(resampled, sos, zi, pad)
+    smooth = zero_phase_lowpass(resampled, sos, zi, pad, end_fit=True)
     n, m = state.shape[1], lap.input.shape[1]
     x, u = smooth[:, :n], smooth[:, n:n + m]
     if angles:
