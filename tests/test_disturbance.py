@@ -464,14 +464,21 @@ def test_zero_phase_lowpass_is_scipys_sosfiltfilt():
 
 
 def test_filtered_ends_average_the_noise():
-    """Reflected about a line fitted at each end, the filtered end values keep about
-    1 / sqrt(pad) of white noise (here 0.1 / sqrt(39) = 0.016 rms; bound 0.05 on each end
-    of 20 laps), where scipy's odd extension keeps all of it at the end sample."""
+    """Reflected about a line fitted to the pad + 1 = 39 samples at each end (5 Hz at
+    200 Hz), the filtered end values keep about 2 / sqrt(39) = 0.32 of white noise (a fitted
+    line's end value), where scipy's odd extension keeps the end sample's. Over 40 ends of
+    std 0.1: rms below 0.05, and below 60 % of the odd extension's."""
+    from scipy.signal import butter, sosfiltfilt
+
     rng = np.random.default_rng(5)
     t = np.arange(0, 2, 0.005)
-    ends = []
+    sos = butter(2, 5.0 / 100.0, output="sos")
+    fit, odd = [], []
     for _ in range(20):
-        x = (0.3 * t + 0.1 * rng.standard_normal(len(t)))[:, None]
-        out = filter_lap(LapRecord(t, np.hstack([x, x]), np.zeros(len(t))), 5.0)
-        ends.append([out.state[0, 0] - 0.0, out.state[-1, 0] - 0.3 * t[-1]])
-    assert np.abs(ends).max() < 0.05
+        x = 0.3 * t + 0.1 * rng.standard_normal(len(t))
+        out = filter_lap(LapRecord(t, np.stack([x, x], axis=1), np.zeros(len(t))), 5.0)
+        fit += [out.state[0, 0], out.state[-1, 0] - 0.3 * t[-1]]
+        plain = sosfiltfilt(sos, x, padtype="odd", padlen=38)
+        odd += [plain[0], plain[-1] - 0.3 * t[-1]]
+    rms_fit, rms_odd = np.sqrt(np.mean(np.square(fit))), np.sqrt(np.mean(np.square(odd)))
+    assert rms_fit < 0.05 and rms_fit < 0.6 * rms_odd

@@ -48,7 +48,8 @@ def zero_phase_lowpass(values: NDArray, sos: NDArray, zi: NDArray, pad: int,
     The odd extension reflects the signal about its end samples, so the filtered ends keep
     those samples' noise. With ``end_fit`` it reflects about a straight line fitted to the
     ``pad + 1`` samples at each end instead: a ramp is still continued, and the end values
-    are averaged over the fit (with white noise, ``1 / sqrt(pad)`` of it is left at the end).
+    are averaged over the fit (a fitted line's end value keeps about ``2 / sqrt(pad)`` of white
+    noise).
 
     Parameters
     ----------
