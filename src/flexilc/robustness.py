@@ -23,7 +23,8 @@ Columns of ``robustness.csv`` (:data:`COLUMNS`):
   jitters, gives ~0; one that walks away keeps a steady value (the default ``du_lim_deg`` of
   1 deg bounds it);
 * ``max_prediction_error_m``: the largest distance, over laps 2.., between the position the
-  update predicted for the lap and the position flown, on the path grid;
+  update predicted for the lap and the position flown, on the path grid (NaN when no update
+  predicted a lap flown: every one failed);
 * ``median_update_ms``: median wall time of the updates (the lap filter included);
 * ``stopped_reason``: ``completed``, or what stopped the run; ``(N updates failed)``
   appended when updates failed and the run went on with the last feedforward.
@@ -172,7 +173,7 @@ def run_scenario(config: RunConfig, scenario: str, level: str, seed: int,
                          disturbance=disturbance)
     case, simulator, ilc = build_run(run_config)
     n_waypoints = len(case.params.waypoints)
-    state = dict(violations=0, worst=0.0, prediction=0.0, failed=0)
+    state = dict(violations=0, worst=0.0, prediction=float("nan"), failed=0)
     ears, feedforwards, update_ms = [], [], []
     previous = {"predicted": None}
 
@@ -189,7 +190,7 @@ def run_scenario(config: RunConfig, scenario: str, level: str, seed: int,
             s_nodes = np.linspace(0.0, 1.0, predicted.shape[0])
             actual = reparameterize(flown.path_position, flown.state[:, :2], s_nodes)
             error = np.linalg.norm(actual - predicted[:, :2], axis=1).max()
-            state["prediction"] = max(state["prediction"], float(error))
+            state["prediction"] = float(np.fmax(state["prediction"], error))
         if lap.update is not None:
             update_ms.append(lap.update.total_ms)
             previous["predicted"] = lap.update.state_predicted
@@ -213,7 +214,7 @@ def run_scenario(config: RunConfig, scenario: str, level: str, seed: int,
                worst_box_miss_m=state["worst"], ear_first=ear_first, ear_last=ear_last,
                ear_gain_pct=100.0 * (ear_last / ear_first - 1.0) if ears else float("nan"),
                gain_vs_nominal=float("nan"), feedforward_drift=_feedforward_drift(feedforwards),
-               max_prediction_error_m=state["prediction"] if len(ears) > 1 else float("nan"),
+               max_prediction_error_m=state["prediction"],
                median_update_ms=float(np.median(update_ms)) if update_ms else float("nan"),
                stopped_reason=reason.replace("\n", " "))
     return ScenarioRun(row, ears, disturbance)
