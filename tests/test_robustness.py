@@ -105,3 +105,21 @@ def test_feedforward_drift_is_the_net_change_per_lap():
     jitter = [np.full(10, (k % 2) * step) for k in range(16)]  # M = 2
     assert _feedforward_drift(jitter) == pytest.approx(0.0)
     assert math.isnan(_feedforward_drift([np.zeros(3)]))
+
+
+def test_flexilc_run_flies_the_disturbed_world_and_refuses_to_resume_it(tmp_path, capsys):
+    """`flexilc run` with [disturbance]: laps.csv has a row a lap, trajectories.csv the lap
+    as logged (30 % of the samples dropped: fewer rows than lap_time / dt); --resume is
+    refused, naming the reason."""
+    out = tmp_path / "run"
+    code = main(["run", "--laps", "2", "--mode", "continuous", "--quiet", "--out", str(out),
+                 "--set", "disturbance.log_drop_fraction=0.3", "--set",
+                 "disturbance.gust_std_mps=0.4", "--set", "ilc.lap_filter_hz=5"])
+    assert code == 0
+    _, laps = _read(out / "laps.csv")
+    _, trajectories = _read(out / "trajectories.csv")
+    assert len(laps) == 2
+    rows_lap1 = sum(r["lap"] == "1" for r in trajectories)
+    assert rows_lap1 < 0.8 * float(laps[0]["lap_time_s"]) / 0.005
+    assert main(["run", "--resume", str(out), "--laps", "3"]) == 2
+    assert "cannot be resumed" in capsys.readouterr().err
