@@ -482,3 +482,33 @@ def test_filtered_ends_average_the_noise():
         odd += [plain[0], plain[-1] - 0.3 * t[-1]]
     rms_fit, rms_odd = np.sqrt(np.mean(np.square(fit))), np.sqrt(np.mean(np.square(odd)))
     assert rms_fit < 0.05 and rms_fit < 0.6 * rms_odd
+
+
+def test_filtered_ilc_can_leave_the_feedforward_unfiltered(case):
+    """feedback_only: the input handed on is u_ff(s) + lowpass(u - u_ff(s)); a lap flown
+    with no feedback at all keeps the reference's feedforward exactly (to 1e-12 rad), where
+    filtering the whole input rounds the bang-bang steps of a learned feedforward off."""
+    from types import SimpleNamespace
+
+    from flexilc.core import Feedforward, Reference
+
+    seen = []
+
+    class Recorder:
+        plant = case.ilc.plant
+
+        def update(self, lap, reference, next_initial_state=None):
+            seen.append(lap)
+            return SimpleNamespace(timings_ms={"total": 0.0})
+
+    steps = 200
+    jagged = 0.1 * (-1.0) ** np.arange(steps)[:, None]  # bang-bang along the path
+    reference = Reference(case.path, Feedforward(jagged, 0.0025, 0.005, "linear"))
+    t = np.linspace(0.0, 15.0, 3001)
+    s = np.linspace(-0.001, 1.001, 3001)
+    lap = LapRecord(t, np.zeros((3001, 4)) + s[:, None], reference.feedforward(s), s)
+    FilteredILC(Recorder(), 5.0, feedback_only=True).update(lap, reference)
+    FilteredILC(Recorder(), 5.0).update(lap, reference)
+    kept, rounded = seen
+    assert np.abs(kept.input - reference.feedforward(kept.path_position)).max() < 1e-12
+    assert np.abs(rounded.input - reference.feedforward(rounded.path_position)).max() > 0.05

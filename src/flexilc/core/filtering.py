@@ -188,14 +188,23 @@ class FilteredILC:
         Butterworth order (zero phase: applied twice).
     angle_columns : sequence of int, optional
         Angle states; default the plant's ``angle_states``.
+    feedback_only : bool
+        Filter only the feedback part of the input, ``u - u_ff(s)``, with ``u_ff`` the
+        reference's feedforward. False (default) filters the whole input, which also rounds
+        off what the last updates learned, on every lap (a Q-filter, in ILC terms): measured
+        over 100 continuous laps (docs/robustness.md) it keeps severe gusts at a 43.6 % gain
+        where filtering the feedback alone falls to 21.8 % (worst miss 1.0 m), at the price of
+        2 points of the nominal gain.
     """
 
     def __init__(self, ilc, cutoff_hz: float, order: int = 2,
-                 angle_columns: Sequence[int] | None = None) -> None:
+                 angle_columns: Sequence[int] | None = None,
+                 feedback_only: bool = False) -> None:
         if not (math.isfinite(cutoff_hz) and cutoff_hz > 0):
             raise ConfigurationError(f"FilteredILC: cutoff_hz must be positive, got "
                                      f"{cutoff_hz!r}")
         self.ilc, self.cutoff_hz, self.order = ilc, float(cutoff_hz), int(order)
+        self.feedback_only = bool(feedback_only)
         plant_angles = getattr(ilc.plant, "angle_states", ()) or ()
         self.angle_columns = tuple(plant_angles if angle_columns is None else angle_columns)
 
@@ -222,8 +231,21 @@ class FilteredILC:
             With the filter's wall time in ``timings_ms['filter']`` (and in the total).
         """
         t0 = _time.perf_counter()
-        filtered = filter_lap(lap, self.cutoff_hz, order=self.order,
-                              angle_columns=self.angle_columns)
+        if self.feedback_only and lap.path_position is not None:
+            # the controller knows the feedforward it flew exactly: only the feedback part
+            # of the input carries measurement noise, and filtering the feedforward too would
+            # round off what the last updates learned, on every lap again
+            ff = reference.feedforward
+            lap = LapRecord(lap.time, lap.state, lap.input - ff(lap.path_position),
+                            lap.path_position)
+            filtered = filter_lap(lap, self.cutoff_hz, order=self.order,
+                                  angle_columns=self.angle_columns)
+            filtered = LapRecord(filtered.time, filtered.state,
+                                 filtered.input + ff(filtered.path_position),
+                                 filtered.path_position)
+        else:
+            filtered = filter_lap(lap, self.cutoff_hz, order=self.order,
+                                  angle_columns=self.angle_columns)
         filter_ms = (_time.perf_counter() - t0) * 1e3
         update = self.ilc.update(filtered, reference, next_initial_state)
         update.timings_ms["filter"] = filter_ms
