@@ -304,8 +304,11 @@ def test_off_by_default_is_the_undisturbed_simulator_bit_for_bit(case):
             assert np.array_equal(getattr(lap, name), getattr(clean, name))
 
 
-def test_same_seed_same_numbers_other_seed_other_numbers(case):
+def test_same_seed_same_numbers_other_seed_other_numbers():
+    """A fresh case each run: the LP restarts from the previous lap's basis, so a run that
+    follows another in the same updater may land on another vertex of a degenerate LP."""
     def run(seed):
+        case = build_awe_case()
         sim = disturbed_simulator(case, EVERYTHING, seed)
         result = run_laps(sim, FilteredILC(case.ilc, 2.0), case.initial_reference,
                           case.initial_state, 3, "continuous", on_update_error="keep_feedforward")
