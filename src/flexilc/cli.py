@@ -117,7 +117,7 @@ def _cmd_robustness(args) -> int:
     config = load_config(args.config, args.set)
     print(f"flexilc: robustness table, {args.laps} laps x {args.seeds} seeds a scenario, "
           f"continuous operation -> {args.out}")
-    shown = COLUMNS[:-1]
+    shown = [c for c in COLUMNS[:-1] if c != "gain_vs_nominal"]  # known once nominal ran
     print(" ".join(f"{c[:10]:>10}" for c in shown))
 
     def on_row(row):

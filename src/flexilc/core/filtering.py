@@ -234,15 +234,13 @@ class FilteredILC:
         lead = int(getattr(lap, "n_lead_in", 0))
         if lead and lap.path_position is not None and len(lap.time) > lead + 2:
             # the lead-in row is the previous lap's last step, flown with the previous
-            # feedforward: filtered with this lap it would smear the jump of the input at
-            # the lap boundary into step 0 (a turn of 40 deg that was never commanded, which
-            # a turn-rate row then cannot meet); it is handed on as logged
-            head = LapRecord(lap.time[:lead], lap.state[:lead], lap.input[:lead],
-                             lap.path_position[:lead])
+            # feedforward: filtered with this lap it smears the input's jump at the lap
+            # boundary into step 0 (a turn of 40 deg that was never commanded, which a
+            # turn-rate row cannot meet), and kept as logged it brings the measurement
+            # noise back to s = 0. It is left out: the lap proper starts within a sample of
+            # s = 0, and the update extrapolates up to half a path step
             lap = LapRecord(lap.time[lead:], lap.state[lead:], lap.input[lead:],
                             lap.path_position[lead:])
-        else:
-            head = None
         if self.feedback_only and lap.path_position is not None:
             # the controller knows the feedforward it flew exactly: only the feedback part
             # of the input carries measurement noise, and filtering the feedforward too would
@@ -258,13 +256,6 @@ class FilteredILC:
         else:
             filtered = filter_lap(lap, self.cutoff_hz, order=self.order,
                                   angle_columns=self.angle_columns)
-        if head is not None:
-            keep = head.path_position < filtered.path_position[0]
-            filtered = LapRecord(np.concatenate([head.time[keep], filtered.time]),
-                                 np.concatenate([head.state[keep], filtered.state]),
-                                 np.concatenate([head.input[keep], filtered.input]),
-                                 np.concatenate([head.path_position[keep],
-                                                 filtered.path_position]))
         filter_ms = (_time.perf_counter() - t0) * 1e3
         update = self.ilc.update(filtered, reference, next_initial_state)
         update.timings_ms["filter"] = filter_ms

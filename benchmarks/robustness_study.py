@@ -1,0 +1,99 @@
+"""The controller studies of docs/robustness.md: one scenario of ``flexilc robustness``
+(100 continuous laps, seed 0) under several controllers, one markdown row per run.
+
+    python benchmarks/robustness_study.py filter    # ilc.lap_filter_hz off, 2, 5, 10 Hz
+    python benchmarks/robustness_study.py slack     # soft boxes, the turn-rate row, Q-filter
+    python benchmarks/robustness_study.py long      # 500 laps, moderate noise, per 100 laps
+
+Every controller starts from examples/robustness.toml (keep the feedforward on a failed
+update, the 5 Hz lap filter, soft boxes at 100) with the changes named in its row.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from flexilc.cases.awe import flown_lap_metrics
+from flexilc.config import load_config
+from flexilc.core import FilteredILC, run_laps
+from flexilc.robustness import run_scenario
+from flexilc.runner import build_run
+
+CONFIG = Path(__file__).resolve().parent.parent / "examples" / "robustness.toml"
+HEADER = ("| scenario | controller | EAR gain % | worst miss (m) | box misses | prediction error "
+          "(m) | failed updates | stopped |\n|---|---|---:|---:|---:|---:|---:|---|")
+STUDIES = {
+    "filter": [(scenario, level, f"lap_filter_hz = {hz:g}" if hz else "no lap filter",
+                [f"ilc.lap_filter_hz={hz}"])
+               for scenario, level in (("nominal", "-"), ("noise", "moderate"),
+                                       ("noise", "severe"), ("gusts", "moderate"),
+                                       ("gusts", "severe"))
+               for hz in (0, 2, 5, 10)],
+    "slack": [(scenario, level, name, changes)
+              for scenario, level in (("nominal", "-"), ("gusts", "severe"),
+                                      ("actuation", "moderate"), ("all", "moderate"))
+              for name, changes in (
+                  ("hard boxes", ["ilc.box_slack_penalty=0"]),
+                  ("box_slack_penalty = 10", ["ilc.box_slack_penalty=10"]),
+                  ("box_slack_penalty = 100", []),
+                  ("+ turn_rate_max_rad_s = 2", ["constraints.turn_rate_max_rad_s=2"]))],
+}
+
+
+def _failed(reason: str) -> int:
+    found = re.search(r"\((\d+) updates failed\)", reason)
+    return int(found.group(1)) if found else 0
+
+
+def _row(scenario: str, level: str, name: str, changes: list[str]) -> str:
+    config = load_config(CONFIG, changes)
+    r = run_scenario(config, scenario, "moderate" if level == "-" else level, 0, 100).row
+    stopped = "completed" if r["stopped_reason"].startswith("completed") else \
+        r["stopped_reason"].split(":")[0]
+    error = r["max_prediction_error_m"]
+    return (f"| {scenario}{'' if level == '-' else ', ' + level} | {name} | "
+            f"{r['ear_gain_pct']:.1f} | {r['worst_box_miss_m']:.3f} | {r['box_violations']} | "
+            f"{'—' if math.isnan(error) else f'{error:.3f}'} | {_failed(r['stopped_reason'])} | "
+            f"{stopped} |")
+
+
+def long_run(laps: int = 500) -> None:
+    """The noisy continuous run of examples/robustness_long.toml, whole-input filter and
+    feedback-only filter, per 100 laps."""
+    config = load_config(CONFIG.parent / "robustness_long.toml")
+    print("| filter | " + " | ".join(f"EAR laps {a + 1}-{a + 100}" for a in range(0, laps, 100))
+          + " | failed updates |\n|---|" + "---:|" * (laps // 100 + 1))
+    for feedback_only in (False, True):
+        case, simulator, _ = build_run(config)
+        ilc = FilteredILC(case.ilc, config.lap_filter_hz, feedback_only=feedback_only)
+        ears, failed = [], []
+
+        def on_lap(lap, ears=ears, failed=failed, case=case):
+            ears.append(flown_lap_metrics(case, lap).ear)
+            failed.append(lap.update is None)
+
+        run_laps(simulator, ilc, case.initial_reference, case.initial_state, laps,
+                 "continuous", on_lap, keep_laps=1, on_update_error="keep_feedforward")
+        means = [np.mean(ears[a:a + 100]) for a in range(0, laps, 100)]
+        name = "feedback part only" if feedback_only else "whole input (default)"
+        print(f"| {name} | " + " | ".join(f"{m:.3f}" for m in means) + f" | {sum(failed)} |",
+              flush=True)
+
+
+def main(argv: list[str]) -> None:
+    study = argv[1] if len(argv) > 1 else "filter"
+    if study == "long":
+        long_run()
+        return
+    print(HEADER)
+    for item in STUDIES[study]:
+        print(_row(*item), flush=True)
+
+
+if __name__ == "__main__":
+    main(sys.argv)
