@@ -4,6 +4,8 @@
     python benchmarks/robustness_study.py filter    # ilc.lap_filter_hz off, 2, 5, 10 Hz
     python benchmarks/robustness_study.py slack     # soft boxes, the turn-rate row, Q-filter
     python benchmarks/robustness_study.py long      # 500 laps, moderate noise, per 100 laps
+    python benchmarks/robustness_study.py memory    # the same run as flexilc run writes it:
+                                                    # peak RSS and drift per 100 laps
 
 Every controller starts from examples/robustness.toml (keep the feedforward on a failed
 update, the 5 Hz lap filter, soft boxes at 100) with the changes named in its row.
@@ -85,10 +87,49 @@ def long_run(laps: int = 500) -> None:
               flush=True)
 
 
+def memory_run(out: str = "runs/noise500", laps: int = 500) -> None:
+    """examples/robustness_long.toml through run_to_folder (as ``flexilc run`` without the
+    figures): peak RSS after lap 10, 50, 100, ..., and per 100 laps the EAR, the failed
+    updates, the box misses and the feedforward drift (as in robustness.csv, M = 19)."""
+    import csv
+    import resource
+
+    from flexilc.runner import run_to_folder
+
+    config = load_config(CONFIG.parent / "robustness_long.toml", laps=laps)
+    marks, count = {}, [0]
+
+    def lap_done():
+        count[0] += 1
+        if count[0] in (10, 50) or count[0] % 100 == 0:
+            marks[count[0]] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+    run_to_folder(config, out, how="overwrite", on_lap_done=lap_done)
+    print("peak RSS: " + ", ".join(f"lap {k}: {v:.0f} MB" for k, v in marks.items()))
+    rows = list(csv.DictReader(open(Path(out) / "laps.csv")))
+    feedforward: dict[int, list[float]] = {}
+    for r in csv.DictReader(open(Path(out) / "iterations.csv")):
+        feedforward.setdefault(int(r["lap"]), []).append(float(r["u_ff_rad"]))
+    F = np.array([feedforward[k] for k in sorted(feedforward)])
+    print("| laps | mean EAR | failed updates | box misses | worst miss (m) | feedforward drift "
+          "(deg/lap) |\n|---|---:|---:|---:|---:|---:|")
+    for a in range(0, len(rows), 100):
+        b = min(a + 100, len(rows))
+        drift = math.degrees(np.sqrt(np.mean((F[b - 1] - F[b - 20]) ** 2))) / 19
+        window = rows[a:b]
+        print(f"| {a + 1}-{b} | {np.mean([float(r['ear']) for r in window]):.3f} | "
+              f"{sum(r['lp_status'] == 'not solved' for r in window)} | "
+              f"{sum(4 - int(r['waypoints_inside']) for r in window)} | "
+              f"{max(float(r['max_waypoint_miss_m']) for r in window):.3f} | {drift:.3f} |")
+
+
 def main(argv: list[str]) -> None:
     study = argv[1] if len(argv) > 1 else "filter"
     if study == "long":
         long_run()
+        return
+    if study == "memory":
+        memory_run()
         return
     print(HEADER)
     for item in STUDIES[study]:
