@@ -584,6 +584,7 @@ class EconomicLP:
         lim = _per_input(problem.du_limit, m, "du_limit")
         self._du_limit = lim
         self._du_lo = np.tile(-lim, N)  # eq. (26), flattened like du
+        self._du_limit_now = None  # a solve's own |du| bound (solve's du_limit)
         self._du_hi = np.tile(lim, N)
         self._u_lower = (None if problem.input_lower is None else
                          _per_input(problem.input_lower, m, "input_lower"))
@@ -796,6 +797,7 @@ class EconomicLP:
         u_feedforward: NDArray[np.float64] | None = None,
         Ad_free: NDArray[np.float64] | None = None,
         objective_weights: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+        du_limit: float | ArrayLike | None = None,
     ) -> LPResult:
         """Solve the LP about a nominal lap.
 
@@ -826,6 +828,9 @@ class EconomicLP:
             ``(Psi_x, Psi_u)`` of shapes (N+1, n) and (N, m) for this lap, replacing the
             problem's; required when its objective is a :class:`LapObjective` (from its
             ``linearize``).
+        du_limit : float or array_like, shape (m,), optional
+            This solve's bound ``|du| <= du_limit`` instead of the problem's (a step rule
+            that changes the limit from lap to lap, :class:`~flexilc.core.TrustRegion`).
 
         Returns
         -------
@@ -850,6 +855,7 @@ class EconomicLP:
             raise ValueError(f"unknown LP build method {method!r}; use 'adjoint', 'full' or "
                              f"'sparse'")
         self._set_objective(objective_weights)
+        self._du_limit_now = du_limit  # this solve's |du| bound (None: the problem's)
         if self.n_node_rows:
             self._lap_node_rows(x_nominal)
         if method == "sparse" or (method == "adjoint" and self.n_node_rows):
@@ -861,7 +867,7 @@ class EconomicLP:
     def _input_columns(self, u_nominal, u_feedforward):
         """Bounds of the du columns (eq. 26, absolute input bounds, feedforward change)."""
         m = self.n_inputs
-        col_lo, col_hi = self._column_bounds(u_nominal)
+        col_lo, col_hi = self._column_bounds(u_nominal, self._du_limit_now)
         if self._ff_limit is not None:
             col_lo, col_hi = self._feedforward_change_bounds(u_nominal, u_feedforward, col_lo,
                                                              col_hi)
@@ -1175,9 +1181,14 @@ class EconomicLP:
                        f"steps of input {j})")
         return out
 
-    def _column_bounds(self, u_nominal: NDArray[np.float64]
+    def _column_bounds(self, u_nominal: NDArray[np.float64], du_limit=None
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         lo, hi = self._du_lo, self._du_hi
+        if du_limit is not None:
+            lim = _per_input(du_limit, self.n_inputs, "du_limit")
+            if not np.all(lim >= 0):  # NaN included
+                raise ConfigurationError(f"du_limit must be non-negative, got {du_limit}")
+            lo, hi = np.tile(-lim, self.n_steps), np.tile(lim, self.n_steps)
         if self._u_lower is not None:
             lo = np.maximum(lo, (self._u_lower - u_nominal).ravel())
         if self._u_upper is not None:
