@@ -123,3 +123,23 @@ def test_flexilc_run_flies_the_disturbed_world_and_refuses_to_resume_it(tmp_path
     assert rows_lap1 < 0.8 * float(laps[0]["lap_time_s"]) / 0.005
     assert main(["run", "--resume", str(out), "--laps", "3"]) == 2
     assert "cannot be resumed" in capsys.readouterr().err
+
+
+def test_prediction_error_survives_a_lap_that_stands_still_along_the_path(monkeypatch):
+    """A flown lap whose path position repeats a value (a hairpin) is compared on the samples
+    that move forwards instead of stopping the table (it did, with the trust region)."""
+    import flexilc.robustness as robustness
+    from flexilc.core import DisturbedSimulator
+
+    real = DisturbedSimulator.simulate_lap
+
+    def stalling(self, *args, **kwargs):
+        lap = real(self, *args, **kwargs)
+        s = lap.flown.path_position.copy()
+        s[200] = s[199]
+        lap.flown.path_position = s
+        return lap
+
+    monkeypatch.setattr(DisturbedSimulator, "simulate_lap", stalling)
+    run = robustness.run_scenario(load_config(None, CONTROLLER), "noise", "moderate", 0, 3)
+    assert run.row["laps_completed"] == 3 and run.row["max_prediction_error_m"] < 0.2

@@ -188,7 +188,11 @@ def run_scenario(config: RunConfig, scenario: str, level: str, seed: int,
         predicted = previous["predicted"]
         if predicted is not None:
             s_nodes = np.linspace(0.0, 1.0, predicted.shape[0])
-            actual = reparameterize(flown.path_position, flown.state[:, :2], s_nodes)
+            # a lap flown through a hairpin can stand still along the path: the samples that
+            # do not move forwards are left out of the comparison
+            s_flown = flown.path_position
+            ahead = np.r_[True, s_flown[1:] > np.maximum.accumulate(s_flown)[:-1]]
+            actual = reparameterize(s_flown[ahead], flown.state[ahead, :2], s_nodes)
             error = np.linalg.norm(actual - predicted[:, :2], axis=1).max()
             state["prediction"] = float(np.fmax(state["prediction"], error))
         if lap.update is not None:
