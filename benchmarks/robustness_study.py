@@ -69,7 +69,7 @@ def long_run(laps: int = 500) -> None:
     feedback-only filter, per 100 laps."""
     config = load_config(CONFIG.parent / "robustness_long.toml")
     print("| filter | " + " | ".join(f"EAR laps {a + 1}-{a + 100}" for a in range(0, laps, 100))
-          + " | failed updates |\n|---|" + "---:|" * (laps // 100 + 1))
+          + " | failed updates | laps flown |\n|---|" + "---:|" * (laps // 100 + 2))
     for feedback_only in (False, True):
         case, simulator, _ = build_run(config)
         ilc = FilteredILC(case.ilc, config.lap_filter_hz, feedback_only=feedback_only)
@@ -79,12 +79,15 @@ def long_run(laps: int = 500) -> None:
             ears.append(flown_lap_metrics(case, lap).ear)
             failed.append(lap.update is None)
 
-        run_laps(simulator, ilc, case.initial_reference, case.initial_state, laps,
-                 "continuous", on_lap, keep_laps=1, on_update_error="keep_feedforward")
-        means = [np.mean(ears[a:a + 100]) for a in range(0, laps, 100)]
+        result = run_laps(simulator, ilc, case.initial_reference, case.initial_state, laps,
+                          "continuous", on_lap, keep_laps=1,
+                          on_update_error="keep_feedforward")
+        means = [f"{np.mean(ears[a:a + 100]):.3f}" if len(ears) > a else "—"
+                 for a in range(0, laps, 100)]
         name = "feedback part only" if feedback_only else "whole input (default)"
-        print(f"| {name} | " + " | ".join(f"{m:.3f}" for m in means) + f" | {sum(failed)} |",
-              flush=True)
+        flown = str(len(ears)) + ("" if result.error is None else
+                                  f" ({type(result.error).__name__})")
+        print(f"| {name} | " + " | ".join(means) + f" | {sum(failed)} | {flown} |", flush=True)
 
 
 def memory_run(out: str = "runs/noise500", laps: int = 500) -> None:
