@@ -192,9 +192,9 @@ class FilteredILC:
         Filter only the feedback part of the input, ``u - u_ff(s)``, with ``u_ff`` the
         reference's feedforward. False (default) filters the whole input, which also rounds
         off what the last updates learned, on every lap (a Q-filter, in ILC terms): measured
-        over 100 continuous laps (docs/robustness.md) it keeps severe gusts at a 43.6 % gain
-        where filtering the feedback alone falls to 21.8 % (worst miss 1.0 m), at the price of
-        2 points of the nominal gain.
+        in continuous operation (docs/robustness.md) it flies 100 laps of severe gusts where
+        filtering the feedback alone loses the path at lap 93, and 500 noisy laps where the
+        latter loses it at lap 128, at the price of about a point of the nominal gain.
     """
 
     def __init__(self, ilc, cutoff_hz: float, order: int = 2,
