@@ -308,7 +308,11 @@ def run_robustness(config: RunConfig, out: str | Path, laps: int = 100, seeds: i
 
 
 def plot_robustness(runs: list[ScenarioRun], path: str | Path) -> Path:
-    """EAR against lap for every scenario (mean over the seeds), moderate and severe panels.
+    """EAR against lap for every scenario, relative to lap 1 (mean over the seeds still
+    flying at that lap), a panel per level; the nominal run in both.
+
+    Relative, because a mismatched polar or another wind level moves the EAR of every lap
+    (lap 1 included) and the seeds differ in it: the ratio is what the learning gained.
 
     Parameters
     ----------
@@ -326,23 +330,28 @@ def plot_robustness(runs: list[ScenarioRun], path: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
-    groups: dict[tuple[str, str], list[list[float]]] = {}
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
+    groups: dict[tuple[str, str], list[np.ndarray]] = {}
     for r in runs:
-        groups.setdefault((r.row["scenario"], r.row["level"]), []).append(r.ear)
+        if r.ear:
+            groups.setdefault((r.row["scenario"], r.row["level"]), []).append(
+                np.asarray(r.ear) / r.ear[0])
     for ax, level in zip(axes, LEVELS, strict=True):
         for (name, lv), ears in groups.items():
             if lv not in (level, "-"):
                 continue
-            n = min(len(e) for e in ears)
-            mean = np.mean([e[:n] for e in ears], axis=0)
+            n = max(len(e) for e in ears)
+            padded = np.full((len(ears), n), np.nan)
+            for i, e in enumerate(ears):
+                padded[i, :len(e)] = e
+            mean = np.nanmean(padded, axis=0)
             style = dict(color="black", linewidth=2.0) if name == NOMINAL else {}
             ax.plot(np.arange(1, n + 1), mean, label=name, **style)
-        ax.set_title(f"{level} disturbances (mean over seeds)")
+        ax.set_title(f"{level} disturbances (mean over the seeds flying)")
         ax.set_xlabel("lap")
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("EAR (lap's wind)")
-    axes[1].legend(fontsize=8, loc="lower right")
+    axes[0].set_ylabel("EAR / EAR of lap 1 (lap's wind)")
+    axes[1].legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
