@@ -1,4 +1,5 @@
-"""Command line: ``flexilc run``, ``plot``, ``bench``, ``optimum``, ``compare``."""
+"""Command line: ``flexilc run``, ``plot``, ``bench``, ``optimum``, ``compare``,
+``robustness``."""
 
 from __future__ import annotations
 
@@ -110,6 +111,27 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_robustness(args) -> int:
+    from .config import load_config
+    from .robustness import COLUMNS, run_robustness
+
+    config = load_config(args.config, args.set)
+    print(f"flexilc: robustness table, {args.laps} laps x {args.seeds} seeds a scenario, "
+          f"continuous operation -> {args.out}")
+    shown = [c for c in COLUMNS[:-1] if c != "gain_vs_nominal"]  # known once nominal ran
+    print(" ".join(f"{c[:10]:>10}" for c in shown))
+
+    def on_row(row):
+        print(" ".join(f"{row[c]:>10.4g}" if isinstance(row[c], float) else f"{row[c]!s:>10}"
+                       for c in shown), row["stopped_reason"])
+
+    run_robustness(config, args.out, laps=args.laps, seeds=args.seeds,
+                   scenarios=args.scenarios.split(",") if args.scenarios else None,
+                   workers=args.workers, on_row=on_row)
+    print(f"robustness.csv, robustness.json and robustness.png written to {args.out}")
+    return 0
+
+
 def _cmd_optimum(args) -> int:
     from .config import load_config
     from .optimum import best_lap, write_optimum
@@ -214,6 +236,15 @@ def main(argv: list[str] | None = None) -> int:
                          help="intervals of the bound's optimal-control grid")
     compare.add_argument("--overwrite", action="store_true",
                          help="replace the comparison already in --out")
+    robust = sub.add_parser("robustness", help="scenario table: learning under disturbances")
+    robust.add_argument("config", nargs="?", help="configuration TOML of the controller")
+    robust.add_argument("--laps", type=int, default=100, help="laps a run (default 100)")
+    robust.add_argument("--seeds", type=int, default=3, help="seeds a scenario (default 3)")
+    robust.add_argument("--out", required=True, help="output directory")
+    robust.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override one configuration key (repeatable)")
+    robust.add_argument("--scenarios", help="comma-separated subset (nominal always runs)")
+    robust.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     args = parser.parse_args(argv)
 
     from .core import FlexILCError
@@ -225,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
             warnings.showwarning = _show_warning
             code = {"run": _cmd_run, "plot": _cmd_plot, "bench": _cmd_bench,
                     "optimum": _cmd_optimum,
-                    "compare": _cmd_compare}[args.command](args)
+                    "compare": _cmd_compare,
+                    "robustness": _cmd_robustness}[args.command](args)
     except FlexILCError as error:
         print(f"flexilc: error: {error}", file=sys.stderr)
         code = 2

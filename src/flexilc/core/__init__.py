@@ -12,6 +12,16 @@ from .compiled import (
 )
 from .constraints import Corridor, NodeConstraint
 from .discretization import expm_batch, zoh_discretize
+from .disturbance import (
+    ActuatorLimits,
+    DisturbedLap,
+    DisturbedSimulator,
+    LapSchedule,
+    LoggingDefects,
+    MeasurementNoise,
+    band_limited_noise,
+    band_limited_noise_spectrum,
+)
 from .economic_lp import (
     EconomicLP,
     EconomicProblem,
@@ -24,6 +34,7 @@ from .economic_lp import (
     waypoint_selector,
 )
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathLostError
+from .filtering import FilteredILC, filter_lap
 from .fixed_time import (
     FixedTimeILC,
     FixedTimeSimulator,
@@ -73,6 +84,7 @@ from .simulate import (
     ClosedLoopSimulator,
     CompiledFeedback,
     FeedbackLaw,
+    LapDisturbance,
     LapTrajectory,
     closed_loop_lap,
     feedback_jacobians,
@@ -84,6 +96,9 @@ from .step_rule import STEP_RULES, StepDecision, TrustRegion, improvement_ratio
 __all__ = [
     "FeedbackOnly", "FixedTimeILC", "FixedTimeSimulator", "NO_UPDATE", "TimeReference",
     "TimeSchedule", "fixed_time_lap", "run_fixed_time_laps",
+    "ActuatorLimits", "DisturbedLap", "DisturbedSimulator", "FilteredILC", "LapDisturbance",
+    "LapSchedule", "LoggingDefects", "MeasurementNoise", "band_limited_noise",
+    "band_limited_noise_spectrum", "filter_lap",
     "Corridor", "NodeConstraint", "LapObjective", "LapTimeObjective", "ObjectiveLinearization",
     "TimeAverageObjective",
     "CompiledFeedback", "CompiledModel", "DYNAMICS_SIGNATURE", "FEEDBACK_SIGNATURE",

@@ -13,6 +13,14 @@ from .case import (
     trust_region,
 )
 from .defaults import AWEParameters
+from .disturbance import (
+    DisturbanceParameters,
+    WindSchedule,
+    awe_flown_dynamics,
+    awe_flown_plant,
+    disturbed_simulator,
+    flown_lap_metrics,
+)
 from .fast_simulator import AWESimulator
 from .metrics import (
     closest_approach,
@@ -28,6 +36,8 @@ from .polar import ParametricPolar, TabulatedPolar
 from .pursuit import PurePursuit
 
 __all__ = [
+    "DisturbanceParameters", "WindSchedule", "awe_flown_dynamics", "awe_flown_plant",
+    "disturbed_simulator", "flown_lap_metrics",
     "AWECase", "AWEParameters", "AWESimulator", "LapMetrics", "ParametricPolar", "PurePursuit",
     "TabulatedPolar", "awe_objective", "awe_plant", "build_awe_case", "closest_approach",
     "ear_objective", "ellipse_path", "physical_constraints",
