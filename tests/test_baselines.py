@@ -208,3 +208,13 @@ def test_fixed_time_start_deviation_is_used_or_ignored(case, first_lap):
         ilc = FixedTimeILC(case.plant, case.ilc.problem, 200, use_start_deviation=use)
         update = ilc.update(first_lap, case.initial_reference, start)
         np.testing.assert_allclose(update.lp.dx[0], expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("setting", ["disturbance.noise_position_m=0.01", "ilc.lap_filter_hz=5"])
+def test_fixed_time_refuses_what_its_lap_loop_does_not_fly(tmp_path, setting):
+    # the fixed-time baseline flies its own time-domain loop: a disturbance or a lap filter
+    # would silently be ignored there, so the configuration is refused before any lap
+    config = load_config(None, ["run.method=fixed_time", setting], 2, None)
+    with pytest.raises(ConfigurationError, match="fixed_time.*disturbance.*lap_filter_hz"):
+        run_to_folder(config, tmp_path / "run")
+    assert not (tmp_path / "run" / "laps.csv").exists()
