@@ -331,24 +331,33 @@ def test_awe_defaults_have_no_node_rows():
 
 
 def test_awe_turn_rate_speed_floor_and_corridor_hold_on_the_prediction():
-    """At du 4 deg the unconstrained LP's next lap turns at 2.55 rad/s and leaves the nominal
-    path by 1.36 m (lap 1 flies at most 1.92 rad/s, 0.07 m off, v >= 6.48 m/s); with a cap of
-    2.2 rad/s, a 0.5 m corridor and a 6.6 m/s floor the predicted next lap keeps
-    |u - psi| / tau_psi <= 2.2 at every step, v >= 6.6 at every node and the corridor."""
+    """At du 4 deg the unconstrained LP's next lap commands up to 1.96 rad/s (the set-point
+    as flown, linearly interpolated) and leaves the nominal path by 1.36 m (lap 1 flies at
+    most 1.56 rad/s, 0.07 m off, v >= 6.48 m/s); with a cap of 1.8 rad/s, a 0.5 m corridor
+    and a 6.6 m/s floor the predicted next lap keeps |u_ff - psi| / tau_psi <= 1.8 at every
+    node and step middle (tests/test_flown_rows.py checks the rows' meaning), v >= 6.6 at
+    every node and the corridor."""
+    from flexilc.core import Feedforward
+
+    def flown_rate(x, u):
+        s_n, s_m = np.arange(201) / 200, (np.arange(200) + 0.5) / 200
+        ff = Feedforward(u, 0.0025, 0.005, "linear")
+        return np.concatenate([ff(s_n)[:, 0] - x[:, 3],
+                               ff(s_m)[:, 0] - np.interp(s_m, s_n, x[:, 3])]) / tau
+
     free_case, free = _awe_lap_and_update(du_lim_deg=4.0)
     tau = free_case.params.tau_psi_s
-    rate = (free.input_nominal[:, 0] + free.lp.du[:, 0]
-            - (free.state_nominal[:-1, 3] + free.lp.dx[:-1, 3])) / tau
-    assert np.abs(rate).max() > 2.4
+    rate = flown_rate(free.state_nominal + free.lp.dx, free.input_nominal + free.lp.du)
+    assert np.abs(rate).max() > 1.9
     assert _nominal_offsets(free_case.path, free.state_nominal + free.lp.dx).max() > 1.0
-    case, upd = _awe_lap_and_update(du_lim_deg=4.0, turn_rate_max_rad_s=2.2,
+    case, upd = _awe_lap_and_update(du_lim_deg=4.0, turn_rate_max_rad_s=1.8,
                                     speed_min_mps=6.6, corridor_m=0.5)
-    assert upd.lp.success and case.ilc.lp.n_node_rows == 200 + 200 + 200
+    assert upd.lp.success and case.ilc.lp.n_node_rows == 200 + 401 + 200
     # lp.dx is recomputed by propagate from du (not read from the sparse LP's state
     # variables; test_node_rows_hold_and_sparse_equals_dense checks that on its own)
     x = upd.state_nominal + upd.lp.dx
     u = upd.input_nominal + upd.lp.du
-    assert np.abs((u[:, 0] - x[:-1, 3]) / tau).max() <= 2.2 + FEAS
+    assert np.abs(flown_rate(x, u)).max() <= 1.8 + FEAS
     assert x[1:, 2].min() >= 6.6 - FEAS
     offsets = _nominal_offsets(case.path, x)
     # the row is the distance linearised at the lap's foot points: the predicted point's own
@@ -414,7 +423,7 @@ def test_example_configs_load_and_set_the_rows(name):
     assert config.params.corridor_m == 5.0
     assert config.params.turn_rate_max_rad_s == (2.0 if name == "turn_rate_corridor" else 0.0)
     lp = build_awe_case(config.params).ilc.lp
-    assert lp.n_node_rows == (400 if name == "turn_rate_corridor" else 200)
+    assert lp.n_node_rows == (601 if name == "turn_rate_corridor" else 200)
 
 
 def test_awe_sparse_lp_method_equals_the_condensed_update():

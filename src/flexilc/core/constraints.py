@@ -12,6 +12,21 @@ absolute* lap ``x^k + dx``, ``u^k + du``, at every grid node ``s_q = q ds`` in a
   the step's start, so that is where it is largest. At step 0 the state is the start state,
   which no input changes: a row there that ``du_0`` cannot reach (in continuous operation
   the last lap's end can leave one) asks for the nearest value it can reach instead.
+
+  ``input_at='flown'`` puts the rows on the input *as the lap flies it* instead: the
+  feedforward lookup (:class:`~flexilc.core.Feedforward`, values at the step middles
+  ``(q + 1/2) ds``, clamped at the ends) on the predicted path, where the feedback is zero.
+  With 'linear' interpolation a row at every node q = 0..N on ``x_q`` and ``u_ff(s_q) =
+  (u_{q-1} + u_q) / 2`` (``u_0`` at node 0 and ``u_{N-1}`` at node N: the lookup clamps,
+  so no input wraps around a lap, in either operation), and one at every step middle on
+  ``u_q`` and ``(x_q + x_{q+1}) / 2``. Between those points the input is linear in s and the
+  state smooth, so ``a . x + b . u_ff`` has its extremes there to second order in ds. With
+  'zoh' the input of step q is held over it: rows at both ends, ``(x_q, u_q)`` and
+  ``(x_{q+1}, u_q)``. For the lag ``psi' = (u - psi) / tau`` the held row at the step's start
+  is the rate's maximum over the step, but a linearly interpolated lap is not flown with
+  it: there the set-point at the step middle is ``u_q`` and at the node the mean of two steps,
+  and the held row caps a rate the lap never commands (its average over a step is ~75 % of
+  the cap at ``tau = 0.1 s`` and steps of 0.05-0.07 s).
 * :class:`Corridor`: the signed distance of the predicted position from a fixed (nominal)
   path within ``+-half_width``, linearised about the lap: the offset along the nominal
   normal at the nominal foot point ``phi_q`` of the lap's node (eq. 4, tracked node by node),
@@ -29,6 +44,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -40,6 +56,74 @@ from .projection import track_path_positions
 __all__ = ["NodeConstraint", "Corridor"]
 
 _S_TOL = 1e-12  # a node at the end of s_range counts as inside
+INPUT_PLACEMENTS = ("step", "flown")  # NodeConstraint.input_at
+_INTERPOLATIONS = ("linear", "zoh")  # Feedforward's (reference.FEEDFORWARD_INTERPOLATIONS)
+
+
+class NodeRows(NamedTuple):
+    """Where each row of a node constraint sits on the grid: its value is
+    ``a . (w x_{xq} + (1 - w) x_{xq2}) + b . (v u_{uq} + (1 - v) u_{uq2})``.
+
+    The second node and step are distinct from the first (a neighbour with weight 0 where a
+    row has one), so that a row never names one LP column twice.
+
+    Attributes
+    ----------
+    s : ndarray, shape (K,)
+        Path position of each row (its label and what ``s_range`` selects by).
+    x_node, x_node2 : ndarray of int, shape (K,)
+        The two state nodes, 0..N.
+    x_weight : ndarray, shape (K,)
+        ``w``, the weight on ``x_node``.
+    u_step, u_step2 : ndarray of int, shape (K,)
+        The two input steps, 0..N-1.
+    u_weight : ndarray, shape (K,)
+        ``v``, the weight on ``u_step``.
+    labels : list of str
+        ``'s=<s>'`` per row, with ``' mid'`` at a step middle and ``' end'`` at a held
+        step's end.
+    """
+
+    s: NDArray[np.float64]
+    x_node: NDArray[np.intp]
+    x_node2: NDArray[np.intp]
+    x_weight: NDArray[np.float64]
+    u_step: NDArray[np.intp]
+    u_step2: NDArray[np.intp]
+    u_weight: NDArray[np.float64]
+    labels: list[str]
+
+
+def node_rows(n_steps: int, x_node, x_weight, x_node2, u_step, u_weight, u_step2, s,
+              tags) -> NodeRows:
+    """:class:`NodeRows` from the rows' nodes and weights; a second node or step of weight 0
+    is replaced by a neighbour of the first (distinct columns).
+
+    Parameters
+    ----------
+    n_steps : int
+        N.
+    x_node, x_weight, x_node2, u_step, u_weight, u_step2, s : array_like, shape (K,)
+        As :class:`NodeRows` (``x_node2`` / ``u_step2`` only read where the weight is
+        below 1).
+    tags : sequence of str
+        Suffix of each row's label (``''``, ``' mid'``, ``' end'``).
+
+    Returns
+    -------
+    NodeRows
+    """
+    N = n_steps
+    xq = np.asarray(x_node, dtype=np.intp)
+    uq = np.asarray(u_step, dtype=np.intp)
+    w = np.asarray(x_weight, dtype=float)
+    v = np.asarray(u_weight, dtype=float)
+    xq2 = np.where(w < 1.0, np.asarray(x_node2, dtype=np.intp), np.where(xq < N, xq + 1, xq - 1))
+    uq2 = np.where(v < 1.0, np.asarray(u_step2, dtype=np.intp),
+                   np.where(uq < N - 1, uq + 1, uq - 1))
+    s = np.asarray(s, dtype=float)
+    return NodeRows(s, xq, xq2.astype(np.intp), w, uq, uq2.astype(np.intp), v,
+                    [f"s={si:.4f}{t}" for si, t in zip(s, tags, strict=True)])
 
 
 def _check_range(s_range, name: str) -> tuple[float, float]:
@@ -86,12 +170,17 @@ class NodeConstraint:
         <= 1`` (default the whole lap).
     name : str
         Label of the rows (``'<name> s=<s_q>'`` in :attr:`LPResult.row_names`).
+    input_at : {'step', 'flown'}
+        'step' (default): step q's input held, with the state at the step's start. 'flown':
+        the input as the feedforward lookup flies it (module docstring: with linear
+        interpolation, rows at every node and every step middle). No effect without input
+        coefficients.
 
     Raises
     ------
     ConfigurationError
-        NaN coefficients or bounds, ``lower > upper``, all coefficients zero, or a bad
-        ``s_range``.
+        NaN coefficients or bounds, ``lower > upper``, all coefficients zero, a bad
+        ``s_range``, or an ``input_at`` not in ``INPUT_PLACEMENTS``.
     """
 
     state_coef: ArrayLike
@@ -100,9 +189,13 @@ class NodeConstraint:
     upper: float = math.inf
     s_range: tuple[float, float] = (0.0, 1.0)
     name: str = "node constraint"
+    input_at: str = "step"
 
     def __post_init__(self) -> None:
         label = repr(self.name)
+        if self.input_at not in INPUT_PLACEMENTS:
+            raise ConfigurationError(f"node constraint {label}: input_at must be one of "
+                                     f"{INPUT_PLACEMENTS}, got {self.input_at!r}")
         a = np.atleast_1d(np.asarray(self.state_coef, dtype=float))
         b = None if self.input_coef is None else np.atleast_1d(
             np.asarray(self.input_coef, dtype=float))
@@ -138,6 +231,63 @@ class NodeConstraint:
         """
         first, last = (0, n_steps - 1) if self.input_coef is not None else (1, n_steps)
         return _nodes_in(self.s_range, n_steps, first, last, f"node constraint {self.name!r}")
+
+    def rows(self, n_steps: int, interpolation: str = "linear") -> NodeRows:
+        """Where the rows sit on the grid (module docstring), in the order of s.
+
+        Parameters
+        ----------
+        n_steps : int
+            N.
+        interpolation : {'linear', 'zoh'}
+            How the feedforward is interpolated between step middles (ILCSettings
+            ``feedforward_interpolation``); read only with ``input_at='flown'``.
+
+        Returns
+        -------
+        NodeRows
+
+        Raises
+        ------
+        ConfigurationError
+            An unknown ``interpolation``, or no row in ``s_range``.
+        """
+        if interpolation not in _INTERPOLATIONS:
+            raise ConfigurationError(f"node constraint {self.name!r}: feedforward_interpolation "
+                                     f"must be one of {_INTERPOLATIONS}, got {interpolation!r}")
+        N = n_steps
+        label = f"node constraint {self.name!r}"
+        if self.input_coef is None or self.input_at == "step":
+            q = self.nodes(N)
+            one = np.ones(q.size)
+            return node_rows(N, q, one, q, np.minimum(q, N - 1), one, q, q / N, [""] * q.size)
+        if interpolation == "zoh":  # both ends of each held step, in the order of s
+            q = np.repeat(np.arange(N), 2)
+            end = np.tile([0, 1], N)
+            xq, s, tags = q + end, (q + end) / N, ["", " end"] * N
+            keep = self._inside(s, label)
+            one = np.ones(int(keep.sum()))
+            return node_rows(N, xq[keep], one, xq[keep], q[keep], one, q[keep], s[keep],
+                             [t for t, k in zip(tags, keep, strict=True) if k])
+        # linear: node 0, middle 0, node 1, ..., middle N-1, node N
+        j = np.arange(2 * N + 1)
+        q, mid = j // 2, (j % 2).astype(bool)
+        s = (q + 0.5 * mid) / N
+        x_weight = np.where(mid, 0.5, 1.0)
+        inner = ~mid & (q > 0) & (q < N)  # a node between two steps: their mean
+        u_step = np.where(mid, q, np.where(inner, q - 1, np.minimum(q, N - 1)))
+        u_weight = np.where(inner, 0.5, 1.0)
+        keep = self._inside(s, label)
+        tags = np.where(mid, " mid", "")
+        return node_rows(N, q[keep], x_weight[keep], q[keep] + 1, u_step[keep],
+                         u_weight[keep], q[keep], s[keep], list(tags[keep]))
+
+    def _inside(self, s, label: str) -> NDArray[np.bool_]:
+        keep = (s >= self.s_range[0] - _S_TOL) & (s <= self.s_range[1] + _S_TOL)
+        if not keep.any():
+            raise ConfigurationError(f"{label}: no row of the grid lies in s_range "
+                                     f"{self.s_range}")
+        return keep
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,7 @@ import highspy
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .constraints import Corridor, NodeConstraint
+from .constraints import Corridor, NodeConstraint, node_rows
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
 from .objectives import LapObjective
@@ -529,15 +529,24 @@ class EconomicLP:
     problem : EconomicProblem
     n_steps, n_states, n_inputs : int
         N, n and m.
+    feedforward_interpolation : {'linear', 'zoh'}
+        How the next lap's feedforward is interpolated between step middles (ILCSettings'
+        option of the same name): where the rows of a :class:`NodeConstraint` with
+        ``input_at='flown'`` sit and how their input is formed.
 
     Raises
     ------
     ConfigurationError
         A constraint on a state or input the plant does not have, or whose coefficients do
-        not match n or m.
+        not match n or m; an unknown ``feedforward_interpolation``.
     """
 
-    def __init__(self, problem: EconomicProblem, n_steps: int, n_states: int, n_inputs: int):
+    def __init__(self, problem: EconomicProblem, n_steps: int, n_states: int, n_inputs: int,
+                 feedforward_interpolation: str = "linear"):
+        if feedforward_interpolation not in ("linear", "zoh"):
+            raise ConfigurationError(f"feedforward_interpolation must be 'linear' or 'zoh', "
+                                     f"got {feedforward_interpolation!r}")
+        self.feedforward_interpolation = feedforward_interpolation
         self.problem = problem
         self.n_steps, self.n_states, self.n_inputs = n_steps, n_states, n_inputs
         N, n, m = n_steps, n_states, n_inputs
@@ -598,7 +607,7 @@ class EconomicLP:
 
     # ---- structure ------------------------------------------------------------------------
 
-    def _check_node_constraint(self, c) -> NDArray[np.intp]:
+    def _check_node_constraint(self, c):
         n, m = self.n_states, self.n_inputs
         if isinstance(c, Corridor):
             bad = [i for i in c.position_indices if not 0 <= i < n]
@@ -612,33 +621,60 @@ class EconomicLP:
             if c.input_coef is not None and len(c.input_coef) != m:
                 raise ConfigurationError(f"node constraint {c.name!r}: input_coef has "
                                          f"{len(c.input_coef)} entries, the plant {m} inputs")
-        return c.nodes(self.n_steps)
+            return c.rows(self.n_steps, self.feedforward_interpolation)
+        q = c.nodes(self.n_steps)
+        one = np.ones(q.size)
+        return node_rows(self.n_steps, q, one, q, np.minimum(q, self.n_steps - 1), one, q,
+                         q / self.n_steps, [""] * q.size)
 
     def _setup_node_rows(self, specs) -> None:
-        """Arrays of the node rows, in the order of the constraints: node q, state and input
-        coefficients (a corridor's are filled in per lap), bounds, which rows hold an input."""
-        n, m, N = self.n_states, self.n_inputs, self.n_steps
+        """Arrays of the node rows, in the order of the constraints: their nodes and steps
+        with weights (:class:`~flexilc.core.constraints.NodeRows`), state and input
+        coefficients (a corridor's are filled in per lap), bounds."""
+        n, m = self.n_states, self.n_inputs
         self._node_specs = specs
-        K = sum(len(q) for _, q in specs)
+        K = sum(len(r.s) for _, r in specs)
         self._node_q = np.zeros(K, dtype=np.intp)
+        self._node_q2 = np.zeros(K, dtype=np.intp)
+        self._node_w = np.ones(K)
+        self._node_input_q = np.zeros(K, dtype=np.intp)
+        self._node_input_q2 = np.zeros(K, dtype=np.intp)
+        self._node_v = np.ones(K)
         self._node_a = np.zeros((K, n))
         self._node_b = np.zeros((K, m))
         self._node_lower = np.zeros(K)
         self._node_upper = np.zeros(K)
         self._node_slices = []
         start = 0
-        for c, q in specs:
-            sl = slice(start, start + len(q))
+        for c, r in specs:
+            sl = slice(start, start + len(r.s))
             self._node_slices.append(sl)
-            self._node_q[sl] = q
+            self._node_q[sl], self._node_q2[sl], self._node_w[sl] = (r.x_node, r.x_node2,
+                                                                     r.x_weight)
+            self._node_input_q[sl], self._node_input_q2[sl], self._node_v[sl] = (
+                r.u_step, r.u_step2, r.u_weight)
             if isinstance(c, NodeConstraint):
                 self._node_a[sl] = c.state_coef
                 if c.input_coef is not None:
                     self._node_b[sl] = c.input_coef
                 self._node_lower[sl], self._node_upper[sl] = c.lower, c.upper
-            self.row_names += [f"{c.name} s={qq / N:.4f}" for qq in q]
+            self.row_names += [f"{c.name} {label}" for label in r.labels]
             start = sl.stop
-        self._node_input_q = np.minimum(self._node_q, N - 1)  # state-only rows: b = 0
+
+    def _node_state_weights(self, weights, first_column: int) -> None:
+        """The node rows' state coefficients into ``weights[:, :, first_column + k]``."""
+        k = first_column + np.arange(self.n_node_rows)
+        w = self._node_w[:, None]
+        weights[self._node_q, :, k] = w * self._node_a
+        weights[self._node_q2, :, k] += (1.0 - w) * self._node_a  # q2 != q in every row
+
+    def _node_input_rows(self, A, first_row: int) -> None:
+        """The node rows' input coefficients added into ``A[first_row + k]`` (du columns)."""
+        m = self.n_inputs
+        k = first_row + np.arange(self.n_node_rows)[:, None]
+        v = self._node_v[:, None]
+        A[k, self._node_input_q[:, None] * m + np.arange(m)] += v * self._node_b
+        A[k, self._node_input_q2[:, None] * m + np.arange(m)] += (1.0 - v) * self._node_b
 
     @property
     def n_rows(self) -> int:
@@ -688,11 +724,14 @@ class EconomicLP:
         else:
             index.append(reg)
             counts.append(np.ones(R, dtype=int))
-        # node rows: y_q[0..n-1], du_q[0..m-1]
+        # node rows: y_q[0..n-1], y_q2[0..n-1], du_p[0..m-1], du_p2[0..m-1] (q2 != q and
+        # p2 != p, NodeRows): a held row's second node and step carry weight 0
         node = np.concatenate([ycol + self._node_q[:, None] * n + np.arange(n),
-                               self._node_input_q[:, None] * m + np.arange(m)], axis=1)
+                               ycol + self._node_q2[:, None] * n + np.arange(n),
+                               self._node_input_q[:, None] * m + np.arange(m),
+                               self._node_input_q2[:, None] * m + np.arange(m)], axis=1)
         index.append(node.ravel())
-        counts.append(np.full(K, n + m))
+        counts.append(np.full(K, 2 * (n + m)))
         # dynamics rows (q, a): y_{q+1}[a], y_q[0..n-1], du_q[0..m-1]
         q = np.repeat(np.arange(N), n)
         a = np.tile(np.arange(n), N)
@@ -751,10 +790,10 @@ class EconomicLP:
 
     def _lap_node_rows(self, x_nominal) -> None:
         """A corridor's coefficients and bounds about this lap (its foot points move)."""
-        for (c, q), sl in zip(self._node_specs, self._node_slices, strict=True):
+        for (c, r), sl in zip(self._node_specs, self._node_slices, strict=True):
             if isinstance(c, Corridor):
                 pos = list(c.position_indices)
-                normal, lo, hi = c.rows(np.ascontiguousarray(x_nominal[:, pos]), q)
+                normal, lo, hi = c.rows(np.ascontiguousarray(x_nominal[:, pos]), r.x_node)
                 self._node_a[sl] = 0.0
                 self._node_a[sl, pos[0]], self._node_a[sl, pos[1]] = normal[:, 0], normal[:, 1]
                 self._node_lower[sl], self._node_upper[sl] = lo, hi
@@ -890,9 +929,18 @@ class EconomicLP:
                                            if len(conflicts) > 1 else ""), result)
 
     def _node_offset(self, x_abs, u_abs) -> NDArray[np.float64]:
-        """``a . x_q + b . u_q`` of every node row."""
-        return (np.einsum("kj,kj->k", self._node_a, x_abs[self._node_q])
-                + np.einsum("kj,kj->k", self._node_b, u_abs[self._node_input_q]))
+        """``a . (w x_q + (1 - w) x_q2) + b . (v u_p + (1 - v) u_p2)`` of every node row."""
+        w, v = self._node_w[:, None], self._node_v[:, None]
+        x = w * x_abs[self._node_q] + (1.0 - w) * x_abs[self._node_q2]
+        u = v * u_abs[self._node_input_q] + (1.0 - v) * u_abs[self._node_input_q2]
+        return np.einsum("kj,kj->k", self._node_a, x) + np.einsum("kj,kj->k", self._node_b, u)
+
+    def _node_values(self) -> NDArray[np.float64]:
+        """The node rows' coefficients in the sparse pattern's order (y_q, y_q2, du_p,
+        du_p2)."""
+        w, v = self._node_w[:, None], self._node_v[:, None]
+        return np.concatenate([w * self._node_a, (1.0 - w) * self._node_a,
+                               v * self._node_b, (1.0 - v) * self._node_b], axis=1).ravel()
 
     def _solve_condensed(self, Ad, Bd, x_nominal, u_nominal, dx0, method, u_feedforward,
                          Ad_free) -> LPResult:
@@ -902,7 +950,7 @@ class EconomicLP:
         weights = self._weights
         if K:  # node rows as functionals ('full' only: the dense triangle, for checking)
             weights = np.concatenate([weights, np.zeros((N + 1, n, K))], axis=2)
-            weights[self._node_q, :, len(self._rows) + 1 + np.arange(K)] = self._node_a
+            self._node_state_weights(weights, len(self._rows) + 1)
         coeff_u, coeff_0 = self._functionals(Ad, Bd, method, weights)
         if Ad_free is not None:  # dx0 propagates through its own model: its own sweep
             coeff_0 = self._functionals(Ad_free, Bd, method, weights)[1]
@@ -912,8 +960,7 @@ class EconomicLP:
         nominal_rows = x_nominal[self._row_q, self._row_state]
         if K:
             A_rows = A_rows.copy()
-            cols = self._node_input_q[:, None] * m + np.arange(m)
-            A_rows[len(self._rows) + np.arange(K)[:, None], cols] += self._node_b
+            self._node_input_rows(A_rows, len(self._rows))
             nominal_rows = np.concatenate([nominal_rows, self._node_offset(x_nominal,
                                                                            u_nominal)])
         offset = nominal_rows + free[1:]
@@ -927,7 +974,7 @@ class EconomicLP:
         row_hi = upper - offset
         col_lo, col_hi = self._input_columns(u_nominal, u_feedforward)
         self._refuse_crossed(col_lo, col_hi, u_nominal, offset, float(free[0]), Ad, Bd, dx0)
-        self._relax_start_rows(row_lo, row_hi, col_lo, col_hi)
+        self._relax_start_rows(row_lo, row_hi, col_lo, col_hi, Bd)
         if K:
             self._allow_start_transient(row_lo, row_hi, free[1 + len(self._rows):])
 
@@ -998,7 +1045,7 @@ class EconomicLP:
                                  self._node_offset(x_nominal + free, u_nominal)])
         dyn = np.concatenate([np.ones((N, n, 1)), -Ad, -Bd], axis=2).ravel()
         values = np.concatenate([P["region_values"],
-                                 np.concatenate([self._node_a, self._node_b], axis=1).ravel(),
+                                 self._node_values(),
                                  dyn])
         if not (np.isfinite(values).all() and np.isfinite(offset).all()
                 and np.isfinite(wx).all()):
@@ -1018,7 +1065,7 @@ class EconomicLP:
         zeros = np.zeros(N * n)
         row_lo = np.concatenate([self._all_lower() - offset, zeros])
         row_hi = np.concatenate([self._all_upper() - offset, zeros])
-        self._relax_start_rows(row_lo, row_hi, col_lo, col_hi)
+        self._relax_start_rows(row_lo, row_hi, col_lo, col_hi, Bd)
         if K:
             self._allow_start_transient(row_lo, row_hi,
                                         self._node_offset(free, np.zeros((N, m))))
@@ -1064,36 +1111,50 @@ class EconomicLP:
         """Each row's reachable range for an infeasibility message, by the adjoint sweep
         (region rows always; node rows when their functionals fit in ~40 MB, else +-inf:
         not named alone)."""
-        N, n, m = self.n_steps, self.n_states, self.n_inputs
+        N, n = self.n_steps, self.n_states
         R0, K = len(self._rows), self.n_node_rows
         include = K if (N + 1) * n * (R0 + K) * 8 <= 40e6 else 0
         weights = np.zeros((N + 1, n, R0 + include))
         weights[self._row_q, self._row_state, np.arange(R0)] = 1.0
         if include:
-            weights[self._node_q, :, R0 + np.arange(K)] = self._node_a
+            self._node_state_weights(weights, R0)
         A = self._functionals(Ad, Bd, "adjoint", weights)[0]
         if include:
-            cols = self._node_input_q[:, None] * m + np.arange(m)
-            A[R0 + np.arange(K)[:, None], cols] += self._node_b
+            self._node_input_rows(A, R0)
         lo, hi = _row_reach(A, col_lo, col_hi, offset[:R0 + include])
         pad = R0 + K - lo.size
         return (np.concatenate([lo, np.full(pad, -np.inf)]),
                 np.concatenate([hi, np.full(pad, np.inf)]))
 
-    def _relax_start_rows(self, row_lo, row_hi, col_lo, col_hi) -> None:
-        """Node rows at step 0 with input coefficients, in place: the state there is the
-        start state, which no du changes, so a row it puts beyond the reach of du_0 (in
-        continuous operation, the last lap's end) asks for the nearest value du_0 can
-        reach instead of making the LP infeasible."""
-        first = np.flatnonzero((self._node_q == 0) & self._node_b.any(axis=1))
+    def _relax_start_rows(self, row_lo, row_hi, col_lo, col_hi, Bd) -> None:
+        """Node rows with input coefficients on the first two steps alone (inputs of steps
+        0 and 1, states at nodes 0 and 1), in place: the start state is given, which no du
+        changes, so a row it puts beyond the reach of du_0 and du_1 (in continuous
+        operation, the last lap's end) asks for the nearest value they can reach instead of
+        making the LP infeasible. A row on x_1 (a step middle, a node between steps 0 and
+        1, a held step's end) reaches through ``B_0`` as well; a flown row at node 1 sets
+        ``(u_0 + u_1) / 2``, still off the cap half a step after a start that is."""
+        v, w = self._node_v, self._node_w
+        states_early = (self._node_q <= 1) & ((w == 1.0) | (self._node_q2 <= 1))
+        inputs_early = (self._node_input_q <= 1) & ((v == 1.0) | (self._node_input_q2 <= 1))
+        first = np.flatnonzero(self._node_b.any(axis=1) & states_early & inputs_early)
         if not first.size:
             return
         m = self.n_inputs
+        on_node_1 = (np.where(self._node_q == 1, w, 0.0)
+                     + np.where(self._node_q2 == 1, 1.0 - w, 0.0))[first, None]
+        on_step = [(np.where(self._node_input_q == j, v, 0.0)
+                    + np.where(self._node_input_q2 == j, 1.0 - v, 0.0))[first, None]
+                   for j in (0, 1)]
         b = self._node_b[first]
-        lo, hi = col_lo[:m], col_hi[:m]  # du_0's bounds
+        # the rows' coefficients on du_0 and du_1, side by side
+        c = np.concatenate([on_step[0] * b + on_node_1 * (self._node_a[first]
+                                                          @ np.asarray(Bd)[0]),
+                            on_step[1] * b], axis=1)
+        lo, hi = col_lo[:2 * m], col_hi[:2 * m]  # du_0's and du_1's bounds
         with np.errstate(invalid="ignore"):
-            reach_lo = np.where(b > 0, b * lo, np.where(b < 0, b * hi, 0.0)).sum(axis=1)
-            reach_hi = np.where(b > 0, b * hi, np.where(b < 0, b * lo, 0.0)).sum(axis=1)
+            reach_lo = np.where(c > 0, c * lo, np.where(c < 0, c * hi, 0.0)).sum(axis=1)
+            reach_hi = np.where(c > 0, c * hi, np.where(c < 0, c * lo, 0.0)).sum(axis=1)
         rows = len(self._rows) + first
         row_lo[rows] = np.minimum(row_lo[rows], reach_hi)
         row_hi[rows] = np.maximum(row_hi[rows], reach_lo)

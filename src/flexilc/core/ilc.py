@@ -264,7 +264,8 @@ class FlexibleTimeILC:
             raise ConfigurationError("start_deviation_model='closed_loop' needs the feedback "
                                      "law: FlexibleTimeILC(..., feedback=...)")
         N = self.settings.n_steps
-        self.lp = EconomicLP(problem, N, plant.n_states, plant.n_inputs)
+        self.lp = EconomicLP(problem, N, plant.n_states, plant.n_inputs,
+                             self.settings.feedforward_interpolation)
         ds = self.settings.ds
         self.s_nodes = np.arange(N + 1) * ds
         # the input of step q is held over [s_q, s_q+1) and stored at its middle (the

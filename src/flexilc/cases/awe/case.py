@@ -154,10 +154,12 @@ def physical_constraints(params: AWEParameters, path: Path) -> list:
     * corridor: the signed distance from the nominal ``path`` (along its normal at the foot
       point) within ``+-corridor_m`` at the nodes in ``corridor_s`` (inside the LP narrowed by
       ``waypoint_margin_m``, by at most half, as the boxes are);
-    * turn rate: ``|u_q - psi_q| / tau_psi <= turn_rate_max_rad_s`` at every path step q,
-      with u_q the applied heading set-point of the step (the LP's ``u^k + du``) and psi_q the
-      heading at the step's start, where eq. (27)'s commanded rate ``psi' = (u - psi) /
-      tau_psi`` is largest for a held set-point;
+    * turn rate: eq. (27)'s commanded rate ``|u - psi| / tau_psi <= turn_rate_max_rad_s`` on
+      the set-point as the lap flies it (NodeConstraint ``input_at='flown'``; the feedback
+      is zero on the predicted path): with the default linear feedforward interpolation at
+      every node, ``|(u_{q-1} + u_q) / 2 - psi_q|`` (``u_0`` at s = 0, ``u_{N-1}`` at s = 1),
+      and at every step middle, ``|u_q - (psi_q + psi_{q+1}) / 2|``; with 'zoh' at both ends
+      of each held step;
     * speed floor: ``v_q >= speed_min_mps`` at the nodes q = 1..N.
 
     Parameters
@@ -183,7 +185,8 @@ def physical_constraints(params: AWEParameters, path: Path) -> list:
     if params.turn_rate_max_rad_s > 0:
         k = 1.0 / params.tau_psi_s
         rows.append(NodeConstraint((0.0, 0.0, 0.0, -k), (k,), -params.turn_rate_max_rad_s,
-                                   params.turn_rate_max_rad_s, name="turn rate"))
+                                   params.turn_rate_max_rad_s, name="turn rate",
+                                   input_at="flown"))
     if params.speed_min_mps > 0:
         rows.append(NodeConstraint((0.0, 0.0, 1.0, 0.0), None, params.speed_min_mps,
                                    math.inf, name="speed floor"))
