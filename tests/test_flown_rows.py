@@ -164,11 +164,16 @@ def test_awe_turn_rate_rows_bound_the_flown_set_point_on_the_prediction():
     assert any(a.startswith("turn rate") for a in upd.lp.active_constraints)
 
 
-def test_flown_turn_rate_stays_within_the_cap_on_a_short_run(tmp_path):
-    """Five laps of examples/configs/turn_rate_corridor.toml at objective 'ear' with the trust
+@pytest.mark.parametrize(("mode", "tolerance"), [("discrete", 0.2), ("continuous", 0.25)])
+def test_flown_turn_rate_stays_within_the_cap_on_a_short_run(tmp_path, mode, tolerance):
+    """Six laps of examples/configs/turn_rate_corridor.toml at objective 'ear' with the trust
     region: the turn rate actually flown (laps.csv, feedback included, every sample) stays
-    within the 2 rad/s cap + 0.05 rad/s (the flown lap misses the prediction: the feedback
-    is not zero on it, and the heading between grid points is not linear)."""
+    within the 2 rad/s cap + a tolerance. Discrete 0.2 rad/s: the flown heading misses the
+    predicted one by up to ~0.9 deg on the large early steps (0.015 rad / tau_psi), the
+    feedback adds at most 0.03 rad/s (measured 2.15 at lap 6, the worst of 30 laps).
+    Continuous 0.25 rad/s: after node 0 the rows may be pushed outward by the open-loop
+    transient of the start deviation (EconomicLP._allow_start_transient), flown just after
+    s = 0 (measured 2.24). Without the rows (corridor alone) lap 6 flies 9.8 rad/s."""
     import csv
     from pathlib import Path
 
@@ -177,10 +182,30 @@ def test_flown_turn_rate_stays_within_the_cap_on_a_short_run(tmp_path):
 
     path = Path(__file__).parent.parent / "examples" / "configs" / "turn_rate_corridor.toml"
     config = load_config(path, overrides=["ilc.objective=ear", "ilc.step_rule=trust_region"],
-                         laps=5)
+                         laps=6, mode=mode)
     outcome = run_to_folder(config, tmp_path / "run")
     assert outcome.result.error is None
     with open(tmp_path / "run" / "laps.csv") as handle:
         rows = list(csv.DictReader(handle))
-    assert len(rows) == 5
-    assert max(float(r["max_turn_rate_rad_s"]) for r in rows[1:]) <= 2.0 + 0.05
+    assert len(rows) == 6
+    assert max(float(r["max_turn_rate_rad_s"]) for r in rows) <= 2.0 + tolerance
+    assert all(int(r["waypoints_inside"]) == 4 for r in rows)
+
+
+def test_a_continuous_start_row_is_not_widened_by_the_start_deviation(rng):
+    """The row at node 0 is on the start state itself (x^k_0 + dx_0 in continuous
+    operation), the first set-point the next lap flies: it holds with dx_0 included when
+    du_0 can reach it, unlike the later rows, which the open-loop transient may push
+    outward."""
+    Ad, Bd = _plant()
+    x_nom, u_nom = _lap(rng)
+    cap = 0.08
+    # start heading 0.2 below: u_0 must follow it down (the objective pushes u - x_3 up,
+    # which the transient would allow on this side)
+    dx0 = np.array([0.0, 0.0, 0.0, -0.2])
+    for method in ("sparse", "full"):
+        r = EconomicLP(_problem(cap), N, n, m).solve(Ad, Bd, x_nom, u_nom, dx0, method)
+        assert r.success
+        start = u_nom[0, 0] + r.du[0, 0] - (x_nom[0, 3] + dx0[3])
+        assert abs(start) <= cap + FEAS
+        assert abs(u_nom[0, 0] - x_nom[0, 3] - dx0[3]) > cap + 0.05  # not by luck

@@ -1165,10 +1165,14 @@ class EconomicLP:
         own size: ``lower + min(c, 0) <= value <= upper + max(c, 0)``. In continuous
         operation the next lap starts with the last one's end heading; at the AWE case's
         turn-rate cap the open-loop transient of that offset made every LP from lap 5 on
-        infeasible."""
+        infeasible. Not a row on the start state alone (node 0): there ``z_0 = dx_0`` is the
+        start itself, not a predicted transient, and the row is what the lap flies first
+        (:meth:`_relax_start_rows` asks for the nearest value du_0 reaches instead)."""
+        start_only = (self._node_q == 0) & (self._node_w == 1.0)
+        effect = np.where(start_only, 0.0, start_effect)
         rows = len(self._rows) + np.arange(self.n_node_rows)
-        row_lo[rows] += np.minimum(start_effect, 0.0)
-        row_hi[rows] += np.maximum(start_effect, 0.0)
+        row_lo[rows] += np.minimum(effect, 0.0)
+        row_hi[rows] += np.maximum(effect, 0.0)
 
     def _all_lower(self) -> NDArray[np.float64]:
         return (np.concatenate([self._row_lower, self._node_lower]) if self.n_node_rows
