@@ -443,7 +443,9 @@ class FixedTimeILC:
         self.plant, self.problem, self.n_steps = plant, problem, int(n_steps)
         self.lp_method, self.feedforward_interpolation = lp_method, feedforward_interpolation
         self.use_start_deviation = use_start_deviation
-        self.lp = EconomicLP(problem, self.n_steps, plant.n_states, plant.n_inputs)
+        # flown rows (NodeConstraint input_at='flown') on the feedforward as it is interpolated
+        self.lp = EconomicLP(problem, self.n_steps, plant.n_states, plant.n_inputs,
+                             feedforward_interpolation)
         self.sigma_nodes = np.arange(self.n_steps + 1) / self.n_steps
         self._weights = problem.objective.weights(self.n_steps, plant.n_states,
                                                   plant.n_inputs)
@@ -593,7 +595,8 @@ class FixedTimeILC:
             # basis with node rows ('Not Set' / 'Unknown' where a fresh model is 'Optimal':
             # without this the turn_rate_corridor example stops after 87 and 29 fixed-time laps,
             # discrete and continuous); solve once more from a fresh model
-            self.lp = EconomicLP(self.problem, N, plant.n_states, plant.n_inputs)
+            self.lp = EconomicLP(self.problem, N, plant.n_states, plant.n_inputs,
+                                 self.feedforward_interpolation)
             lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, self.lp_method, u_feedforward)
         timings["lp_solve"] = lp.solve_ms
         if not lp.success:
