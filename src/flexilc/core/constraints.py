@@ -227,7 +227,8 @@ class NodeConstraint:
         Returns
         -------
         ndarray of int
-            Steps 0..N-1 in ``s_range`` with input coefficients, nodes 1..N without.
+            Steps 0..N-1 in ``s_range`` with input coefficients, nodes 1..N without (the
+            rows of ``input_at='step'``; :meth:`rows` gives every placement's).
         """
         first, last = (0, n_steps - 1) if self.input_coef is not None else (1, n_steps)
         return _nodes_in(self.s_range, n_steps, first, last, f"node constraint {self.name!r}")
