@@ -146,7 +146,9 @@ def test_awe_turn_rate_rows_bound_the_flown_set_point_on_the_prediction():
     measured, the unconstrained prediction 1.96: a cap of 1.8 binds)."""
     from flexilc.cases.awe import AWEParameters, build_awe_case
 
-    case = build_awe_case(AWEParameters(du_lim_deg=4.0, turn_rate_max_rad_s=1.8))
+    # without the LP's margin, so that the rows are the cap itself
+    case = build_awe_case(AWEParameters(du_lim_deg=4.0, turn_rate_max_rad_s=1.8,
+                                        turn_rate_margin_rad_s=0.0))
     lap = case.simulator.simulate_lap(case.initial_state, case.initial_reference)
     upd = case.ilc.update(lap, case.initial_reference, case.initial_state)
     assert upd.lp.success
@@ -164,16 +166,32 @@ def test_awe_turn_rate_rows_bound_the_flown_set_point_on_the_prediction():
     assert any(a.startswith("turn rate") for a in upd.lp.active_constraints)
 
 
-@pytest.mark.parametrize(("mode", "tolerance"), [("discrete", 0.2), ("continuous", 0.25)])
+def test_the_turn_rate_margin_narrows_the_cap_inside_the_lp_only():
+    """turn_rate_margin_rad_s (default 0.1) narrows the LP's rows, by at most half the cap."""
+    from flexilc.cases.awe import AWEParameters, physical_constraints
+    from flexilc.cases.awe.case import figure_eight_path
+
+    path = figure_eight_path()
+    for cap, margin, expected in ((2.0, 0.1, 1.9), (2.0, 0.0, 2.0), (0.1, 0.1, 0.05)):
+        params = AWEParameters(turn_rate_max_rad_s=cap, turn_rate_margin_rad_s=margin)
+        (row,) = physical_constraints(params, path)
+        assert (row.lower, row.upper) == pytest.approx((-expected, expected), abs=1e-15)
+    with pytest.raises(ConfigurationError, match="turn_rate_margin_rad_s"):
+        AWEParameters(turn_rate_max_rad_s=2.0, turn_rate_margin_rad_s=-0.1)
+
+
+@pytest.mark.parametrize(("mode", "tolerance"), [("discrete", 0.02), ("continuous", 0.25)])
 def test_flown_turn_rate_stays_within_the_cap_on_a_short_run(tmp_path, mode, tolerance):
     """Six laps of examples/configs/turn_rate_corridor.toml at objective 'ear' with the trust
     region: the turn rate actually flown (laps.csv, feedback included, every sample) stays
-    within the 2 rad/s cap + a tolerance. Discrete 0.2 rad/s: the flown heading misses the
-    predicted one by up to ~0.9 deg on the large early steps (0.015 rad / tau_psi), the
-    feedback adds at most 0.03 rad/s (measured 2.15 at lap 6, the worst of 30 laps).
-    Continuous 0.25 rad/s: after node 0 the rows may be pushed outward by the open-loop
-    transient of the start deviation (EconomicLP._allow_start_transient), flown just after
-    s = 0 (measured 2.24). Without the rows (corridor alone) lap 6 flies 9.8 rad/s."""
+    within the 2 rad/s cap + a tolerance. The LP's cap is 1.9 rad/s (turn_rate_margin_rad_s
+    0.1): the flown heading misses the predicted one by up to ~0.9 deg on the large early
+    steps (0.015 rad / tau_psi = 0.15 rad/s), the feedback adds at most 0.03 rad/s; with the
+    margin the worst of 30 discrete laps flew 2.0009 rad/s (without it 2.152), so discrete
+    0.02 rad/s. Continuous 0.25 rad/s: after node 0 the rows may be pushed outward by the
+    open-loop transient of the start deviation (EconomicLP._allow_start_transient), flown
+    just after s = 0 (measured 2.18 with the margin, 2.24 without). Without the rows
+    (corridor alone) lap 6 flies 9.8 rad/s."""
     import csv
     from pathlib import Path
 

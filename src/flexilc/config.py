@@ -10,7 +10,8 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
               final_heading_margin_deg, ff_change_lim_deg, objective, box_slack_penalty,
               step_rule ('fixed' | 'trust_region'), step_du_min_deg, step_du_max_deg,
               step_grow, step_shrink, step_position_tol_m
-    [constraints] corridor_m, corridor_s, turn_rate_max_rad_s, speed_min_mps
+    [constraints] corridor_m, corridor_s, turn_rate_max_rad_s, turn_rate_margin_rad_s,
+              speed_min_mps
     [control] lead, dt_s, max_path_distance_m, max_lap_time_s
     [run]     laps, mode ('discrete' | 'continuous'), convergence_tol, on_update_error
               ('stop' | 'keep_feedforward'), method ('flexible_time' | 'feedback_only' |
@@ -86,6 +87,7 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
     "constraints": {"corridor_m": (_AWE, "corridor_m", float),
                     "corridor_s": (_AWE, "corridor_s", list),
                     "turn_rate_max_rad_s": (_AWE, "turn_rate_max_rad_s", float),
+                    "turn_rate_margin_rad_s": (_AWE, "turn_rate_margin_rad_s", float),
                     "speed_min_mps": (_AWE, "speed_min_mps", float)},
     "control": {"lead": (_AWE, "lead", float), "dt_s": (_AWE, "dt_s", float),
                 "max_path_distance_m": (_AWE, "max_path_distance_m", float),

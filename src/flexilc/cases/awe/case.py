@@ -154,7 +154,8 @@ def physical_constraints(params: AWEParameters, path: Path) -> list:
     * corridor: the signed distance from the nominal ``path`` (along its normal at the foot
       point) within ``+-corridor_m`` at the nodes in ``corridor_s`` (inside the LP narrowed by
       ``waypoint_margin_m``, by at most half, as the boxes are);
-    * turn rate: eq. (27)'s commanded rate ``|u - psi| / tau_psi <= turn_rate_max_rad_s`` on
+    * turn rate: eq. (27)'s commanded rate ``|u - psi| / tau_psi <= turn_rate_max_rad_s`` (in
+      the LP less ``turn_rate_margin_rad_s``, by at most half) on
       the set-point as the lap flies it (NodeConstraint ``input_at='flown'``; the feedback
       is zero on the predicted path): with the default linear feedforward interpolation at
       every node, ``|(u_{q-1} + u_q) / 2 - psi_q|`` (``u_0`` at s = 0, ``u_{N-1}`` at s = 1),
@@ -165,8 +166,8 @@ def physical_constraints(params: AWEParameters, path: Path) -> list:
     Parameters
     ----------
     params : AWEParameters
-        ``corridor_m``, ``corridor_s``, ``turn_rate_max_rad_s``, ``speed_min_mps`` (0: off)
-        and ``tau_psi_s``.
+        ``corridor_m``, ``corridor_s``, ``turn_rate_max_rad_s``, ``speed_min_mps`` (0: off),
+        ``turn_rate_margin_rad_s`` and ``tau_psi_s``.
     path : Path
         The nominal path.
 
@@ -184,8 +185,11 @@ def physical_constraints(params: AWEParameters, path: Path) -> list:
                              name="corridor"))
     if params.turn_rate_max_rad_s > 0:
         k = 1.0 / params.tau_psi_s
-        rows.append(NodeConstraint((0.0, 0.0, 0.0, -k), (k,), -params.turn_rate_max_rad_s,
-                                   params.turn_rate_max_rad_s, name="turn rate",
+        # narrowed inside the LP (turn_rate_margin_rad_s): the flown heading misses the
+        # predicted one by up to ~0.9 deg on large steps, 0.15 rad/s of commanded rate
+        cap = max(params.turn_rate_max_rad_s - params.turn_rate_margin_rad_s,
+                  0.5 * params.turn_rate_max_rad_s)
+        rows.append(NodeConstraint((0.0, 0.0, 0.0, -k), (k,), -cap, cap, name="turn rate",
                                    input_at="flown"))
     if params.speed_min_mps > 0:
         rows.append(NodeConstraint((0.0, 0.0, 1.0, 0.0), None, params.speed_min_mps,

@@ -119,6 +119,12 @@ class AWEParameters:
     turn_rate_max_rad_s : float
         Not in the paper, default 0 (none): bound the commanded turn rate
         ``|u - psi| / tau_psi`` at every path step.
+    turn_rate_margin_rad_s : float
+        Not in the paper, default 0.1 rad/s: the turn-rate cap is narrowed by this inside the
+        LP only (by at most half the cap), as the boxes are by ``waypoint_margin_m``: the
+        flown lap misses the predicted heading by up to ~0.9 deg on large early steps, and
+        with the cap of 2 rad/s at full width the kite flew up to 2.152 rad/s (1.9 rad/s in
+        the LP: at most 2.001 rad/s, docs/constraints.md).
     speed_min_mps : float
         Not in the paper, default 0 (none): a speed floor ``v >= speed_min_mps`` at every node.
     box_slack_penalty : float
@@ -185,6 +191,7 @@ class AWEParameters:
     step_grow: float = 2.0
     step_shrink: float = 0.25
     step_position_tol_m: float = 0.05
+    turn_rate_margin_rad_s: float = 0.1
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waypoints", tuple(float(w) for w in self.waypoints))
@@ -199,7 +206,7 @@ class AWEParameters:
         non_negative = ("tol_x_m", "tol_y_m", "waypoint_margin_m", "final_heading_tol_deg",
                         "du_lim_deg", "final_heading_margin_deg", "ff_change_lim_deg",
                         "corridor_m", "turn_rate_max_rad_s", "speed_min_mps",
-                        "box_slack_penalty", "step_position_tol_m")
+                        "box_slack_penalty", "step_position_tol_m", "turn_rate_margin_rad_s")
         for name in non_negative:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
