@@ -1,5 +1,5 @@
-"""Command line: ``flexilc run``, ``flexilc plot``, ``flexilc bench``, ``flexilc optimum``,
-``flexilc sweep``."""
+"""Command line: ``flexilc run``, ``plot``, ``bench``, ``optimum``, ``compare``,
+``robustness``, ``sweep``."""
 
 from __future__ import annotations
 
@@ -111,6 +111,27 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_robustness(args) -> int:
+    from .config import load_config
+    from .robustness import COLUMNS, run_robustness
+
+    config = load_config(args.config, args.set)
+    print(f"flexilc: robustness table, {args.laps} laps x {args.seeds} seeds a scenario, "
+          f"continuous operation -> {args.out}")
+    shown = [c for c in COLUMNS[:-1] if c != "gain_vs_nominal"]  # known once nominal ran
+    print(" ".join(f"{c[:10]:>10}" for c in shown))
+
+    def on_row(row):
+        print(" ".join(f"{row[c]:>10.4g}" if isinstance(row[c], float) else f"{row[c]!s:>10}"
+                       for c in shown), row["stopped_reason"])
+
+    run_robustness(config, args.out, laps=args.laps, seeds=args.seeds,
+                   scenarios=args.scenarios.split(",") if args.scenarios else None,
+                   workers=args.workers, on_row=on_row)
+    print(f"robustness.csv, robustness.json and robustness.png written to {args.out}")
+    return 0
+
+
 def _cmd_optimum(args) -> int:
     from .config import load_config
     from .optimum import best_lap, write_optimum
@@ -138,6 +159,19 @@ def _cmd_optimum(args) -> int:
               f"lap {replay['max_distance_from_optimal_m']:.3f} m")
     print(f"results and figure written to {args.out}")
     return 0 if result.solution.success else 2
+
+
+def _cmd_compare(args) -> int:
+    from .compare import compare_methods
+
+    out = Path(args.out)
+    rows = compare_methods(args.config, out, overrides=args.set, laps=args.laps,
+                           modes=args.mode or ("discrete", "continuous"),
+                           bound_grid=args.bound_grid, overwrite=args.overwrite,
+                           on_line=print)
+    print(f"compare.csv, compare.json and compare.png written to {out} ({len(rows)} runs "
+          f"under {out / 'runs'})")
+    return 0 if rows and all(r.stopped_reason == "completed" for r in rows) else 2
 
 
 def _cmd_sweep(args) -> int:
@@ -196,6 +230,28 @@ def main(argv: list[str] | None = None) -> int:
     optimum.add_argument("--init", metavar="RUN_DIR",
                          help="also start from the last learned lap of this run folder")
     optimum.add_argument("--out", required=True, help="output directory")
+    compare = sub.add_parser("compare", help="every method in both modes against the "
+                             "best-EAR bound (compare.csv, compare.png)")
+    compare.add_argument("config", nargs="?", help="configuration TOML (every key optional)")
+    compare.add_argument("--laps", type=int, help="laps of every run (default run.laps)")
+    compare.add_argument("--out", required=True, help="output directory")
+    compare.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                         help="override one configuration key for every run (repeatable)")
+    compare.add_argument("--mode", action="append", choices=("discrete", "continuous"),
+                         help="only this mode (repeatable; default both)")
+    compare.add_argument("--bound-grid", type=int, metavar="N",
+                         help="intervals of the bound's optimal-control grid")
+    compare.add_argument("--overwrite", action="store_true",
+                         help="replace the comparison already in --out")
+    robust = sub.add_parser("robustness", help="scenario table: learning under disturbances")
+    robust.add_argument("config", nargs="?", help="configuration TOML of the controller")
+    robust.add_argument("--laps", type=int, default=100, help="laps a run (default 100)")
+    robust.add_argument("--seeds", type=int, default=3, help="seeds a scenario (default 3)")
+    robust.add_argument("--out", required=True, help="output directory")
+    robust.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override one configuration key (repeatable)")
+    robust.add_argument("--scenarios", help="comma-separated subset (nominal always runs)")
+    robust.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     sweep = sub.add_parser("sweep", help="run a study (grid / random cases) on Dask")
     sweep.add_argument("study", nargs="?", help="study TOML (docs/sweeps.md)")
     sweep.add_argument("--scheduler", metavar="ADDRESS",
@@ -216,7 +272,10 @@ def main(argv: list[str] | None = None) -> int:
         with warnings.catch_warnings():  # restored on return (main may be called in-process)
             warnings.showwarning = _show_warning
             code = {"run": _cmd_run, "plot": _cmd_plot, "bench": _cmd_bench,
-                    "optimum": _cmd_optimum, "sweep": _cmd_sweep}[args.command](args)
+                    "optimum": _cmd_optimum,
+                    "compare": _cmd_compare,
+                    "robustness": _cmd_robustness,
+                    "sweep": _cmd_sweep}[args.command](args)
     except FlexILCError as error:
         print(f"flexilc: error: {error}", file=sys.stderr)
         code = 2
@@ -224,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
         print("flexilc: interrupted", file=sys.stderr)
         code = 130
     else:
-        if args.command == "run":
+        if args.command in ("run", "compare"):
             print(f"done in {time.perf_counter() - started:.2f} s")
     if args.as_program:
         # the interpreter exits next: its final collection would walk the ~180,000 objects

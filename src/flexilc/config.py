@@ -6,13 +6,23 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
     [plant]   vmax_mps, polar_a, polar_k, polar_csv, tau_v_s, tau_psi_s, wind_mps
     [ilc]     waypoints, tol_x_m, tol_y_m, waypoint_margin_m, final_heading_tol_deg,
               du_lim_deg, ds, linearization, feedforward_interpolation,
-              path_parameterization, lp_method, start_deviation_model,
-              final_heading_margin_deg, ff_change_lim_deg, objective, box_slack_penalty
-    [constraints] corridor_m, corridor_s, turn_rate_max_rad_s, speed_min_mps
+              path_parameterization, lp_method, start_deviation_model, feedforward_resolution,
+              final_heading_margin_deg, ff_change_lim_deg, objective, box_slack_penalty,
+              step_rule ('fixed' | 'trust_region'), step_du_min_deg, step_du_max_deg,
+              step_grow, step_shrink, step_position_tol_m
+    [constraints] corridor_m, corridor_s, turn_rate_max_rad_s, turn_rate_margin_rad_s,
+              speed_min_mps
     [control] lead, dt_s, max_path_distance_m, max_lap_time_s
     [run]     laps, mode ('discrete' | 'continuous'), convergence_tol, on_update_error
-              ('stop' | 'keep_feedforward')
-    [disturbance] seed (the seed of every random disturbance of the run)
+              ('stop' | 'keep_feedforward'), method ('flexible_time' | 'feedback_only' |
+              'fixed_time': the learning method or a baseline, docs/compare.md)
+    [disturbance] seed (the seed of every random disturbance of the run), and the
+              disturbances (DisturbanceParameters, all 0 = off): wind_ramp_frac_per_lap,
+              wind_walk_frac, wind_bound_frac, gust_std_mps, gust_cutoff_hz,
+              noise_position_m, noise_speed_mps, noise_heading_deg, mismatch_tau_v,
+              mismatch_tau_psi, mismatch_polar, heading_rate_max_deg_s,
+              heading_saturation_deg, log_drop_fraction, log_jitter_s
+    [ilc] lap_filter_hz (0 = off): filter each logged lap before the update
 
 An unknown section or key, a key outside any section, a value of the wrong type or out of
 range (NaN and inf included), or a file that is not UTF-8 TOML raises
@@ -29,18 +39,23 @@ import os
 import re
 import reprlib
 import tomllib
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import tomli_w
 
-from .cases.awe import AWEParameters
+from .cases.awe import AWEParameters, DisturbanceParameters
 from .core import MODES, ConfigurationError, ILCSettings
 
-__all__ = ["RunConfig", "load_config", "config_from_dict", "read_toml", "SCHEMA"]
+__all__ = ["RunConfig", "load_config", "config_from_dict", "read_toml", "SCHEMA", "METHODS"]
+
+METHODS = ("flexible_time", "feedback_only", "fixed_time")
+"""What ``run.method`` may be: the paper's flexible-time ILC (default), or a baseline on the
+same plant, path, waypoints and feedback -- no learning, or fixed-time point-to-point ILC
+(:mod:`flexilc.core.fixed_time`)."""
 
 # section -> key -> (target, field name, type)
-_AWE, _ILC, _RUN = "awe", "ilc", "run"
+_AWE, _ILC, _RUN, _DIST = "awe", "ilc", "run", "disturbance"
 SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
     "path": {"kind": (_AWE, "path_kind", str), "width_m": (_AWE, "width_m", float),
              "height_m": (_AWE, "height_m", float)},
@@ -59,26 +74,41 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
             "feedforward_interpolation": (_ILC, "feedforward_interpolation", str),
             "path_parameterization": (_ILC, "path_parameterization", str),
             "start_deviation_model": (_ILC, "start_deviation_model", str),
+            "feedforward_resolution": (_ILC, "feedforward_resolution", int),
             "lp_method": (_ILC, "lp_method", str),
             "objective": (_AWE, "objective", str),
-            "box_slack_penalty": (_AWE, "box_slack_penalty", float)},
+            "box_slack_penalty": (_AWE, "box_slack_penalty", float),
+            "step_rule": (_AWE, "step_rule", str),
+            "step_du_min_deg": (_AWE, "step_du_min_deg", float),
+            "step_du_max_deg": (_AWE, "step_du_max_deg", float),
+            "step_grow": (_AWE, "step_grow", float),
+            "step_shrink": (_AWE, "step_shrink", float),
+            "step_position_tol_m": (_AWE, "step_position_tol_m", float)},
     "constraints": {"corridor_m": (_AWE, "corridor_m", float),
                     "corridor_s": (_AWE, "corridor_s", list),
                     "turn_rate_max_rad_s": (_AWE, "turn_rate_max_rad_s", float),
+                    "turn_rate_margin_rad_s": (_AWE, "turn_rate_margin_rad_s", float),
                     "speed_min_mps": (_AWE, "speed_min_mps", float)},
     "control": {"lead": (_AWE, "lead", float), "dt_s": (_AWE, "dt_s", float),
                 "max_path_distance_m": (_AWE, "max_path_distance_m", float),
                 "max_lap_time_s": (_AWE, "max_lap_time_s", float)},
     "run": {"laps": (_RUN, "laps", int), "mode": (_RUN, "mode", str),
             "convergence_tol": (_RUN, "convergence_tol", float),
-            "on_update_error": (_RUN, "on_update_error", str)},
-    "disturbance": {"seed": (_RUN, "seed", int)},
+            "on_update_error": (_RUN, "on_update_error", str),
+            "method": (_RUN, "method", str)},
+    "disturbance": {"seed": (_RUN, "seed", int),
+                    **{f.name: (_DIST, f.name, float) for f in fields(DisturbanceParameters)}},
 }
+SCHEMA["ilc"]["lap_filter_hz"] = (_RUN, "lap_filter_hz", float)
 
 
 @dataclass(frozen=True)
 class RunConfig:
-    """A resolved configuration: the AWE parameters, the ILC settings and the run."""
+    """A resolved configuration: the AWE parameters, the ILC settings and the run.
+
+    ``method`` (``run.method``, one of :data:`METHODS`) chooses the learning method or a
+    baseline; the other fields are the keys of their sections.
+    """
 
     params: AWEParameters = field(default_factory=AWEParameters)
     ilc: ILCSettings = field(default_factory=ILCSettings)
@@ -87,13 +117,19 @@ class RunConfig:
     convergence_tol: float = 0.005
     on_update_error: str = "stop"
     seed: int = 0
+    method: str = "flexible_time"
+    disturbance: DisturbanceParameters = field(default_factory=DisturbanceParameters)
+    lap_filter_hz: float = 0.0
 
     def to_toml(self) -> str:
         """The configuration with every key, as TOML (written to ``config.toml``)."""
         sources = {_AWE: asdict(self.params), _ILC: asdict(self.ilc),
                    _RUN: {"laps": self.laps, "mode": self.mode,
                           "convergence_tol": self.convergence_tol,
-                          "on_update_error": self.on_update_error, "seed": self.seed}}
+                          "on_update_error": self.on_update_error, "seed": self.seed,
+                          "method": self.method,
+                          "lap_filter_hz": self.lap_filter_hz},
+                   _DIST: asdict(self.disturbance)}
         doc = {section: {key: (list(sources[target][name]) if typ is list
                                else sources[target][name])
                          for key, (target, name, typ) in keys.items()}
@@ -264,7 +300,7 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
         if isinstance(table, dict):
             table[key] = value
             from_set.add((section, key))
-    values: dict[str, dict[str, object]] = {_AWE: {}, _ILC: {}, _RUN: {}}
+    values: dict[str, dict[str, object]] = {_AWE: {}, _ILC: {}, _RUN: {}, _DIST: {}}
     origin: dict[str, str] = {}
     relative_to: Path | None = None  # set when a relative polar_csv was resolved
     for section, keys in document.items():
@@ -326,7 +362,8 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
     ilc_values.setdefault("ds", params.ds)
     ilc = build(lambda **kw: replace(ILCSettings(), **kw), ilc_values)
     run = values[_RUN]
-    config = RunConfig(params, ilc, **run)
+    disturbance = build(DisturbanceParameters, values[_DIST])
+    config = RunConfig(params, ilc, **run, disturbance=disturbance)
     if config.laps < 1:
         raise ConfigurationError(f"{key_of('laps')}: laps must be at least 1, got {config.laps}")
     if config.mode not in MODES:
@@ -338,9 +375,29 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
     if config.seed < 0:
         raise ConfigurationError(f"disturbance.seed must be a non-negative integer, "
                                  f"got {config.seed}")
+    if not config.lap_filter_hz >= 0:
+        raise ConfigurationError(f"{key_of('lap_filter_hz')}: lap_filter_hz must be 0 (off) or "
+                                 f"a positive cutoff in Hz, got {config.lap_filter_hz:g}")
+    if config.lap_filter_hz and not config.lap_filter_hz < 0.5 / params.dt_s:
+        raise ConfigurationError(f"{key_of('lap_filter_hz')}: lap_filter_hz must be below the "
+                                 f"Nyquist frequency of the log, 1 / (2 control.dt_s) = "
+                                 f"{0.5 / params.dt_s:g} Hz, got {config.lap_filter_hz:g}")
+    if not 2 * disturbance.log_jitter_s < params.dt_s:
+        raise ConfigurationError(f"{key_of('log_jitter_s')}: log_jitter_s must be less than half "
+                                 f"of control.dt_s ({params.dt_s:g} s), or the logged time "
+                                 f"stamps could go back; got {disturbance.log_jitter_s:g}")
     if config.on_update_error not in ("stop", "keep_feedforward"):
         raise ConfigurationError(f"run.on_update_error must be 'stop' or 'keep_feedforward', "
                                  f"got {config.on_update_error!r}")
+    if config.method not in METHODS:
+        raise ConfigurationError(f"{key_of('method')}: method must be one of {METHODS}, got "
+                                 f"{config.method!r}")
+    if config.method == "fixed_time" and params.objective != "speed_sum":
+        raise ConfigurationError(f"{key_of('method')}: fixed-time ILC optimises eq. (29) in "
+                                 f"time (ilc.objective = 'speed_sum'), not "
+                                 f"{key_of('objective')} = {params.objective!r} (the lap-time "
+                                 f"and EAR objectives are linearised in the path domain, and "
+                                 f"a fixed-time lap's duration is fixed)")
     if not params.du_lim_deg > 0:
         raise ConfigurationError(f"ilc.du_lim_deg: du_lim_deg must be positive (0 allows no "
                                  f"change of the input: nothing can be learned), got "

@@ -1,5 +1,8 @@
 """Run one configured AWE case into a run folder: what ``flexilc run`` does, as a function.
 
+``run.method`` chooses what flies the laps: the flexible-time ILC of the case (default), or
+a baseline on the same plant, path, waypoints and feedback (:func:`fly_laps`).
+
 ``flexilc run``, the sweeps of ``flexilc sweep`` and the scenario tables of the study commands
 all run a case through :func:`run_to_folder`, so that a case gives the same numbers and the
 same files whichever of them runs it.
@@ -11,12 +14,20 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from .cases.awe import AWECase, build_awe_case, lap_metrics
+from .cases.awe import AWECase, build_awe_case, disturbed_simulator, flown_lap_metrics
 from .config import RunConfig, load_config
-from .core import ConfigurationError, RunResult, run_laps
+from .core import (
+    ConfigurationError,
+    FeedbackOnly,
+    FilteredILC,
+    FixedTimeILC,
+    RunResult,
+    run_fixed_time_laps,
+    run_laps,
+)
 from .results import RunWriter
 
-__all__ = ["RunOutcome", "run_to_folder", "LAP_LINE_HEADER"]
+__all__ = ["RunOutcome", "run_to_folder", "build_run", "fly_laps", "LAP_LINE_HEADER"]
 
 LAP_LINE_HEADER = (f"{'lap':>4} {'time s':>8} {'EAR':>8} {'perf m/s':>9} {'miss m':>7} "
                    f"{'boxes':>5} {'hdg err':>8} {'LP':>8} {'upd ms':>7}")
@@ -53,6 +64,35 @@ class RunOutcome:
     def laps_written(self) -> int:
         """Laps in the folder now."""
         return int(self.summary.get("laps", 0))
+
+
+def build_run(config: RunConfig) -> tuple[AWECase, object, object]:
+    """The case, the closed loop flown and the updater of a configuration.
+
+    The closed loop is the case's own unless ``[disturbance]`` turns something on (then a
+    :class:`~flexilc.core.DisturbedSimulator` seeded with ``disturbance.seed``); the updater
+    filters each logged lap first when ``ilc.lap_filter_hz`` is positive.
+
+    Parameters
+    ----------
+    config : RunConfig
+        The configuration.
+
+    Returns
+    -------
+    case : AWECase
+    simulator : AWESimulator or DisturbedSimulator
+    ilc : FlexibleTimeILC or FilteredILC
+    """
+    case = build_awe_case(config.params, settings=config.ilc)
+    if config.method == "fixed_time" and (config.disturbance.active or config.lap_filter_hz > 0):
+        raise ConfigurationError(
+            "run.method = 'fixed_time' flies its own time-domain lap loop, which has no "
+            "[disturbance] and no ilc.lap_filter_hz: use them with 'flexible_time' or "
+            "'feedback_only'")
+    simulator = disturbed_simulator(case, config.disturbance, config.seed)
+    ilc = FilteredILC(case.ilc, config.lap_filter_hz) if config.lap_filter_hz > 0 else case.ilc
+    return case, simulator, ilc
 
 
 def run_to_folder(config: RunConfig | None, out: str | Path, *, how: str = "new",
@@ -96,9 +136,18 @@ def run_to_folder(config: RunConfig | None, out: str | Path, *, how: str = "new"
         if not (out / "config.toml").is_file():
             raise ConfigurationError(f"--resume {out}: no config.toml there (not a run folder)")
         config = load_config(out / "config.toml", [], laps, None)
+        if config.method != "flexible_time":
+            raise ConfigurationError(f"--resume {out}: a run of run.method = "
+                                     f"{config.method!r} cannot be resumed (only "
+                                     f"'flexible_time' runs checkpoint their reference); "
+                                     f"run it again")
+        if config.disturbance.active:
+            raise ConfigurationError(f"--resume {out}: a run with [disturbance] cannot be "
+                                     f"resumed (the wind, noise and actuator states are not "
+                                     f"checkpointed); start it again")
     elif config is None:
         raise ConfigurationError("run_to_folder: a configuration is needed unless resuming")
-    case = build_awe_case(config.params, settings=config.ilc)
+    case, simulator, ilc = build_run(config)
     # the folder is checked (and config.toml written) before the first lap is flown
     writer = RunWriter(out, case, config, how)
     reference, start, done = case.initial_reference, None, 0
@@ -113,7 +162,7 @@ def run_to_folder(config: RunConfig | None, out: str | Path, *, how: str = "new"
         on_line(LAP_LINE_HEADER)
 
     def on_lap(lap):
-        m = lap_metrics(case, lap)
+        m = flown_lap_metrics(case, lap)  # lap_metrics unless disturbed: the lap as flown
         writer.write_lap(lap, m)
         if on_line is not None:
             on_line(f"{m.lap:>4} {m.lap_time_s:8.3f} {m.ear:8.4f} {m.performance_index:9.4f} "
@@ -123,10 +172,65 @@ def run_to_folder(config: RunConfig | None, out: str | Path, *, how: str = "new"
             on_lap_done()
 
     if remaining > 0:
-        result = run_laps(case.simulator, case.ilc, reference, case.initial_state, remaining,
-                          config.mode, on_lap, first_lap=done + 1, start=start, keep_laps=1,
-                          on_update_error=config.on_update_error)
+        result = fly_laps(case, config, remaining, on_lap, reference=reference,
+                          first_lap=done + 1, start=start, simulator=simulator, ilc=ilc)
     else:
         result = RunResult(mode=config.mode)
     summary = writer.finish(result)
     return RunOutcome(out, config, case, result, summary, done)
+
+
+def fly_laps(case: AWECase, config: RunConfig, laps: int, on_lap=None, *, reference=None,
+             first_lap: int = 1, start=None, keep_laps: int | None = 1, simulator=None,
+             ilc=None) -> RunResult:
+    """Fly ``laps`` laps of ``case`` with the method of ``config.method``.
+
+    * ``'flexible_time'``: the case's flexible-time ILC (:func:`~flexilc.core.run_laps`);
+    * ``'feedback_only'``: every lap flies lap 1's reference (nominal path, plain-pursuit
+      feedforward), :class:`~flexilc.core.FeedbackOnly`;
+    * ``'fixed_time'``: fixed-time point-to-point ILC (:mod:`flexilc.core.fixed_time`),
+      lifted in time over lap 1's duration with the case's LP problem (objective, boxes,
+      final-heading window, du limit) at lap 1's arrival times, N time steps.
+
+    Parameters
+    ----------
+    case : AWECase
+        The case (plant, simulator, ILC problem, lap 1's reference and start state).
+    config : RunConfig
+        Its configuration (``method``, ``mode``, ``on_update_error``).
+    laps : int
+        Laps to fly.
+    on_lap : callable, optional
+        Called with each lap as soon as it is complete.
+    reference : Reference, optional
+        The first lap's reference (default the case's; a resumed flexible-time run's own).
+    first_lap : int
+        Number of the first lap (a resumed flexible-time run).
+    start : LapStart, optional
+        Where the first lap starts (a resumed flexible-time run).
+    keep_laps : int, optional
+        Laps kept in the result (default the last one; None keeps all).
+    simulator, ilc : optional
+        The closed loop flown and the updater, as :func:`build_run` gives them (default the
+        case's own: no disturbance, no lap filter). Not used by 'fixed_time'.
+
+    Returns
+    -------
+    RunResult
+    """
+    reference = case.initial_reference if reference is None else reference
+    if config.method == "fixed_time":
+        settings = case.ilc.settings
+        ilc = FixedTimeILC(case.plant, case.ilc.problem, settings.n_steps,
+                           lp_method=settings.lp_method,
+                           feedforward_interpolation=settings.feedforward_interpolation,
+                           use_start_deviation=settings.use_start_deviation)
+        return run_fixed_time_laps(case.simulator, ilc, reference, case.initial_state, laps,
+                                   config.mode, on_lap, keep_laps=keep_laps,
+                                   on_update_error=config.on_update_error)
+    simulator = case.simulator if simulator is None else simulator
+    ilc = case.ilc if ilc is None else ilc
+    updater = FeedbackOnly(ilc) if config.method == "feedback_only" else ilc
+    return run_laps(simulator, updater, reference, case.initial_state, laps,
+                    config.mode, on_lap, first_lap=first_lap, start=start, keep_laps=keep_laps,
+                    on_update_error=config.on_update_error)

@@ -1,6 +1,7 @@
 """The general flexible-time economic ILC method (paper Section II). Knows nothing of kites."""
 
 from . import kernels
+from .baselines import NO_UPDATE, FeedbackOnly
 from .compiled import (
     DYNAMICS_SIGNATURE,
     FEEDBACK_SIGNATURE,
@@ -11,6 +12,16 @@ from .compiled import (
 )
 from .constraints import Corridor, NodeConstraint
 from .discretization import expm_batch, zoh_discretize
+from .disturbance import (
+    ActuatorLimits,
+    DisturbedLap,
+    DisturbedSimulator,
+    LapSchedule,
+    LoggingDefects,
+    MeasurementNoise,
+    band_limited_noise,
+    band_limited_noise_spectrum,
+)
 from .economic_lp import (
     EconomicLP,
     EconomicProblem,
@@ -23,6 +34,15 @@ from .economic_lp import (
     waypoint_selector,
 )
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathLostError
+from .filtering import FilteredILC, filter_lap
+from .fixed_time import (
+    FixedTimeILC,
+    FixedTimeSimulator,
+    TimeReference,
+    TimeSchedule,
+    fixed_time_lap,
+    run_fixed_time_laps,
+)
 from .ilc import FlexibleTimeILC, ILCSettings, ILCUpdate
 from .lap import LapRecord, SparseLapWarning, reparameterize
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
@@ -64,14 +84,21 @@ from .simulate import (
     ClosedLoopSimulator,
     CompiledFeedback,
     FeedbackLaw,
+    LapDisturbance,
     LapTrajectory,
     closed_loop_lap,
     feedback_jacobians,
     rk4_step,
     wrap_angle,
 )
+from .step_rule import STEP_RULES, StepDecision, TrustRegion, improvement_ratio
 
 __all__ = [
+    "FeedbackOnly", "FixedTimeILC", "FixedTimeSimulator", "NO_UPDATE", "TimeReference",
+    "TimeSchedule", "fixed_time_lap", "run_fixed_time_laps",
+    "ActuatorLimits", "DisturbedLap", "DisturbedSimulator", "FilteredILC", "LapDisturbance",
+    "LapSchedule", "LoggingDefects", "MeasurementNoise", "band_limited_noise",
+    "band_limited_noise_spectrum", "filter_lap",
     "Corridor", "NodeConstraint", "LapObjective", "LapTimeObjective", "ObjectiveLinearization",
     "TimeAverageObjective",
     "CompiledFeedback", "CompiledModel", "DYNAMICS_SIGNATURE", "FEEDBACK_SIGNATURE",
@@ -93,4 +120,5 @@ __all__ = [
     "BoundaryBox", "LapGuess", "OptimalNodeConstraint", "NominalPath", "OPTIMAL_OBJECTIVES",
     "OptimalLapProblem", "OptimalLapResult", "casadi_path", "guess_from_trajectory",
     "refine_solution", "require_casadi", "rk4_rollout", "solve_optimal_lap",
+    "STEP_RULES", "StepDecision", "TrustRegion", "improvement_ratio",
 ]

@@ -22,6 +22,7 @@ from flexilc.core import (
     Path,
     Reference,
     RunResult,
+    TrustRegion,
     run_laps,
     terminal_window,
     track_path_positions,
@@ -36,7 +37,7 @@ from .polar import ParametricPolar, TabulatedPolar
 from .pursuit import PurePursuit
 
 __all__ = ["AWECase", "build_awe_case", "figure_eight_path", "ellipse_path", "lap_metrics",
-           "LapMetrics", "run_awe", "awe_objective", "physical_constraints"]
+           "LapMetrics", "run_awe", "awe_objective", "physical_constraints", "trust_region"]
 
 V_INDEX, PSI_INDEX = 2, 3
 
@@ -153,17 +154,20 @@ def physical_constraints(params: AWEParameters, path: Path) -> list:
     * corridor: the signed distance from the nominal ``path`` (along its normal at the foot
       point) within ``+-corridor_m`` at the nodes in ``corridor_s`` (inside the LP narrowed by
       ``waypoint_margin_m``, by at most half, as the boxes are);
-    * turn rate: ``|u_q - psi_q| / tau_psi <= turn_rate_max_rad_s`` at every path step q,
-      with u_q the applied heading set-point of the step (the LP's ``u^k + du``) and psi_q the
-      heading at the step's start, where eq. (27)'s commanded rate ``psi' = (u - psi) /
-      tau_psi`` is largest for a held set-point;
+    * turn rate: eq. (27)'s commanded rate ``|u - psi| / tau_psi <= turn_rate_max_rad_s`` (in
+      the LP less ``turn_rate_margin_rad_s``, by at most half) on
+      the set-point as the lap flies it (NodeConstraint ``input_at='flown'``; the feedback
+      is zero on the predicted path): with the default linear feedforward interpolation at
+      every node, ``|(u_{q-1} + u_q) / 2 - psi_q|`` (``u_0`` at s = 0, ``u_{N-1}`` at s = 1),
+      and at every step middle, ``|u_q - (psi_q + psi_{q+1}) / 2|``; with 'zoh' at both ends
+      of each held step;
     * speed floor: ``v_q >= speed_min_mps`` at the nodes q = 1..N.
 
     Parameters
     ----------
     params : AWEParameters
-        ``corridor_m``, ``corridor_s``, ``turn_rate_max_rad_s``, ``speed_min_mps`` (0: off)
-        and ``tau_psi_s``.
+        ``corridor_m``, ``corridor_s``, ``turn_rate_max_rad_s``, ``speed_min_mps`` (0: off),
+        ``turn_rate_margin_rad_s`` and ``tau_psi_s``.
     path : Path
         The nominal path.
 
@@ -181,8 +185,12 @@ def physical_constraints(params: AWEParameters, path: Path) -> list:
                              name="corridor"))
     if params.turn_rate_max_rad_s > 0:
         k = 1.0 / params.tau_psi_s
-        rows.append(NodeConstraint((0.0, 0.0, 0.0, -k), (k,), -params.turn_rate_max_rad_s,
-                                   params.turn_rate_max_rad_s, name="turn rate"))
+        # narrowed inside the LP (turn_rate_margin_rad_s): the flown heading misses the
+        # predicted one by up to ~0.9 deg on large steps, 0.15 rad/s of commanded rate
+        cap = max(params.turn_rate_max_rad_s - params.turn_rate_margin_rad_s,
+                  0.5 * params.turn_rate_max_rad_s)
+        rows.append(NodeConstraint((0.0, 0.0, 0.0, -k), (k,), -cap, cap, name="turn rate",
+                                   input_at="flown"))
     if params.speed_min_mps > 0:
         rows.append(NodeConstraint((0.0, 0.0, 1.0, 0.0), None, params.speed_min_mps,
                                    math.inf, name="speed floor"))
@@ -245,7 +253,7 @@ def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True
                                                         else None),
                               region_slack_penalty=params.box_slack_penalty)
     ilc = FlexibleTimeILC(plant, problem, settings or ILCSettings(ds=params.ds),
-                          feedback=pursuit.feedback)
+                          feedback=pursuit.feedback, step_rule=trust_region(params))
     simulator = AWESimulator(plant, pursuit, polar, params.tau_v_s, params.tau_psi_s,
                              compiled=compiled, dt=params.dt_s,
                              max_lap_time=params.max_lap_time_s,
@@ -255,6 +263,27 @@ def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True
     initial_state = np.array([p0[0], p0[1], float(polar.speed(psi0)), psi0])
     return AWECase(params, polar, path, pursuit, ilc, simulator, reference, initial_state,
                    centers, psi_end)
+
+
+def trust_region(params: AWEParameters) -> TrustRegion | None:
+    """The step rule of ``params`` (None for the paper's fixed ``du_lim_deg``).
+
+    Parameters
+    ----------
+    params : AWEParameters
+        ``step_rule`` and the ``step_*`` fields, in degrees relative to ``du_lim_deg``.
+
+    Returns
+    -------
+    TrustRegion or None
+    """
+    if params.step_rule == "fixed":
+        return None
+    du = params.du_lim_deg
+    return TrustRegion(scale_min=params.step_du_min_deg / du,
+                       scale_max=params.step_du_max_deg / du, scale_initial=1.0,
+                       grow=params.step_grow, shrink=params.step_shrink,
+                       position_tolerance=params.step_position_tol_m or math.inf)
 
 
 @dataclass(frozen=True)
@@ -304,6 +333,18 @@ class LapMetrics:
         samples (rad/s).
     max_nominal_offset_m : float
         Largest distance of the lap from the nominal path (m; the corridor's measure).
+    du_limit_deg : float
+        The input-change limit of the update from this lap (deg): ``du_lim_deg``, or the
+        trust region's (``step_rule``).
+    step_ratio : float
+        The objective's improvement flown over the one predicted for this lap (NaN for
+        lap 1; :func:`~flexilc.core.improvement_ratio`).
+    parameterization : str
+        How the next reference was parameterised ('previous', 'nominal', 'predicted'; ''
+        if not updated): ``path_parameterization`` (a prediction that still folds after
+        every halving of the step fails the update instead).
+    fold_halvings : int
+        How often the update halved its step because the prediction folded (0: none).
     """
 
     lap: int
@@ -322,6 +363,10 @@ class LapMetrics:
     box_slack_m: float = 0.0
     max_turn_rate_rad_s: float = math.nan
     max_nominal_offset_m: float = math.nan
+    du_limit_deg: float = math.nan
+    step_ratio: float = math.nan
+    parameterization: str = ""
+    fold_halvings: int = 0
 
 
 def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
@@ -375,6 +420,10 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
         max_turn_rate_rad_s=float(np.max(np.abs(tr.input[rows, 0] - tr.state[rows, PSI_INDEX]))
                                   / case.params.tau_psi_s),
         max_nominal_offset_m=_nominal_offset(case.path, tr.state[rows, :2]),
+        du_limit_deg=math.degrees(float(upd.du_limit[0])) if upd else float("nan"),
+        step_ratio=upd.step_ratio if upd else float("nan"),
+        parameterization=upd.parameterization if upd else "",
+        fold_halvings=upd.fold_halvings if upd else 0,
     )
 
 
