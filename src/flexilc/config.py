@@ -11,7 +11,7 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
               step_rule ('fixed' | 'trust_region'), step_du_min_deg, step_du_max_deg,
               step_grow, step_shrink, step_position_tol_m
     [constraints] corridor_m, corridor_s, turn_rate_max_rad_s, turn_rate_margin_rad_s,
-              speed_min_mps
+              speed_min_mps, heading_rate_max_deg_s
     [control] lead, dt_s, max_path_distance_m, max_lap_time_s
     [run]     laps, mode ('discrete' | 'continuous'), convergence_tol, on_update_error
               ('stop' | 'keep_feedforward'), method ('flexible_time' | 'feedback_only' |
@@ -88,6 +88,7 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
                     "corridor_s": (_AWE, "corridor_s", list),
                     "turn_rate_max_rad_s": (_AWE, "turn_rate_max_rad_s", float),
                     "turn_rate_margin_rad_s": (_AWE, "turn_rate_margin_rad_s", float),
+                    "heading_rate_max_deg_s": (_AWE, "heading_rate_max_deg_s", float),
                     "speed_min_mps": (_AWE, "speed_min_mps", float)},
     "control": {"lead": (_AWE, "lead", float), "dt_s": (_AWE, "dt_s", float),
                 "max_path_distance_m": (_AWE, "max_path_distance_m", float),

@@ -10,7 +10,7 @@ from .compiled import (
     kernel,
     typed_kernel,
 )
-from .constraints import Corridor, NodeConstraint
+from .constraints import Corridor, InputRateConstraint, NodeConstraint
 from .discretization import expm_batch, zoh_discretize
 from .disturbance import (
     ActuatorLimits,
@@ -99,7 +99,8 @@ __all__ = [
     "ActuatorLimits", "DisturbedLap", "DisturbedSimulator", "FilteredILC", "LapDisturbance",
     "LapSchedule", "LoggingDefects", "MeasurementNoise", "band_limited_noise",
     "band_limited_noise_spectrum", "filter_lap",
-    "Corridor", "NodeConstraint", "LapObjective", "LapTimeObjective", "ObjectiveLinearization",
+    "Corridor", "NodeConstraint", "InputRateConstraint", "LapObjective", "LapTimeObjective",
+    "ObjectiveLinearization",
     "TimeAverageObjective",
     "CompiledFeedback", "CompiledModel", "DYNAMICS_SIGNATURE", "FEEDBACK_SIGNATURE",
     "FEEDBACK_WORK_SIZE",

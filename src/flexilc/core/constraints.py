@@ -34,6 +34,15 @@ absolute* lap ``x^k + dx``, ``u^k + du``, at every grid node ``s_q = q ds`` in a
   ``n(phi_q)``, so the row is the distance to first order; ``phi_q`` and ``n`` are
   recomputed every lap. Planar paths only (a tube around a 3-D path is not linear).
 
+* :class:`InputRateConstraint`: the input's rate along the lap, ``|u_{q+1,i} - u_{q,i}|
+  <= max_rate * dt_q`` on the updated applied input ``u^k + du`` for q = 0..N-2, where
+  ``dt_q = t(s_{q+3/2}) - t(s_{q+1/2})`` is the time the lap flown (the one the update
+  learns from) spent between the two step middles, its logged time interpolated linearly
+  in s there. The rows hold inputs alone (no state), so they are O(1) nonzeros each in
+  either formulation; their bounds change every lap with the lap's times. An actuator
+  that rate-limits its set-point then can follow the learned input (a lap flown near the
+  predicted one spends nearly the same time between the step middles).
+
 Per-node rows make the condensed LP (rows in ``du`` through the lifted G) dense and
 lower-triangular, O(N^2); with them the LP keeps the states as variables and the
 discretised dynamics as equality rows (O(N) nonzeros, see :mod:`flexilc.core.economic_lp`).
@@ -53,7 +62,7 @@ from .errors import ConfigurationError
 from .paths import Path
 from .projection import track_path_positions
 
-__all__ = ["NodeConstraint", "Corridor"]
+__all__ = ["NodeConstraint", "Corridor", "InputRateConstraint"]
 
 _S_TOL = 1e-12  # a node at the end of s_range counts as inside
 INPUT_PLACEMENTS = ("step", "flown")  # NodeConstraint.input_at
@@ -381,3 +390,108 @@ class Corridor:
         normal = np.stack([-t[:, 1], t[:, 0]], axis=1) / np.linalg.norm(t, axis=1)[:, None]
         centre = np.sum(normal * p, axis=1)
         return normal, centre - self.half_width, centre + self.half_width
+
+
+@dataclass(frozen=True)
+class InputRateConstraint:
+    """``|u_{q+1,i} - u_{q,i}| <= max_rate * dt_q`` for each input i in ``inputs``.
+
+    On the updated applied input ``u^k + du`` at consecutive step middles, q = 0..N-2;
+    ``dt_q`` is the time the lap flown spent between the step middles ``s_{q+1/2}`` and
+    ``s_{q+3/2}`` (module docstring), passed to the LP by the update
+    (:meth:`EconomicLP.solve`'s ``step_times``). A bound on how fast an actuator can move
+    its set-point (a rate limiter), so that the learned feedforward is one it can follow.
+
+    Parameters
+    ----------
+    max_rate : float
+        The largest rate (input unit per second), positive and finite.
+    inputs : sequence of int
+        The inputs it bounds (default input 0), distinct.
+    name : str
+        Label of the rows (``'<name> u<i> s=<s>'`` in :attr:`LPResult.row_names`, ``s``
+        the first step middle).
+
+    Raises
+    ------
+    ConfigurationError
+        A ``max_rate`` that is not positive and finite, no input, a negative or repeated
+        input index.
+    """
+
+    max_rate: float
+    inputs: Sequence[int] = (0,)
+    name: str = "input rate"
+
+    def __post_init__(self) -> None:
+        label = f"input rate constraint {self.name!r}"
+        try:
+            rate = float(self.max_rate)
+        except (TypeError, ValueError):
+            rate = math.nan
+        if not (math.isfinite(rate) and rate > 0):
+            raise ConfigurationError(f"{label}: max_rate must be positive and finite, got "
+                                     f"{self.max_rate!r}")
+        inputs = tuple(int(i) for i in self.inputs)
+        if not inputs or min(inputs) < 0 or len(set(inputs)) != len(inputs):
+            raise ConfigurationError(f"{label}: inputs must be distinct non-negative input "
+                                     f"indices, at least one, got {tuple(self.inputs)!r}")
+        object.__setattr__(self, "max_rate", rate)
+        object.__setattr__(self, "inputs", inputs)
+
+    def rows(self, n_steps: int) -> NodeRows:
+        """Where the rows sit: one per step pair (q, q+1) and input, q = 0..N-2, ordered by
+        q then input; no state (node 0, weight 1, zero coefficients in the LP).
+
+        Parameters
+        ----------
+        n_steps : int
+            N (at least 2).
+
+        Returns
+        -------
+        NodeRows
+            ``u_step = q`` and ``u_step2 = q + 1`` (the LP puts -1 and +1 on them).
+
+        Raises
+        ------
+        ConfigurationError
+            Fewer than two steps.
+        """
+        N = n_steps
+        if N < 2:
+            raise ConfigurationError(f"input rate constraint {self.name!r}: needs at least 2 "
+                                     f"path steps, got N={N}")
+        k = len(self.inputs)
+        q = np.repeat(np.arange(N - 1), k)
+        zero = np.zeros(q.size, dtype=np.intp)
+        s = (q + 0.5) / N
+        tags = [f" u{i}" for i in self.inputs] * (N - 1)
+        rows = node_rows(N, zero, np.ones(q.size), zero, q, np.zeros(q.size), q + 1, s,
+                         [""] * q.size)
+        labels = [f"{t.strip()} {lab}" for t, lab in zip(tags, rows.labels, strict=True)]
+        return rows._replace(labels=labels)
+
+    def bounds(self, step_times: ArrayLike) -> NDArray[np.float64]:
+        """``max_rate * dt_q`` of every row (:meth:`rows`' order) from the lap's times.
+
+        Parameters
+        ----------
+        step_times : array_like, shape (N,)
+            The lap's times at the step middles ``s_{q+1/2}`` (s), non-decreasing.
+
+        Returns
+        -------
+        ndarray, shape ((N-1) * len(inputs),)
+
+        Raises
+        ------
+        ConfigurationError
+            Times that are not finite or decrease.
+        """
+        t = np.asarray(step_times, dtype=float)
+        dt = np.diff(t)
+        if t.ndim != 1 or not np.isfinite(t).all() or (dt < 0).any():
+            raise ConfigurationError(f"input rate constraint {self.name!r}: the lap's times "
+                                     f"at the step middles must be finite and non-decreasing")
+        return np.repeat(self.max_rate * dt, len(self.inputs))

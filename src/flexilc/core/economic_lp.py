@@ -38,7 +38,7 @@ import highspy
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .constraints import Corridor, NodeConstraint, node_rows
+from .constraints import Corridor, InputRateConstraint, NodeConstraint, node_rows
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
 from .objectives import LapObjective
@@ -559,7 +559,7 @@ class EconomicLP:
         lower, upper = [], []
         node_specs = []  # (constraint, nodes)
         for c in problem.constraints:
-            if isinstance(c, (NodeConstraint, Corridor)):
+            if isinstance(c, (NodeConstraint, Corridor, InputRateConstraint)):
                 node_specs.append((c, self._check_node_constraint(c)))
                 continue
             q = grid_index(c.s, N, f"constraint {c.name!r}")
@@ -609,6 +609,12 @@ class EconomicLP:
 
     def _check_node_constraint(self, c):
         n, m = self.n_states, self.n_inputs
+        if isinstance(c, InputRateConstraint):
+            bad = [i for i in c.inputs if i >= m]
+            if bad:
+                raise ConfigurationError(f"input rate constraint {c.name!r}: input {bad[0]} "
+                                         f"not in 0..{m - 1}")
+            return c.rows(self.n_steps)
         if isinstance(c, Corridor):
             bad = [i for i in c.position_indices if not 0 <= i < n]
             if bad:
@@ -641,7 +647,8 @@ class EconomicLP:
         self._node_input_q2 = np.zeros(K, dtype=np.intp)
         self._node_v = np.ones(K)
         self._node_a = np.zeros((K, n))
-        self._node_b = np.zeros((K, m))
+        self._node_b = np.zeros((K, m))  # on v u_p + (1 - v) u_p2
+        self._node_b2 = None  # with rate rows: the coefficients on u_p2 (_node_b then on u_p)
         self._node_lower = np.zeros(K)
         self._node_upper = np.zeros(K)
         self._node_slices = []
@@ -653,6 +660,12 @@ class EconomicLP:
                                                                      r.x_weight)
             self._node_input_q[sl], self._node_input_q2[sl], self._node_v[sl] = (
                 r.u_step, r.u_step2, r.u_weight)
+            if isinstance(c, InputRateConstraint):
+                if self._node_b2 is None:
+                    self._node_b2 = np.zeros((K, m))
+                ins = np.tile(c.inputs, len(r.s) // len(c.inputs))
+                rk = np.arange(sl.start, sl.stop)
+                self._node_b[rk, ins], self._node_b2[rk, ins] = -1.0, 1.0
             if isinstance(c, NodeConstraint):
                 self._node_a[sl] = c.state_coef
                 if c.input_coef is not None:
@@ -660,6 +673,19 @@ class EconomicLP:
                 self._node_lower[sl], self._node_upper[sl] = c.lower, c.upper
             self.row_names += [f"{c.name} {label}" for label in r.labels]
             start = sl.stop
+        if self._node_b2 is not None:  # every row's own two input coefficients
+            v = self._node_v[:, None]
+            rate = self._node_b2.any(axis=1)
+            self._node_b2 = np.where(rate[:, None], self._node_b2, (1.0 - v) * self._node_b)
+            self._node_b = np.where(rate[:, None], self._node_b, v * self._node_b)
+            self._node_v = np.ones(K)
+
+    def _input_coefficients(self):
+        """The node rows' coefficients on step p and on step p2, each (K, m)."""
+        if self._node_b2 is not None:
+            return self._node_b, self._node_b2
+        v = self._node_v[:, None]
+        return v * self._node_b, (1.0 - v) * self._node_b
 
     def _node_state_weights(self, weights, first_column: int) -> None:
         """The node rows' state coefficients into ``weights[:, :, first_column + k]``."""
@@ -672,9 +698,9 @@ class EconomicLP:
         """The node rows' input coefficients added into ``A[first_row + k]`` (du columns)."""
         m = self.n_inputs
         k = first_row + np.arange(self.n_node_rows)[:, None]
-        v = self._node_v[:, None]
-        A[k, self._node_input_q[:, None] * m + np.arange(m)] += v * self._node_b
-        A[k, self._node_input_q2[:, None] * m + np.arange(m)] += (1.0 - v) * self._node_b
+        b1, b2 = self._input_coefficients()
+        A[k, self._node_input_q[:, None] * m + np.arange(m)] += b1
+        A[k, self._node_input_q2[:, None] * m + np.arange(m)] += b2
 
     @property
     def n_rows(self) -> int:
@@ -788,9 +814,21 @@ class EconomicLP:
         raise ValueError(f"unknown LP build method {method!r}; use 'adjoint', 'full' or "
                          f"'sparse'")
 
-    def _lap_node_rows(self, x_nominal) -> None:
-        """A corridor's coefficients and bounds about this lap (its foot points move)."""
+    def _lap_node_rows(self, x_nominal, step_times) -> None:
+        """A corridor's coefficients and bounds about this lap (its foot points move), an
+        input rate's bounds from the lap's times."""
         for (c, r), sl in zip(self._node_specs, self._node_slices, strict=True):
+            if isinstance(c, InputRateConstraint):
+                if step_times is None:
+                    raise ConfigurationError(
+                        f"input rate constraint {c.name!r}: solve needs step_times, the "
+                        f"lap's times at the step middles (FlexibleTimeILC.update passes "
+                        f"them)")
+                if np.shape(step_times) != (self.n_steps,):
+                    raise ConfigurationError(f"step_times must have shape ({self.n_steps},), "
+                                             f"got {np.shape(step_times)}")
+                bound = c.bounds(step_times)
+                self._node_lower[sl], self._node_upper[sl] = -bound, bound
             if isinstance(c, Corridor):
                 pos = list(c.position_indices)
                 normal, lo, hi = c.rows(np.ascontiguousarray(x_nominal[:, pos]), r.x_node)
@@ -837,6 +875,7 @@ class EconomicLP:
         Ad_free: NDArray[np.float64] | None = None,
         objective_weights: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
         du_limit: float | ArrayLike | None = None,
+        step_times: ArrayLike | None = None,
     ) -> LPResult:
         """Solve the LP about a nominal lap.
 
@@ -870,6 +909,9 @@ class EconomicLP:
         du_limit : float or array_like, shape (m,), optional
             This solve's bound ``|du| <= du_limit`` instead of the problem's (a step rule
             that changes the limit from lap to lap, :class:`~flexilc.core.TrustRegion`).
+        step_times : array_like, shape (N,), optional
+            The lap's times (s) at the step middles ``s_{q+1/2}``; required (only) with an
+            :class:`InputRateConstraint` (its bounds ``max_rate * dt_q``).
 
         Returns
         -------
@@ -896,7 +938,7 @@ class EconomicLP:
         self._set_objective(objective_weights)
         self._du_limit_now = du_limit  # this solve's |du| bound (None: the problem's)
         if self.n_node_rows:
-            self._lap_node_rows(x_nominal)
+            self._lap_node_rows(x_nominal, step_times)
         if method == "sparse" or (method == "adjoint" and self.n_node_rows):
             return self._solve_sparse(Ad, Bd, x_nominal, u_nominal, dx0, u_feedforward,
                                       Ad_free)
@@ -930,17 +972,20 @@ class EconomicLP:
 
     def _node_offset(self, x_abs, u_abs) -> NDArray[np.float64]:
         """``a . (w x_q + (1 - w) x_q2) + b . (v u_p + (1 - v) u_p2)`` of every node row."""
-        w, v = self._node_w[:, None], self._node_v[:, None]
+        w = self._node_w[:, None]
         x = w * x_abs[self._node_q] + (1.0 - w) * x_abs[self._node_q2]
-        u = v * u_abs[self._node_input_q] + (1.0 - v) * u_abs[self._node_input_q2]
-        return np.einsum("kj,kj->k", self._node_a, x) + np.einsum("kj,kj->k", self._node_b, u)
+        b1, b2 = self._input_coefficients()
+        return (np.einsum("kj,kj->k", self._node_a, x)
+                + np.einsum("kj,kj->k", b1, u_abs[self._node_input_q])
+                + np.einsum("kj,kj->k", b2, u_abs[self._node_input_q2]))
 
     def _node_values(self) -> NDArray[np.float64]:
         """The node rows' coefficients in the sparse pattern's order (y_q, y_q2, du_p,
         du_p2)."""
-        w, v = self._node_w[:, None], self._node_v[:, None]
-        return np.concatenate([w * self._node_a, (1.0 - w) * self._node_a,
-                               v * self._node_b, (1.0 - v) * self._node_b], axis=1).ravel()
+        w = self._node_w[:, None]
+        b1, b2 = self._input_coefficients()
+        return np.concatenate([w * self._node_a, (1.0 - w) * self._node_a, b1, b2],
+                              axis=1).ravel()
 
     def _solve_condensed(self, Ad, Bd, x_nominal, u_nominal, dx0, method, u_feedforward,
                          Ad_free) -> LPResult:
@@ -1134,23 +1179,25 @@ class EconomicLP:
         making the LP infeasible. A row on x_1 (a step middle, a node between steps 0 and
         1, a held step's end) reaches through ``B_0`` as well; a flown row at node 1 sets
         ``(u_0 + u_1) / 2``, still off the cap half a step after a start that is."""
-        v, w = self._node_v, self._node_w
+        w = self._node_w
+        b1, b2 = self._input_coefficients()
         states_early = (self._node_q <= 1) & ((w == 1.0) | (self._node_q2 <= 1))
-        inputs_early = (self._node_input_q <= 1) & ((v == 1.0) | (self._node_input_q2 <= 1))
-        first = np.flatnonzero(self._node_b.any(axis=1) & states_early & inputs_early)
+        inputs_early = ((self._node_input_q <= 1)
+                        & (~b2.any(axis=1) | (self._node_input_q2 <= 1)))
+        first = np.flatnonzero((b1.any(axis=1) | b2.any(axis=1)) & states_early
+                               & inputs_early)
         if not first.size:
             return
         m = self.n_inputs
         on_node_1 = (np.where(self._node_q == 1, w, 0.0)
                      + np.where(self._node_q2 == 1, 1.0 - w, 0.0))[first, None]
-        on_step = [(np.where(self._node_input_q == j, v, 0.0)
-                    + np.where(self._node_input_q2 == j, 1.0 - v, 0.0))[first, None]
+        on_step = [np.where((self._node_input_q == j)[:, None], b1, 0.0)[first]
+                   + np.where((self._node_input_q2 == j)[:, None], b2, 0.0)[first]
                    for j in (0, 1)]
-        b = self._node_b[first]
         # the rows' coefficients on du_0 and du_1, side by side
-        c = np.concatenate([on_step[0] * b + on_node_1 * (self._node_a[first]
-                                                          @ np.asarray(Bd)[0]),
-                            on_step[1] * b], axis=1)
+        c = np.concatenate([on_step[0] + on_node_1 * (self._node_a[first]
+                                                      @ np.asarray(Bd)[0]),
+                            on_step[1]], axis=1)
         lo, hi = col_lo[:2 * m], col_hi[:2 * m]  # du_0's and du_1's bounds
         with np.errstate(invalid="ignore"):
             reach_lo = np.where(c > 0, c * lo, np.where(c < 0, c * hi, 0.0)).sum(axis=1)

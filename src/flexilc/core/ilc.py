@@ -400,6 +400,8 @@ class FlexibleTimeILC:
         states = interpolate(lap.state, i, w)
         x_nodes, x_steps = states[:N1], states[N1:]
         u_steps = interpolate(lap.input, i[N1:], w[N1:])
+        # the lap's times at the step middles: the input rate rows' dt_q
+        step_times = interpolate(lap.time, i[N1:], w[N1:])
         lap_time("reparameterize")
         objective = None
         if isinstance(self.problem.objective, LapObjective):  # weights about this lap
@@ -413,7 +415,7 @@ class FlexibleTimeILC:
                                    (plant.n_inputs,)).copy()  # inf: no limit (fixed rule)
         try:
             update = self._solve(lap, reference, next_initial_state, x_nodes, x_steps, u_steps,
-                                 du_limit, objective, timings, lap_time)
+                                 du_limit, objective, timings, lap_time, step_times)
         except BaseException:
             self.step.record(nominal_objective, nominal_objective, None)
             raise
@@ -429,7 +431,7 @@ class FlexibleTimeILC:
         return update
 
     def _solve(self, lap, reference, next_initial_state, x_nodes, x_steps, u_steps, du_limit,
-               objective, timings, lap_time) -> ILCUpdate:
+               objective, timings, lap_time, step_times=None) -> ILCUpdate:
         """Steps 2-5 of :meth:`update` (module docstring) with this lap's input-change
         limit; ``nominal_objective`` and the step fields are filled in by the caller."""
         settings, plant = self.settings, self.plant
@@ -480,7 +482,7 @@ class FlexibleTimeILC:
             for attempt in range(2):
                 lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method,
                                    u_feedforward, Ad_free, objective_weights=weights,
-                                   du_limit=limit)
+                                   du_limit=limit, step_times=step_times)
                 if not lp.success:
                     raise InfeasibleUpdateError(
                         f"economic LP not solved: HiGHS status {lp.status!r}. "

@@ -14,6 +14,7 @@ from flexilc.core import (
     EconomicProblem,
     FlexibleTimeILC,
     ILCSettings,
+    InputRateConstraint,
     LapResult,
     LapTimeObjective,
     LinearObjective,
@@ -161,19 +162,22 @@ def physical_constraints(params: AWEParameters, path: Path) -> list:
       every node, ``|(u_{q-1} + u_q) / 2 - psi_q|`` (``u_0`` at s = 0, ``u_{N-1}`` at s = 1),
       and at every step middle, ``|u_q - (psi_q + psi_{q+1}) / 2|``; with 'zoh' at both ends
       of each held step;
-    * speed floor: ``v_q >= speed_min_mps`` at the nodes q = 1..N.
+    * speed floor: ``v_q >= speed_min_mps`` at the nodes q = 1..N;
+    * heading set-point rate: ``|u_{q+1} - u_q| <= heading_rate_max_deg_s * dt_q`` between
+      consecutive step middles (InputRateConstraint; ``dt_q`` the time the lap flown spent
+      between them), the rate an actuator's rate limiter lets the set-point move.
 
     Parameters
     ----------
     params : AWEParameters
         ``corridor_m``, ``corridor_s``, ``turn_rate_max_rad_s``, ``speed_min_mps`` (0: off),
-        ``turn_rate_margin_rad_s`` and ``tau_psi_s``.
+        ``turn_rate_margin_rad_s``, ``tau_psi_s`` and ``heading_rate_max_deg_s`` (0: off).
     path : Path
         The nominal path.
 
     Returns
     -------
-    list of Corridor and NodeConstraint
+    list of Corridor, NodeConstraint and InputRateConstraint
     """
     rows: list = []
     if params.corridor_m > 0:
@@ -194,6 +198,9 @@ def physical_constraints(params: AWEParameters, path: Path) -> list:
     if params.speed_min_mps > 0:
         rows.append(NodeConstraint((0.0, 0.0, 1.0, 0.0), None, params.speed_min_mps,
                                    math.inf, name="speed floor"))
+    if params.heading_rate_max_deg_s > 0:
+        rows.append(InputRateConstraint(math.radians(params.heading_rate_max_deg_s), (0,),
+                                        name="heading rate"))
     return rows
 
 

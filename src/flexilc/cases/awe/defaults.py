@@ -127,6 +127,11 @@ class AWEParameters:
         the LP: at most 2.001 rad/s, docs/constraints.md).
     speed_min_mps : float
         Not in the paper, default 0 (none): a speed floor ``v >= speed_min_mps`` at every node.
+    heading_rate_max_deg_s : float
+        Not in the paper, default 0 (none): the learned heading set-point's rate along the
+        lap, ``|u_{q+1} - u_q| <= heading_rate_max_deg_s * dt_q`` between consecutive step
+        middles (``dt_q`` the time the lap flown spent between them): set it to an
+        actuator's set-point rate limit (docs/constraints.md). Appended last.
     box_slack_penalty : float
         Not in the paper, default 0 (hard boxes): makes the waypoint boxes and the
         final-heading window soft (issue 9). The LP may then miss them by a slack at this cost
@@ -192,6 +197,7 @@ class AWEParameters:
     step_shrink: float = 0.25
     step_position_tol_m: float = 0.05
     turn_rate_margin_rad_s: float = 0.1
+    heading_rate_max_deg_s: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waypoints", tuple(float(w) for w in self.waypoints))
@@ -206,7 +212,8 @@ class AWEParameters:
         non_negative = ("tol_x_m", "tol_y_m", "waypoint_margin_m", "final_heading_tol_deg",
                         "du_lim_deg", "final_heading_margin_deg", "ff_change_lim_deg",
                         "corridor_m", "turn_rate_max_rad_s", "speed_min_mps",
-                        "box_slack_penalty", "step_position_tol_m", "turn_rate_margin_rad_s")
+                        "box_slack_penalty", "step_position_tol_m", "turn_rate_margin_rad_s",
+                        "heading_rate_max_deg_s")
         for name in non_negative:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
