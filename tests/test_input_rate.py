@@ -29,7 +29,8 @@ def _data(seed=0, m=2):
     Ad = 0.98 * np.eye(n) + 0.03 * rng.standard_normal((N, n, n))
     Bd = 0.1 * rng.standard_normal((N, n, m))
     x_nom = rng.standard_normal((N + 1, n))
-    u_nom = 0.05 * np.cumsum(rng.standard_normal((N, m)), axis=0)
+    # a smooth lap: |diff u^k| <= ~0.03, below the caps' rate * dt (>= 0.045) everywhere
+    u_nom = 0.01 * np.cumsum(rng.standard_normal((N, m)), axis=0)
     # uneven step-middle times (a lap that slows and speeds up): dt_q in [0.03, 0.09] s
     t_mid = np.concatenate([[0.02], 0.02 + np.cumsum(rng.uniform(0.03, 0.09, N - 1))])
     return Ad, Bd, x_nom, u_nom, t_mid
@@ -44,10 +45,14 @@ def _problem(constraints, m=2, du_limit=0.5):
     return EconomicProblem(objective, constraints=list(constraints), du_limit=du_limit)
 
 
-def _rates_ok(u_next, t_mid, rate, inputs):
-    """The rows computed independently: max over q, i of |diff u| - rate * dt."""
+def _rates_ok(u_next, t_mid, rate, inputs, u_nom=None):
+    """The rows computed independently: max over q, i of |diff u| - its bound, the cap
+    rate * dt (or the flown |diff u^k| where that is larger, given u_nom)."""
     d = np.abs(np.diff(u_next[:, list(inputs)], axis=0))
-    return float(np.max(d - rate * np.diff(t_mid)[:, None]))
+    cap = rate * np.diff(t_mid)[:, None]
+    if u_nom is not None:
+        cap = np.maximum(cap, np.abs(np.diff(u_nom[:, list(inputs)], axis=0)))
+    return float(np.max(d - cap))
 
 
 @pytest.mark.parametrize("method", ["adjoint", "sparse", "full"])
@@ -61,13 +66,32 @@ def test_rate_rows_hold_on_the_solution(method):
                           else "full")
     assert res.success and res_free.success
     # without the rows the rate is far above the cap (the test can fail)
-    assert _rates_ok(u_nom + res_free.du, t_mid, rate, (0,)) > 1.0
+    assert _rates_ok(u_nom + res_free.du, t_mid, rate, (0,)) > 0.5
     assert _rates_ok(u_nom + res.du, t_mid, rate, (0,)) <= FEAS
     # binding somewhere (the objective wants more), and the labels name input and s
     d = np.abs(np.diff((u_nom + res.du)[:, 0])) - rate * np.diff(t_mid)
     assert d.max() > -1e-6
     assert lp.row_names[0] == "rate u0 s=0.0125"
     assert lp.n_node_rows == N - 1
+
+
+def test_a_lap_faster_than_the_cap_keeps_its_own_rate():
+    """A steep ramp of u^k (3x the cap over the whole lap) that |du| <= 0.01 cannot flatten:
+    the LP stays feasible, no step pair moves faster than the lap flown there, and the
+    steps within the cap keep it."""
+    Ad, Bd, x_nom, u_nom, t_mid = _data(2)
+    rate = 1.0
+    u_nom = u_nom.copy()
+    u_nom[:, 0] = 3.0 * rate * (t_mid - t_mid[0])  # a ramp at 3x the cap
+    u_nom[N // 2:, 0] = u_nom[N // 2, 0]  # then held: within the cap
+    lp = EconomicLP(_problem([InputRateConstraint(rate)], du_limit=0.01), N, n, 2)
+    res = lp.solve(Ad, Bd, x_nom, u_nom, method="sparse", step_times=t_mid)
+    assert res.success, res.status
+    assert _rates_ok(u_nom + res.du, t_mid, rate, (0,), u_nom) <= FEAS
+    # without the flown rate the same rows are infeasible: the test can fail
+    assert _rates_ok(u_nom + res.du, t_mid, rate, (0,)) > 0.01
+    held = np.abs(np.diff((u_nom + res.du)[N // 2:, 0])) - rate * np.diff(t_mid[N // 2:])
+    assert held.max() <= FEAS
 
 
 def test_sparse_and_condensed_agree_with_other_rows():

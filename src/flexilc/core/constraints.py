@@ -39,7 +39,9 @@ absolute* lap ``x^k + dx``, ``u^k + du``, at every grid node ``s_q = q ds`` in a
   ``dt_q = t(s_{q+3/2}) - t(s_{q+1/2})`` is the time the lap flown (the one the update
   learns from) spent between the two step middles, its logged time interpolated linearly
   in s there. The rows hold inputs alone (no state), so they are O(1) nonzeros each in
-  either formulation; their bounds change every lap with the lap's times. An actuator
+  either formulation; their bounds change every lap with the lap's times. A step pair the
+  lap flown already moved faster keeps that rate as its bound (never faster), so that
+  ``du = 0`` always meets the rows and they never make the LP infeasible. An actuator
   that rate-limits its set-point then can follow the learned input (a lap flown near the
   predicted one spends nearly the same time between the step middles).
 
@@ -472,13 +474,21 @@ class InputRateConstraint:
         labels = [f"{t.strip()} {lab}" for t, lab in zip(tags, rows.labels, strict=True)]
         return rows._replace(labels=labels)
 
-    def bounds(self, step_times: ArrayLike) -> NDArray[np.float64]:
-        """``max_rate * dt_q`` of every row (:meth:`rows`' order) from the lap's times.
+    def bounds(self, step_times: ArrayLike, u_nominal: ArrayLike) -> NDArray[np.float64]:
+        """The bound on ``|u_{q+1,i} - u_{q,i}|`` of every row (:meth:`rows`' order):
+        ``max(max_rate * dt_q, |u^k_{q+1,i} - u^k_{q,i}|)``.
+
+        Where the lap flown already moved its input faster than the cap, the row keeps that
+        rate (never faster) instead of the cap: ``du = 0`` then meets every row, so they
+        never make the LP infeasible (with ``|du| <= du_limit`` a ramp of the applied input
+        steeper than the cap over more than a few steps cannot be flattened in one lap).
 
         Parameters
         ----------
         step_times : array_like, shape (N,)
             The lap's times at the step middles ``s_{q+1/2}`` (s), non-decreasing.
+        u_nominal : array_like, shape (N, m)
+            The lap's applied input ``u^k`` on the steps.
 
         Returns
         -------
@@ -494,4 +504,6 @@ class InputRateConstraint:
         if t.ndim != 1 or not np.isfinite(t).all() or (dt < 0).any():
             raise ConfigurationError(f"input rate constraint {self.name!r}: the lap's times "
                                      f"at the step middles must be finite and non-decreasing")
-        return np.repeat(self.max_rate * dt, len(self.inputs))
+        flown = np.abs(np.diff(np.asarray(u_nominal, dtype=float)[:, list(self.inputs)],
+                               axis=0))
+        return np.maximum(self.max_rate * dt[:, None], flown).ravel()

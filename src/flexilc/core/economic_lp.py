@@ -814,7 +814,7 @@ class EconomicLP:
         raise ValueError(f"unknown LP build method {method!r}; use 'adjoint', 'full' or "
                          f"'sparse'")
 
-    def _lap_node_rows(self, x_nominal, step_times) -> None:
+    def _lap_node_rows(self, x_nominal, u_nominal, step_times) -> None:
         """A corridor's coefficients and bounds about this lap (its foot points move), an
         input rate's bounds from the lap's times."""
         for (c, r), sl in zip(self._node_specs, self._node_slices, strict=True):
@@ -827,7 +827,7 @@ class EconomicLP:
                 if np.shape(step_times) != (self.n_steps,):
                     raise ConfigurationError(f"step_times must have shape ({self.n_steps},), "
                                              f"got {np.shape(step_times)}")
-                bound = c.bounds(step_times)
+                bound = c.bounds(step_times, u_nominal)
                 self._node_lower[sl], self._node_upper[sl] = -bound, bound
             if isinstance(c, Corridor):
                 pos = list(c.position_indices)
@@ -911,7 +911,8 @@ class EconomicLP:
             that changes the limit from lap to lap, :class:`~flexilc.core.TrustRegion`).
         step_times : array_like, shape (N,), optional
             The lap's times (s) at the step middles ``s_{q+1/2}``; required (only) with an
-            :class:`InputRateConstraint` (its bounds ``max_rate * dt_q``).
+            :class:`InputRateConstraint` (its bounds ``max_rate * dt_q``, or the lap's own
+            rate where that is faster).
 
         Returns
         -------
@@ -938,7 +939,7 @@ class EconomicLP:
         self._set_objective(objective_weights)
         self._du_limit_now = du_limit  # this solve's |du| bound (None: the problem's)
         if self.n_node_rows:
-            self._lap_node_rows(x_nominal, step_times)
+            self._lap_node_rows(x_nominal, u_nominal, step_times)
         if method == "sparse" or (method == "adjoint" and self.n_node_rows):
             return self._solve_sparse(Ad, Bd, x_nominal, u_nominal, dx0, u_feedforward,
                                       Ad_free)
