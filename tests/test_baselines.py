@@ -220,3 +220,35 @@ def test_fixed_time_refuses_what_its_lap_loop_does_not_fly(tmp_path, setting):
     with pytest.raises(ConfigurationError, match="fixed_time.*disturbance.*lap_filter_hz"):
         run_to_folder(config, tmp_path / "run")
     assert not (tmp_path / "run" / "laps.csv").exists()
+
+
+def test_fixed_time_loop_checks_its_arguments_as_run_laps_does(case):
+    # one check for both lap loops: keep_laps=0 used to keep nothing silently here
+    with pytest.raises(ConfigurationError, match="keep_laps must be at least 1"):
+        run_fixed_time_laps(case.simulator, fixed_time_ilc(case), case.initial_reference,
+                            case.initial_state, 2, keep_laps=0)
+    with pytest.raises(ConfigurationError, match="mode must be one of"):
+        run_fixed_time_laps(case.simulator, fixed_time_ilc(case), case.initial_reference,
+                            case.initial_state, 2, mode="sometimes")
+
+
+def test_fixed_time_loop_treats_ctrl_c_wrapped_by_a_kernel_as_an_interrupt(case, monkeypatch):
+    # numba re-raises Ctrl-C from a compiled kernel as a SystemError whose context is the
+    # KeyboardInterrupt: run_laps stops as interrupted, and so must the fixed-time loop
+    ilc = fixed_time_ilc(case)
+    real_update, calls = ilc.update, []
+
+    def update(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            try:
+                raise KeyboardInterrupt
+            except KeyboardInterrupt:
+                raise SystemError("returned a result with an exception set")  # noqa: B904
+        return real_update(*args, **kwargs)
+
+    monkeypatch.setattr(ilc, "update", update)
+    result = run_fixed_time_laps(case.simulator, ilc, case.initial_reference,
+                                 case.initial_state, 4)
+    assert result.interrupted and result.stopped_reason == "interrupted"
+    assert [lap.index for lap in result.laps] == [1]

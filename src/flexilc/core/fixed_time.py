@@ -48,7 +48,7 @@ from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, Pat
 from .ilc import ILCUpdate
 from .kernels import locate_on_path
 from .lap import LapRecord, interpolate, interpolation_weights, reparameterize
-from .loop import MODES, LapResult, LapStart, RunResult
+from .loop import LapResult, LapStart, RunResult, _check_run_arguments, _interrupt
 from .objectives import LapObjective
 from .paths import Path
 from .plant import Plant
@@ -661,13 +661,7 @@ def run_fixed_time_laps(
     RunResult
         Every lap flown; an error or Ctrl-C stops the run without raising.
     """
-    if mode not in MODES:
-        raise ConfigurationError(f"mode must be one of {MODES}, got {mode!r}")
-    if n_laps < 1:
-        raise ConfigurationError(f"number of laps must be at least 1, got {n_laps}")
-    if on_update_error not in ("stop", "keep_feedforward"):
-        raise ConfigurationError(f"on_update_error must be 'stop' or 'keep_feedforward', got "
-                                 f"{on_update_error!r}")
+    _check_run_arguments(mode, n_laps, on_update_error, keep_laps)
     x_init = np.asarray(initial_state, dtype=float)
     result = RunResult(mode=mode)
     kept: deque[LapResult] = deque(maxlen=keep_laps)
@@ -683,12 +677,16 @@ def run_fixed_time_laps(
                 else:
                     trajectory = timed.simulate_lap(start, reference)
             except Exception as error:  # noqa: BLE001 - any failure of a lap ends the run
+                if _interrupt(error):
+                    raise KeyboardInterrupt from error
                 result.error = error
                 break
             following = trajectory.state[-1] if mode == "continuous" else x_init
             try:
                 update = ilc.update(trajectory, reference, following)
             except Exception as error:  # noqa: BLE001 - the lap flown is kept
+                if _interrupt(error):
+                    raise KeyboardInterrupt from error
                 keep = on_update_error == "keep_feedforward"
                 lap = LapResult(index, trajectory, reference, None,
                                 LapStart(following) if keep else None, update_error=error)
@@ -709,5 +707,9 @@ def run_fixed_time_laps(
             reference, start = update.reference, following
     except KeyboardInterrupt as error:
         result.error = error
+    except Exception as error:
+        if not _interrupt(error):
+            raise
+        result.error = KeyboardInterrupt()
     result.laps = list(kept)
     return result

@@ -133,6 +133,20 @@ def _interrupt(error: BaseException) -> bool:
     return False
 
 
+def _check_run_arguments(mode: str, n_laps: int, on_update_error: str,
+                         keep_laps: int | None) -> None:
+    """The checks every lap loop makes of its arguments (this module's and fixed_time's)."""
+    if mode not in MODES:
+        raise ConfigurationError(f"mode must be one of {MODES}, got {mode!r}")
+    if n_laps < 1:
+        raise ConfigurationError(f"number of laps must be at least 1, got {n_laps}")
+    if on_update_error not in ("stop", "keep_feedforward"):
+        raise ConfigurationError(f"on_update_error must be 'stop' or 'keep_feedforward', got "
+                                 f"{on_update_error!r}")
+    if keep_laps is not None and keep_laps < 1:
+        raise ConfigurationError(f"keep_laps must be at least 1, got {keep_laps}")
+
+
 def run_laps(
     simulator: ClosedLoopSimulator,
     ilc: FlexibleTimeILC,
@@ -182,15 +196,7 @@ def run_laps(
         Every lap flown; an error or Ctrl-C stops the run without raising (see
         :attr:`RunResult.error`). An exception raised by ``on_lap`` itself propagates.
     """
-    if mode not in MODES:
-        raise ConfigurationError(f"mode must be one of {MODES}, got {mode!r}")
-    if n_laps < 1:
-        raise ConfigurationError(f"number of laps must be at least 1, got {n_laps}")
-    if on_update_error not in ("stop", "keep_feedforward"):
-        raise ConfigurationError(f"on_update_error must be 'stop' or 'keep_feedforward', got "
-                                 f"{on_update_error!r}")
-    if keep_laps is not None and keep_laps < 1:
-        raise ConfigurationError(f"keep_laps must be at least 1, got {keep_laps}")
+    _check_run_arguments(mode, n_laps, on_update_error, keep_laps)
     x_init = np.asarray(initial_state, dtype=float)
     result = RunResult(mode=mode)
     kept: deque[LapResult] = deque(maxlen=keep_laps)
