@@ -73,6 +73,7 @@ from .paths import LissajousPath, Path, SplinePath, periodic_spline_coefficients
 from .plant import CompiledModel, Plant, complex_step_jacobians, finite_difference_jacobians
 from .projection import (
     golden_section_position,
+    max_distance_from_path,
     newton_position,
     path_position,
     path_rate,
@@ -107,7 +108,7 @@ __all__ = [
     "JACOBIANS_SIGNATURE", "LapStart", "SparseLapWarning", "feedback_jacobians", "kernels",
     "closed_loop_lap",
     "finite_difference_jacobians", "kernel",
-    "project_points", "typed_kernel",
+    "project_points", "typed_kernel", "max_distance_from_path",
     "ClosedLoopSimulator", "ConfigurationError", "EconomicLP", "EconomicProblem",
     "FeedbackLaw", "Feedforward", "FlexILCError", "FlexibleTimeILC", "ILCSettings", "ILCUpdate",
     "InfeasibleUpdateError", "LPResult", "LapRecord", "LapResult", "LapTrajectory",

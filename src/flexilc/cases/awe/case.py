@@ -24,9 +24,9 @@ from flexilc.core import (
     Reference,
     RunResult,
     TrustRegion,
+    max_distance_from_path,
     run_laps,
     terminal_window,
-    track_path_positions,
     waypoint_box,
 )
 
@@ -426,7 +426,8 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
         box_slack_m=_box_slack(upd.lp) if upd else float("nan"),
         max_turn_rate_rad_s=float(np.max(np.abs(tr.input[rows, 0] - tr.state[rows, PSI_INDEX]))
                                   / case.params.tau_psi_s),
-        max_nominal_offset_m=_nominal_offset(case.path, tr.state[rows, :2]),
+        # near each sample's reference-path position: the nominal path's is close to it
+        max_nominal_offset_m=max_distance_from_path(case.path, tr.state[rows, :2], s[rows]),
         du_limit_deg=math.degrees(float(upd.du_limit[0])) if upd else float("nan"),
         step_ratio=upd.step_ratio if upd else float("nan"),
         parameterization=upd.parameterization if upd else "",
@@ -440,12 +441,6 @@ def _box_slack(lp) -> float:
         return 0.0
     boxes = [r for r, name in enumerate(lp.row_names) if name.startswith("waypoint")]
     return float(lp.row_slack[boxes].max()) if boxes else 0.0
-
-
-def _nominal_offset(path: Path, positions: NDArray) -> float:
-    """Largest distance of a lap's positions from ``path``, tracked along it from s = 0."""
-    phi = track_path_positions(path, np.ascontiguousarray(positions), 0.0)
-    return float(np.max(np.linalg.norm(positions - path.evaluate(phi), axis=1)))
 
 
 def run_awe(params: AWEParameters | None = None, laps: int = 25, mode: str = "discrete",
