@@ -88,3 +88,93 @@ def test_max_distance_bad_input(fig8):
         max_distance_from_path(path, np.zeros((3, 2)), np.zeros(3), window=0.0)
     with pytest.raises(ValueError, match="at least one"):
         max_distance_from_path(path, np.zeros((0, 2)), np.zeros(0))
+
+
+def _fly(case, lead_in=None):
+    return case.simulator.simulate_lap(case.initial_state, case.initial_reference, 0.0,
+                                       lead_in)
+
+
+@pytest.mark.parametrize("with_lead_in", [False, True], ids=["discrete", "lead-in"])
+def test_undisturbed_lap_kernel_flies_as_the_full_kernel(monkeypatch, with_lead_in):
+    from flexilc.cases.awe import build_awe_case
+    from flexilc.core import simulate
+
+    case = build_awe_case()
+    lead_in = None
+    if with_lead_in:  # the last step of a lap flown before, as continuous operation has it
+        first = _fly(case)
+        lead_in = (first.state[-2], first.input[-2])
+    specialised = _fly(case, lead_in)
+    monkeypatch.setattr(simulate, "_undisturbed_lap", simulate.closed_loop_lap)
+    full = _fly(case, lead_in)  # the kernel with every option, given empty disturbances
+    for name in ("time", "state", "input", "path_position"):
+        np.testing.assert_array_equal(getattr(specialised, name), getattr(full, name))
+    assert specialised.lap_time == full.lap_time
+
+
+def test_undisturbed_lap_kernel_is_compiled_without_the_disturbed_branches():
+    # what numba types and compiles: the IR after its dead-branch pruning (before typing)
+    from numba.core import ir
+    from numba.core.analysis import dead_branch_prune
+    from numba.core.compiler import run_frontend
+
+    from flexilc.core import simulate
+
+    def projections(function):
+        fir = run_frontend(function)
+        dead_branch_prune(fir, simulate._LAP_SIGNATURE.args)
+        return sum(isinstance(fir.get_definition(call.func), ir.Global)
+                   and fir.get_definition(call.func).name == "locate_on_path"
+                   for block in fir.blocks.values() for call in block.find_exprs("call"))
+
+    # the measured position's three projections (start, lead-in row, each step); the full
+    # kernel adds the true position's three (measurement noise)
+    assert projections(simulate._undisturbed_lap.py_func) == 3
+    assert projections(simulate.closed_loop_lap.py_func) == 6
+
+
+def test_a_disturbed_lap_flies_the_full_kernel(monkeypatch):
+    from flexilc.cases.awe import build_awe_case
+    from flexilc.core import LapDisturbance, simulate
+
+    case = build_awe_case()
+    noise = LapDisturbance(noise=np.full((1, 4), 0.01))
+    assert noise.active and not LapDisturbance().active
+    assert LapDisturbance(rate_max=[1.0], saturation=[np.inf], saturation_state=[-1]).active
+    calls = []
+    monkeypatch.setattr(simulate, "closed_loop_lap",
+                        lambda *args: calls.append(1) or simulate._undisturbed_lap(*args))
+    case.simulator.simulate_disturbed_lap(case.initial_state, case.initial_reference,
+                                          disturbance=noise)
+    assert calls == [1]
+
+
+def test_an_early_warm_up_child_is_adopted_by_the_update(monkeypatch, tmp_path):
+    from flexilc.core import warmup
+
+    spawned = []
+
+    class Child:
+        def wait(self):
+            return 0
+
+    def spawn(n_states, n_inputs):
+        spawned.append((n_states, n_inputs))
+        return Child()
+
+    marker = tmp_path / "update-kernels.warm"
+    monkeypatch.setattr(warmup, "_warm_marker", lambda: marker)
+    monkeypatch.setattr(warmup, "_spawn", spawn)
+    monkeypatch.setattr(warmup, "_EARLY", None)
+    monkeypatch.setattr(warmup, "warm_up_update_kernels", lambda n, m: None)
+    warmup.start_update_warm_up()
+    warmup.start_update_warm_up()  # one child, however often it is asked for
+    assert spawned == [(2, 1)]
+    first = warmup.UpdateWarmUp(4, 1)  # adopts the running child instead of a second one
+    assert spawned == [(2, 1)] and isinstance(first._child, Child) and warmup._EARLY is None
+    first.wait()
+    assert marker.exists()  # written once the kernels are loaded here
+    warmup.start_update_warm_up()  # the cache holds them now: nothing to start
+    warmup.UpdateWarmUp(4, 1)
+    assert spawned == [(2, 1)]

@@ -25,6 +25,7 @@ from .core import (
     run_fixed_time_laps,
     run_laps,
 )
+from .core.warmup import start_update_warm_up
 from .results import RunWriter
 
 __all__ = ["RunOutcome", "run_to_folder", "build_run", "fly_laps", "LAP_LINE_HEADER"]
@@ -84,6 +85,9 @@ def build_run(config: RunConfig) -> tuple[AWECase, object, object]:
     simulator : AWESimulator or DisturbedSimulator
     ilc : FlexibleTimeILC or FilteredILC
     """
+    # an empty numba cache: the update's kernels compile in a second process while this one
+    # compiles the case's plant, feedback and lap kernels (the first update waits for both)
+    start_update_warm_up()
     case = build_awe_case(config.params, settings=config.ilc)
     if config.method == "fixed_time" and (config.disturbance.active or config.lap_filter_hz > 0):
         raise ConfigurationError(

@@ -231,6 +231,12 @@ class LapDisturbance:
             object.__setattr__(self, name, _vector(getattr(self, name)))
         object.__setattr__(self, "saturation_state", _vector(self.saturation_state, np.intp))
 
+    @property
+    def active(self) -> bool:
+        """Whether any part is on (noise, varying parameters or an actuator): the lap loop
+        without the disturbed world's branches flies the lap otherwise."""
+        return bool(self.noise.shape[0] or self.param_index.size or self.rate_max.size)
+
     def check(self, n_states: int, n_inputs: int, n_params: int | None) -> None:
         """Shapes against a plant of ``n_states`` states, ``n_inputs`` inputs and
         ``n_params`` compiled parameters (None: a Python plant, which has none).
@@ -295,249 +301,275 @@ _LAP_SIGNATURE = types.Tuple((types.float64[::1], types.float64[:, ::1], types.f
     types.float64[::1], types.intp[::1])
 
 
-@typed_kernel(_LAP_SIGNATURE)
-def closed_loop_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, s_guess,
-                    lead_state, lead_input, has_lead, path_kind, path_params, path_coef,
-                    ff_values, ff_s0, ff_ds, ff_mode, dt, window, golden, max_steps,
-                    max_distance, noise, param_index, param_values, rate_max, saturation,
-                    saturation_state):  # pragma: no cover - compiled (its py_func is tested)
-    """Fly one lap of the closed loop (Fig. 2): the loop of :class:`ClosedLoopSimulator`.
+def _lap_loop(disturbed: bool):
+    """The closed-loop lap of :class:`ClosedLoopSimulator`, written once, specialised.
 
-    Written once: compiled when the plant's dynamics and the feedback are kernels of
-    :data:`~flexilc.core.compiled.DYNAMICS_SIGNATURE` and
-    :data:`~flexilc.core.compiled.FEEDBACK_SIGNATURE` (passed as function pointers), and run
-    as plain Python (``closed_loop_lap.py_func``) with Python callables of the same
-    signatures otherwise.
-
-    At each step ``t = k dt`` the position is projected on the reference path near the last
-    path position (eq. 4; Newton, or golden section with ``golden``), the lap ends at the
-    first sample with ``s >= 1`` (recorded), the input ``u = u_ff(s) + u_fb(x, s)`` is held
-    over the step and the state advances by classical RK4.
-
-    The last six arguments disturb the lap (:class:`LapDisturbance`; each part is off when
-    its array is empty, and the loop then does exactly the undisturbed arithmetic): the
-    controller sees the state plus ``noise`` (projection, feedforward look-up and feedback
-    all use the measured state), the actuator rate-limits and saturates the commanded input
-    before the plant receives it, and the plant's parameters ``param_index`` take the values
-    of ``param_values`` (a row per step, the last row held) along the lap.
+    ``disturbed`` is a constant of the kernel (a closure variable): with False numba
+    prunes every ``if disturbed ...`` branch before typing it, so the kernel of the
+    undisturbed lap compiles without the disturbed world (0.7 s less on an empty
+    cache) and does the same arithmetic as the full kernel given empty disturbance
+    arrays; True keeps every option.
 
     Parameters
     ----------
-    dynamics, plant_params : function, ndarray
-        ``dynamics(x, u, plant_params, out)`` writes ``f(x, u)``.
-    feedback, feedback_params : function, ndarray
-        ``feedback(x, s, path_kind, path_params, path_coef, feedback_params, work, out)``
-        writes ``u_fb`` (``work``: scratch of ``FEEDBACK_WORK_SIZE`` floats).
-    pos : ndarray of intp, shape (d,)
-        Indices of the position states, in the path's coordinate order.
-    x0 : ndarray, shape (n,)
-        Start state.
-    s_guess : float
-        Centre of the first projection bracket.
-    lead_state, lead_input : ndarray, shapes (n,), (m,)
-        The previous lap's last step (with ``has_lead``), recorded first at ``t = -dt``.
-    has_lead : bool
-        Whether to record the lead-in row.
-    path_kind, path_params, path_coef :
-        The reference path (``Path.kernel_spec()``).
-    ff_values, ff_s0, ff_ds, ff_mode :
-        The feedforward (``Feedforward.values, s0, ds, mode``).
-    dt : float
-        RK4 step (s).
-    window : float
-        Projection bracket half-width (path variable).
-    golden : bool
-        Project by golden section instead of Newton.
-    max_steps : int
-        Steps after which the lap counts as lost (the lap time limit over ``dt``).
-    max_distance : float
-        Distance from the path beyond which the path counts as lost.
-    noise : ndarray, shape (R, n)
-        Measurement noise added to the state of recorded row ``i`` (row ``i % R``); R = 0:
-        the controller sees the true state.
-    param_index : ndarray of intp, shape (P,)
-        Entries of ``plant_params`` that vary along the lap (P = 0: none).
-    param_values : ndarray, shape (R_p, P)
-        Their values over step ``k`` (row ``min(k, R_p - 1)``).
-    rate_max, saturation : ndarray, shape (m,) or (0,)
-        Actuator: the input the plant receives moves by at most ``rate_max * dt`` a step
-        (from the lead-in input, or the first command) and stays within ``saturation`` of
-        its centre (inf: no bound). Length 0: no actuator, the plant receives the command.
-    saturation_state : ndarray of intp, shape (m,) or (0,)
-        The centre of input j's saturation: state ``saturation_state[j]`` (true state), or
-        0 where it is negative.
+    disturbed : bool
+        Whether the kernel flies the disturbance arguments (else it ignores them).
 
     Returns
     -------
-    time, state, input, path_position : ndarrays, rows ``[:rows]`` valid
-        The true state, the commanded input and the measured path position.
-    rows : int
-    status : int
-        ``STATUS_OK``; ``STATUS_DISTANCE``, ``STATUS_TIME`` or ``STATUS_NONFINITE`` (state
-        or input not finite) when the lap was stopped one step after the last row.
-    measured_state, true_path_position, plant_input : ndarrays, rows ``[:rows]`` valid
-        The state the controller saw, the true state's path position and the input the
-        plant received (the same arrays as ``state``, ``path_position``, ``input`` when
-        there is no noise or no actuator).
+    callable
+        The loop's source, :func:`closed_loop_lap`, to compile.
     """
-    n = x0.shape[0]
-    m = ff_values.shape[1]
-    d = pos.shape[0]
-    cap = max_steps + 2
-    T = np.empty(cap)
-    X = np.empty((cap, n))
-    U = np.empty((cap, m))
-    S = np.empty(cap)
-    p = np.empty(d)
-    d1 = np.empty(d)
-    d2 = np.empty(d)
-    e1 = np.empty(d)
-    e2 = np.empty(d)
-    e3 = np.empty(d)
-    r = np.empty(d)
-    ff = np.empty(m)
-    fb = np.empty(m)
-    work = np.zeros(FEEDBACK_WORK_SIZE)
-    u = np.empty(m)
-    x = np.empty(n)
-    xt = np.empty(n)
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    n_noise = noise.shape[0]
-    has_noise = n_noise > 0
-    has_schedule = param_index.shape[0] > 0
-    has_actuator = rate_max.shape[0] > 0
-    Y = np.empty((cap, n)) if has_noise else X
-    ST = np.empty(cap) if has_noise else S
-    UA = np.empty((cap, m)) if has_actuator else U
-    xm = np.empty(n) if has_noise else x  # the state the controller sees
-    ua = np.empty(m) if has_actuator else u  # the input the plant receives
-    pp = plant_params.copy() if has_schedule else plant_params
-    rt = np.empty(d)
-    for i in range(n):
-        x[i] = x0[i]
-    first = 1 if has_lead else 0
-    if has_noise:
+
+    def closed_loop_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, s_guess,
+                        lead_state, lead_input, has_lead, path_kind, path_params, path_coef,
+                        ff_values, ff_s0, ff_ds, ff_mode, dt, window, golden, max_steps,
+                        max_distance, noise, param_index, param_values, rate_max, saturation,
+                        saturation_state):  # pragma: no cover - compiled (its py_func is tested)
+        """Fly one lap of the closed loop (Fig. 2): the loop of :class:`ClosedLoopSimulator`.
+
+        Written once: compiled when the plant's dynamics and the feedback are kernels of
+        :data:`~flexilc.core.compiled.DYNAMICS_SIGNATURE` and
+        :data:`~flexilc.core.compiled.FEEDBACK_SIGNATURE` (passed as function pointers), and run
+        as plain Python (``closed_loop_lap.py_func``) with Python callables of the same
+        signatures otherwise.
+
+        At each step ``t = k dt`` the position is projected on the reference path near the last
+        path position (eq. 4; Newton, or golden section with ``golden``), the lap ends at the
+        first sample with ``s >= 1`` (recorded), the input ``u = u_ff(s) + u_fb(x, s)`` is held
+        over the step and the state advances by classical RK4.
+
+        The last six arguments disturb the lap (:class:`LapDisturbance`; each part is off when
+        its array is empty, and the loop then does exactly the undisturbed arithmetic): the
+        controller sees the state plus ``noise`` (projection, feedforward look-up and feedback
+        all use the measured state), the actuator rate-limits and saturates the commanded input
+        before the plant receives it, and the plant's parameters ``param_index`` take the values
+        of ``param_values`` (a row per step, the last row held) along the lap.
+
+        Parameters
+        ----------
+        dynamics, plant_params : function, ndarray
+            ``dynamics(x, u, plant_params, out)`` writes ``f(x, u)``.
+        feedback, feedback_params : function, ndarray
+            ``feedback(x, s, path_kind, path_params, path_coef, feedback_params, work, out)``
+            writes ``u_fb`` (``work``: scratch of ``FEEDBACK_WORK_SIZE`` floats).
+        pos : ndarray of intp, shape (d,)
+            Indices of the position states, in the path's coordinate order.
+        x0 : ndarray, shape (n,)
+            Start state.
+        s_guess : float
+            Centre of the first projection bracket.
+        lead_state, lead_input : ndarray, shapes (n,), (m,)
+            The previous lap's last step (with ``has_lead``), recorded first at ``t = -dt``.
+        has_lead : bool
+            Whether to record the lead-in row.
+        path_kind, path_params, path_coef :
+            The reference path (``Path.kernel_spec()``).
+        ff_values, ff_s0, ff_ds, ff_mode :
+            The feedforward (``Feedforward.values, s0, ds, mode``).
+        dt : float
+            RK4 step (s).
+        window : float
+            Projection bracket half-width (path variable).
+        golden : bool
+            Project by golden section instead of Newton.
+        max_steps : int
+            Steps after which the lap counts as lost (the lap time limit over ``dt``).
+        max_distance : float
+            Distance from the path beyond which the path counts as lost.
+        noise : ndarray, shape (R, n)
+            Measurement noise added to the state of recorded row ``i`` (row ``i % R``); R = 0:
+            the controller sees the true state.
+        param_index : ndarray of intp, shape (P,)
+            Entries of ``plant_params`` that vary along the lap (P = 0: none).
+        param_values : ndarray, shape (R_p, P)
+            Their values over step ``k`` (row ``min(k, R_p - 1)``).
+        rate_max, saturation : ndarray, shape (m,) or (0,)
+            Actuator: the input the plant receives moves by at most ``rate_max * dt`` a step
+            (from the lead-in input, or the first command) and stays within ``saturation`` of
+            its centre (inf: no bound). Length 0: no actuator, the plant receives the command.
+        saturation_state : ndarray of intp, shape (m,) or (0,)
+            The centre of input j's saturation: state ``saturation_state[j]`` (true state), or
+            0 where it is negative.
+
+        Returns
+        -------
+        time, state, input, path_position : ndarrays, rows ``[:rows]`` valid
+            The true state, the commanded input and the measured path position.
+        rows : int
+        status : int
+            ``STATUS_OK``; ``STATUS_DISTANCE``, ``STATUS_TIME`` or ``STATUS_NONFINITE`` (state
+            or input not finite) when the lap was stopped one step after the last row.
+        measured_state, true_path_position, plant_input : ndarrays, rows ``[:rows]`` valid
+            The state the controller saw, the true state's path position and the input the
+            plant received (the same arrays as ``state``, ``path_position``, ``input`` when
+            there is no noise or no actuator).
+        """
+        n = x0.shape[0]
+        m = ff_values.shape[1]
+        d = pos.shape[0]
+        cap = max_steps + 2
+        T = np.empty(cap)
+        X = np.empty((cap, n))
+        U = np.empty((cap, m))
+        S = np.empty(cap)
+        p = np.empty(d)
+        d1 = np.empty(d)
+        d2 = np.empty(d)
+        e1 = np.empty(d)
+        e2 = np.empty(d)
+        e3 = np.empty(d)
+        r = np.empty(d)
+        ff = np.empty(m)
+        fb = np.empty(m)
+        work = np.zeros(FEEDBACK_WORK_SIZE)
+        u = np.empty(m)
+        x = np.empty(n)
+        xt = np.empty(n)
+        k1 = np.empty(n)
+        k2 = np.empty(n)
+        k3 = np.empty(n)
+        k4 = np.empty(n)
+        n_noise = noise.shape[0]
+        has_noise = n_noise > 0
+        has_schedule = param_index.shape[0] > 0
+        has_actuator = rate_max.shape[0] > 0
+        Y = np.empty((cap, n)) if disturbed and has_noise else X
+        ST = np.empty(cap) if disturbed and has_noise else S
+        UA = np.empty((cap, m)) if disturbed and has_actuator else U
+        xm = np.empty(n) if disturbed and has_noise else x  # the state the controller sees
+        ua = np.empty(m) if disturbed and has_actuator else u  # the input the plant receives
+        pp = plant_params.copy() if disturbed and has_schedule else plant_params
+        rt = np.empty(d)
         for i in range(n):
-            xm[i] = x[i] + noise[first % n_noise, i]
-    for e in range(d):
-        r[e] = xm[pos[e]]
-    s = locate_on_path(path_kind, path_params, path_coef, r, s_guess, window, golden, p, d1, d2)
-    s_true = s
-    if has_noise:
-        for e in range(d):
-            rt[e] = x[pos[e]]
-        s_true = locate_on_path(path_kind, path_params, path_coef, rt, s_guess, window, golden,
-                                e1, e2, e3)
-    if has_actuator:
-        for j in range(m):
-            ua[j] = lead_input[j]
-    row = 0
-    if has_lead:
-        for e in range(d):
-            r[e] = lead_state[pos[e]]
-        T[0] = -dt
-        for i in range(n):
-            X[0, i] = lead_state[i]
-        for j in range(m):
-            U[0, j] = lead_input[j]
-        if has_noise:
-            for e in range(d):
-                rt[e] = r[e]
+            x[i] = x0[i]
+        first = 1 if has_lead else 0
+        if disturbed and has_noise:
             for i in range(n):
-                Y[0, i] = lead_state[i] + noise[0, i]
+                xm[i] = x[i] + noise[first % n_noise, i]
+        for e in range(d):
+            r[e] = xm[pos[e]]
+        s = locate_on_path(path_kind, path_params, path_coef, r, s_guess, window, golden, p, d1, d2)
+        s_true = s
+        if disturbed and has_noise:
             for e in range(d):
-                r[e] = Y[0, pos[e]]
-            ST[0] = locate_on_path(path_kind, path_params, path_coef, rt, s_true, window,
-                                   golden, e1, e2, e3)
-        if has_actuator:
+                rt[e] = x[pos[e]]
+            s_true = locate_on_path(path_kind, path_params, path_coef, rt, s_guess, window, golden,
+                                    e1, e2, e3)
+        if disturbed and has_actuator:
             for j in range(m):
-                UA[0, j] = lead_input[j]
-        S[0] = locate_on_path(path_kind, path_params, path_coef, r, s, window, golden, e1, e2,
-                              e3)
-        row = 1
-    step = 0
-    status = STATUS_OK
-    while True:
-        t = step * dt
-        finite = True
-        if has_noise:
+                ua[j] = lead_input[j]
+        row = 0
+        if has_lead:
+            for e in range(d):
+                r[e] = lead_state[pos[e]]
+            T[0] = -dt
             for i in range(n):
-                xm[i] = x[i] + noise[row % n_noise, i]
-        for i in range(n):
-            finite = finite and math.isfinite(x[i])
-            if i < d:
-                r[i] = xm[pos[i]]
-        if not finite:
-            status = STATUS_NONFINITE
-            break
-        if step > 0:
-            s = locate_on_path(path_kind, path_params, path_coef, r, s, window, golden, p, d1,
-                               d2)
-            if has_noise:
+                X[0, i] = lead_state[i]
+            for j in range(m):
+                U[0, j] = lead_input[j]
+            if disturbed and has_noise:
                 for e in range(d):
-                    rt[e] = x[pos[e]]
-                s_true = locate_on_path(path_kind, path_params, path_coef, rt, s_true, window,
-                                        golden, e1, e2, e3)
-        dist = 0.0
-        for e in range(d):
-            dist += (r[e] - p[e]) * (r[e] - p[e])
-        if math.sqrt(dist) > max_distance:
-            status = STATUS_DISTANCE
-            break
-        if step > max_steps:
-            status = STATUS_TIME
-            break
-        feedforward_eval(ff_values, ff_s0, ff_ds, ff_mode, s, ff)
-        feedback(xm, s, path_kind, path_params, path_coef, feedback_params, work, fb)
-        for j in range(m):
-            u[j] = ff[j] + fb[j]
-            finite = finite and math.isfinite(u[j])
-        if not finite:
-            status = STATUS_NONFINITE
-            break
-        if has_actuator:
-            for j in range(m):
-                previous = u[j] if step == 0 and not has_lead else ua[j]
-                limit = rate_max[j] * dt
-                value = previous + min(max(u[j] - previous, -limit), limit)
-                centre = x[saturation_state[j]] if saturation_state[j] >= 0 else 0.0
-                ua[j] = min(max(value, centre - saturation[j]), centre + saturation[j])
-                UA[row, j] = ua[j]
-        T[row] = t
-        for i in range(n):
-            X[row, i] = x[i]
-        for j in range(m):
-            U[row, j] = u[j]
-        S[row] = s
-        if has_noise:
+                    rt[e] = r[e]
+                for i in range(n):
+                    Y[0, i] = lead_state[i] + noise[0, i]
+                for e in range(d):
+                    r[e] = Y[0, pos[e]]
+                ST[0] = locate_on_path(path_kind, path_params, path_coef, rt, s_true, window,
+                                       golden, e1, e2, e3)
+            if disturbed and has_actuator:
+                for j in range(m):
+                    UA[0, j] = lead_input[j]
+            S[0] = locate_on_path(path_kind, path_params, path_coef, r, s, window, golden, e1, e2,
+                                  e3)
+            row = 1
+        step = 0
+        status = STATUS_OK
+        while True:
+            t = step * dt
+            finite = True
+            if disturbed and has_noise:
+                for i in range(n):
+                    xm[i] = x[i] + noise[row % n_noise, i]
             for i in range(n):
-                Y[row, i] = xm[i]
-            ST[row] = s_true
-        row += 1
-        if s >= 1.0:
-            break
-        if has_schedule:
-            k = min(step, param_values.shape[0] - 1)
-            for j in range(param_index.shape[0]):
-                pp[param_index[j]] = param_values[k, j]
-        # RK4, the input held over the step
-        dynamics(x, ua, pp, k1)
-        for i in range(n):
-            xt[i] = x[i] + 0.5 * dt * k1[i]
-        dynamics(xt, ua, pp, k2)
-        for i in range(n):
-            xt[i] = x[i] + 0.5 * dt * k2[i]
-        dynamics(xt, ua, pp, k3)
-        for i in range(n):
-            xt[i] = x[i] + dt * k3[i]
-        dynamics(xt, ua, pp, k4)
-        for i in range(n):
-            x[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-        step += 1
-    return T, X, U, S, row, status, Y, ST, UA
+                finite = finite and math.isfinite(x[i])
+                if i < d:
+                    r[i] = xm[pos[i]]
+            if not finite:
+                status = STATUS_NONFINITE
+                break
+            if step > 0:
+                s = locate_on_path(path_kind, path_params, path_coef, r, s, window, golden, p, d1,
+                                   d2)
+                if disturbed and has_noise:
+                    for e in range(d):
+                        rt[e] = x[pos[e]]
+                    s_true = locate_on_path(path_kind, path_params, path_coef, rt, s_true, window,
+                                            golden, e1, e2, e3)
+            dist = 0.0
+            for e in range(d):
+                dist += (r[e] - p[e]) * (r[e] - p[e])
+            if math.sqrt(dist) > max_distance:
+                status = STATUS_DISTANCE
+                break
+            if step > max_steps:
+                status = STATUS_TIME
+                break
+            feedforward_eval(ff_values, ff_s0, ff_ds, ff_mode, s, ff)
+            feedback(xm, s, path_kind, path_params, path_coef, feedback_params, work, fb)
+            for j in range(m):
+                u[j] = ff[j] + fb[j]
+                finite = finite and math.isfinite(u[j])
+            if not finite:
+                status = STATUS_NONFINITE
+                break
+            if disturbed and has_actuator:
+                for j in range(m):
+                    previous = u[j] if step == 0 and not has_lead else ua[j]
+                    limit = rate_max[j] * dt
+                    value = previous + min(max(u[j] - previous, -limit), limit)
+                    centre = x[saturation_state[j]] if saturation_state[j] >= 0 else 0.0
+                    ua[j] = min(max(value, centre - saturation[j]), centre + saturation[j])
+                    UA[row, j] = ua[j]
+            T[row] = t
+            for i in range(n):
+                X[row, i] = x[i]
+            for j in range(m):
+                U[row, j] = u[j]
+            S[row] = s
+            if disturbed and has_noise:
+                for i in range(n):
+                    Y[row, i] = xm[i]
+                ST[row] = s_true
+            row += 1
+            if s >= 1.0:
+                break
+            if disturbed and has_schedule:
+                k = min(step, param_values.shape[0] - 1)
+                for j in range(param_index.shape[0]):
+                    pp[param_index[j]] = param_values[k, j]
+            # RK4, the input held over the step
+            dynamics(x, ua, pp, k1)
+            for i in range(n):
+                xt[i] = x[i] + 0.5 * dt * k1[i]
+            dynamics(xt, ua, pp, k2)
+            for i in range(n):
+                xt[i] = x[i] + 0.5 * dt * k2[i]
+            dynamics(xt, ua, pp, k3)
+            for i in range(n):
+                xt[i] = x[i] + dt * k3[i]
+            dynamics(xt, ua, pp, k4)
+            for i in range(n):
+                x[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            step += 1
+        return T, X, U, S, row, status, Y, ST, UA
+
+    return closed_loop_lap
+
+
+closed_loop_lap = typed_kernel(_LAP_SIGNATURE)(_lap_loop(True))
+# the default run's lap: the same loop without the disturbed world's branches
+_undisturbed_lap = typed_kernel(_LAP_SIGNATURE)(_lap_loop(False))
 
 
 @typed_kernel(types.float64[:, :, ::1](FeedbackFunction, types.float64[::1],
@@ -818,7 +850,8 @@ class ClosedLoopSimulator:
         max_steps = int(math.ceil(self.max_lap_time / self.dt))
         if self.compiled:
             model, fb = plant.compiled, self.feedback
-            lap, dynamics, plant_params = closed_loop_lap, model.dynamics_pointer, model.params
+            lap = closed_loop_lap if disturbance.active else _undisturbed_lap
+            dynamics, plant_params = model.dynamics_pointer, model.params
             feedback, feedback_params = fb.pointer, fb.params
         else:
             lap, plant_params, feedback_params = closed_loop_lap.py_func, np.zeros(0), np.zeros(0)

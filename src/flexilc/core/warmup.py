@@ -26,7 +26,7 @@ from .path_dynamics import path_jacobians
 from .paths import SplinePath
 from .plant import Plant
 
-__all__ = ["warm_up_update_kernels", "UpdateWarmUp"]
+__all__ = ["warm_up_update_kernels", "UpdateWarmUp", "start_update_warm_up"]
 
 
 def warm_up_update_kernels(n_states: int = 2, n_inputs: int = 1) -> None:
@@ -88,17 +88,10 @@ class UpdateWarmUp:
         self._child: subprocess.Popen | None = None
         marker = _warm_marker()
         if marker is not None and not marker.exists():
-            try:
-                self._child = child = subprocess.Popen(
-                    [sys.executable, "-c", "import sys; from flexilc.core.warmup import "
-                     "_warm_child; _warm_child(int(sys.argv[1]), int(sys.argv[2]))",
-                     str(n_states), str(n_inputs)],
-                    env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
-                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-                _CHILDREN.append(child)
+            global _EARLY
+            self._child, _EARLY = _EARLY or _spawn(n_states, n_inputs), None
+            if self._child is not None:
                 return
-            except OSError:
-                self._child = None
         self.wait()
 
     def wait(self) -> None:
@@ -118,6 +111,37 @@ class UpdateWarmUp:
 
 
 _CHILDREN: list[subprocess.Popen] = []
+_EARLY: subprocess.Popen | None = None  # started by start_update_warm_up, not yet adopted
+
+
+def _spawn(n_states: int, n_inputs: int) -> subprocess.Popen | None:
+    """The child process that compiles the update's kernels (None if it cannot start)."""
+    try:
+        child = subprocess.Popen(
+            [sys.executable, "-c", "import sys; from flexilc.core.warmup import "
+             "_warm_child; _warm_child(int(sys.argv[1]), int(sys.argv[2]))",
+             str(n_states), str(n_inputs)],
+            env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError:
+        return None
+    _CHILDREN.append(child)
+    return child
+
+
+def start_update_warm_up() -> None:
+    """Start the :class:`UpdateWarmUp` child now if the update's kernels must compile.
+
+    A program that compiles other kernels before it builds its :class:`FlexibleTimeILC`
+    (a case's plant and feedback: 2-3 s with an empty cache) calls this first, so that the
+    child compiles meanwhile; the next :class:`UpdateWarmUp` adopts it. Does nothing when
+    the kernels are in the cache or a child is already running. The kernels' types do not
+    depend on the plant's size, so the child warms them up on the default sizes.
+    """
+    global _EARLY
+    marker = _warm_marker()
+    if _EARLY is None and marker is not None and not marker.exists():
+        _EARLY = _spawn(2, 1)
 
 
 @atexit.register
