@@ -13,6 +13,7 @@ import pytest
 from scipy.optimize import minimize_scalar
 
 from flexilc.core import max_distance_from_path, track_path_positions
+from flexilc.core.kernels import _sq_dist
 
 
 def _brute_force(path, points, guesses, window):
@@ -178,3 +179,41 @@ def test_an_early_warm_up_child_is_adopted_by_the_update(monkeypatch, tmp_path):
     warmup.start_update_warm_up()  # the cache holds them now: nothing to start
     warmup.UpdateWarmUp(4, 1)
     assert spawned == [(2, 1)]
+
+
+def _textbook_golden(kind, params, coef, r, s_guess, window, tol):  # pragma: no cover
+    """Golden section as it is usually written (an evaluation in each branch; compiled
+    below, with the library's own distance, so that the arithmetic is comparable)."""
+    p, d1, d2 = np.empty(2), np.empty(2), np.empty(2)
+    inv_phi = (np.sqrt(5.0) - 1.0) / 2.0
+    a, b = s_guess - window, s_guess + window
+    c, d = b - inv_phi * (b - a), a + inv_phi * (b - a)
+    fc = _sq_dist(kind, params, coef, r, c, p, d1, d2)
+    fd = _sq_dist(kind, params, coef, r, d, p, d1, d2)
+    while b - a > tol:
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - inv_phi * (b - a)
+            fc = _sq_dist(kind, params, coef, r, c, p, d1, d2)
+        else:
+            a, c, fc = c, d, fd
+            d = a + inv_phi * (b - a)
+            fd = _sq_dist(kind, params, coef, r, d, p, d1, d2)
+    return 0.5 * (a + b)
+
+
+def test_golden_section_with_one_evaluation_site_is_the_textbook_one(fig8, rng):
+    import numba
+
+    from flexilc.core import golden_section_position
+
+    textbook = numba.njit(_textbook_golden)
+    kind, params, coef = fig8.kernel_spec()
+    params, coef = np.ascontiguousarray(params, float), np.ascontiguousarray(coef, float)
+    for _ in range(50):
+        r = rng.uniform(-25.0, 25.0, 2)
+        s = rng.uniform(0.0, 1.0)
+        for tol in (1e-12, 1e-3, 1.0):  # 1.0: the bracket is never shrunk
+            # the same comparisons of the same values: equal to the last bit
+            assert golden_section_position(fig8, r, s, 0.02, tol) == textbook(
+                kind, params, coef, r, s, 0.02, tol)

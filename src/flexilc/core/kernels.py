@@ -147,21 +147,32 @@ def golden_on_path(kind, params, coef, r, s_guess, window, tol):  # pragma: no c
     b = s_guess + window
     c = b - _INV_PHI * (b - a)
     d = a + _INV_PHI * (b - a)
-    fc = _sq_dist(kind, params, coef, r, c, p, d1, d2)
-    fd = _sq_dist(kind, params, coef, r, d, p, d1, d2)
-    while b - a > tol:
-        if fc < fd:
+    # one evaluation site, as every inlined copy of the path takes ~0.2 s to compile (four
+    # took 1.1 s, one 0.4 s): the first two passes evaluate c and d, each later pass the
+    # interior point that the bracket's shrinking made new
+    fc = fd = 0.0
+    evaluations = 0
+    while evaluations < 2 or b - a > tol:
+        if evaluations < 2:
+            at_c = evaluations == 0
+        elif fc < fd:
             b = d
             d = c
             fd = fc
             c = b - _INV_PHI * (b - a)
-            fc = _sq_dist(kind, params, coef, r, c, p, d1, d2)
+            at_c = True
         else:
             a = c
             c = d
             fc = fd
             d = a + _INV_PHI * (b - a)
-            fd = _sq_dist(kind, params, coef, r, d, p, d1, d2)
+            at_c = False
+        f = _sq_dist(kind, params, coef, r, c if at_c else d, p, d1, d2)
+        if at_c:
+            fc = f
+        else:
+            fd = f
+        evaluations += 1
     return 0.5 * (a + b)
 
 
@@ -203,6 +214,7 @@ def project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2,  # pragma
     """
     dim = r.shape[0]
     phi = s_guess
+    converged = False
     for _ in range(max_iter):
         path_eval(kind, params, coef, phi, p, d1, d2)
         grad = 0.0
@@ -218,10 +230,11 @@ def project_on_path(kind, params, coef, r, s_guess, window, p, d1, d2,  # pragma
         if abs(phi - s_guess) > window:
             break
         if abs(step) < tol:
-            path_eval(kind, params, coef, phi, p, d1, d2)
-            return phi
-    phi = golden_on_path(kind, params, coef, r, s_guess, window, 1e-12)
-    path_eval(kind, params, coef, phi, p, d1, d2)
+            converged = True
+            break
+    if not converged:
+        phi = golden_on_path(kind, params, coef, r, s_guess, window, 1e-12)
+    path_eval(kind, params, coef, phi, p, d1, d2)  # one copy of the path for both exits
     return phi
 
 
