@@ -39,36 +39,50 @@ def _lap_like(path, rng, count=600, offset=0.6):
 def test_max_distance_equals_brute_force_with_rough_guesses(fig8, rng):
     path = fig8
     phi, points = _lap_like(path, rng)
-    guesses = phi + rng.uniform(-3e-3, 3e-3, phi.shape)  # a reference path's parameter
     window = 0.02
-    got = max_distance_from_path(path, points, guesses, window)
+    brute = _brute_force(path, points, phi, window).max()
     # Brent to 1e-13 in phi: the distance is stationary there, exact to rounding (1e-12 m
     # covers the ~1e-14 m rounding of distances of points ~25 m from the origin)
-    assert got == pytest.approx(_brute_force(path, points, guesses, window).max(), abs=1e-12)
+    for off in (0.0, 3e-3, 0.015):  # guesses as far off as a reference's parameter gets
+        guesses = phi + rng.uniform(-off, off, phi.shape)
+        got = max_distance_from_path(path, points, phi[0], guesses, window)
+        assert got == pytest.approx(brute, abs=1e-12)
+    assert max_distance_from_path(path, points, phi[0]) == pytest.approx(brute, abs=1e-12)
 
 
-def test_max_distance_finds_the_maximum_whose_bound_is_not_the_largest(fig8):
-    path = fig8
-    phi = np.linspace(0.05, 0.45, 41)
-    p, t = path.evaluate(phi), path.evaluate(phi, 1)
+def test_max_distance_tracks_where_the_guesses_are_no_good(fig8, monkeypatch):
+    from flexilc.core import projection
+
+    phi = np.linspace(0.0, 0.3, 301)
+    p, t = fig8.evaluate(phi), fig8.evaluate(phi, 1)
     normal = np.stack([-t[:, 1], t[:, 0]], axis=1) / np.linalg.norm(t, axis=1)[:, None]
-    amount = np.full(phi.shape, 0.1)
-    amount[30] = 0.5  # the farthest point, guessed exactly: its bound is its distance
-    points = p + normal * amount[:, None]
-    guesses = phi.copy()
-    guesses[10] += 0.01  # a near point guessed badly: the largest bound (0.95 m), not the max
-    bound = np.linalg.norm(points - path.evaluate(guesses), axis=1)
-    assert bound.argmax() == 10 and bound[10] > 0.9
-    got = max_distance_from_path(path, points, guesses, 0.02)
-    assert got == pytest.approx(_brute_force(path, points, guesses, 0.02).max(), abs=1e-12)
-    assert got == pytest.approx(0.5, abs=1e-9)  # the normal offset, to the test's geometry
+    points = p + normal * (0.4 * np.sin(7 * phi))[:, None]
+    tracked = []
+    monkeypatch.setattr(projection, "track_path_positions",
+                        lambda *a: tracked.append(1) or track_path_positions(*a))
+    exact = np.max(np.abs(0.4 * np.sin(7 * phi)))  # offsets along the normal: the distance
+    for guesses, how in ((phi + 0.5, "the other lobe of the figure-8: not where tracking is"),
+                         (np.where(phi > 0.2, phi + 0.5, phi), "a jump along the lap"),
+                         (phi + 0.04, "good: twice the bracket off, Newton's basin"),
+                         (phi, "good")):
+        got = max_distance_from_path(fig8, points, 0.0, guesses)
+        assert got == pytest.approx(exact, abs=1e-9), how
+        assert tracked == ([] if how.startswith("good") else [1]), how
+        tracked.clear()
 
 
-def test_max_distance_equals_the_tracked_projection_on_a_flown_lap():
-    from flexilc.cases.awe import run_awe
+@pytest.mark.parametrize("method", ["flexible_time", "fixed_time"])
+def test_max_nominal_offset_equals_the_tracked_projection_on_flown_laps(method):
+    # fixed time: the reference is parameterised by time, far from the nominal path's s
+    # (the screen's guesses are not used: every sample is tracked, as before)
     from flexilc.cases.awe.case import lap_metrics
+    from flexilc.config import load_config
+    from flexilc.runner import build_run, fly_laps
 
-    case, result = run_awe(laps=3)
+    config = load_config(None, [f"run.method={method}"], laps=3)
+    case = build_run(config)[0]
+    result = fly_laps(case, config, 3, keep_laps=None)
+    assert result.completed
     for lap in result.laps:
         tr = lap.trajectory
         positions = np.ascontiguousarray(tr.state[tr.n_lead_in:, :2])
@@ -82,13 +96,13 @@ def test_max_distance_equals_the_tracked_projection_on_a_flown_lap():
 def test_max_distance_bad_input(fig8):
     path = fig8
     with pytest.raises(ValueError, match="positions must have shape"):
-        max_distance_from_path(path, np.zeros((3, 3)), np.zeros(3))
+        max_distance_from_path(path, np.zeros((3, 3)), 0.0, np.zeros(3))
     with pytest.raises(ValueError, match="s_guess"):
-        max_distance_from_path(path, np.zeros((3, 2)), np.zeros(2))
+        max_distance_from_path(path, np.zeros((3, 2)), 0.0, np.zeros(2))
     with pytest.raises(ValueError, match="window"):
-        max_distance_from_path(path, np.zeros((3, 2)), np.zeros(3), window=0.0)
+        max_distance_from_path(path, np.zeros((3, 2)), 0.0, np.zeros(3), window=0.0)
     with pytest.raises(ValueError, match="at least one"):
-        max_distance_from_path(path, np.zeros((0, 2)), np.zeros(0))
+        max_distance_from_path(path, np.zeros((0, 2)), 0.0, np.zeros(0))
 
 
 def _fly(case, lead_in=None):

@@ -60,6 +60,8 @@ __all__ = [
 # 1e-7) is not called unreachable by LPResult.explain_infeasibility
 _FEASIBILITY_TOLERANCE = 1e-7
 _LISTED_ROWS = 8  # rows an infeasibility message names before "and k more"
+# HiGHS model statuses that say nothing about the LP (HiGHS stopped without a verdict)
+_NO_VERDICT = (highspy.HighsModelStatus.kNotset, highspy.HighsModelStatus.kUnknown)
 
 
 def grid_index(s: float, n_steps: int, what: str = "path position") -> int:
@@ -1047,9 +1049,11 @@ class EconomicLP:
             col_lo = np.concatenate([col_lo, np.zeros(S)])
             col_hi = np.concatenate([col_hi, np.full(S, np.inf)])
         t0 = time.perf_counter()
-        h = self._load(("condensed", K), cost, col_lo, col_hi, row_lo, row_hi, starts, index,
-                       values)
+        model = (("condensed", K), cost, col_lo, col_hi, row_lo, row_hi, starts, index,
+                 values)
+        h = self._load(*model)
         h.run()
+        h = self._fresh_if_no_verdict(h, model)
         solve_ms = (time.perf_counter() - t0) * 1e3
         status = h.modelStatusToString(h.getModelStatus())
         success = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
@@ -1116,8 +1120,9 @@ class EconomicLP:
             self._allow_start_transient(row_lo, row_hi,
                                         self._node_offset(free, np.zeros((N, m))))
         t0 = time.perf_counter()
-        h = self._load(("sparse",), cost, lo, hi, row_lo, row_hi, P["starts"], P["index"],
-                       values, P["col_index"], P["row_index"])
+        model = (("sparse",), cost, lo, hi, row_lo, row_hi, P["starts"], P["index"], values,
+                 P["col_index"], P["row_index"])
+        h = self._load(*model)
         h.run()
         if h.getModelStatus() not in (highspy.HighsModelStatus.kOptimal,
                                       highspy.HighsModelStatus.kInfeasible):
@@ -1127,6 +1132,7 @@ class EconomicLP:
             h.clearSolver()
             h.run()
             h.setOptionValue("simplex_dual_edge_weight_strategy", 0)
+        h = self._fresh_if_no_verdict(h, model)
         solve_ms = (time.perf_counter() - t0) * 1e3
         status = h.modelStatusToString(h.getModelStatus())
         success = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
@@ -1330,6 +1336,22 @@ class EconomicLP:
                 f"lap's feedback there is {-feedback[k]:.4g}, more than the two limits "
                 f"together ({empty.size} of {N * m} inputs)")
         return lo2, hi2
+
+    def _fresh_if_no_verdict(self, h: highspy.Highs, model: tuple) -> highspy.Highs:
+        """The model solved once more, from a fresh model, when HiGHS stopped without a
+        verdict (``_NO_VERDICT``); ``h`` otherwise.
+
+        Warm-started from the last lap's basis, with node rows, HiGHS has returned 'Not
+        Set' or 'Unknown' on LPs that a fresh model solves ('Optimal'): without this the
+        turn_rate_corridor example's fixed-time runs stopped after 87 and 29 laps (discrete
+        and continuous). Every solve of either formulation goes through here.
+        """
+        if h.getModelStatus() not in _NO_VERDICT:
+            return h
+        self._highs, self._basis = None, None
+        h = self._load(*model)
+        h.run()
+        return h
 
     def _load(self, structure, cost, col_lo, col_hi, row_lo, row_hi, starts, index, values,
               col_index=None, row_index=None) -> highspy.Highs:

@@ -61,8 +61,6 @@ from .simulate import (
     LapTrajectory,
 )
 
-_NO_VERDICT = ("Not Set", "Unknown")  # HiGHS model statuses that say nothing about the LP
-
 __all__ = ["TimeSchedule", "TimeReference", "FixedTimeSimulator", "FixedTimeILC",
            "fixed_time_lap", "run_fixed_time_laps"]
 
@@ -589,15 +587,8 @@ class FixedTimeILC:
             else:  # a lap flown in path position: its feedforward where it was at t_mid
                 u_feedforward = reference.feedforward(
                     reparameterize(lap.time, lap.path_position[:, None], t_mid)[:, 0])
+        # (an LP without verdict from the warm model is solved again inside EconomicLP)
         lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, self.lp_method, u_feedforward)
-        if lp.status in _NO_VERDICT:
-            # HiGHS stopped without a verdict on the LP, warm-started from the last lap's
-            # basis with node rows ('Not Set' / 'Unknown' where a fresh model is 'Optimal':
-            # without this the turn_rate_corridor example stops after 87 and 29 fixed-time laps,
-            # discrete and continuous); solve once more from a fresh model
-            self.lp = EconomicLP(self.problem, N, plant.n_states, plant.n_inputs,
-                                 self.feedforward_interpolation)
-            lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, self.lp_method, u_feedforward)
         timings["lp_solve"] = lp.solve_ms
         if not lp.success:
             raise InfeasibleUpdateError(

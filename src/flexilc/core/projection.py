@@ -43,6 +43,7 @@ __all__ = [
 # rounding of a computed distance (points ~1e2 from the origin: ~1e-14); the screen of
 # max_distance_from_path keeps a sample whose bound is within this of the maximum
 _DISTANCE_ROUNDING = 1e-9
+_SCREEN_STRIDE = 32  # samples between the exact projections that correct the guesses
 
 
 
@@ -258,29 +259,37 @@ def project_points(
 def max_distance_from_path(
     path: Path,
     positions: ArrayLike,
-    s_guess: ArrayLike,
+    s_start: float,
+    s_guess: ArrayLike | None = None,
     window: float = 0.02,
 ) -> float:
-    """Largest distance of ``positions`` from ``path``, each projected near its guess (eq. 4).
+    """Largest distance of a trajectory from ``path``, its samples tracked along the path.
 
-    The value is ``max_i |r_i - p(phi_i)|`` with ``phi_i`` the projection of ``r_i`` on the
-    bracket ``[g_i - window, g_i + window]`` (:func:`project_points`), computed without
-    projecting every sample: the distance at the guess, ``|r_i - p(g_i)|``, bounds the
-    distance at the bracket's minimiser from above, so only the samples whose bound reaches
-    the exact distance of the sample with the largest bound can hold the maximum, and only
-    they are projected (a handful of a lap's thousands of samples when the guesses are
-    near: 0.1 ms instead of 1.3 ms for a 2,800-sample AWE lap). The result is the same
-    minimiser's, so it equals projecting every sample to rounding.
+    The value is ``max_i |r_i - p(phi_i)|`` with ``phi_i`` as :func:`track_path_positions`
+    gives them (each bracket following the previous result, the first centred on
+    ``s_start``). With ``s_guess`` it is computed without projecting every sample: the
+    guesses are corrected by the exact projections of every 32nd sample (their error
+    interpolated in between); if the corrected guesses follow the path as tracking would
+    (the first within ``window`` of ``s_start``, each within ``window / 2`` of the one
+    before), the distance at each bounds the sample's distance from above, and only the
+    samples whose bound reaches the exact distance of the sample with the largest bound are
+    projected exactly (a handful of a lap's thousands: 0.2 ms instead of 1.3 ms for an AWE
+    lap of 2,800 samples). Otherwise every sample is tracked. Either way the result is the
+    same minimiser's: equal to tracking every sample to rounding.
 
     Parameters
     ----------
     path : Path
         The path, e.g. the nominal path of a case.
     positions : array_like, shape (M, dim)
-        Positions ``r_i`` (path length unit), M >= 1.
-    s_guess : array_like, shape (M,)
-        A guess ``g_i`` of each sample's path position on ``path`` (e.g. its path position
-        on a reference path near ``path``); the bracket's centre.
+        Positions ``r_i`` (path length unit) in time order, M >= 1.
+    s_start : float
+        Expected path position of the first sample (centre of its bracket).
+    s_guess : array_like, shape (M,), optional
+        A guess of each sample's path position on ``path``, e.g. its path position on a
+        reference path near ``path`` (the flexible-time ILC's references drift from the
+        nominal path's parameter by up to 0.022 over the default run's 25 laps); a guess
+        within ``4.5 window`` of the position suffices.
     window : float
         Half-width of each bracket (path variable), > 0.
 
@@ -295,26 +304,52 @@ def max_distance_from_path(
         If the shapes do not fit, there is no sample or ``window`` is not positive.
     """
     P = np.ascontiguousarray(positions, dtype=float)
-    guess = np.ascontiguousarray(s_guess, dtype=float)
     if P.ndim != 2 or P.shape[1] != path.dim:
         raise ValueError(f"positions must have shape (M, {path.dim}), got {P.shape}")
-    if guess.shape != (P.shape[0],):
-        raise ValueError(f"s_guess must have shape ({P.shape[0]},), got {guess.shape}")
     if P.shape[0] == 0:
         raise ValueError("max_distance_from_path needs at least one position")
     if not window > 0:
         raise ValueError(f"window must be positive, got {window}")
-    kind, params, coef = _spec(path)
     window = float(window)
-    bound = np.linalg.norm(P - path.evaluate(guess), axis=1)
+    if s_guess is not None:
+        guess = np.ascontiguousarray(s_guess, dtype=float)
+        if guess.shape != (P.shape[0],):
+            raise ValueError(f"s_guess must have shape ({P.shape[0]},), got {guess.shape}")
+        screened = _screened_max_distance(path, P, guess, float(s_start), window)
+        if screened is not None:
+            return screened
+    phi = track_path_positions(path, P, float(s_start), window)
+    return float(np.max(np.linalg.norm(P - path.evaluate(phi), axis=1)))
+
+
+def _screened_max_distance(path: Path, P: NDArray, guess: NDArray, s_start: float,
+                           window: float) -> float | None:
+    """:func:`max_distance_from_path` from guesses; None where it must track every sample."""
+    M = P.shape[0]
+    kind, params, coef = _spec(path)
+
+    def project(rows, at, half_width=window):
+        # the kernel's own defaults (tol, max_iter): the signature the ILC update loads
+        return project_points_on_path(kind, params, coef, P[rows], at[rows], half_width)
+
+    # the guesses' error varies slowly along the lap: measured every _SCREEN_STRIDE samples
+    # (exact projections, on wider brackets: a reference's parameter drifts by more than a
+    # bracket, 0.022 by lap 25), interpolated in between
+    rows = np.unique(np.append(np.arange(0, M, _SCREEN_STRIDE), M - 1))
+    error = project(rows, guess, 5.0 * window) - guess[rows]
+    if not np.all(np.abs(error) < 4.5 * window):  # a minimiser outside its bracket (or NaN)
+        return None
+    phi = guess + np.interp(np.arange(M), rows, error)
+    if not (abs(phi[0] - s_start) < window and np.all(np.abs(np.diff(phi)) < 0.5 * window)):
+        return None  # not where tracking from s_start would go
+    # the distance at phi bounds the distance at the minimiser of phi's bracket from above
+    bound = np.linalg.norm(P - path.evaluate(phi), axis=1)
 
     def distances(rows):
-        # the kernel's own defaults (tol, max_iter): the signature the ILC update loads
-        phi = project_points_on_path(kind, params, coef, P[rows], guess[rows], window)
-        return np.linalg.norm(P[rows] - path.evaluate(phi), axis=1)
+        return np.linalg.norm(P[rows] - path.evaluate(project(rows, phi)), axis=1)
 
-    first = int(np.argmax(bound))
-    floor = float(distances(np.array([first]))[0])
+    first = np.array([int(np.argmax(bound))])
+    floor = float(distances(first)[0])
     candidates = np.flatnonzero(bound >= floor - _DISTANCE_ROUNDING)
     return max(floor, float(np.max(distances(candidates))))
 

@@ -426,8 +426,11 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
         box_slack_m=_box_slack(upd.lp) if upd else float("nan"),
         max_turn_rate_rad_s=float(np.max(np.abs(tr.input[rows, 0] - tr.state[rows, PSI_INDEX]))
                                   / case.params.tau_psi_s),
-        # near each sample's reference-path position: the nominal path's is close to it
-        max_nominal_offset_m=max_distance_from_path(case.path, tr.state[rows, :2], s[rows]),
+        # tracked along the nominal path from s = 0; the lap's path positions on its
+        # reference are the guesses (flexible time: close; fixed time: tracked sample by
+        # sample, the reference being parameterised by time)
+        max_nominal_offset_m=max_distance_from_path(case.path, tr.state[rows, :2], 0.0,
+                                                    s[rows]),
         du_limit_deg=math.degrees(float(upd.du_limit[0])) if upd else float("nan"),
         step_ratio=upd.step_ratio if upd else float("nan"),
         parameterization=upd.parameterization if upd else "",
