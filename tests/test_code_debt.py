@@ -73,3 +73,33 @@ def test_an_lp_without_verdict_is_solved_again_from_a_fresh_model(monkeypatch, m
     # the same LP solved by another model: the same optimum (HiGHS's tolerance 1e-7)
     assert_allclose(result.du, reference.du, atol=1e-7)
     assert result.objective == pytest.approx(reference.objective, abs=1e-7)
+
+
+def test_fixed_time_lp_keeps_the_input_rate_rows_on_its_time_grid():
+    from flexilc.cases.awe import build_awe_case
+    from flexilc.config import load_config
+    from flexilc.core import FixedTimeILC, run_fixed_time_laps
+
+    rate_deg_s = 60.0  # binds: the pursuit's lap 1 turns at up to ~90 deg/s
+    config = load_config(None, [f"constraints.heading_rate_max_deg_s={rate_deg_s}"])
+    case = build_awe_case(config.params)
+    ilc = FixedTimeILC(case.plant, case.ilc.problem, case.ilc.settings.n_steps)
+    updates = []
+    result = run_fixed_time_laps(case.simulator, ilc, case.initial_reference,
+                                 case.initial_state, 4, "discrete",
+                                 on_lap=lambda lap: updates.append(lap.update))
+    assert result.completed, result.error
+    t_mid = ilc.schedule.step_middles  # the time grid's step middles (s)
+    rate = np.radians(rate_deg_s)
+    binding = 0
+    for update in updates:
+        assert update.lp.success
+        assert any(name.startswith("heading rate") for name in update.lp.row_names)
+        # brute force on the solved LP: the next feedforward's steps against the rate times
+        # the time between them (or the lap's own faster rate there, as in flexible time)
+        u_next = update.input_nominal[:, 0] + update.lp.du[:, 0]
+        allowed = np.maximum(rate * np.diff(t_mid), np.abs(np.diff(update.input_nominal[:, 0])))
+        change = np.abs(np.diff(u_next))
+        assert np.all(change <= allowed + 1e-7)  # HiGHS's feasibility tolerance
+        binding += int(np.sum(change > allowed - 1e-7))
+    assert binding > 0  # the rows bind somewhere: they shape the solution

@@ -588,7 +588,10 @@ class FixedTimeILC:
                 u_feedforward = reference.feedforward(
                     reparameterize(lap.time, lap.path_position[:, None], t_mid)[:, 0])
         # (an LP without verdict from the warm model is solved again inside EconomicLP)
-        lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, self.lp_method, u_feedforward)
+        # an InputRateConstraint's rows on the time grid: |u_{q+1} - u_q| <= rate (t_{q+3/2}
+        # - t_{q+1/2}), the fixed step middles' times
+        lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, self.lp_method, u_feedforward,
+                           step_times=t_mid)
         timings["lp_solve"] = lp.solve_ms
         if not lp.success:
             raise InfeasibleUpdateError(
