@@ -7,6 +7,8 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
     [ilc]     waypoints, tol_x_m, tol_y_m, waypoint_margin_m, final_heading_tol_deg,
               du_lim_deg, ds, linearization, feedforward_interpolation,
               path_parameterization, lp_method, start_deviation_model, feedforward_resolution,
+              end_state_value ('none' | 'next_lap': value the end state as the next lap's
+              start in continuous operation),
               final_heading_margin_deg, ff_change_lim_deg, objective, box_slack_penalty,
               step_rule ('fixed' | 'trust_region'), step_du_min_deg, step_du_max_deg,
               step_grow, step_shrink, step_position_tol_m
@@ -76,6 +78,7 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
             "start_deviation_model": (_ILC, "start_deviation_model", str),
             "feedforward_resolution": (_ILC, "feedforward_resolution", int),
             "lp_method": (_ILC, "lp_method", str),
+            "end_state_value": (_ILC, "end_state_value", str),
             "objective": (_AWE, "objective", str),
             "box_slack_penalty": (_AWE, "box_slack_penalty", float),
             "step_rule": (_AWE, "step_rule", str),

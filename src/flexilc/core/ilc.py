@@ -36,7 +36,7 @@ from .economic_lp import EconomicLP, EconomicProblem, LPResult
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
 from .kernels import regrid_on_normals
 from .lap import LapRecord, interpolate, interpolation_weights
-from .lifting import propagate
+from .lifting import adjoint_functionals, propagate
 from .objectives import LapObjective
 from .path_dynamics import path_jacobians
 from .paths import Path
@@ -54,6 +54,7 @@ _REGRID_WINDOW = 0.02
 # a prediction that folds is solved again with the step halved, at most this many times
 # (down to 1/16 of it), before the lap's next reference keeps the raw parameterisation
 _FOLD_HALVINGS = 4
+END_STATE_VALUES = ("none", "next_lap")
 
 
 def _limit_deg(limit) -> str:
@@ -114,6 +115,19 @@ class ILCSettings:
         loses speed every lap (docs/learning.md). Values above 1 need
         ``path_parameterization='predicted'``: re-gridding on normals moves the path
         position of the prediction's points, and the fine samples are not re-gridded.
+    end_state_value : {'none', 'next_lap'}
+        What the LP makes of the lap's end state when it is the next lap's start (an update
+        called with ``end_starts_next=True``, as :func:`~flexilc.core.run_laps` does in
+        continuous operation). 'none' (default, the paper): nothing -- each update improves
+        its own lap only, and is free to end it where that lap gains most, however much
+        the following lap then loses to its start. 'next_lap': the end state is valued at
+        its first-order effect on the objective of the lap it starts, ``lambda . dx_N``
+        with ``lambda = sum_q Phi_q^T Psi_{x,q}`` the sensitivity of the objective to the
+        start deviation through the free response (eq. 19's ``Phi``, through the model
+        ``start_deviation_model`` chooses; one adjoint sweep), added to the objective's
+        weight on node N. Over a run of laps the updates then climb towards the best
+        periodic lap instead of a lap that is best only from where it starts
+        (docs/constraints.md, "Continuous operation").
     """
 
     ds: float = 0.005
@@ -125,6 +139,7 @@ class ILCSettings:
     single_thread: bool = True
     start_deviation_model: str = "open_loop"
     feedforward_resolution: int = 1
+    end_state_value: str = "none"
 
     def __post_init__(self) -> None:
         if not self.ds > 0:
@@ -145,6 +160,9 @@ class ILCSettings:
         if self.start_deviation_model not in ("open_loop", "closed_loop"):
             raise ConfigurationError(f"start_deviation_model must be 'open_loop' or "
                                      f"'closed_loop', got {self.start_deviation_model!r}")
+        if self.end_state_value not in END_STATE_VALUES:
+            raise ConfigurationError(f"end_state_value must be one of {END_STATE_VALUES}, "
+                                     f"got {self.end_state_value!r}")
         if self.feedforward_interpolation not in FEEDFORWARD_INTERPOLATIONS:
             raise ConfigurationError(f"feedforward_interpolation must be one of "
                                      f"{FEEDFORWARD_INTERPOLATIONS}")
@@ -208,6 +226,12 @@ class ILCUpdate:
         How many times the LP was solved again with the input-change limit halved because
         its prediction folded back on that path (0: it did not fold); ``du_limit`` is the
         limit of the LP that was kept.
+    start_effect : float
+        With ``end_starts_next`` (continuous operation): the first-order change of the
+        objective that the next lap's start deviation alone makes, ``lambda . dx_0``
+        (:func:`end_state_weight`), whatever ``du`` is; 0 otherwise. The step rule measures
+        the improvement an update's ``du`` buys from ``nominal_objective + start_effect``:
+        a lap that starts worse than the last is not a step that failed.
     """
 
     reference: Reference
@@ -225,6 +249,7 @@ class ILCUpdate:
     step_position_error: float = float("nan")
     parameterization: str = "previous"
     fold_halvings: int = 0
+    start_effect: float = 0.0
 
     @property
     def total_ms(self) -> float:
@@ -240,6 +265,29 @@ def _along_the_lap(offset: NDArray, rate: NDArray, direction: NDArray, pos: list
     along the path is a shift of s, not a deviation (closed-loop start-deviation model)."""
     dt = float(offset[pos] @ direction / (rate[pos] @ direction))
     return offset - dt * rate
+
+
+def end_state_weight(Ad_free: NDArray, Bd: NDArray, state_weights: NDArray) -> NDArray:
+    """The sensitivity ``lambda = d J / d dx_0`` of a lap objective with state weights
+    ``Psi_x`` (its input weights see no start deviation) to the lap's start deviation, through
+    the free response ``dx_q = Phi_q dx_0`` (eq. 19): ``lambda = sum_q Phi_q^T Psi_{x,q}``,
+    by one adjoint sweep.
+
+    Parameters
+    ----------
+    Ad_free : ndarray, shape (N, n, n)
+        The discrete model that propagates a start deviation (the open or closed loop).
+    Bd : ndarray, shape (N, n, m)
+        The input matrices (the sweep's shape; they do not enter ``lambda``).
+    state_weights : ndarray, shape (N+1, n)
+        ``Psi_x`` on the nodes.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+    """
+    return adjoint_functionals(Ad_free, Bd, np.asarray(state_weights, dtype=float)[:, :, None]
+                               )[1][0]
 
 
 def _seam_tangent(nodes: NDArray, pos: list[int]) -> NDArray:
@@ -361,6 +409,7 @@ class FlexibleTimeILC:
         lap: LapRecord,
         reference: Reference,
         next_initial_state: NDArray[np.float64] | None = None,
+        end_starts_next: bool = False,
     ) -> ILCUpdate:
         """Compute the next reference from one recorded lap.
 
@@ -374,6 +423,10 @@ class FlexibleTimeILC:
         next_initial_state : ndarray, shape (n,), optional
             State at which the next lap will start (continuous operation: where this lap
             ended; discrete: the fixed initial state). Gives ``dx_0``; zero when omitted.
+        end_starts_next : bool
+            True when the next lap will end where the lap after it starts (continuous
+            operation): with ``settings.end_state_value = 'next_lap'`` the LP then values
+            the end state (:class:`ILCSettings`).
 
         Raises
         ------
@@ -415,7 +468,8 @@ class FlexibleTimeILC:
                                    (plant.n_inputs,)).copy()  # inf: no limit (fixed rule)
         try:
             update = self._solve(lap, reference, next_initial_state, x_nodes, x_steps, u_steps,
-                                 du_limit, objective, timings, lap_time, step_times)
+                                 du_limit, objective, timings, lap_time, step_times,
+                                 end_starts_next)
         except BaseException:
             self.step.record(nominal_objective, nominal_objective, None)
             raise
@@ -426,12 +480,15 @@ class FlexibleTimeILC:
                                   self.step.rule.scale_min)
         update.step_scale = step.scale
         update.step_ratio, update.step_position_error = step.ratio, step.position_error
-        self.step.record(nominal_objective, update.predicted_objective, update.state_predicted)
+        # the improvement du buys is measured from the lap the start alone predicts
+        self.step.record(nominal_objective + update.start_effect, update.predicted_objective,
+                         update.state_predicted)
         timings["total"] = (time.perf_counter() - t_start) * 1e3
         return update
 
     def _solve(self, lap, reference, next_initial_state, x_nodes, x_steps, u_steps, du_limit,
-               objective, timings, lap_time, step_times=None) -> ILCUpdate:
+               objective, timings, lap_time, step_times=None, end_starts_next=False
+               ) -> ILCUpdate:
         """Steps 2-5 of :meth:`update` (module docstring) with this lap's input-change
         limit; ``nominal_objective`` and the step fields are filled in by the caller."""
         settings, plant = self.settings, self.plant
@@ -468,6 +525,18 @@ class FlexibleTimeILC:
             Ad_free = zoh_discretize(A + B @ K, B, settings.ds)[0]
         weights = None if objective is None else (objective.state_weights,
                                                   objective.input_weights)
+        end_weight = start_weight = None
+        if end_starts_next:
+            # what a start deviation is worth to a lap (its free response): the start's
+            # share of the prediction, and the value of this lap's end to the next lap
+            wx, wu = weights if weights is not None else self._objective_weights
+            start_weight = end_state_weight(Ad if Ad_free is None else Ad_free, Bd, wx)
+            if settings.end_state_value == "next_lap":
+                # the next update sees this lap's dx_N as its dx_0, to first order
+                end_weight = start_weight
+                wx = wx.copy()
+                wx[-1] = wx[-1] + end_weight
+                weights = (wx, wu)
         if self.nominal_path is None:
             self.nominal_path = reference.path
         parameterization = settings.path_parameterization
@@ -545,9 +614,13 @@ class FlexibleTimeILC:
             state_nominal=x_nodes, input_nominal=u_steps, state_predicted=predicted,
             nominal_objective=math.nan,
             predicted_objective=(self.objective_value(raw_predicted, raw_u_next)
-                                 if objective is None else objective.value + lp.objective),
+                                 if objective is None else objective.value + lp.objective
+                                 - (0.0 if end_weight is None
+                                    else float(end_weight @ lp.dx[-1]))),
             timings_ms=timings, parameterization=parameterization, fold_halvings=halvings,
             du_limit=du_limit if limit is None else np.asarray(limit, dtype=float),
+            start_effect=(0.0 if start_weight is None or dx0 is None
+                          else float(start_weight @ dx0)),
         )
 
     def _fine_feedforward(self, lap: LapRecord, du: NDArray) -> Feedforward:

@@ -225,7 +225,8 @@ def run_laps(
                 next_start = x_init
                 following = LapStart(x_init)
             try:
-                update = ilc.update(trajectory, reference, next_start)
+                update = ilc.update(trajectory, reference, next_start,
+                                    end_starts_next=mode == "continuous")
             except Exception as error:  # noqa: BLE001 - the lap flown is kept
                 if _interrupt(error):
                     raise KeyboardInterrupt from error
