@@ -227,11 +227,20 @@ class ILCUpdate:
         its prediction folded back on that path (0: it did not fold); ``du_limit`` is the
         limit of the LP that was kept.
     start_effect : float
-        With ``end_starts_next`` (continuous operation): the first-order change of the
-        objective that the next lap's start deviation alone makes, ``lambda . dx_0``
-        (:func:`end_state_weight`), whatever ``du`` is; 0 otherwise. The step rule measures
-        the improvement an update's ``du`` buys from ``nominal_objective + start_effect``:
-        a lap that starts worse than the last is not a step that failed.
+        With ``end_starts_next`` (continuous operation): the first-order change of the LP's
+        objective that the next lap's start deviation alone makes, whatever ``du`` is: its
+        free response weighted by the objective, ``lambda . dx_0`` (:func:`end_state_weight`),
+        plus with ``end_state_value = 'next_lap'`` the value ``lambda . z_N`` of the end that
+        the free response reaches; 0 otherwise. The step rule measures the improvement an
+        update's ``du`` buys from ``nominal_objective + start_effect``: a lap that starts
+        worse than the last is not a step that failed.
+    end_value : float
+        With ``end_state_value = 'next_lap'`` (and ``end_starts_next``): the value the LP
+        gives the predicted end, ``lambda . dx_N``; the step rule compares
+        ``predicted_objective + end_value`` with the lap flown plus the value of its own
+        end (``lambda . dx_0`` of the update after it). 0 otherwise.
+    end_weight : ndarray, shape (n,), or None
+        ``lambda``, the weight the LP added to the objective on node N (None without).
     """
 
     reference: Reference
@@ -250,6 +259,8 @@ class ILCUpdate:
     parameterization: str = "previous"
     fold_halvings: int = 0
     start_effect: float = 0.0
+    end_value: float = 0.0
+    end_weight: NDArray[np.float64] | None = None
 
     @property
     def total_ms(self) -> float:
@@ -357,6 +368,8 @@ class FlexibleTimeILC:
             raise ConfigurationError("a TrustRegion scales the problem's du_limit: it must "
                                      "be finite")
         self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
+        # the last update's end-state weight (end_state_value = 'next_lap'), for the step rule
+        self._end_weight: NDArray[np.float64] | None = None
         # pay for loading compiled kernels now, not at the end of the first lap (~40 ms)
         # (with an empty numba cache they compile in a second process meanwhile)
         self._warm_up = UpdateWarmUp(plant.n_states, plant.n_inputs)
@@ -463,7 +476,14 @@ class FlexibleTimeILC:
             nominal_objective = objective.value
         else:
             nominal_objective = self.objective_value(x_nodes, u_steps)
-        step = self.step.decide(nominal_objective, x_nodes)
+        # with the end valued, a step is judged by the LP's whole objective: the lap flown
+        # plus what its end (the next lap's start) is worth, at the last update's weight
+        flown_end = 0.0
+        if self._end_weight is not None and end_starts_next and next_initial_state is not None:
+            flown_end = float(self._end_weight @ plant.state_difference(next_initial_state,
+                                                                         x_nodes[0]))
+        self._end_weight = None
+        step = self.step.decide(nominal_objective + flown_end, x_nodes)
         du_limit = np.broadcast_to(np.asarray(self.problem.du_limit, dtype=float) * step.scale,
                                    (plant.n_inputs,)).copy()  # inf: no limit (fixed rule)
         try:
@@ -481,8 +501,9 @@ class FlexibleTimeILC:
         update.step_scale = step.scale
         update.step_ratio, update.step_position_error = step.ratio, step.position_error
         # the improvement du buys is measured from the lap the start alone predicts
-        self.step.record(nominal_objective + update.start_effect, update.predicted_objective,
-                         update.state_predicted)
+        self.step.record(nominal_objective + update.start_effect,
+                         update.predicted_objective + update.end_value, update.state_predicted)
+        self._end_weight = update.end_weight
         timings["total"] = (time.perf_counter() - t_start) * 1e3
         return update
 
@@ -609,6 +630,11 @@ class FlexibleTimeILC:
             feedforward = self._fine_feedforward(lap, lp.du)
         lap_time("next_reference")
         timings["next_reference"] += regrid_s * 1e3
+        start_effect = 0.0
+        if start_weight is not None and dx0 is not None:
+            # the LP's objective on the free response alone (du = 0): the start's share
+            z = propagate(Ad if Ad_free is None else Ad_free, Bd, np.zeros_like(lp.du), dx0)
+            start_effect = float(np.sum(wx * z))
         return ILCUpdate(
             reference=Reference(path_next, feedforward), lp=lp, s_nodes=self.s_nodes,
             state_nominal=x_nodes, input_nominal=u_steps, state_predicted=predicted,
@@ -619,8 +645,9 @@ class FlexibleTimeILC:
                                     else float(end_weight @ lp.dx[-1]))),
             timings_ms=timings, parameterization=parameterization, fold_halvings=halvings,
             du_limit=du_limit if limit is None else np.asarray(limit, dtype=float),
-            start_effect=(0.0 if start_weight is None or dx0 is None
-                          else float(start_weight @ dx0)),
+            start_effect=start_effect,
+            end_value=0.0 if end_weight is None else float(end_weight @ lp.dx[-1]),
+            end_weight=end_weight,
         )
 
     def _fine_feedforward(self, lap: LapRecord, du: NDArray) -> Feedforward:
