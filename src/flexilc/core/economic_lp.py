@@ -534,6 +534,13 @@ class EconomicLP:
         option of the same name): where the rows of a :class:`NodeConstraint` with
         ``input_at='flown'`` sit and how their input is formed.
 
+    Attributes
+    ----------
+    widened_start_rows : int
+        How many solves had no solution with the node rows on the whole prediction (the
+        start deviation's transient included) and were solved with those rows widened by
+        the transient (:meth:`_widen_if_infeasible`); 0 in discrete operation.
+
     Raises
     ------
     ConfigurationError
@@ -583,6 +590,7 @@ class EconomicLP:
             self._weights[q, state, r + 1] = 1.0
         self._sign = -1.0 if problem.objective.sense == "maximize" else 1.0
         self._highs: highspy.Highs | None = None
+        self.widened_start_rows = 0
         self._structure: tuple | None = None  # what the HiGHS model was built as
         self._row_q = np.array([q for q, _ in rows], dtype=np.intp)
         self._row_state = np.array([state for _, state in rows], dtype=np.intp)
@@ -1021,8 +1029,8 @@ class EconomicLP:
         col_lo, col_hi = self._input_columns(u_nominal, u_feedforward)
         self._refuse_crossed(col_lo, col_hi, u_nominal, offset, float(free[0]), Ad, Bd, dx0)
         self._relax_start_rows(row_lo, row_hi, col_lo, col_hi, Bd)
-        if K:
-            self._allow_start_transient(row_lo, row_hi, free[1 + len(self._rows):])
+        transient = (self._start_transient_bounds(row_lo, row_hi, free[1 + len(self._rows):])
+                     if K else None)
 
         R, S = self.n_rows, self._n_slack
         if K:  # every row dense over du and the slack columns (explicit zeros: checking only)
@@ -1050,6 +1058,7 @@ class EconomicLP:
         h = self._load(("condensed", K), cost, col_lo, col_hi, row_lo, row_hi, starts, index,
                        values)
         h.run()
+        row_lo, row_hi = self._widen_if_infeasible(h, row_lo, row_hi, transient)
         solve_ms = (time.perf_counter() - t0) * 1e3
         status = h.modelStatusToString(h.getModelStatus())
         success = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
@@ -1112,9 +1121,9 @@ class EconomicLP:
         row_lo = np.concatenate([self._all_lower() - offset, zeros])
         row_hi = np.concatenate([self._all_upper() - offset, zeros])
         self._relax_start_rows(row_lo, row_hi, col_lo, col_hi, Bd)
-        if K:
-            self._allow_start_transient(row_lo, row_hi,
-                                        self._node_offset(free, np.zeros((N, m))))
+        transient = (self._start_transient_bounds(row_lo, row_hi,
+                                                  self._node_offset(free, np.zeros((N, m))))
+                     if K else None)
         t0 = time.perf_counter()
         h = self._load(("sparse",), cost, lo, hi, row_lo, row_hi, P["starts"], P["index"],
                        values, P["col_index"], P["row_index"])
@@ -1127,6 +1136,7 @@ class EconomicLP:
             h.clearSolver()
             h.run()
             h.setOptionValue("simplex_dual_edge_weight_strategy", 0)
+        row_lo, row_hi = self._widen_if_infeasible(h, row_lo, row_hi, transient)
         solve_ms = (time.perf_counter() - t0) * 1e3
         status = h.modelStatusToString(h.getModelStatus())
         success = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
@@ -1207,20 +1217,41 @@ class EconomicLP:
         row_lo[rows] = np.minimum(row_lo[rows], reach_hi)
         row_hi[rows] = np.maximum(row_hi[rows], reach_lo)
 
-    def _allow_start_transient(self, row_lo, row_hi, start_effect) -> None:
-        """Node rows, in place: the free response to the start deviation (``a . z_q``, which
-        no du of this LP changes; zero in discrete operation) may push a row outward, by its
-        own size: ``lower + min(c, 0) <= value <= upper + max(c, 0)``. In continuous
-        operation the next lap starts with the last one's end heading; at the AWE case's
-        turn-rate cap the open-loop transient of that offset made every LP from lap 5 on
-        infeasible. Not a row on the start state alone (node 0): there ``z_0 = dx_0`` is the
-        start itself, not a predicted transient, and the row is what the lap flies first
-        (:meth:`_relax_start_rows` asks for the nearest value du_0 reaches instead)."""
+    def _start_transient_bounds(self, row_lo, row_hi, start_effect):
+        """The node rows' bounds widened for the start deviation's transient, or None when
+        it widens nothing: the free response to ``dx_0`` (``a . z_q``, which no du of this LP
+        changes; zero in discrete operation) may push a row outward, by its own size:
+        ``lower + min(c, 0) <= value <= upper + max(c, 0)``. Used only when the LP is
+        infeasible without it (:meth:`_widen_if_infeasible`): the rows hold on the
+        prediction, transient included, wherever some du within its bounds can keep them
+        (the widened rows let the flown lap exceed a turn-rate cap by the transient:
+        2.18 rad/s under a 2 rad/s cap in the first path steps of continuous laps). Not a
+        row on the start state alone (node 0): there ``z_0 = dx_0`` is the start itself, not
+        a predicted transient (:meth:`_relax_start_rows` asks for the nearest value du_0
+        reaches instead)."""
         start_only = (self._node_q == 0) & (self._node_w == 1.0)
         effect = np.where(start_only, 0.0, start_effect)
+        if not np.any(effect):
+            return None
         rows = len(self._rows) + np.arange(self.n_node_rows)
-        row_lo[rows] += np.minimum(effect, 0.0)
-        row_hi[rows] += np.maximum(effect, 0.0)
+        wide_lo, wide_hi = row_lo.copy(), row_hi.copy()
+        wide_lo[rows] += np.minimum(effect, 0.0)
+        wide_hi[rows] += np.maximum(effect, 0.0)
+        return rows, wide_lo, wide_hi
+
+    def _widen_if_infeasible(self, h, row_lo, row_hi, transient):
+        """Solve once more with the start transient's widened node rows
+        (:meth:`_start_transient_bounds`) when the LP with the rows on the whole prediction is
+        infeasible; the row bounds of the solve kept. In continuous operation at the AWE
+        case's turn-rate cap the open-loop transient of a start heading offset larger than
+        the input-change limit can take up made the LPs infeasible from lap 5 on."""
+        if transient is None or h.getModelStatus() != highspy.HighsModelStatus.kInfeasible:
+            return row_lo, row_hi
+        rows, wide_lo, wide_hi = transient
+        h.changeRowsBounds(rows.size, rows.astype(np.int32), wide_lo[rows], wide_hi[rows])
+        h.run()
+        self.widened_start_rows += 1
+        return wide_lo, wide_hi
 
     def _all_lower(self) -> NDArray[np.float64]:
         return (np.concatenate([self._row_lower, self._node_lower]) if self.n_node_rows
