@@ -15,7 +15,16 @@ import pytest
 
 from flexilc.cases.awe import AWEParameters, build_awe_case, lap_metrics
 from flexilc.config import load_config
-from flexilc.core import ConfigurationError, ILCSettings, run_laps
+from flexilc.core import (
+    ConfigurationError,
+    EconomicLP,
+    EconomicProblem,
+    Feedforward,
+    ILCSettings,
+    LinearObjective,
+    NodeConstraint,
+    run_laps,
+)
 from flexilc.core.ilc import end_state_weight
 from flexilc.core.lifting import propagate
 from flexilc.runner import run_to_folder
@@ -106,6 +115,58 @@ def _continuous_with(value, laps=6, **extra):
     case.ilc.settings = replace(case.ilc.settings, end_state_value=value)
     return case, run_laps(case.simulator, case.ilc, case.initial_reference,
                           case.initial_state, laps, "continuous")
+
+
+# -- the node rows on the whole prediction, the start's transient included ----------------
+
+N, n, m = 40, 4, 1
+FEAS = 1e-6  # HiGHS's primal feasibility tolerance 1e-7, with room for propagate's rounding
+
+
+def _lag_plant():
+    """x_3 follows u as a first-order lag (a heading), x_2 rises with u - x_3: the objective
+    pushes u away from x_3, so a cap on |u - x_3| binds (as tests/test_flown_rows.py)."""
+    Ad = np.tile(np.diag([1.0, 1.0, 0.99, 0.6]), (N, 1, 1))
+    Bd = np.zeros((N, n, m))
+    Bd[:, 3, 0], Ad[:, 2, 3], Bd[:, 2, 0] = 0.4, -0.2, 0.2
+    return Ad, Bd
+
+
+def _rate_lp(cap=0.08):
+    row = NodeConstraint([0, 0, 0, -1.0], [1.0], -cap, cap, name="rate", input_at="flown")
+    problem = EconomicProblem(LinearObjective(np.array([0, 0, 1.0, 0]), [0.0]), [row],
+                              du_limit=0.2)
+    return EconomicLP(problem, N, n, m, feedforward_interpolation="linear")
+
+
+@pytest.mark.parametrize("method", ["sparse", "full"])
+def test_rows_hold_on_the_prediction_with_the_start_transient(rng, method):
+    # A start heading 0.1 below the lap's: rows widened by its free response z_3 = 0.6^q
+    # (-0.1) let the prediction sit up to 0.048 over the cap (0.128 at step 1's middle: the
+    # objective pushes u - x_3 up, on the side the transient opens). Every row
+    # after node 0 can be kept by du (limit 0.2), so every row holds on x^k + dx, the
+    # transient included, checked with the feedforward lookup itself
+    Ad, Bd = _lag_plant()
+    u = (0.3 * np.sin(np.linspace(0, 2 * np.pi, N, endpoint=False) + np.pi / N)
+         + 0.01 * rng.standard_normal(N))[:, None]
+    x = propagate(Ad, Bd, u, np.array([0.0, 0.0, 0.0, -0.05]))
+    cap = 0.08
+    lp = _rate_lp(cap)
+    dx0 = np.array([0.0, 0.0, 0.0, -0.1])
+    r = lp.solve(Ad, Bd, x, u, dx0, method)
+    assert r.success and lp.widened_start_rows == 0
+    xp, up = x + propagate(Ad, Bd, r.du, dx0), u + r.du
+    ff = Feedforward(up, 0.5 / N, 1.0 / N, "linear")
+    s_nodes, s_mid = np.arange(N + 1) / N, (np.arange(N) + 0.5) / N
+    nodes = ff(s_nodes)[:, 0] - xp[:, 3]
+    mids = ff(s_mid)[:, 0] - np.interp(s_mid, s_nodes, xp[:, 3])
+    assert np.abs(nodes[1:]).max() <= cap + FEAS and np.abs(mids).max() <= cap + FEAS
+    # binds where the transient opened it: the widened rows let step 1's middle fly 0.128
+    assert mids[1] > cap - 1e-6
+    # a start 2.0 below: z_3 = -1.2 at node 1, beyond what du (0.2) can take up: the rows
+    # are widened by the transient for this solve, which then succeeds
+    r = lp.solve(Ad, Bd, x, u, np.array([0.0, 0.0, 0.0, -2.0]), method)
+    assert r.success and lp.widened_start_rows == 1
 
 
 def test_the_cap_holds_on_the_flown_continuous_laps_including_their_start(tmp_path):

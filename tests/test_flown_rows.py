@@ -180,7 +180,7 @@ def test_the_turn_rate_margin_narrows_the_cap_inside_the_lp_only():
         AWEParameters(turn_rate_max_rad_s=2.0, turn_rate_margin_rad_s=-0.1)
 
 
-@pytest.mark.parametrize(("mode", "tolerance"), [("discrete", 0.02), ("continuous", 0.25)])
+@pytest.mark.parametrize(("mode", "tolerance"), [("discrete", 0.02), ("continuous", 0.01)])
 def test_flown_turn_rate_stays_within_the_cap_on_a_short_run(tmp_path, mode, tolerance):
     """Six laps of examples/configs/turn_rate_corridor.toml at objective 'ear' with the trust
     region: the turn rate actually flown (laps.csv, feedback included, every sample) stays
@@ -188,10 +188,11 @@ def test_flown_turn_rate_stays_within_the_cap_on_a_short_run(tmp_path, mode, tol
     0.1): the flown heading misses the predicted one by up to ~0.9 deg on the large early
     steps (0.015 rad / tau_psi = 0.15 rad/s), the feedback adds at most 0.03 rad/s; with the
     margin the worst of 30 discrete laps flew 2.0009 rad/s (without it 2.152), so discrete
-    0.02 rad/s. Continuous 0.25 rad/s: after node 0 the rows may be pushed outward by the
-    open-loop transient of the start deviation (EconomicLP._allow_start_transient), flown
-    just after s = 0 (measured 2.18 with the margin, 2.24 without). Without the rows
-    (corridor alone) lap 6 flies 9.8 rad/s."""
+    0.02 rad/s. Continuous 0.01 rad/s: the rows hold on the whole prediction, the open-loop
+    transient of the start deviation included (widened by it only where no du can keep
+    them, EconomicLP._widen_if_infeasible): at most 1.997 rad/s over 100 laps; when the
+    transient widened every row, lap 5 flew 2.185 just after s = 0 (tests/test_continuous.py).
+    Without the rows (corridor alone) lap 6 flies 9.8 rad/s."""
     import csv
     from pathlib import Path
 
