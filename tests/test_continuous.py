@@ -23,6 +23,7 @@ from flexilc.core import (
     ILCSettings,
     LinearObjective,
     NodeConstraint,
+    PathSpeedError,
     run_laps,
 )
 from flexilc.core.ilc import end_state_weight
@@ -187,3 +188,47 @@ def test_the_cap_holds_on_the_flown_continuous_laps_including_their_start(tmp_pa
     rates = np.array([float(r["max_turn_rate_rad_s"]) for r in rows])
     assert rates.max() <= 2.0 + 0.01, rates
     assert all(int(r["waypoints_inside"]) == 4 for r in rows)
+
+
+# -- a lap that does not move forward along its path ---------------------------------------
+
+class _BackwardsOnce:
+    """The case's simulator, but lap ``bad`` is recorded with the heading reversed over
+    0.43 < s < 0.45: the kite moves backwards along its path there (ds/dt < 0), as the
+    continuous EAR run under the cap recorded at s = 0.44 on lap 63 (docs/constraints.md)."""
+
+    def __init__(self, simulator, bad):
+        self.simulator, self.bad, self.count = simulator, bad, 0
+
+    def simulate_lap(self, *args, **kwargs):
+        lap = self.simulator.simulate_lap(*args, **kwargs)
+        self.count += 1
+        if self.count != self.bad:
+            return lap
+        state = lap.state.copy()
+        stretch = (lap.path_position > 0.43) & (lap.path_position < 0.45)
+        state[stretch, 3] += math.pi
+        return replace(lap, state=state)
+
+
+@pytest.mark.parametrize("objective", ["ear", "speed_sum"])
+def test_a_lap_with_non_positive_path_speed_does_not_end_the_run(objective):
+    # before (seen): with 'ear' the objective's linearisation refused the lap (ds/dt =
+    # -0.059 at s = 0.4350) and the run stopped after lap 3; with 'speed_sum' the update
+    # built its LP on a path-domain model divided by that negative ds/dt, infeasible (turn
+    # rate rows 13 rad/s out of reach), and the run stopped too. Now the update fails
+    # cleanly, naming where, and the next lap flies the same reference (on_update_error
+    # 'stop' or not)
+    case = build_awe_case(AWEParameters(**{**CAPPED, "objective": objective}))
+    simulator = _BackwardsOnce(case.simulator, bad=3)
+    result = run_laps(simulator, case.ilc, case.initial_reference, case.initial_state, 6,
+                      "continuous")
+    assert result.error is None, result.error
+    assert [lap.index for lap in result.laps] == [1, 2, 3, 4, 5, 6]
+    bad = result.laps[2]
+    assert bad.update is None and isinstance(bad.update_error, PathSpeedError)
+    assert 0.43 < bad.update_error.s < 0.45 and bad.update_error.sigma <= 0
+    assert "ds/dt" in str(bad.update_error) and "s=0.4" in str(bad.update_error)
+    assert result.laps[3].reference is bad.reference  # flown again
+    assert all(lap.update is not None for lap in result.laps[3:])  # learning goes on
+    assert lap_metrics(case, result.laps[-1]).waypoints_inside == 4

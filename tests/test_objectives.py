@@ -13,6 +13,7 @@ from flexilc.core import (
     EconomicLP,
     EconomicProblem,
     LapTimeObjective,
+    PathSpeedError,
     TimeAverageObjective,
     propagate,
 )
@@ -147,8 +148,9 @@ def test_bad_objectives_are_named():
 def test_non_positive_path_rate_is_named(rng, fig8):
     s, x, u = _lap(rng, fig8)
     x[10, 3] += np.pi  # flying backwards at node 10: ds/dt < 0
-    with pytest.raises(ConfigurationError, match="ds/dt"):
+    with pytest.raises(PathSpeedError, match="ds/dt") as caught:
         LapTimeObjective().linearize(kite_plant(), fig8, s, x, u)
+    assert caught.value.sigma < 0 and caught.value.s == pytest.approx(s[10])
 
 
 # ---- the AWE case -----------------------------------------------------------------------

@@ -33,7 +33,13 @@ from .economic_lp import (
     waypoint_box,
     waypoint_selector,
 )
-from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathLostError
+from .errors import (
+    ConfigurationError,
+    FlexILCError,
+    InfeasibleUpdateError,
+    PathLostError,
+    PathSpeedError,
+)
 from .filtering import FilteredILC, filter_lap
 from .fixed_time import (
     FixedTimeILC,
@@ -111,7 +117,8 @@ __all__ = [
     "ClosedLoopSimulator", "ConfigurationError", "EconomicLP", "EconomicProblem",
     "FeedbackLaw", "Feedforward", "FlexILCError", "FlexibleTimeILC", "ILCSettings", "ILCUpdate",
     "InfeasibleUpdateError", "LPResult", "LapRecord", "LapResult", "LapTrajectory",
-    "LinearObjective", "LissajousPath", "MODES", "Path", "PathLostError", "Plant", "Reference",
+    "LinearObjective", "LissajousPath", "MODES", "Path", "PathLostError", "PathSpeedError",
+    "Plant", "Reference",
     "RegionConstraint", "RunResult", "SplinePath", "adjoint_functionals", "path_through_prediction",
     "complex_step_jacobians", "expm_batch", "free_response_matrix", "golden_section_position",
     "grid_index", "lifted_matrix", "newton_position", "path_dynamics", "path_jacobians",

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["FlexILCError", "ConfigurationError", "InfeasibleUpdateError", "PathLostError"]
+__all__ = ["FlexILCError", "ConfigurationError", "InfeasibleUpdateError", "PathLostError",
+           "PathSpeedError"]
 
 
 class FlexILCError(Exception):
@@ -34,6 +35,33 @@ class InfeasibleUpdateError(FlexILCError):
     def __init__(self, message: str, result: Any = None):
         super().__init__(message)
         self.result = result
+
+
+class PathSpeedError(FlexILCError):
+    """A recorded lap does not move forward along the path it was flown on somewhere
+    (``ds/dt <= 0``, eq. 6): the path-domain model (eqs. 5-12) does not exist about it.
+
+    The update cannot learn from such a lap; :func:`~flexilc.core.run_laps` then flies the
+    next lap with the same reference, whatever ``on_update_error`` says.
+
+    Parameters
+    ----------
+    message : str
+        Where (path position) and the value of ds/dt there.
+    s : float
+        The path position of the worst grid point.
+    sigma : float
+        ``ds/dt`` there (not positive, or NaN).
+
+    Attributes
+    ----------
+    s, sigma : float
+        As given.
+    """
+
+    def __init__(self, message: str, s: float = float("nan"), sigma: float = float("nan")):
+        super().__init__(message)
+        self.s, self.sigma = s, sigma
 
 
 class PathLostError(FlexILCError):

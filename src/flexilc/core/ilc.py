@@ -33,12 +33,12 @@ from numpy.typing import NDArray
 
 from .discretization import zoh_discretize
 from .economic_lp import EconomicLP, EconomicProblem, LPResult
-from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
+from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathSpeedError
 from .kernels import regrid_on_normals
 from .lap import LapRecord, interpolate, interpolation_weights
 from .lifting import adjoint_functionals, propagate
 from .objectives import LapObjective
-from .path_dynamics import path_jacobians
+from .path_dynamics import check_path_speed, path_jacobians, path_speed
 from .paths import Path
 from .plant import Plant
 from .reference import FEEDFORWARD_INTERPOLATIONS, Feedforward, Reference, path_through_prediction
@@ -445,6 +445,9 @@ class FlexibleTimeILC:
         ------
         InfeasibleUpdateError
             If the LP has no optimal solution; its ``result`` holds the LP outcome.
+        PathSpeedError
+            If the lap does not move forward along ``reference.path`` (``ds/dt <= 0``) at a
+            grid node or step middle: the path-domain model does not exist about it.
         """
         self._warm_up.wait()  # at once unless the kernels were compiling in a second process
         settings, plant = self.settings, self.plant
@@ -469,6 +472,16 @@ class FlexibleTimeILC:
         # the lap's times at the step middles: the input rate rows' dt_q
         step_times = interpolate(lap.time, i[N1:], w[N1:])
         lap_time("reparameterize")
+        try:
+            # the path-domain model (eqs. 5-12) needs the lap to move forward along its
+            # path at every grid node and step middle (its linearisation points)
+            check_path_speed(path_speed(plant, reference.path, states,
+                                        np.concatenate([u_steps, u_steps[-1:], u_steps]),
+                                        self._s_query), self._s_query, "recorded lap")
+        except PathSpeedError:
+            self.step.record(math.nan, math.nan, None)  # the next lap repeats this one's
+            self._end_weight = None
+            raise
         objective = None
         if isinstance(self.problem.objective, LapObjective):  # weights about this lap
             objective = self.problem.objective.linearize(plant, reference.path, self.s_nodes,

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ConfigurationError
+from .errors import ConfigurationError, PathSpeedError
 from .ilc import FlexibleTimeILC, ILCUpdate
 from .lap import reparameterize
 from .reference import Reference
@@ -188,7 +188,9 @@ def run_laps(
     on_update_error : {'stop', 'keep_feedforward'}
         What a failed update (an infeasible LP, NaN in the model...) does: 'stop'
         the run (default), or 'keep_feedforward': fly the next lap with the same reference
-        and go on (the lap records the error in :attr:`LapResult.update_error`).
+        and go on (the lap records the error in :attr:`LapResult.update_error`). A lap that
+        does not move forward along its path somewhere (:class:`PathSpeedError`, ds/dt <= 0:
+        no path-domain model exists about it) is always treated as 'keep_feedforward'.
 
     Returns
     -------
@@ -230,7 +232,10 @@ def run_laps(
             except Exception as error:  # noqa: BLE001 - the lap flown is kept
                 if _interrupt(error):
                     raise KeyboardInterrupt from error
-                keep = on_update_error == "keep_feedforward"
+                # a lap the path-domain model does not exist about (ds/dt <= 0) is not
+                # learned from; the next lap flies the same reference (the run goes on)
+                keep = (on_update_error == "keep_feedforward"
+                        or isinstance(error, PathSpeedError))
                 lap = LapResult(index, trajectory, reference, None,
                                 following if keep else None, update_error=error)
                 kept.append(lap)

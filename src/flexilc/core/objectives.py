@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import ConfigurationError
+from .path_dynamics import check_path_speed
 from .paths import Path
 from .plant import Plant
 
@@ -128,11 +129,7 @@ def _inverse_rate(plant: Plant, path: Path, x: NDArray, u: NDArray, s: NDArray):
     a = np.sum(f[:, idx] * t, axis=1)  # r_dot . p'
     den = np.sum(t * t, axis=1) - np.sum((x[:, idx] - p) * k, axis=1)
     sigma = a / den
-    if not np.all(sigma > 0):
-        q = int(np.argmin(np.where(np.isnan(sigma), -np.inf, sigma)))
-        raise ConfigurationError(f"lap objective: ds/dt = {sigma[q]:.3g} at s={s[q]:.4f} is "
-                                 f"not positive (the lap does not move forward along its "
-                                 f"path there): its time is undefined")
+    check_path_speed(sigma, s, "lap objective")
     # d sigma = (t^T C df) / den + a / den^2 (k^T C dx)
     dsig_dx = np.einsum("qe,qej->qj", t, dfdx[:, idx, :]) / den[:, None]
     dsig_dx[:, idx] += (a / den**2)[:, None] * k
@@ -199,7 +196,7 @@ class LapTimeObjective(LapObjective):
 
         Raises
         ------
-        ConfigurationError
+        PathSpeedError
             Where ds/dt is not positive (the lap's time is undefined).
         """
         value, gx, gu = _trapezoid(plant, path, s_nodes, state_nodes, input_steps)[0]

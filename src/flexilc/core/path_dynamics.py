@@ -24,11 +24,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .compiled import kernel
-from .errors import FlexILCError
+from .errors import FlexILCError, PathSpeedError
 from .paths import Path
 from .plant import Plant
 
-__all__ = ["path_dynamics", "path_jacobians"]
+__all__ = ["path_dynamics", "path_jacobians", "path_speed", "check_path_speed"]
 
 
 def _path_terms(plant: Plant, path: Path, x: NDArray, f: NDArray, s: NDArray):
@@ -68,6 +68,58 @@ def path_dynamics(
     f = plant.dynamics(x, np.asarray(u, dtype=float))
     _, _, _, a, den = _path_terms(plant, path, x, f, np.asarray(s, dtype=float))
     return f * (den / a)[..., None]
+
+
+def path_speed(plant: Plant, path: Path, x: NDArray, u: NDArray, s: NDArray
+               ) -> NDArray[np.float64]:
+    """``sigma = ds/dt`` of eq. (6), vectorised over leading axes.
+
+    Parameters
+    ----------
+    plant : Plant
+        Supplies ``f`` and the position states.
+    path : Path
+        The path that defines s.
+    x : ndarray, shape (..., n)
+        States.
+    u : ndarray, shape (..., m)
+        Inputs.
+    s : ndarray, shape (...)
+        The path positions of ``x``.
+
+    Returns
+    -------
+    ndarray, shape (...)
+    """
+    x = np.asarray(x, dtype=float)
+    f = plant.dynamics(x, np.asarray(u, dtype=float))
+    _, _, _, a, den = _path_terms(plant, path, x, f, np.asarray(s, dtype=float))
+    return a / den
+
+
+def check_path_speed(sigma: NDArray, s: NDArray, what: str) -> None:
+    """Raise :class:`PathSpeedError` unless every ``sigma`` is positive.
+
+    Parameters
+    ----------
+    sigma : ndarray
+        ``ds/dt`` at the path positions ``s`` (:func:`path_speed`).
+    s : ndarray
+        Those positions.
+    what : str
+        What is checked, for the message (e.g. 'lap objective').
+
+    Raises
+    ------
+    PathSpeedError
+        At the smallest (or a NaN) ``sigma``, named with its path position.
+    """
+    if np.all(sigma > 0):
+        return
+    q = int(np.argmin(np.where(np.isnan(sigma), -np.inf, sigma)))
+    raise PathSpeedError(f"{what}: ds/dt = {sigma[q]:.3g} at s={s[q]:.4f} is not positive "
+                         f"(the lap does not move forward along its path there): its time "
+                         f"is undefined", float(s[q]), float(sigma[q]))
 
 
 def path_jacobians(
