@@ -19,7 +19,9 @@ from flexilc.core import (
     ConfigurationError,
     EconomicLP,
     EconomicProblem,
+    FeedbackOnly,
     Feedforward,
+    FilteredILC,
     ILCSettings,
     LinearObjective,
     NodeConstraint,
@@ -232,3 +234,24 @@ def test_a_lap_with_non_positive_path_speed_does_not_end_the_run(objective):
     assert result.laps[3].reference is bad.reference  # flown again
     assert all(lap.update is not None for lap in result.laps[3:])  # learning goes on
     assert lap_metrics(case, result.laps[-1]).waypoints_inside == 4
+
+
+def test_every_updater_takes_the_continuous_flag():
+    # run_laps tells the update that the lap's end starts the next lap; the baseline and
+    # the lap filter take the flag too (the filter passes it on): compare's feedback-only
+    # rows stopped with a TypeError on lap 1 before
+    case = build_awe_case(AWEParameters(**CAPPED))
+    result = run_laps(case.simulator, FeedbackOnly(case.ilc), case.initial_reference,
+                      case.initial_state, 2, "continuous")
+    assert result.error is None and len(result.laps) == 2
+    seen = []
+    inner = case.ilc.update
+
+    def spy(*args, **kwargs):
+        seen.append(args[3] if len(args) > 3 else kwargs.get("end_starts_next"))
+        return inner(*args, **kwargs)
+
+    case.ilc.update = spy
+    result = run_laps(case.simulator, FilteredILC(case.ilc, 2.0), case.initial_reference,
+                      case.initial_state, 2, "continuous")
+    assert result.error is None and seen == [True, True]

@@ -40,7 +40,8 @@ class FeedbackOnly:
         self.plant, self.problem, self.settings = ilc.plant, ilc.problem, ilc.settings
 
     def update(self, lap: LapRecord, reference: Reference,
-               next_initial_state: NDArray[np.float64] | None = None) -> ILCUpdate:
+               next_initial_state: NDArray[np.float64] | None = None,
+               end_starts_next: bool = False) -> ILCUpdate:
         """The same reference again, with the lap on the path grid.
 
         Parameters
@@ -51,6 +52,8 @@ class FeedbackOnly:
             The reference it was flown with; returned as the next one.
         next_initial_state : ndarray, optional
             Ignored (nothing is predicted).
+        end_starts_next : bool
+            Ignored (nothing is learned).
 
         Returns
         -------

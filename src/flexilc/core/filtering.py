@@ -213,7 +213,8 @@ class FilteredILC:
             raise AttributeError(name)
         return getattr(self.ilc, name)
 
-    def update(self, lap: LapRecord, reference, next_initial_state: NDArray | None = None):
+    def update(self, lap: LapRecord, reference, next_initial_state: NDArray | None = None,
+               end_starts_next: bool = False):
         """Filter ``lap`` and update on it (as :meth:`FlexibleTimeILC.update`).
 
         Parameters
@@ -224,6 +225,8 @@ class FilteredILC:
             The reference it was flown with.
         next_initial_state : ndarray, optional
             Where the next lap starts.
+        end_starts_next : bool
+            Continuous operation: passed on (:meth:`FlexibleTimeILC.update`).
 
         Returns
         -------
@@ -257,7 +260,7 @@ class FilteredILC:
             filtered = filter_lap(lap, self.cutoff_hz, order=self.order,
                                   angle_columns=self.angle_columns)
         filter_ms = (_time.perf_counter() - t0) * 1e3
-        update = self.ilc.update(filtered, reference, next_initial_state)
+        update = self.ilc.update(filtered, reference, next_initial_state, end_starts_next)
         update.timings_ms["filter"] = filter_ms
         update.timings_ms["total"] = update.timings_ms.get("total", 0.0) + filter_ms
         return update
