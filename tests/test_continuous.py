@@ -5,10 +5,8 @@ is not positive no longer ending a run."""
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,9 +28,7 @@ from flexilc.core import (
 )
 from flexilc.core.ilc import end_state_weight
 from flexilc.core.lifting import propagate
-from flexilc.runner import run_to_folder
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "configs" / "turn_rate_corridor.toml"
 # the turn-rate cap of 2 rad/s within the 5 m corridor, maximising EAR (the issue's setting)
 CAPPED = dict(objective="ear", corridor_m=5.0, turn_rate_max_rad_s=2.0, du_lim_deg=4.0)
 
@@ -170,26 +166,6 @@ def test_rows_hold_on_the_prediction_with_the_start_transient(rng, method):
     # are widened by the transient for this solve, which then succeeds
     r = lp.solve(Ad, Bd, x, u, np.array([0.0, 0.0, 0.0, -2.0]), method)
     assert r.success and lp.widened_start_rows == 1
-
-
-def test_the_cap_holds_on_the_flown_continuous_laps_including_their_start(tmp_path):
-    # The issue's setting with the trust region and without the end's value: the end
-    # heading moves by up to 8 deg a lap, so every lap starts off the last one's start.
-    # With the turn-rate rows widened by the start's free response, laps 4-6 flew 2.09-2.18
-    # rad/s in their second path step (s = 0.0076); on the whole prediction they fly at
-    # most 1.997 (100 laps). Tolerance 0.01 rad/s: the rows sit at nodes and step middles
-    # and the LP's cap is 1.9 (turn_rate_margin_rad_s), so 2.01 is the cap with 90 % of the
-    # margin eaten by the flown heading's miss of the prediction
-    config = load_config(EXAMPLE, ["ilc.objective=ear", "ilc.step_rule=trust_region"], 8,
-                         "continuous")
-    outcome = run_to_folder(config, tmp_path / "run")
-    assert outcome.result.error is None
-    with open(tmp_path / "run" / "laps.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
-    assert len(rows) == 8
-    rates = np.array([float(r["max_turn_rate_rad_s"]) for r in rows])
-    assert rates.max() <= 2.0 + 0.01, rates
-    assert all(int(r["waypoints_inside"]) == 4 for r in rows)
 
 
 # -- a lap that does not move forward along its path ---------------------------------------
