@@ -38,7 +38,7 @@ from .kernels import regrid_on_normals
 from .lap import LapRecord, interpolate, interpolation_weights
 from .lifting import adjoint_functionals, propagate
 from .objectives import LapObjective
-from .path_dynamics import check_path_speed, path_jacobians, path_speed
+from .path_dynamics import path_jacobians
 from .paths import Path
 from .plant import Plant
 from .reference import FEEDFORWARD_INTERPOLATIONS, Feedforward, Reference, path_through_prediction
@@ -446,8 +446,10 @@ class FlexibleTimeILC:
         InfeasibleUpdateError
             If the LP has no optimal solution; its ``result`` holds the LP outcome.
         PathSpeedError
-            If the lap does not move forward along ``reference.path`` (``ds/dt <= 0``) at a
-            grid node or step middle: the path-domain model does not exist about it.
+            If the lap does not move forward along ``reference.path`` (``ds/dt <= 0``) where
+            the model is linearised (the step middles, or the nodes with
+            ``linearization='node'``) or, for a lap objective, at a node: the path-domain
+            model does not exist about it.
         """
         self._warm_up.wait()  # at once unless the kernels were compiling in a second process
         settings, plant = self.settings, self.plant
@@ -473,22 +475,19 @@ class FlexibleTimeILC:
         step_times = interpolate(lap.time, i[N1:], w[N1:])
         lap_time("reparameterize")
         try:
-            # the path-domain model (eqs. 5-12) needs the lap to move forward along its
-            # path at every grid node and step middle (its linearisation points)
-            check_path_speed(path_speed(plant, reference.path, states,
-                                        np.concatenate([u_steps, u_steps[-1:], u_steps]),
-                                        self._s_query), self._s_query, "recorded lap")
+            # a lap objective needs ds/dt > 0 at its nodes, and the path-domain model where
+            # it is linearised (path_jacobians); either raises PathSpeedError
+            objective = None
+            if isinstance(self.problem.objective, LapObjective):  # weights about this lap
+                objective = self.problem.objective.linearize(plant, reference.path,
+                                                             self.s_nodes, x_nodes, u_steps)
+                nominal_objective = objective.value
+            else:
+                nominal_objective = self.objective_value(x_nodes, u_steps)
         except PathSpeedError:
             self.step.record(math.nan, math.nan, None)  # the next lap repeats this one's
             self._end_weight = None
             raise
-        objective = None
-        if isinstance(self.problem.objective, LapObjective):  # weights about this lap
-            objective = self.problem.objective.linearize(plant, reference.path, self.s_nodes,
-                                                         x_nodes, u_steps)
-            nominal_objective = objective.value
-        else:
-            nominal_objective = self.objective_value(x_nodes, u_steps)
         # with the end valued, a step is judged by the LP's whole objective: the lap flown
         # plus what its end (the next lap's start) is worth, at the last update's weight
         flown_end = 0.0

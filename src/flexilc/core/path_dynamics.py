@@ -28,7 +28,7 @@ from .errors import FlexILCError, PathSpeedError
 from .paths import Path
 from .plant import Plant
 
-__all__ = ["path_dynamics", "path_jacobians", "path_speed", "check_path_speed"]
+__all__ = ["path_dynamics", "path_jacobians", "check_path_speed"]
 
 
 def _path_terms(plant: Plant, path: Path, x: NDArray, f: NDArray, s: NDArray):
@@ -70,40 +70,13 @@ def path_dynamics(
     return f * (den / a)[..., None]
 
 
-def path_speed(plant: Plant, path: Path, x: NDArray, u: NDArray, s: NDArray
-               ) -> NDArray[np.float64]:
-    """``sigma = ds/dt`` of eq. (6), vectorised over leading axes.
-
-    Parameters
-    ----------
-    plant : Plant
-        Supplies ``f`` and the position states.
-    path : Path
-        The path that defines s.
-    x : ndarray, shape (..., n)
-        States.
-    u : ndarray, shape (..., m)
-        Inputs.
-    s : ndarray, shape (...)
-        The path positions of ``x``.
-
-    Returns
-    -------
-    ndarray, shape (...)
-    """
-    x = np.asarray(x, dtype=float)
-    f = plant.dynamics(x, np.asarray(u, dtype=float))
-    _, _, _, a, den = _path_terms(plant, path, x, f, np.asarray(s, dtype=float))
-    return a / den
-
-
 def check_path_speed(sigma: NDArray, s: NDArray, what: str) -> None:
     """Raise :class:`PathSpeedError` unless every ``sigma`` is positive.
 
     Parameters
     ----------
     sigma : ndarray
-        ``ds/dt`` at the path positions ``s`` (:func:`path_speed`).
+        ``ds/dt`` (eq. 6) at the path positions ``s``.
     s : ndarray
         Those positions.
     what : str
@@ -140,6 +113,14 @@ def path_jacobians(
     -------
     A : ndarray, shape (N, n, n)
     B : ndarray, shape (N, n, m)
+
+    Raises
+    ------
+    FlexILCError
+        Where the Jacobians are NaN or inf, or the motion is perpendicular to the path.
+    PathSpeedError
+        Where ``ds/dt`` (eq. 6) is not positive: the motion runs backwards along the path
+        there, or lies beyond its centre of curvature.
     """
     x = np.ascontiguousarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
@@ -162,6 +143,14 @@ def path_jacobians(
         raise FlexILCError(f"path-domain Jacobians undefined at s={s[q]:.4f}: the motion is "
                            f"perpendicular to the path there, or the path has no tangent "
                            f"(cosine between r_dot and p'(s) is {alignment[q]:.2e})")
+    # and forward along it: ds/dt = (r_dot . p') / den > 0 (eq. 6); a lap that runs
+    # backwards (or beyond the centre of curvature) at a step has no path-domain model there
+    den = np.sum(t * t, axis=1) - np.sum((x[:, idx] - p) * k, axis=1)
+    backwards = (alignment < 0) | ~(den > 0)
+    if backwards.any():
+        q = int(np.argmax(backwards))
+        check_path_speed(np.array([float(f[q, idx] @ t[q]) / den[q]]), s[q:q + 1],
+                         "path-domain model")
     return A, B
 
 
