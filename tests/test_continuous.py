@@ -95,8 +95,8 @@ def test_the_valued_end_climbs_towards_the_periodic_optimum():
     # The independent periodic optimum (flexilc optimum --mode continuous, CasADi/IPOPT, cap
     # 2 rad/s, corridor 5 m): EAR 16.03 with the heading at the crossing 19.4 deg above the
     # nominal tangent. Measured (fixed 4 deg step, 6 laps): without the end's value the
-    # updates drive the end heading to the window's other edge (-24 deg) and EAR 15.48 at
-    # lap 6; with it +16.4 deg and 15.48 -> 15.61
+    # updates drive the end heading towards the window's other edge (-19.1 deg at lap 6,
+    # -24 by lap 8) and EAR 15.321 at lap 6; with it +20.3 deg and 15.448
     rows = {}
     for value in ("none", "next_lap"):
         case, result = _continuous_with(value)
@@ -105,7 +105,7 @@ def test_the_valued_end_climbs_towards_the_periodic_optimum():
     none, valued = rows["none"], rows["next_lap"]
     assert none[-1].final_heading_error_deg < -10.0
     assert valued[-1].final_heading_error_deg > 10.0  # the optimum's side: +19.4 deg
-    assert valued[-1].ear > none[-1].ear + 0.05
+    assert valued[-1].ear > none[-1].ear + 0.08
     assert all(r.waypoints_inside == 4 for r in none + valued)
 
 
