@@ -260,7 +260,8 @@ class FilteredILC:
             filtered = filter_lap(lap, self.cutoff_hz, order=self.order,
                                   angle_columns=self.angle_columns)
         filter_ms = (_time.perf_counter() - t0) * 1e3
-        update = self.ilc.update(filtered, reference, next_initial_state, end_starts_next)
+        flag = {"end_starts_next": True} if end_starts_next else {}  # as run_laps passes it
+        update = self.ilc.update(filtered, reference, next_initial_state, **flag)
         update.timings_ms["filter"] = filter_ms
         update.timings_ms["total"] = update.timings_ms.get("total", 0.0) + filter_ms
         return update

@@ -203,6 +203,9 @@ def run_laps(
     result = RunResult(mode=mode)
     kept: deque[LapResult] = deque(maxlen=keep_laps)
     here = start or LapStart(x_init)
+    # continuous operation: the update is told that the lap's end starts the next lap
+    # (FlexibleTimeILC.update's end_starts_next); an updater of discrete runs need not take it
+    continuous = {"end_starts_next": True} if mode == "continuous" else {}
     try:
         for index in range(first_lap, first_lap + n_laps):
             try:
@@ -227,8 +230,7 @@ def run_laps(
                 next_start = x_init
                 following = LapStart(x_init)
             try:
-                update = ilc.update(trajectory, reference, next_start,
-                                    end_starts_next=mode == "continuous")
+                update = ilc.update(trajectory, reference, next_start, **continuous)
             except Exception as error:  # noqa: BLE001 - the lap flown is kept
                 if _interrupt(error):
                     raise KeyboardInterrupt from error
