@@ -5,6 +5,7 @@ is not positive no longer ending a run."""
 
 from __future__ import annotations
 
+import csv
 import math
 from dataclasses import replace
 
@@ -231,3 +232,36 @@ def test_every_updater_takes_the_continuous_flag():
     result = run_laps(case.simulator, FilteredILC(case.ilc, 2.0), case.initial_reference,
                       case.initial_state, 2, "continuous")
     assert result.error is None and seen == [True, True]
+
+
+def test_a_resumed_run_goes_on_with_the_end_valued(tmp_path):
+    # the checkpoint keeps what the step rule measures the next lap against (the start's
+    # free response and the end's value) and the last lambda: 3 laps + 3 resumed are the 6
+    # laps of a run that never stopped (every laps.csv number but update_ms; before, the
+    # resumed lap 4 measured its step ratio against the update's own objective alone)
+    from flexilc.cli import main
+
+    sets = ["--set", "ilc.objective=ear", "--set", "ilc.step_rule=trust_region",
+            "--set", "ilc.end_state_value=next_lap", "--set", "constraints.corridor_m=5",
+            "--set", "constraints.turn_rate_max_rad_s=2", "--mode", "continuous", "--quiet"]
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    assert main(["run", "--laps", "6", "--out", str(whole), *sets]) == 0
+    assert main(["run", "--laps", "3", "--out", str(part), *sets]) == 0
+    assert main(["run", "--resume", str(part), "--laps", "6", "--quiet"]) == 0
+
+    def rows(folder):
+        with open(folder / "laps.csv", newline="") as f:
+            return list(csv.DictReader(f))
+
+    # 1e-9 relative: the first resumed LP starts HiGHS without the previous basis, and with
+    # the cap's rows binding its optimum differs by rounding (measured 4e-15 relative)
+    for resumed, never in zip(rows(part), rows(whole), strict=True):
+        for key, value in never.items():
+            try:
+                expected = float(value)
+            except ValueError:
+                assert resumed[key] == value, (never["lap"], key)
+                continue
+            if key != "update_ms":
+                assert float(resumed[key]) == pytest.approx(expected, rel=1e-9, abs=1e-12,
+                                                            nan_ok=True), (never["lap"], key)

@@ -117,7 +117,11 @@ def test_lap_objectives_through_the_lp_predict_their_change(rng, fig8):
     plant = kite_plant()
     s, x, u = _lap(rng, fig8)
     mid = 0.5 * (s[:-1] + s[1:])
-    A, B = path_jacobians(plant, fig8, 0.5 * (x[:-1] + x[1:]), u, mid)
+    # the step middles between the nodes, the heading on its branch (averaged across the
+    # +-pi cut it would point backwards, where path_jacobians finds ds/dt < 0)
+    xu = x.copy()
+    xu[:, 3] = np.unwrap(x[:, 3])
+    A, B = path_jacobians(plant, fig8, 0.5 * (xu[:-1] + xu[1:]), u, mid)
     Ad, Bd = zoh_discretize(A, B, 1.0 / N)
     objective = LapTimeObjective()
     lin = objective.linearize(plant, fig8, s, x, u)

@@ -54,6 +54,7 @@ OPTIONS = {
     "feedforward_interpolation": ("linear", "zoh"),
     "lp_method": ("adjoint", "full"),
     "start_deviation_model": ("open_loop", "closed_loop"),
+    "end_state_value": ("none", "next_lap"),
 }
 COMBINATIONS = (
     {"linearization": "node", "feedforward_interpolation": "zoh"},
@@ -150,7 +151,7 @@ def test_option_takes_effect(changes, mode):
 
     Largest position difference from the defaults over the 6 laps, measured: node 66-72 mm,
     nominal 50 mm, predicted 1.4 mm (discrete) / 31 mm (continuous), zoh 4.1-4.7 mm,
-    full 2e-14 / 2e-13 m.
+    full 2e-14 / 2e-13 m; end_state_value 'next_lap' none (discrete) / 0.34 m (continuous).
     """
     _, base, _ = run(DEFAULTS, mode)
     _, result, _ = run(replace(DEFAULTS, **changes), mode)
@@ -162,6 +163,9 @@ def test_option_takes_effect(changes, mode):
         # every discrete lap starts from the same state: dx_0 is micrometres, and how it
         # propagates changes the laps by no more than that (measured below 1e-6 m)
         assert diff < 1e-5
+    elif "end_state_value" in changes and mode == "discrete":
+        # a discrete lap's end starts no lap: nothing to value, the same laps exactly
+        assert diff == 0.0
     else:
         assert diff > 1e-4
 

@@ -433,8 +433,13 @@ class RunWriter:
                  predicted_state=lap.update.state_predicted,
                  predicted_objective=_predicted_speed_sum(lap.update),
                  step_scale=self.case.ilc.step.scale,
-                 step_nominal_objective=lap.update.nominal_objective,
-                 step_predicted_objective=lap.update.predicted_objective)
+                 # what the step rule measures the next lap against (in continuous operation
+                 # from the start's free response, with the end's value, FlexibleTimeILC)
+                 step_nominal_objective=lap.update.nominal_objective + lap.update.start_effect,
+                 step_predicted_objective=(lap.update.predicted_objective
+                                           + lap.update.end_value),
+                 end_weight=(np.zeros(0) if lap.update.end_weight is None
+                             else lap.update.end_weight))
         _atomic_write(self.out / CHECKPOINT, buffer.getvalue())
 
     # -- resume and finish -----------------------------------------------------------------
@@ -492,6 +497,8 @@ class RunWriter:
             step.scale = float(state["step_scale"])
             step.record(float(state["step_nominal_objective"]),
                         float(state["step_predicted_objective"]), state["predicted_state"])
+        if "end_weight" in state and state["end_weight"].size:
+            self.case.ilc.end_weight = np.array(state["end_weight"], dtype=float)
         return done, Reference(path, feedforward), start
 
     def finish(self, result: RunResult) -> dict:

@@ -329,6 +329,16 @@ class FlexibleTimeILC:
         How the input-change limit changes from lap to lap (:mod:`flexilc.core.step_rule`);
         None (default) keeps the problem's ``du_limit`` on every lap, as the paper.
 
+    Attributes
+    ----------
+    step : StepController
+        The step rule's state between updates (:mod:`flexilc.core.step_rule`).
+    end_weight : ndarray, shape (n,), or None
+        The last update's ``lambda`` (``end_state_value = 'next_lap'`` in continuous
+        operation): the next update values the end of the lap it learns from with it, for
+        the step rule's measure (:attr:`ILCUpdate.end_value`). None otherwise. With
+        :attr:`step`, what a resumed run must restore.
+
     Examples
     --------
     >>> ilc = FlexibleTimeILC(plant, problem)                      # doctest: +SKIP
@@ -368,8 +378,7 @@ class FlexibleTimeILC:
             raise ConfigurationError("a TrustRegion scales the problem's du_limit: it must "
                                      "be finite")
         self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
-        # the last update's end-state weight (end_state_value = 'next_lap'), for the step rule
-        self._end_weight: NDArray[np.float64] | None = None
+        self.end_weight: NDArray[np.float64] | None = None
         # pay for loading compiled kernels now, not at the end of the first lap (~40 ms)
         # (with an empty numba cache they compile in a second process meanwhile)
         self._warm_up = UpdateWarmUp(plant.n_states, plant.n_inputs)
@@ -486,15 +495,15 @@ class FlexibleTimeILC:
                 nominal_objective = self.objective_value(x_nodes, u_steps)
         except PathSpeedError:
             self.step.record(math.nan, math.nan, None)  # the next lap repeats this one's
-            self._end_weight = None
+            self.end_weight = None
             raise
         # with the end valued, a step is judged by the LP's whole objective: the lap flown
         # plus what its end (the next lap's start) is worth, at the last update's weight
         flown_end = 0.0
-        if self._end_weight is not None and end_starts_next and next_initial_state is not None:
-            flown_end = float(self._end_weight @ plant.state_difference(next_initial_state,
+        if self.end_weight is not None and end_starts_next and next_initial_state is not None:
+            flown_end = float(self.end_weight @ plant.state_difference(next_initial_state,
                                                                          x_nodes[0]))
-        self._end_weight = None
+        self.end_weight = None
         step = self.step.decide(nominal_objective + flown_end, x_nodes)
         du_limit = np.broadcast_to(np.asarray(self.problem.du_limit, dtype=float) * step.scale,
                                    (plant.n_inputs,)).copy()  # inf: no limit (fixed rule)
@@ -515,7 +524,7 @@ class FlexibleTimeILC:
         # the improvement du buys is measured from the lap the start alone predicts
         self.step.record(nominal_objective + update.start_effect,
                          update.predicted_objective + update.end_value, update.state_predicted)
-        self._end_weight = update.end_weight
+        self.end_weight = update.end_weight
         timings["total"] = (time.perf_counter() - t_start) * 1e3
         return update
 
