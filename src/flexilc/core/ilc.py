@@ -127,7 +127,7 @@ class ILCSettings:
         ``start_deviation_model`` chooses; one adjoint sweep), added to the objective's
         weight on node N. Over a run of laps the updates then climb towards the best
         periodic lap instead of a lap that is best only from where it starts
-        (docs/constraints.md, "Continuous operation").
+        (docs/constraints.md, "Continuous operation under the cap").
     """
 
     ds: float = 0.005
@@ -446,9 +446,10 @@ class FlexibleTimeILC:
             State at which the next lap will start (continuous operation: where this lap
             ended; discrete: the fixed initial state). Gives ``dx_0``; zero when omitted.
         end_starts_next : bool
-            True when the next lap will end where the lap after it starts (continuous
-            operation): with ``settings.end_state_value = 'next_lap'`` the LP then values
-            the end state (:class:`ILCSettings`).
+            True in continuous operation: the lap after the next one starts where the next
+            lap ends. Measures the step rule's improvement from the start's free response
+            (:attr:`ILCUpdate.start_effect`), and with ``settings.end_state_value =
+            'next_lap'`` the LP values the end state (:class:`ILCSettings`).
 
         Raises
         ------
