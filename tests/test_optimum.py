@@ -40,6 +40,7 @@ from flexilc.core import (  # noqa: E402
     FlexILCError,
     LapGuess,
     OptimalLapProblem,
+    OptimalRateConstraint,
     SplinePath,
     casadi_path,
     require_casadi,
@@ -335,3 +336,62 @@ def test_periodic_heading_turns_once_on_the_ellipse():
     assert r.success
     assert r.state[-1, 3] - r.state[0, 3] == pytest.approx(2 * math.pi, abs=1e-8)
     np.testing.assert_allclose(r.state[-1, :3], r.state[0, :3], atol=1e-8)
+
+
+def test_core_rate_rows_hold_between_interval_starts():
+    # the double integrator of the bang-bang test with its control's rate bounded by 2 /s:
+    # the switch from +1 to -1 now takes 1 s, and every step between interval starts (free
+    # lengths h_k) stays within 2 h_k. In continuous time the fastest lap holds +1 for t1,
+    # ramps to -1 over 1 s and holds -1 for t1, with half the distance covered by the ramp's
+    # middle: t1^2 / 2 + t1 / 2 + 1 / 12 = 1 / 2, so T = 2 t1 + 1 = 2.0817 s
+    ca = require_casadi()
+    x, a = ca.MX.sym("x", 2), ca.MX.sym("a", 1)
+    f = ca.Function("f", [x, a], [ca.vertcat(x[1], a[0])])
+    rate = OptimalRateConstraint(ca.Function("a", [x, a], [a[0]]), 2.0, "jerk")
+    problem = OptimalLapProblem(f, 2, 1, [BoundaryBox((0, 1), (1.0, 0.0), (1.0, 0.0))], [1.0],
+                                [20], objective="lap_time", start_state=np.zeros(2),
+                                input_bounds=(-1.0, 1.0), rate_constraints=(rate,))
+    guess = LapGuess(np.zeros((21, 2)), np.zeros((20, 1)), np.array([3.0]))
+    result = solve_optimal_lap(problem, guess)
+    assert result.success, result.status
+    h = np.diff(result.time)
+    steps = np.abs(np.diff(result.control[:, 0]))
+    assert np.all(steps <= 2.0 * h[:-1] + 1e-7)  # IPOPT's tolerance
+    assert steps.max() == pytest.approx(2.0 * h[0], rel=1e-4)  # it binds
+    t1 = (-1.0 + math.sqrt(1.0 + 10.0 / 3.0)) / 2.0
+    # held controls on 20 intervals approximate the ramp: measured 2.0830 against 2.0817
+    assert result.lap_time == pytest.approx(2.0 * t1 + 1.0, abs=0.01)
+    with pytest.raises(ConfigurationError, match="max_rate"):
+        OptimalRateConstraint(rate.function, 0.0, "jerk")
+
+
+def test_heading_rate_row_holds_in_the_optimal_lap():
+    # the saturation of the robustness table's moderate actuator, |u - psi| <= 12 deg
+    # (2.09 rad/s over tau_psi = 0.1 s), with a 5 m corridor and a set-point rate of 60
+    # deg/s: a steady turn at the cap moves the set-point at the turn rate, so at 120 deg/s
+    # (= 2.09 rad/s) the row binds only on reversals shorter than tau_psi, finer than this
+    # coarse grid (~0.2 s an interval)
+    rate = math.radians(60.0)
+    capped = dict(corridor_m=5.0, turn_rate_max_rad_s=math.radians(12.0) / 0.1)
+    params = AWEParameters(**capped, heading_rate_max_deg_s=60.0)
+    case, problem, r, _ = _solve(params, "continuous", n=40)
+    assert r.success, r.status
+    assert len(problem.rate_constraints) == 1
+    # the set-point u_k = psi_k + tau_psi omega_k at each interval start, recomputed here
+    u = r.state[:-1, 3] + params.tau_psi_s * r.control[:, 0]
+    u_wrap = r.state[-1, 3] + params.tau_psi_s * r.control[0, 0]  # the next lap's first
+    steps = np.abs(np.diff(np.append(u, u_wrap)))
+    h = np.diff(r.time)
+    assert np.all(steps <= rate * h + 1e-6)  # IPOPT's tolerance
+    assert np.max(steps / h) > 0.99 * rate  # the row binds
+    # within an interval the set-point moves at omega: bounded by the rate too
+    assert np.max(np.abs(r.control)) <= rate + 1e-6
+    # without the row the same problem's optimum moves the set-point faster: the row is
+    # what holds it
+    _, _, free, _ = _solve(AWEParameters(**capped), "continuous", n=40)
+    assert free.success, free.status
+    u_free = free.state[:-1, 3] + params.tau_psi_s * free.control[:, 0]
+    assert np.max(np.abs(np.diff(u_free)) / np.diff(free.time)[:-1]) > 1.5 * rate
+    assert r.objective <= free.objective + 1e-6
+    nodes = _fly(params, r)  # the NLP's RK4 against solve_ivp, as the capped test: 1e-4 m
+    np.testing.assert_allclose(nodes[:, :2], r.state[:, :2], atol=1e-3)

@@ -307,7 +307,8 @@ def _constraints(params: AWEParameters, mode: str) -> dict:
     out = {"corridor_m": params.corridor_m, "corridor_s": list(params.corridor_s),
            "turn_rate_max_rad_s": params.turn_rate_max_rad_s,
            "speed_min_mps": params.speed_min_mps, "waypoints": list(params.waypoints),
-           "box_half_widths_m": [params.tol_x_m, params.tol_y_m]}
+           "box_half_widths_m": [params.tol_x_m, params.tol_y_m],
+           "heading_rate_max_deg_s": params.heading_rate_max_deg_s}
     if mode == "discrete":
         out["final_heading_tol_deg"] = params.final_heading_tol_deg
     else:

@@ -13,6 +13,7 @@ RK4 steps an interval). Waypoint j's box is imposed on the state at the end of p
     lower_j <= x_sel(end of phase j) <= upper_j      the box of waypoint j (eq. 30)
     x_0 = x_start   or   x_K = x_0 + offset          discrete / periodic (continuous operation)
     g_lo <= g(x_k, u_k) <= g_hi                      path constraints at each interval start
+    |r(x_{k+1}, u_{k+1}) - r(x_k, u_k)| <= R h_k     rate rows between interval starts
 
 **Corridor and path position.** With a nominal path ``p(sigma)``, every node carries an
 auxiliary path position ``sigma_k``: the projection ``(r_k - p(sigma_k)) . p'(sigma_k) = 0``,
@@ -42,7 +43,8 @@ from .errors import ConfigurationError, FlexILCError
 from .paths import LissajousPath, Path
 
 __all__ = [
-    "BoundaryBox", "OptimalNodeConstraint", "NominalPath", "OptimalLapProblem", "OptimalLapResult",
+    "BoundaryBox", "OptimalNodeConstraint", "OptimalRateConstraint", "NominalPath",
+    "OptimalLapProblem", "OptimalLapResult",
     "LapGuess", "require_casadi", "casadi_path", "solve_optimal_lap", "guess_from_trajectory",
     "rk4_rollout", "refine_solution", "OPTIMAL_OBJECTIVES",
 ]
@@ -120,6 +122,48 @@ class OptimalNodeConstraint:
 
 
 @dataclass(frozen=True)
+class OptimalRateConstraint:
+    """``|r(x_{k+1}, u_{k+1}) - r(x_k, u_k)| <= max_rate * h_k`` between interval starts.
+
+    The rate at which a quantity ``r`` of the lap (e.g. an actuator's set-point, when the
+    control is not the set-point itself) may move from one interval start to the next,
+    ``h_k`` apart: the form of the LP's :class:`~flexilc.core.InputRateConstraint` (a
+    rate limiter's bound between consecutive held values). A periodic lap also bounds the
+    step from the last interval to the next lap's first, ``r(x_K, u_0) - r(x_{K-1},
+    u_{K-1})`` (``x_K = x_0 + periodic_offset``, so a set-point that turns once per lap
+    is compared on the same branch).
+
+    Parameters
+    ----------
+    function : casadi.Function
+        ``r(x, u) -> scalar`` (CasADi, inputs of sizes n and m).
+    max_rate : float
+        The largest rate (unit of r per second), positive and finite.
+    name : str
+        Label.
+
+    Raises
+    ------
+    ConfigurationError
+        A ``max_rate`` that is not positive and finite.
+    """
+
+    function: Any
+    max_rate: float
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        try:
+            rate = float(self.max_rate)
+        except (TypeError, ValueError):
+            rate = float("nan")
+        if not (np.isfinite(rate) and rate > 0):
+            raise ConfigurationError(f"rate constraint {self.name!r}: max_rate must be positive "
+                                     f"and finite, got {self.max_rate!r}")
+        object.__setattr__(self, "max_rate", rate)
+
+
+@dataclass(frozen=True)
 class NominalPath:
     """A nominal path for the path position ``sigma`` of each node (and the corridor).
 
@@ -190,6 +234,9 @@ class OptimalLapProblem:
         weight regularises a problem whose optimum turns without limit (the best-EAR lap
         without a turn-rate cap), at a cost to the objective of the weight times the mean
         square control. 0 (default) for none.
+    rate_constraints : sequence of OptimalRateConstraint
+        Rate rows between consecutive interval starts (and across the lap end when
+        periodic).
     """
 
     dynamics: Any
@@ -210,6 +257,7 @@ class OptimalLapProblem:
     substeps: int = 2
     phase_time_bounds: tuple[float, float] = (1e-3, 1e3)
     control_weight: float = 0.0
+    rate_constraints: Sequence[OptimalRateConstraint] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
         n_phases = len(self.boundaries)
@@ -617,6 +665,14 @@ def solve_optimal_lap(problem: OptimalLapProblem, guess: LapGuess, *,
     for c in problem.node_constraints:
         g = c.function.map(K)(X[:, :K], U)
         opti.subject_to(opti.bounded(c.lower, g, c.upper))
+    for c in problem.rate_constraints:
+        r = c.function.map(K)(X[:, :K], U)
+        if problem.periodic:  # the next lap's first interval, on the same branch
+            r = ca.horzcat(r, c.function(X[:, K], U[:, 0]))
+        change = r[1:] - r[:r.shape[1] - 1]
+        limit = c.max_rate * H[:change.shape[1]]
+        opti.subject_to(change <= limit)  # the bound moves with the free interval length
+        opti.subject_to(change >= -limit)
     sigma = None
     nominal = problem.nominal
     if nominal is not None:

@@ -5,7 +5,8 @@ The problem itself (phases, boxes, periodicity, corridor, objectives) is the cor
 eq. (27) with the configured polar (parametric, or a table as a CasADi B-spline), the
 waypoint boxes (the full +-tol boxes, not shrunk by the LP's margin), the final-heading
 window (discrete operation) or the periodicity (continuous), the turn-rate cap
-``|u - psi| / tau_psi <= omega_max``, the speed floor, the corridor and the objective.
+``|u - psi| / tau_psi <= omega_max``, the heading set-point's rate limit
+(``constraints.heading_rate_max_deg_s``), the speed floor, the corridor and the objective.
 casadi is imported lazily (:func:`~flexilc.core.require_casadi`).
 """
 
@@ -22,6 +23,7 @@ from flexilc.core import (
     NominalPath,
     OptimalLapProblem,
     OptimalNodeConstraint,
+    OptimalRateConstraint,
     casadi_path,
     guess_from_trajectory,
     require_casadi,
@@ -206,8 +208,9 @@ def awe_optimal_problem(case, mode: str = "discrete", objective: str = "ear",
     Warns
     -----
     DegenerateOptimumWarning
-        A turn-rate cap without a corridor while maximising EAR: the solve is degenerate
-        (laps of over 60 s on long level legs far from the path).
+        A turn-rate cap (or a set-point rate limit) without a corridor while maximising
+        EAR: the solve is degenerate (laps of over 60 s on long level legs far from the
+        path).
     """
     if mode not in ("discrete", "continuous"):
         raise ConfigurationError(f"mode must be 'discrete' or 'continuous', got {mode!r}")
@@ -231,7 +234,18 @@ def awe_optimal_problem(case, mode: str = "discrete", objective: str = "ear",
     x, u = ca.MX.sym("x", 4), ca.MX.sym("u", 1)
     node_constraints = []
     turn_limit = p.turn_rate_max_rad_s if p.turn_rate_max_rad_s > 0 else np.inf
-    if p.turn_rate_max_rad_s > 0 and p.corridor_m <= 0 and objective == "ear":
+    rate_rows = []
+    if p.heading_rate_max_deg_s > 0:
+        # the set-point u = psi + tau_psi omega moves at omega within an interval (psi' =
+        # omega, omega held) and by tau_psi (omega_k+1 - omega_k) + h omega_k from one
+        # interval start to the next: the control is bounded by the rate, and the step
+        # between interval starts by a rate row (the LP's InputRateConstraint, in time)
+        rate = math.radians(p.heading_rate_max_deg_s)
+        turn_limit = min(turn_limit, rate)
+        setpoint = ca.Function("heading_setpoint", [x, u],
+                               [x[PSI_INDEX] + p.tau_psi_s * u[0]])
+        rate_rows.append(OptimalRateConstraint(setpoint, rate, "heading set-point rate"))
+    if np.isfinite(turn_limit) and p.corridor_m <= 0 and objective == "ear":
         warnings.warn("a turn-rate cap without a corridor makes the best-EAR lap degenerate: "
                       "it flies laps of over 60 s on long level legs far from the path; set "
                       "constraints.corridor_m (or objective lap_time)",
@@ -250,7 +264,7 @@ def awe_optimal_problem(case, mode: str = "discrete", objective: str = "ear",
                   n_states=4, n_inputs=1, boundaries=boxes, boundary_positions=tuple(waypoints),
                   intervals=tuple(int(n) for n in intervals), node_constraints=node_constraints,
                   nominal=nominal, substeps=substeps,
-                  control_weight=CONTROL_WEIGHT)
+                  control_weight=CONTROL_WEIGHT, rate_constraints=tuple(rate_rows))
     if objective == "ear":
         common.update(objective="time_average", integrand=par_integrand(p.wind_mps))
     elif objective == "speed_sum":
