@@ -166,6 +166,61 @@ def test_actuator_rate_limit_and_saturation_hold_in_the_flown_input(case):
     assert np.abs(commanded - psi).max() > math.radians(sat) * 1.01
 
 
+def test_logged_input_applied_is_what_the_plant_received(case):
+    """ilc.logged_input = 'applied': the logged lap holds the set-point the plant received
+    (the flown input on the kept rows), the world itself is unchanged (the same states,
+    times and path positions for the same seed), and the commanded set-point differs from
+    it where the actuator binds."""
+    # lap 1 (pure pursuit) needs up to 90 deg/s and 8.9 deg: this actuator binds on it
+    world = DisturbanceParameters(heading_rate_max_deg_s=60.0, heading_saturation_deg=6.0,
+                                  noise_heading_deg=0.5, log_drop_fraction=0.1)
+    _, commanded = _lap(case, world)
+    applied_sim = disturbed_simulator(case, world, 1, logged_input="applied")
+    applied = applied_sim.simulate_lap(case.initial_state, case.initial_reference)
+    np.testing.assert_array_equal(applied.time, commanded.time)
+    np.testing.assert_array_equal(applied.state, commanded.state)
+    np.testing.assert_array_equal(applied.path_position, commanded.path_position)
+    kept = np.isin(applied.flown.time, applied.time)  # no jitter: the kept rows' times
+    assert kept.sum() == len(applied.time) < len(applied.flown.time)  # samples dropped
+    np.testing.assert_array_equal(applied.input, applied.flown.input[kept])
+    assert np.abs(commanded.input - applied.input).max() > math.radians(1.0)  # it binds
+    with pytest.raises(ConfigurationError, match="logged_input"):
+        disturbed_simulator(case, world, 1, logged_input="flown")
+    with pytest.raises(ConfigurationError, match=r"ilc\.logged_input"):
+        load_config(None, ["ilc.logged_input=flown"])
+
+
+def test_applied_input_keeps_the_feedforward_within_the_actuator(case):
+    """The update adds its change to the logged input (FlexibleTimeILC): learning from the
+    applied set-point, the next feedforward stays within du_lim of what the saturated
+    actuator delivered, |u_ff - psi| <= saturation + du_lim; learning from the commanded
+    one, it winds up past the saturation, lap after lap (the moderate actuator of the
+    robustness table, 20 continuous laps)."""
+    world = DisturbanceParameters(heading_rate_max_deg_s=120.0, heading_saturation_deg=12.0)
+    sat, du = math.radians(12.0), math.radians(case.params.du_lim_deg)
+    excess = {}
+    for logged in ("commanded", "applied"):
+        sim = disturbed_simulator(case, world, 0, logged_input=logged)
+        worst = []
+
+        def on_lap(lap, worst=worst):
+            flown, s_mid = lap.trajectory.flown, case.ilc.s_steps
+            order = np.argsort(flown.path_position)
+            psi = np.interp(s_mid, flown.path_position[order], flown.state[order, 3])
+            u_next = lap.update.reference.feedforward(s_mid)[:, 0]
+            worst.append(float(np.max(np.abs(u_next - psi))) - sat)
+
+        run_laps(sim, case.ilc, case.initial_reference, case.initial_state, 20, "continuous",
+                 on_lap, keep_laps=1)
+        excess[logged] = worst
+    # measured: 'applied' 0.015 rad (du_lim 0.0175) from lap 10 on; 'commanded' 0.15 rad at
+    # lap 10, 0.90 at lap 20 (2.9 rad at lap 100). The heading at the step middles is
+    # interpolated from the lap flown (1 ms samples): 1e-3 rad of slack
+    assert max(excess["applied"]) <= du + 1e-3
+    assert excess["commanded"][-1] > 0.5
+    assert excess["commanded"][-1] > excess["commanded"][9] + 0.3  # growing: wind-up
+
+
 def test_actuator_limits_name_bad_values():
     with pytest.raises(ConfigurationError, match="rate_max"):
         ActuatorLimits([0.0], [1.0], [3])
@@ -395,11 +450,13 @@ def test_bad_disturbance_values_are_named(item, named):
 
 def test_disturbance_keys_round_trip_through_config_toml(tmp_path):
     config = load_config(None, ["disturbance.gust_std_mps=0.3", "disturbance.seed=4",
-                                "ilc.lap_filter_hz=2.5", "disturbance.mismatch_polar=-0.2"])
+                                "ilc.lap_filter_hz=2.5", "disturbance.mismatch_polar=-0.2",
+                                "ilc.logged_input=applied"])
     path = tmp_path / "config.toml"
     path.write_text(config.to_toml())
     assert load_config(path) == config
     assert config.disturbance.active and config.lap_filter_hz == 2.5
+    assert config.logged_input == "applied"
 
 
 # --- filtering ---------------------------------------------------------------------------------

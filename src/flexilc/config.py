@@ -23,6 +23,7 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
               mismatch_tau_psi, mismatch_polar, heading_rate_max_deg_s,
               heading_saturation_deg, log_drop_fraction, log_jitter_s
     [ilc] lap_filter_hz (0 = off): filter each logged lap before the update
+    [ilc] logged_input ('commanded' | 'applied'): the input the update learns from
 
 An unknown section or key, a key outside any section, a value of the wrong type or out of
 range (NaN and inf included), or a file that is not UTF-8 TOML raises
@@ -45,7 +46,7 @@ from pathlib import Path
 import tomli_w
 
 from .cases.awe import AWEParameters, DisturbanceParameters
-from .core import MODES, ConfigurationError, ILCSettings
+from .core import LOGGED_INPUTS, MODES, ConfigurationError, ILCSettings
 
 __all__ = ["RunConfig", "load_config", "config_from_dict", "read_toml", "SCHEMA", "METHODS"]
 
@@ -101,6 +102,7 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
                     **{f.name: (_DIST, f.name, float) for f in fields(DisturbanceParameters)}},
 }
 SCHEMA["ilc"]["lap_filter_hz"] = (_RUN, "lap_filter_hz", float)
+SCHEMA["ilc"]["logged_input"] = (_RUN, "logged_input", str)
 
 
 @dataclass(frozen=True)
@@ -121,6 +123,7 @@ class RunConfig:
     method: str = "flexible_time"
     disturbance: DisturbanceParameters = field(default_factory=DisturbanceParameters)
     lap_filter_hz: float = 0.0
+    logged_input: str = "commanded"
 
     def to_toml(self) -> str:
         """The configuration with every key, as TOML (written to ``config.toml``)."""
@@ -129,7 +132,8 @@ class RunConfig:
                           "convergence_tol": self.convergence_tol,
                           "on_update_error": self.on_update_error, "seed": self.seed,
                           "method": self.method,
-                          "lap_filter_hz": self.lap_filter_hz},
+                          "lap_filter_hz": self.lap_filter_hz,
+                          "logged_input": self.logged_input},
                    _DIST: asdict(self.disturbance)}
         doc = {section: {key: (list(sources[target][name]) if typ is list
                                else sources[target][name])
@@ -387,6 +391,9 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
         raise ConfigurationError(f"{key_of('log_jitter_s')}: log_jitter_s must be less than half "
                                  f"of control.dt_s ({params.dt_s:g} s), or the logged time "
                                  f"stamps could go back; got {disturbance.log_jitter_s:g}")
+    if config.logged_input not in LOGGED_INPUTS:
+        raise ConfigurationError(f"{key_of('logged_input')}: logged_input must be one of "
+                                 f"{', '.join(LOGGED_INPUTS)}, got {config.logged_input!r}")
     if config.on_update_error not in ("stop", "keep_feedforward"):
         raise ConfigurationError(f"run.on_update_error must be 'stop' or 'keep_feedforward', "
                                  f"got {config.on_update_error!r}")

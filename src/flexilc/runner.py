@@ -90,7 +90,8 @@ def build_run(config: RunConfig) -> tuple[AWECase, object, object]:
             "run.method = 'fixed_time' flies its own time-domain lap loop, which has no "
             "[disturbance] and no ilc.lap_filter_hz: use them with 'flexible_time' or "
             "'feedback_only'")
-    simulator = disturbed_simulator(case, config.disturbance, config.seed)
+    simulator = disturbed_simulator(case, config.disturbance, config.seed,
+                                    logged_input=config.logged_input)
     ilc = FilteredILC(case.ilc, config.lap_filter_hz) if config.lap_filter_hz > 0 else case.ilc
     return case, simulator, ilc
 

@@ -13,6 +13,7 @@ from .compiled import (
 from .constraints import Corridor, InputRateConstraint, NodeConstraint
 from .discretization import expm_batch, zoh_discretize
 from .disturbance import (
+    LOGGED_INPUTS,
     ActuatorLimits,
     DisturbedLap,
     DisturbedSimulator,
@@ -97,7 +98,8 @@ from .step_rule import STEP_RULES, StepDecision, TrustRegion, improvement_ratio
 __all__ = [
     "FeedbackOnly", "FixedTimeILC", "FixedTimeSimulator", "NO_UPDATE", "TimeReference",
     "TimeSchedule", "fixed_time_lap", "run_fixed_time_laps",
-    "ActuatorLimits", "DisturbedLap", "DisturbedSimulator", "FilteredILC", "LapDisturbance",
+    "ActuatorLimits", "LOGGED_INPUTS", "DisturbedLap", "DisturbedSimulator", "FilteredILC",
+    "LapDisturbance",
     "LapSchedule", "LoggingDefects", "MeasurementNoise", "band_limited_noise",
     "band_limited_noise_spectrum", "filter_lap",
     "Corridor", "NodeConstraint", "InputRateConstraint", "LapObjective", "LapTimeObjective",

@@ -26,7 +26,7 @@ first-order (Dryden-type) filter on white noise, discretised exactly.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -37,7 +37,9 @@ from .simulate import ClosedLoopSimulator, LapDisturbance, LapTrajectory
 
 __all__ = ["ActuatorLimits", "DisturbedLap", "DisturbedSimulator", "LapSchedule",
            "LoggingDefects", "MeasurementNoise", "band_limited_noise",
-           "band_limited_noise_spectrum"]
+           "band_limited_noise_spectrum", "LOGGED_INPUTS"]
+
+LOGGED_INPUTS = ("commanded", "applied")
 
 
 def _check(name: str, value: float, low: float = 0.0, high: float = math.inf,
@@ -355,11 +357,20 @@ class DisturbedSimulator:
     schedule : LapSchedule, optional
     seed : int
         Seed of every random stream (non-negative).
+    logged_input : {'commanded', 'applied'}
+        The input the logged lap (and so the update) holds: 'commanded' (default), what the
+        controller sent; 'applied', what the plant received after the actuator's rate
+        limit and saturation (an actuator that reports its position, or a known actuator
+        model run on the commands). The update linearises about the logged input and adds
+        its change to it (:class:`~flexilc.core.FlexibleTimeILC`), so with 'applied' the
+        next feedforward starts from what the actuator delivered: an anti-windup of the
+        learned feedforward. Without an actuator both are the same.
     """
 
     def __init__(self, simulator: ClosedLoopSimulator, *, noise: MeasurementNoise | None = None,
                  actuator: ActuatorLimits | None = None, logging: LoggingDefects | None = None,
-                 schedule: LapSchedule | None = None, seed: int = 0) -> None:
+                 schedule: LapSchedule | None = None, seed: int = 0,
+                 logged_input: str = "commanded") -> None:
         plant = simulator.plant
         if noise is not None and noise.std.size != plant.n_states:
             raise ConfigurationError(f"MeasurementNoise.std has {noise.std.size} values, the "
@@ -373,6 +384,10 @@ class DisturbedSimulator:
                                      f"{simulator.dt:g} s, or the time stamps could go back")
         if int(seed) < 0:
             raise ConfigurationError(f"seed must be a non-negative integer, got {seed}")
+        if logged_input not in LOGGED_INPUTS:
+            raise ConfigurationError(f"logged_input must be one of {', '.join(LOGGED_INPUTS)}, "
+                                     f"got {logged_input!r}")
+        self.logged_input = logged_input
         self.simulator, self.noise, self.actuator = simulator, noise, actuator
         self.logging, self.schedule, self.seed = logging, schedule, int(seed)
         streams = np.random.SeedSequence(self.seed).spawn(3)
@@ -432,6 +447,9 @@ class DisturbedSimulator:
             parts.update(param_index=index, param_values=values)
         measured, flown = sim.simulate_disturbed_lap(x0, reference, s_guess, lead_in,
                                                      LapDisturbance(**parts))
+        if self.logged_input == "applied" and measured.input is not flown.input:
+            # the same rows and times: only the input column changes
+            measured = replace(measured, input=flown.input)
         logged = measured if self.logging is None else self.logging.apply(self._log_rng,
                                                                           measured)
         steps = len(flown.time) - flown.n_lead_in - 1

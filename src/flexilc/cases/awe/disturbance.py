@@ -259,7 +259,8 @@ class WindSchedule(LapSchedule):
         return {"wind_mps": self._mean, "wind_level_mps": self.level}
 
 
-def disturbed_simulator(case, disturbance: DisturbanceParameters, seed: int = 0):
+def disturbed_simulator(case, disturbance: DisturbanceParameters, seed: int = 0,
+                        logged_input: str = "commanded"):
     """The AWE case's closed loop in the world ``disturbance`` describes.
 
     Parameters
@@ -270,6 +271,10 @@ def disturbed_simulator(case, disturbance: DisturbanceParameters, seed: int = 0)
         What differs; when nothing is on, ``case.simulator`` itself is returned.
     seed : int
         Seed of every random part (``disturbance.seed``).
+    logged_input : {'commanded', 'applied'}
+        The heading set-point the logged lap holds (``ilc.logged_input``;
+        :class:`~flexilc.core.DisturbedSimulator`): the one commanded, or the one the
+        plant received from the actuator.
 
     Returns
     -------
@@ -302,7 +307,7 @@ def disturbed_simulator(case, disturbance: DisturbanceParameters, seed: int = 0)
             raise ConfigurationError(f"disturbance.{error}") from None
     schedule = WindSchedule(p.wind_mps, d) if d.wind_varies else None
     return DisturbedSimulator(flown, noise=noise, actuator=actuator, logging=logging,
-                              schedule=schedule, seed=seed)
+                              schedule=schedule, seed=seed, logged_input=logged_input)
 
 
 def flown_lap_metrics(case, lap: LapResult):
