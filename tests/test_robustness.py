@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,10 +18,12 @@ from flexilc.robustness import (
     SCENARIOS,
     _feedforward_drift,
     run_robustness,
+    run_scenario,
     scenario_disturbance,
     scenario_names,
 )
 
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 CONTROLLER = ["run.on_update_error=keep_feedforward", "ilc.lap_filter_hz=5"]
 
 
@@ -143,3 +146,20 @@ def test_prediction_error_survives_a_lap_that_stands_still_along_the_path(monkey
     monkeypatch.setattr(DisturbedSimulator, "simulate_lap", stalling)
     run = robustness.run_scenario(load_config(None, CONTROLLER), "noise", "moderate", 0, 3)
     assert run.row["laps_completed"] == 3 and run.row["max_prediction_error_m"] < 0.2
+
+
+def test_all_moderate_completes_when_learning_from_the_applied_set_point():
+    """Issue 9 at the moderate level, every disturbance at once, seed 0, 100 laps (3 s a
+    run): learning from the commanded set-point, the feedforward winds up past the
+    actuator's saturation, the feedback (added to a command already saturated) has no
+    effect left, the lap walks 7.7 m off the nominal path and the path is lost at lap 84;
+    learning from the applied set-point (examples/robustness_actuator.toml) every lap is
+    flown and every update solves."""
+    commanded = load_config(EXAMPLES / "robustness.toml")
+    applied = load_config(EXAMPLES / "robustness_actuator.toml")
+    assert applied.logged_input == "applied" and commanded.logged_input == "commanded"
+    lost = run_scenario(commanded, "all", "moderate", 0, 100).row
+    assert lost["laps_completed"] < 100 and lost["stopped_reason"].startswith("PathLost")
+    kept = run_scenario(applied, "all", "moderate", 0, 100).row
+    assert kept["laps_completed"] == 100 and kept["stopped_reason"] == "completed"
+    assert kept["feedforward_drift"] < 0.5  # deg/lap; measured 0.09 (commanded: 0.71)
