@@ -6,6 +6,9 @@
     python benchmarks/robustness_study.py long      # 500 laps, moderate noise, per 100 laps
     python benchmarks/robustness_study.py memory    # the same run as flexilc run writes it:
                                                     # peak RSS and drift per 100 laps
+    python benchmarks/robustness_study.py actuator  # the actuation row: which set-point the
+                                                    # update learns from, the LP's rows
+    python benchmarks/robustness_study.py windup    # the feedforward past the saturation
 
 Every controller starts from examples/robustness.toml (keep the feedforward on a failed
 update, the 5 Hz lap filter, soft boxes at 100) with the changes named in its row.
@@ -45,6 +48,48 @@ STUDIES = {
                   ("box_slack_penalty = 100", []),
                   ("+ turn_rate_max_rad_s = 2", ["constraints.turn_rate_max_rad_s=2"]))],
 }
+# the moderate actuator told to the LP: its saturation as the turn-rate cap (12 deg over
+# tau_psi = 0.1 s), its rate limit as the set-point rate row
+_TURN = "constraints.turn_rate_max_rad_s=2.0944"
+_RATE = "constraints.heading_rate_max_deg_s=120"
+_APPLIED = "ilc.logged_input=applied"
+STUDIES["actuator"] = [
+    (scenario, level, name, changes)
+    for scenario, level in (("nominal", "-"), ("actuation", "moderate"))
+    for name, changes in (
+        ("commanded set-point (examples/robustness.toml)", []),
+        ("commanded, + rate row", [_RATE]),
+        ("commanded, + turn-rate and rate rows", [_TURN, _RATE]),
+        ("applied set-point (examples/robustness_actuator.toml)", [_APPLIED]),
+        ("applied, + rate row", [_APPLIED, _RATE]),
+        ("applied, + turn-rate and rate rows", [_APPLIED, _TURN, _RATE]))]
+
+
+def windup(laps: int = 100) -> None:
+    """The moderate actuator, the default controller (continuous, no filter): how far the
+    next feedforward lies past the saturation, ``max_s |u_ff(s) - psi(s)| - 12 deg`` (the
+    heading of the lap flown at the step middles), learning from either set-point."""
+    from flexilc.cases.awe import DisturbanceParameters, build_awe_case, disturbed_simulator
+
+    case = build_awe_case()
+    world = DisturbanceParameters(heading_rate_max_deg_s=120.0, heading_saturation_deg=12.0)
+    marks = (1, 10, 20, 50, laps)
+    print("| learns from | " + " | ".join(f"lap {k} (rad)" for k in marks)
+          + " |\n|---|" + "---:|" * len(marks))
+    for logged in ("commanded", "applied"):
+        excess = {}
+
+        def on_lap(lap, excess=excess):
+            flown, s_mid = lap.trajectory.flown, case.ilc.s_steps
+            order = np.argsort(flown.path_position)
+            psi = np.interp(s_mid, flown.path_position[order], flown.state[order, 3])
+            u_next = lap.update.reference.feedforward(s_mid)[:, 0]
+            excess[lap.index] = np.max(np.abs(u_next - psi)) - math.radians(12.0)
+
+        run_laps(disturbed_simulator(case, world, 0, logged_input=logged), case.ilc,
+                 case.initial_reference, case.initial_state, laps, "continuous", on_lap,
+                 keep_laps=1)
+        print(f"| {logged} | " + " | ".join(f"{excess[k]:.3f}" for k in marks) + " |")
 
 
 def _failed(reason: str) -> int:
@@ -133,6 +178,9 @@ def main(argv: list[str]) -> None:
         return
     if study == "memory":
         memory_run()
+        return
+    if study == "windup":
+        windup()
         return
     print(HEADER)
     for item in STUDIES[study]:
