@@ -13,6 +13,7 @@ from .compiled import (
 from .constraints import Corridor, InputRateConstraint, NodeConstraint
 from .discretization import expm_batch, zoh_discretize
 from .disturbance import (
+    LOGGED_INPUTS,
     ActuatorLimits,
     DisturbedLap,
     DisturbedSimulator,
@@ -67,6 +68,7 @@ from .optimal_control import (
     OptimalLapProblem,
     OptimalLapResult,
     OptimalNodeConstraint,
+    OptimalRateConstraint,
     casadi_path,
     guess_from_trajectory,
     refine_solution,
@@ -102,7 +104,8 @@ from .step_rule import STEP_RULES, StepDecision, TrustRegion, improvement_ratio
 __all__ = [
     "FeedbackOnly", "FixedTimeILC", "FixedTimeSimulator", "NO_UPDATE", "TimeReference",
     "TimeSchedule", "fixed_time_lap", "run_fixed_time_laps",
-    "ActuatorLimits", "DisturbedLap", "DisturbedSimulator", "FilteredILC", "LapDisturbance",
+    "ActuatorLimits", "LOGGED_INPUTS", "DisturbedLap", "DisturbedSimulator", "FilteredILC",
+    "LapDisturbance",
     "LapSchedule", "LoggingDefects", "MeasurementNoise", "band_limited_noise",
     "band_limited_noise_spectrum", "filter_lap",
     "Corridor", "NodeConstraint", "InputRateConstraint", "LapObjective", "LapTimeObjective",
@@ -125,7 +128,8 @@ __all__ = [
     "path_position", "path_rate", "periodic_spline_coefficients", "propagate", "reparameterize",
     "rk4_step", "run_laps", "terminal_window", "track_path_positions", "waypoint_box",
     "waypoint_selector", "wrap_angle", "zoh_discretize",
-    "BoundaryBox", "LapGuess", "OptimalNodeConstraint", "NominalPath", "OPTIMAL_OBJECTIVES",
+    "BoundaryBox", "LapGuess", "OptimalNodeConstraint", "OptimalRateConstraint", "NominalPath",
+    "OPTIMAL_OBJECTIVES",
     "OptimalLapProblem", "OptimalLapResult", "casadi_path", "guess_from_trajectory",
     "refine_solution", "require_casadi", "rk4_rollout", "solve_optimal_lap",
     "STEP_RULES", "StepDecision", "TrustRegion", "improvement_ratio",
