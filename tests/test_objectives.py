@@ -13,6 +13,7 @@ from flexilc.core import (
     EconomicLP,
     EconomicProblem,
     LapTimeObjective,
+    PathSpeedError,
     TimeAverageObjective,
     propagate,
 )
@@ -116,7 +117,11 @@ def test_lap_objectives_through_the_lp_predict_their_change(rng, fig8):
     plant = kite_plant()
     s, x, u = _lap(rng, fig8)
     mid = 0.5 * (s[:-1] + s[1:])
-    A, B = path_jacobians(plant, fig8, 0.5 * (x[:-1] + x[1:]), u, mid)
+    # the step middles between the nodes, the heading on its branch (averaged across the
+    # +-pi cut it would point backwards, where path_jacobians finds ds/dt < 0)
+    xu = x.copy()
+    xu[:, 3] = np.unwrap(x[:, 3])
+    A, B = path_jacobians(plant, fig8, 0.5 * (xu[:-1] + xu[1:]), u, mid)
     Ad, Bd = zoh_discretize(A, B, 1.0 / N)
     objective = LapTimeObjective()
     lin = objective.linearize(plant, fig8, s, x, u)
@@ -147,8 +152,9 @@ def test_bad_objectives_are_named():
 def test_non_positive_path_rate_is_named(rng, fig8):
     s, x, u = _lap(rng, fig8)
     x[10, 3] += np.pi  # flying backwards at node 10: ds/dt < 0
-    with pytest.raises(ConfigurationError, match="ds/dt"):
+    with pytest.raises(PathSpeedError, match="ds/dt") as caught:
         LapTimeObjective().linearize(kite_plant(), fig8, s, x, u)
+    assert caught.value.sigma < 0 and caught.value.s == pytest.approx(s[10])
 
 
 # ---- the AWE case -----------------------------------------------------------------------

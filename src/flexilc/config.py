@@ -7,6 +7,8 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
     [ilc]     waypoints, tol_x_m, tol_y_m, waypoint_margin_m, final_heading_tol_deg,
               du_lim_deg, ds, linearization, feedforward_interpolation,
               path_parameterization, lp_method, start_deviation_model, feedforward_resolution,
+              end_state_value ('none' | 'next_lap': value the end state as the next lap's
+              start in continuous operation),
               final_heading_margin_deg, ff_change_lim_deg, objective, box_slack_penalty,
               step_rule ('fixed' | 'trust_region'), step_du_min_deg, step_du_max_deg,
               step_grow, step_shrink, step_position_tol_m
@@ -23,6 +25,7 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
               mismatch_tau_psi, mismatch_polar, heading_rate_max_deg_s,
               heading_saturation_deg, log_drop_fraction, log_jitter_s
     [ilc] lap_filter_hz (0 = off): filter each logged lap before the update
+    [ilc] logged_input ('commanded' | 'applied'): the input the update learns from
 
 An unknown section or key, a key outside any section, a value of the wrong type or out of
 range (NaN and inf included), or a file that is not UTF-8 TOML raises
@@ -45,7 +48,7 @@ from pathlib import Path
 import tomli_w
 
 from .cases.awe import AWEParameters, DisturbanceParameters
-from .core import MODES, ConfigurationError, ILCSettings
+from .core import LOGGED_INPUTS, MODES, ConfigurationError, ILCSettings
 
 __all__ = ["RunConfig", "load_config", "config_from_dict", "read_toml", "SCHEMA", "METHODS"]
 
@@ -76,6 +79,7 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
             "start_deviation_model": (_ILC, "start_deviation_model", str),
             "feedforward_resolution": (_ILC, "feedforward_resolution", int),
             "lp_method": (_ILC, "lp_method", str),
+            "end_state_value": (_ILC, "end_state_value", str),
             "objective": (_AWE, "objective", str),
             "box_slack_penalty": (_AWE, "box_slack_penalty", float),
             "step_rule": (_AWE, "step_rule", str),
@@ -101,6 +105,7 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
                     **{f.name: (_DIST, f.name, float) for f in fields(DisturbanceParameters)}},
 }
 SCHEMA["ilc"]["lap_filter_hz"] = (_RUN, "lap_filter_hz", float)
+SCHEMA["ilc"]["logged_input"] = (_RUN, "logged_input", str)
 
 
 @dataclass(frozen=True)
@@ -121,6 +126,7 @@ class RunConfig:
     method: str = "flexible_time"
     disturbance: DisturbanceParameters = field(default_factory=DisturbanceParameters)
     lap_filter_hz: float = 0.0
+    logged_input: str = "commanded"
 
     def to_toml(self) -> str:
         """The configuration with every key, as TOML (written to ``config.toml``)."""
@@ -129,7 +135,8 @@ class RunConfig:
                           "convergence_tol": self.convergence_tol,
                           "on_update_error": self.on_update_error, "seed": self.seed,
                           "method": self.method,
-                          "lap_filter_hz": self.lap_filter_hz},
+                          "lap_filter_hz": self.lap_filter_hz,
+                          "logged_input": self.logged_input},
                    _DIST: asdict(self.disturbance)}
         doc = {section: {key: (list(sources[target][name]) if typ is list
                                else sources[target][name])
@@ -387,6 +394,9 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
         raise ConfigurationError(f"{key_of('log_jitter_s')}: log_jitter_s must be less than half "
                                  f"of control.dt_s ({params.dt_s:g} s), or the logged time "
                                  f"stamps could go back; got {disturbance.log_jitter_s:g}")
+    if config.logged_input not in LOGGED_INPUTS:
+        raise ConfigurationError(f"{key_of('logged_input')}: logged_input must be one of "
+                                 f"{', '.join(LOGGED_INPUTS)}, got {config.logged_input!r}")
     if config.on_update_error not in ("stop", "keep_feedforward"):
         raise ConfigurationError(f"run.on_update_error must be 'stop' or 'keep_feedforward', "
                                  f"got {config.on_update_error!r}")

@@ -13,6 +13,7 @@ from .compiled import (
 from .constraints import Corridor, InputRateConstraint, NodeConstraint
 from .discretization import expm_batch, zoh_discretize
 from .disturbance import (
+    LOGGED_INPUTS,
     ActuatorLimits,
     DisturbedLap,
     DisturbedSimulator,
@@ -33,7 +34,13 @@ from .economic_lp import (
     waypoint_box,
     waypoint_selector,
 )
-from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathLostError
+from .errors import (
+    ConfigurationError,
+    FlexILCError,
+    InfeasibleUpdateError,
+    PathLostError,
+    PathSpeedError,
+)
 from .filtering import FilteredILC, filter_lap
 from .fixed_time import (
     FixedTimeILC,
@@ -61,6 +68,7 @@ from .optimal_control import (
     OptimalLapProblem,
     OptimalLapResult,
     OptimalNodeConstraint,
+    OptimalRateConstraint,
     casadi_path,
     guess_from_trajectory,
     refine_solution,
@@ -97,7 +105,8 @@ from .step_rule import STEP_RULES, StepDecision, TrustRegion, improvement_ratio
 __all__ = [
     "FeedbackOnly", "FixedTimeILC", "FixedTimeSimulator", "NO_UPDATE", "TimeReference",
     "TimeSchedule", "fixed_time_lap", "run_fixed_time_laps",
-    "ActuatorLimits", "DisturbedLap", "DisturbedSimulator", "FilteredILC", "LapDisturbance",
+    "ActuatorLimits", "LOGGED_INPUTS", "DisturbedLap", "DisturbedSimulator", "FilteredILC",
+    "LapDisturbance",
     "LapSchedule", "LoggingDefects", "MeasurementNoise", "band_limited_noise",
     "band_limited_noise_spectrum", "filter_lap",
     "Corridor", "NodeConstraint", "InputRateConstraint", "LapObjective", "LapTimeObjective",
@@ -112,14 +121,16 @@ __all__ = [
     "ClosedLoopSimulator", "ConfigurationError", "EconomicLP", "EconomicProblem",
     "FeedbackLaw", "Feedforward", "FlexILCError", "FlexibleTimeILC", "ILCSettings", "ILCUpdate",
     "InfeasibleUpdateError", "LPResult", "LapRecord", "LapResult", "LapTrajectory",
-    "LinearObjective", "LissajousPath", "MODES", "Path", "PathLostError", "Plant", "Reference",
+    "LinearObjective", "LissajousPath", "MODES", "Path", "PathLostError", "PathSpeedError",
+    "Plant", "Reference",
     "RegionConstraint", "RunResult", "SplinePath", "adjoint_functionals", "path_through_prediction",
     "complex_step_jacobians", "expm_batch", "free_response_matrix", "golden_section_position",
     "grid_index", "lifted_matrix", "newton_position", "path_dynamics", "path_jacobians",
     "path_position", "path_rate", "periodic_spline_coefficients", "propagate", "reparameterize",
     "rk4_step", "run_laps", "terminal_window", "track_path_positions", "waypoint_box",
     "waypoint_selector", "wrap_angle", "zoh_discretize",
-    "BoundaryBox", "LapGuess", "OptimalNodeConstraint", "NominalPath", "OPTIMAL_OBJECTIVES",
+    "BoundaryBox", "LapGuess", "OptimalNodeConstraint", "OptimalRateConstraint", "NominalPath",
+    "OPTIMAL_OBJECTIVES",
     "OptimalLapProblem", "OptimalLapResult", "casadi_path", "guess_from_trajectory",
     "refine_solution", "require_casadi", "rk4_rollout", "solve_optimal_lap",
     "STEP_RULES", "StepDecision", "TrustRegion", "improvement_ratio",

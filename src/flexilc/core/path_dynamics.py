@@ -24,11 +24,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .compiled import kernel
-from .errors import FlexILCError
+from .errors import FlexILCError, PathSpeedError
 from .paths import Path
 from .plant import Plant
 
-__all__ = ["path_dynamics", "path_jacobians"]
+__all__ = ["path_dynamics", "path_jacobians", "check_path_speed"]
 
 
 def _path_terms(plant: Plant, path: Path, x: NDArray, f: NDArray, s: NDArray):
@@ -70,6 +70,31 @@ def path_dynamics(
     return f * (den / a)[..., None]
 
 
+def check_path_speed(sigma: NDArray, s: NDArray, what: str) -> None:
+    """Raise :class:`PathSpeedError` unless every ``sigma`` is positive.
+
+    Parameters
+    ----------
+    sigma : ndarray
+        ``ds/dt`` (eq. 6) at the path positions ``s``.
+    s : ndarray
+        Those positions.
+    what : str
+        What is checked, for the message (e.g. 'lap objective').
+
+    Raises
+    ------
+    PathSpeedError
+        At the smallest (or a NaN) ``sigma``, named with its path position.
+    """
+    if np.all(sigma > 0):
+        return
+    q = int(np.argmin(np.where(np.isnan(sigma), -np.inf, sigma)))
+    raise PathSpeedError(f"{what}: ds/dt = {sigma[q]:.3g} at s={s[q]:.4f} is not positive "
+                         f"(the lap does not move forward along its path there): its time "
+                         f"is undefined", float(s[q]), float(sigma[q]))
+
+
 def path_jacobians(
     plant: Plant, path: Path, x: NDArray, u: NDArray, s: NDArray
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -88,6 +113,14 @@ def path_jacobians(
     -------
     A : ndarray, shape (N, n, n)
     B : ndarray, shape (N, n, m)
+
+    Raises
+    ------
+    FlexILCError
+        Where the Jacobians are NaN or inf, or the motion is perpendicular to the path.
+    PathSpeedError
+        Where ``ds/dt`` (eq. 6) is not positive: the motion runs backwards along the path
+        there, or lies beyond its centre of curvature.
     """
     x = np.ascontiguousarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
@@ -110,6 +143,14 @@ def path_jacobians(
         raise FlexILCError(f"path-domain Jacobians undefined at s={s[q]:.4f}: the motion is "
                            f"perpendicular to the path there, or the path has no tangent "
                            f"(cosine between r_dot and p'(s) is {alignment[q]:.2e})")
+    # and forward along it: ds/dt = (r_dot . p') / den > 0 (eq. 6); a lap that runs
+    # backwards (or beyond the centre of curvature) at a step has no path-domain model there
+    den = np.sum(t * t, axis=1) - np.sum((x[:, idx] - p) * k, axis=1)
+    backwards = (alignment < 0) | ~(den > 0)
+    if backwards.any():
+        q = int(np.argmax(backwards))
+        check_path_speed(np.array([float(f[q, idx] @ t[q]) / den[q]]), s[q:q + 1],
+                         "path-domain model")
     return A, B
 
 
