@@ -157,6 +157,7 @@ def test_a_disturbed_lap_flies_the_full_kernel(monkeypatch):
     noise = LapDisturbance(noise=np.full((1, 4), 0.01))
     assert noise.active and not LapDisturbance().active
     assert LapDisturbance(rate_max=[1.0], saturation=[np.inf], saturation_state=[-1]).active
+    assert LapDisturbance(param_index=[0], param_values=[[1.0]]).active
     calls = []
     monkeypatch.setattr(simulate, "closed_loop_lap",
                         lambda *args: calls.append(1) or simulate._undisturbed_lap(*args))

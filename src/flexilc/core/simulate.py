@@ -17,7 +17,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numba import types
@@ -233,9 +233,10 @@ class LapDisturbance:
 
     @property
     def active(self) -> bool:
-        """Whether any part is on (noise, varying parameters or an actuator): the lap loop
-        without the disturbed world's branches flies the lap otherwise."""
-        return bool(self.noise.shape[0] or self.param_index.size or self.rate_max.size)
+        """Whether any part is on (any array not empty: noise, varying parameters, an
+        actuator, or a part added later): the lap loop without the disturbed world's
+        branches flies the lap otherwise."""
+        return any(np.size(getattr(self, f.name)) for f in fields(self))
 
     def check(self, n_states: int, n_inputs: int, n_params: int | None) -> None:
         """Shapes against a plant of ``n_states`` states, ``n_inputs`` inputs and
