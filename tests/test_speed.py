@@ -232,3 +232,17 @@ def test_golden_section_with_one_evaluation_site_is_the_textbook_one(fig8, rng):
             # the same comparisons of the same values: equal to the last bit
             assert golden_section_position(fig8, r, s, 0.02, tol) == textbook(
                 kind, params, coef, r, s, 0.02, tol)
+
+
+def test_the_pade_sum_is_compiled_once_not_once_for_each_literal():
+    # compiling the caller afresh makes numba resolve (load or compile) each signature of
+    # _pade13_sum it calls: one, of int64 (literal 1 and 0 gave two compiles, 0.28 s each)
+    import numba
+    from numba import types
+
+    from flexilc.core import discretization
+
+    numba.njit(discretization._expm_stack.py_func).compile(
+        (types.float64[:, :, ::1], types.float64[::1], types.float64[:, ::1]))
+    signatures = discretization._pade13_sum.signatures
+    assert len(signatures) == 1 and signatures[0][4] == types.int64

@@ -187,9 +187,10 @@ def _expm_stack(M, theta, pade):  # pragma: no cover - compiled
     else:
         _mm(A2, A2, A4)
         _mm(A4, A2, A6)
-        _pade13_sum(A2, A4, A6, c, 1, P, T)  # odd coefficients: U = A T
+        # np.int64, not a literal 1 or 0: numba compiled _pade13_sum once for each literal
+        _pade13_sum(A2, A4, A6, c, np.int64(1), P, T)  # odd coefficients: U = A T
         _mm(A, T, U)
-        _pade13_sum(A2, A4, A6, c, 0, P, V)  # even coefficients: V
+        _pade13_sum(A2, A4, A6, c, np.int64(0), P, V)  # even coefficients: V
     # Q = V - U into A2, R = V + U into A4 (scratch no longer needed)
     for i in range(k):
         for j in range(k):
