@@ -30,6 +30,7 @@ states) when ``s_j`` is waypoint i, zero otherwise. :func:`waypoint_selector` bu
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -594,6 +595,8 @@ class EconomicLP:
         self._du_limit = lim
         self._du_lo = np.tile(-lim, N)  # eq. (26), flattened like du
         self._du_limit_now = None  # a solve's own |du| bound (solve's du_limit)
+        self._du_weight_now = None  # a solve's proximal weight (solve's du_weight)
+        self._hessian_on = False  # whether the HiGHS model holds that weight's Hessian
         self._du_hi = np.tile(lim, N)
         self._u_lower = (None if problem.input_lower is None else
                          _per_input(problem.input_lower, m, "input_lower"))
@@ -876,6 +879,7 @@ class EconomicLP:
         objective_weights: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
         du_limit: float | ArrayLike | None = None,
         step_times: ArrayLike | None = None,
+        du_weight: float | ArrayLike | None = None,
     ) -> LPResult:
         """Solve the LP about a nominal lap.
 
@@ -913,6 +917,14 @@ class EconomicLP:
             The lap's times (s) at the step middles ``s_{q+1/2}``; required (only) with an
             :class:`InputRateConstraint` (its bounds ``max_rate * dt_q``, or the lap's own
             rate where that is faster).
+        du_weight : float or array_like, shape (m,), optional
+            ``h > 0`` (one per input): solve the proximal QP instead of the LP, the
+            objective penalised by ``sum_j h . du_j^2 / 2`` (objective units per input unit
+            squared;
+            :class:`~flexilc.core.TrustRegion` ``shape='proximal'``). The step then grows
+            with the objective's gradient at each step instead of jumping to a corner of
+            ``|du| <= du_limit`` wherever the gradient is not zero. ``LPResult.objective``
+            stays the linear model's change of the objective (without the penalty).
 
         Returns
         -------
@@ -938,6 +950,12 @@ class EconomicLP:
                              f"'sparse'")
         self._set_objective(objective_weights)
         self._du_limit_now = du_limit  # this solve's |du| bound (None: the problem's)
+        if du_weight is not None:
+            du_weight = _per_input(du_weight, self.n_inputs, "du_weight")
+            if not (np.isfinite(du_weight).all() and np.all(du_weight > 0)):
+                raise ConfigurationError(f"du_weight must be positive and finite, got "
+                                         f"{du_weight}")
+        self._du_weight_now = du_weight
         if self.n_node_rows:
             self._lap_node_rows(x_nominal, u_nominal, step_times)
         if method == "sparse" or (method == "adjoint" and self.n_node_rows):
@@ -1352,6 +1370,8 @@ class EconomicLP:
             if n_rows:
                 h.addRows(n_rows, row_lo, row_hi, values.size, starts, index, values)
             self._highs, self._structure = h, structure
+            self._hessian_on = False
+            self._set_hessian(h, n_cols)
             return h
         h = self._highs
         col_index = np.arange(n_cols, dtype=np.int32) if col_index is None else col_index
@@ -1366,12 +1386,34 @@ class EconomicLP:
             self._highs, self._basis = None, None
             return self._load(structure, cost, col_lo, col_hi, row_lo, row_hi, starts, index,
                               values, col_index, row_index)
+        self._set_hessian(h, n_cols)
         if self._basis is not None:
             # re-added rows come back basic; the last optimal basis (which constraints were
             # active) is usually a few pivots from the next one
             if h.setBasis(self._basis) == highspy.HighsStatus.kError:
                 self._basis = None
         return h
+
+    def _set_hessian(self, h: highspy.Highs, n_cols: int) -> None:
+        """The proximal term ``(du_weight / 2) |du|^2`` on the du columns (the first N m of
+        either formulation) as HiGHS's Hessian, or none: HiGHS then solves a convex QP."""
+        weight = self._du_weight_now
+        if weight is None and not self._hessian_on:
+            return
+        nu = self.n_steps * self.n_inputs
+        if weight is None:  # back to the LP: an empty Hessian
+            start, index, value = np.zeros(n_cols + 1, np.int32), np.zeros(0, np.int32), \
+                np.zeros(0)
+        else:
+            start = np.concatenate([np.arange(nu + 1, dtype=np.int32),
+                                    np.full(n_cols - nu, nu, np.int32)])
+            index, value = np.arange(nu, dtype=np.int32), np.tile(weight, self.n_steps)
+        status = h.passHessian(n_cols, value.size, highspy.HessianFormat.kTriangular, start,
+                               index, value)
+        if status == highspy.HighsStatus.kError:
+            raise FlexILCError(f"economic LP: HiGHS refused the proximal weight "
+                               f"du_weight={weight}")
+        self._hessian_on = weight is not None
 
 
 def _per_input(value, m: int, name: str) -> NDArray[np.float64]:

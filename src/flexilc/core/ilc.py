@@ -36,7 +36,7 @@ from .economic_lp import EconomicLP, EconomicProblem, LPResult
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
 from .kernels import regrid_on_normals
 from .lap import LapRecord, interpolate, interpolation_weights
-from .lifting import propagate
+from .lifting import adjoint_functionals, propagate
 from .objectives import LapObjective
 from .path_dynamics import path_jacobians
 from .paths import Path
@@ -208,6 +208,9 @@ class ILCUpdate:
         How many times the LP was solved again with the input-change limit halved because
         its prediction folded back on that path (0: it did not fold); ``du_limit`` is the
         limit of the LP that was kept.
+    du_weight : ndarray, shape (m,), or None
+        The proximal weight of the update's QP (a :class:`TrustRegion` of shape
+        'proximal'; doubled at each fold halving), None for an LP.
     """
 
     reference: Reference
@@ -225,6 +228,7 @@ class ILCUpdate:
     step_position_error: float = float("nan")
     parameterization: str = "previous"
     fold_halvings: int = 0
+    du_weight: NDArray[np.float64] | None = None
 
     @property
     def total_ms(self) -> float:
@@ -411,7 +415,9 @@ class FlexibleTimeILC:
         else:
             nominal_objective = self.objective_value(x_nodes, u_steps)
         step = self.step.decide(nominal_objective, x_nodes)
-        du_limit = np.broadcast_to(np.asarray(self.problem.du_limit, dtype=float) * step.scale,
+        # a proximal region's step is set by its weight: the box is only its cap
+        box_scale = self.step.rule.scale_max if self.step.proximal else step.scale
+        du_limit = np.broadcast_to(np.asarray(self.problem.du_limit, dtype=float) * box_scale,
                                    (plant.n_inputs,)).copy()  # inf: no limit (fixed rule)
         try:
             update = self._solve(lap, reference, next_initial_state, x_nodes, x_steps, u_steps,
@@ -473,16 +479,22 @@ class FlexibleTimeILC:
         parameterization = settings.path_parameterization
         anchor = self.nominal_path if parameterization == "nominal" else reference.path
         limit = None if self.step.rule is None else du_limit
+        weight = self.step.proximal_weight(
+            lambda: self._gradient(Ad, Bd, weights), self.problem.du_limit)
+        if weight is None and self.step.proximal:  # no gradient yet: the box step
+            limit = du_limit * (self.step.scale / self.step.rule.scale_max)
         regrid_s = 0.0  # the re-gridding is timed as part of the next reference
         for halvings in range(_FOLD_HALVINGS + 1):
             if halvings:
                 # the prediction folds back on the path it is re-gridded on: the step is
-                # too large for the model there; the same lap, half the step
+                # too large for the model there; the same lap, half the step (a proximal
+                # step: twice the weight, and half its cap)
                 limit = 0.5 * (du_limit if limit is None else limit)
+                weight = None if weight is None else 2.0 * weight
             for attempt in range(2):
                 lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method,
                                    u_feedforward, Ad_free, objective_weights=weights,
-                                   du_limit=limit, step_times=step_times)
+                                   du_limit=limit, step_times=step_times, du_weight=weight)
                 if not lp.success:
                     raise InfeasibleUpdateError(
                         f"economic LP not solved: HiGHS status {lp.status!r}. "
@@ -548,7 +560,16 @@ class FlexibleTimeILC:
                                  if objective is None else objective.value + lp.objective),
             timings_ms=timings, parameterization=parameterization, fold_halvings=halvings,
             du_limit=du_limit if limit is None else np.asarray(limit, dtype=float),
+            du_weight=weight,
         )
+
+    def _gradient(self, Ad, Bd, weights) -> NDArray:
+        """``g``, shape (N, m): the change of the objective per unit ``du_j`` (a gain for
+        either sense), by one adjoint sweep (for a proximal region's ``h_ref``)."""
+        wx, wu = self._objective_weights if weights is None else weights
+        cu, _ = adjoint_functionals(Ad, Bd, np.ascontiguousarray(wx)[:, :, None])
+        sign = 1.0 if self.problem.objective.sense == "maximize" else -1.0
+        return sign * (cu[0] + wu)
 
     def _fine_feedforward(self, lap: LapRecord, du: NDArray) -> Feedforward:
         """``u^k + du`` on ``feedforward_resolution`` points a path step: ``u^k`` sampled

@@ -27,6 +27,21 @@ the lap just flown:
 
 A predicted improvement that is zero or below round-off gives no ratio (NaN): the limit
 is then set by the position test alone.
+
+**Shape of the region** (``TrustRegion.shape``). ``'box'``: the paper's ``|du| <= scale
+du_limit`` at every step; the LP's solution sits on a corner of that box, so every step
+moves by the full limit, also where the objective's gradient is nearly zero, and pays the
+model's curvature there for almost no predicted gain. ``'proximal'``: the update solves the
+QP ``max  g . du - (h / 2) |du / du_limit|^2`` under the same constraints and a fixed box
+of ``scale_max du_limit`` (a proximal, or Levenberg-Marquardt, step). Without active
+constraints its solution is ``du = g du_limit^2 / h``: each step moves in proportion to the
+gain it buys. The weight is ``h = h_ref / scale``, ``h_ref = rms(g^1 du_limit)``
+(:func:`proximal_reference_weight`) from the gradient ``g^1`` of the first update, so that
+the first step has the Euclidean length of the paper's first step (every step at
+``du_limit``); the scale (bounded below by ``scale_min`` only) then follows the same
+ratio and position rules (along the QP's direction the step is proportional to
+``1 / h``). Measured on the AWE case at lap 15 (docs/learning.md): the best box step gains
+1.38 in the objective flown, the proximal step 3.89.
 """
 
 from __future__ import annotations
@@ -39,9 +54,11 @@ from numpy.typing import NDArray
 
 from .errors import ConfigurationError
 
-__all__ = ["STEP_RULES", "TrustRegion", "StepDecision", "StepController", "improvement_ratio"]
+__all__ = ["STEP_RULES", "TrustRegion", "StepDecision", "StepController", "improvement_ratio",
+           "proximal_reference_weight"]
 
-STEP_RULES = ("fixed", "trust_region")
+STEP_RULES = ("fixed", "trust_region", "proximal")
+SHAPES = ("box", "proximal")
 
 
 def improvement_ratio(previous_objective: float, predicted_objective: float,
@@ -75,6 +92,35 @@ def improvement_ratio(previous_objective: float, predicted_objective: float,
     return flown / predicted
 
 
+def proximal_reference_weight(gradient: NDArray[np.float64], du_limit) -> float:
+    """``h_ref = rms(g du_limit)``: the proximal weight (on ``|du / du_limit|^2 / 2``) whose
+    step has the Euclidean length of a step of ``du_limit`` at every path step.
+
+    In the scaled input change ``z = du / du_limit`` (per input) the proximal QP is
+    ``max (g du_limit) . z - (h / 2) |z|^2``, without constraints ``z = g du_limit / h``;
+    at ``h = rms(g du_limit)`` its length is ``sqrt(N m)``, that of ``|z| = 1`` at every
+    step (module docstring).
+
+    Parameters
+    ----------
+    gradient : ndarray, shape (N, m)
+        ``g``, the objective's change per unit ``du_j`` (a maximised objective's sign).
+    du_limit : float or array_like, shape (m,)
+        The problem's input-change limit (eq. 26), per input.
+
+    Returns
+    -------
+    float
+        NaN when the gradient is zero or not finite, or a limit is not positive and finite.
+    """
+    g = np.asarray(gradient, dtype=float)
+    lim = np.broadcast_to(np.asarray(du_limit, dtype=float), g.shape[-1:])
+    if not (np.isfinite(g).all() and np.isfinite(lim).all() and np.all(lim > 0)):
+        return math.nan
+    value = float(np.sqrt(np.mean((g * lim) ** 2)))
+    return value if value > 0 else math.nan
+
+
 @dataclass(frozen=True)
 class TrustRegion:
     """A trust region on the input-change limit (module docstring).
@@ -96,6 +142,10 @@ class TrustRegion:
         Largest distance (the plant's position units) between a lap's positions on the
         path grid and the ones predicted for it before the limit shrinks; ``inf`` (default)
         for none.
+    shape : {'box', 'proximal'}
+        'box' (default): the limit ``|du| <= scale du_limit`` at every step. 'proximal':
+        the QP with the weight ``h_ref / scale`` on ``|du / du_limit|^2 / 2`` and the box
+        ``|du| <= scale_max du_limit`` (module docstring).
     """
 
     scale_min: float = 0.25
@@ -104,6 +154,7 @@ class TrustRegion:
     grow: float = 2.0
     shrink: float = 0.25
     position_tolerance: float = math.inf
+    shape: str = "box"
 
     def __post_init__(self) -> None:
         for name in ("scale_min", "scale_max", "scale_initial", "grow", "shrink"):
@@ -125,6 +176,9 @@ class TrustRegion:
         if not (isinstance(tol, int | float) and not math.isnan(tol) and tol > 0):
             raise ConfigurationError(f"position_tolerance must be positive (inf for none), "
                                      f"got {tol!r}")
+        if self.shape not in SHAPES:
+            raise ConfigurationError(f"the trust region's shape must be one of {SHAPES}, "
+                                     f"got {self.shape!r}")
 
     def factor(self, ratio: float, position_error: float) -> float:
         """The factor by which the scale changes after a lap with these diagnostics.
@@ -163,10 +217,13 @@ class TrustRegion:
         Returns
         -------
         float
-            ``scale * factor``, within ``[scale_min, scale_max]``.
+            ``scale * factor``, within ``[scale_min, scale_max]`` (``[scale_min, inf)`` for
+            the shape 'proximal', whose box is ``scale_max du_limit`` whatever the scale).
         """
-        return min(max(scale * self.factor(ratio, position_error), self.scale_min),
-                   self.scale_max)
+        # a proximal region's scale sets its weight, not the box (its cap is scale_max):
+        # only the ratio and position rules bound it above
+        upper = self.scale_max if self.shape == "box" else math.inf
+        return min(max(scale * self.factor(ratio, position_error), self.scale_min), upper)
 
 
 @dataclass(frozen=True)
@@ -207,6 +264,8 @@ class StepController:
         self.rule, self.sense = rule, sense
         self.position_indices = list(position_indices)
         self.scale = 1.0 if rule is None else rule.scale_initial
+        # h_ref of a proximal region, from the first update's gradient (None: not yet)
+        self.reference_weight: float | None = None
         # what the last update predicted: (its nominal objective, the predicted objective,
         # the predicted positions on the grid); None before the first update or after one
         # that failed (the next lap then repeats a feedforward nothing predicted)
@@ -235,6 +294,40 @@ class StepController:
             if self.rule is not None:
                 self.scale = self.rule.next_scale(self.scale, ratio, error)
         return StepDecision(self.scale, ratio, error)
+
+    @property
+    def proximal(self) -> bool:
+        """Whether the rule is a trust region of shape 'proximal'."""
+        return self.rule is not None and self.rule.shape == "proximal"
+
+    def proximal_weight(self, gradient, du_limit) -> NDArray[np.float64] | None:
+        """The weight of this update's proximal term, per input (``EconomicLP.solve``'s
+        ``du_weight``): ``(h_ref / scale) / du_limit^2``.
+
+        Parameters
+        ----------
+        gradient : callable
+            Returns ``g``, shape (N, m), the objective's change per unit ``du``; called
+            only while ``h_ref`` is unknown (the first update, or after a zero gradient).
+        du_limit : array_like, shape (m,)
+            The problem's input-change limit (eq. 26).
+
+        Returns
+        -------
+        ndarray, shape (m,), or None
+            None for a box region, or while the gradient has been zero (the update then
+            takes the box step ``scale du_limit``).
+        """
+        if not self.proximal:
+            return None
+        lim = np.asarray(du_limit, dtype=float)
+        if self.reference_weight is None:
+            h_ref = proximal_reference_weight(gradient(), lim)
+            if math.isnan(h_ref):
+                return None
+            self.reference_weight = h_ref
+        return np.broadcast_to(self.reference_weight / self.scale / lim ** 2,
+                               lim.shape[-1:] or (1,)).copy()
 
     def record(self, nominal_objective: float, predicted_objective: float,
                state_predicted: NDArray[np.float64] | None) -> None:

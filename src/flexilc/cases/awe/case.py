@@ -290,7 +290,8 @@ def trust_region(params: AWEParameters) -> TrustRegion | None:
     return TrustRegion(scale_min=params.step_du_min_deg / du,
                        scale_max=params.step_du_max_deg / du, scale_initial=1.0,
                        grow=params.step_grow, shrink=params.step_shrink,
-                       position_tolerance=params.step_position_tol_m or math.inf)
+                       position_tolerance=params.step_position_tol_m or math.inf,
+                       shape="proximal" if params.step_rule == "proximal" else "box")
 
 
 @dataclass(frozen=True)

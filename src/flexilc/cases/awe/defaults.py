@@ -138,11 +138,15 @@ class AWEParameters:
         per metre (per radian for the heading window), in the units of the objective: m/s of
         summed speed for 'speed_sum', s of lap time for 'lap_time', EAR for 'ear'. A penalty
         above the hard LP's largest box dual (docs/constraints.md) keeps feasible laps exact.
-    step_rule : {'fixed', 'trust_region'}
+    step_rule : {'fixed', 'trust_region', 'proximal'}
         Not in the paper. 'fixed' (default, the paper): every update's input-change limit is
         ``du_lim_deg``. 'trust_region': it starts at ``du_lim_deg`` and changes after every
         lap by how well the model predicted it (:class:`~flexilc.core.TrustRegion`,
-        docs/learning.md), within [``step_du_min_deg``, ``step_du_max_deg``].
+        docs/learning.md), within [``step_du_min_deg``, ``step_du_max_deg``]. 'proximal':
+        the same trust region as the weight of a proximal term ``|du / du_lim|^2`` in the
+        update (a QP; the first step as long as the paper's, in the Euclidean norm), each
+        step in proportion to what it gains, with ``|du| <= step_du_max_deg`` as a cap
+        (``TrustRegion(shape='proximal')``, docs/learning.md).
     step_du_min_deg, step_du_max_deg : float
         Bounds of the trust region's limit (deg, default 1 and 8); ``step_du_min_deg <=
         du_lim_deg <= step_du_max_deg``. A cap of 16 deg learned as fast (94.0 against
@@ -268,7 +272,7 @@ class AWEParameters:
         if self.step_rule not in STEP_RULES:
             raise ConfigurationError(f"step_rule must be one of {STEP_RULES}, "
                                      f"got {self.step_rule!r}")
-        if self.step_rule == "trust_region" and not (
+        if self.step_rule != "fixed" and not (
                 self.step_du_min_deg <= self.du_lim_deg <= self.step_du_max_deg):
             raise ConfigurationError(
                 f"step_du_min_deg <= du_lim_deg <= step_du_max_deg is needed by the trust "
