@@ -30,7 +30,6 @@ states) when ``s_j`` is waypoint i, zero otherwise. :func:`waypoint_selector` bu
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
