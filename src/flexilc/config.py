@@ -7,8 +7,9 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
     [ilc]     waypoints, tol_x_m, tol_y_m, waypoint_margin_m, final_heading_tol_deg,
               du_lim_deg, ds, linearization, feedforward_interpolation,
               path_parameterization, lp_method, start_deviation_model, feedforward_resolution,
+              inner_iterations,
               final_heading_margin_deg, ff_change_lim_deg, objective, box_slack_penalty,
-              step_rule ('fixed' | 'trust_region'), step_du_min_deg, step_du_max_deg,
+              step_rule ('fixed' | 'trust_region' | 'proximal'), step_du_min_deg, step_du_max_deg,
               step_grow, step_shrink, step_position_tol_m
     [constraints] corridor_m, corridor_s, turn_rate_max_rad_s, turn_rate_margin_rad_s,
               speed_min_mps, heading_rate_max_deg_s
@@ -75,6 +76,7 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
             "path_parameterization": (_ILC, "path_parameterization", str),
             "start_deviation_model": (_ILC, "start_deviation_model", str),
             "feedforward_resolution": (_ILC, "feedforward_resolution", int),
+            "inner_iterations": (_ILC, "inner_iterations", int),
             "lp_method": (_ILC, "lp_method", str),
             "objective": (_AWE, "objective", str),
             "box_slack_penalty": (_AWE, "box_slack_penalty", float),

@@ -595,6 +595,7 @@ class EconomicLP:
         self._du_lo = np.tile(-lim, N)  # eq. (26), flattened like du
         self._du_limit_now = None  # a solve's own |du| bound (solve's du_limit)
         self._du_weight_now = None  # a solve's proximal weight (solve's du_weight)
+        self._du_offset_now = None  # the step already taken (solve's du_offset), flat
         self._hessian_on = False  # whether the HiGHS model holds that weight's Hessian
         self._du_hi = np.tile(lim, N)
         self._u_lower = (None if problem.input_lower is None else
@@ -879,6 +880,7 @@ class EconomicLP:
         du_limit: float | ArrayLike | None = None,
         step_times: ArrayLike | None = None,
         du_weight: float | ArrayLike | None = None,
+        du_offset: ArrayLike | None = None,
     ) -> LPResult:
         """Solve the LP about a nominal lap.
 
@@ -924,6 +926,11 @@ class EconomicLP:
             with the objective's gradient at each step instead of jumping to a corner of
             ``|du| <= du_limit`` wherever the gradient is not zero. ``LPResult.objective``
             stays the linear model's change of the objective (without the penalty).
+        du_offset : ndarray, shape (N, m), optional
+            The step already taken when ``x_nominal, u_nominal`` is itself a predicted lap
+            ``u^k + du_offset`` (an inner iteration, :mod:`flexilc.core.inner_iteration`):
+            the input-change limit (eq. 26) then bounds the whole step ``du_offset + du``
+            from the lap flown; the proximal term weighs ``du``, the step from that point.
 
         Returns
         -------
@@ -955,6 +962,14 @@ class EconomicLP:
                 raise ConfigurationError(f"du_weight must be positive and finite, got "
                                          f"{du_weight}")
         self._du_weight_now = du_weight
+        self._du_offset_now = None
+        if du_offset is not None:
+            offset = np.asarray(du_offset, dtype=float)
+            if offset.shape != (self.n_steps, self.n_inputs) or not np.isfinite(offset).all():
+                raise ConfigurationError(f"du_offset must be finite with shape "
+                                         f"({self.n_steps}, {self.n_inputs}), got "
+                                         f"{offset.shape}")
+            self._du_offset_now = offset.ravel()
         if self.n_node_rows:
             self._lap_node_rows(x_nominal, u_nominal, step_times)
         if method == "sparse" or (method == "adjoint" and self.n_node_rows):
@@ -1319,6 +1334,8 @@ class EconomicLP:
             if not np.all(lim >= 0):  # NaN included
                 raise ConfigurationError(f"du_limit must be non-negative, got {du_limit}")
             lo, hi = np.tile(-lim, self.n_steps), np.tile(lim, self.n_steps)
+        if self._du_offset_now is not None:  # eq. (26) on the whole step from the lap flown
+            lo, hi = lo - self._du_offset_now, hi - self._du_offset_now
         if self._u_lower is not None:
             lo = np.maximum(lo, (self._u_lower - u_nominal).ravel())
         if self._u_upper is not None:

@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from .discretization import zoh_discretize
 from .economic_lp import EconomicLP, EconomicProblem, LPResult
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
+from .inner_iteration import InnerResult, inner_iterations
 from .kernels import regrid_on_normals
 from .lap import LapRecord, interpolate, interpolation_weights
 from .lifting import adjoint_functionals, propagate
@@ -114,6 +115,12 @@ class ILCSettings:
         loses speed every lap (docs/learning.md). Values above 1 need
         ``path_parameterization='predicted'``: re-gridding on normals moves the path
         position of the prediction's points, and the fine samples are not re-gridded.
+    inner_iterations : int
+        Gauss-Newton iterations of each update on the path-domain model
+        (:mod:`flexilc.core.inner_iteration`): the model is integrated with the step found,
+        linearised about that prediction and the LP (or QP) solved again for the whole
+        step, this many times at most. 0 (default, the paper): the step of the model
+        linearised about the lap flown. Needs ``start_deviation_model='open_loop'``.
     """
 
     ds: float = 0.005
@@ -125,6 +132,7 @@ class ILCSettings:
     single_thread: bool = True
     start_deviation_model: str = "open_loop"
     feedforward_resolution: int = 1
+    inner_iterations: int = 0
 
     def __post_init__(self) -> None:
         if not self.ds > 0:
@@ -157,6 +165,16 @@ class ILCSettings:
                                      f"needs path_parameterization='predicted' (the fine "
                                      f"samples of the input are not re-gridded), got "
                                      f"{self.path_parameterization!r}")
+
+        if isinstance(self.inner_iterations, bool) or not isinstance(
+                self.inner_iterations, int) or self.inner_iterations < 0:
+            raise ConfigurationError(f"inner_iterations must be an integer >= 0, got "
+                                     f"{self.inner_iterations!r}")
+        if self.inner_iterations and self.start_deviation_model != "open_loop":
+            raise ConfigurationError(f"inner_iterations={self.inner_iterations} needs "
+                                     f"start_deviation_model='open_loop' (the closed-loop "
+                                     f"start deviation is not integrated), got "
+                                     f"{self.start_deviation_model!r}")
 
     @property
     def n_steps(self) -> int:
@@ -211,6 +229,11 @@ class ILCUpdate:
     du_weight : ndarray, shape (m,), or None
         The proximal weight of the update's QP (a :class:`TrustRegion` of shape
         'proximal'; doubled at each fold halving), None for an LP.
+    inner : InnerResult or None
+        The inner iterations' outcome (``settings.inner_iterations``; None without): steps
+        accepted, solves, the step factor they ended with. With them ``lp`` is the last
+        accepted solve with ``du`` the whole step, and ``predicted_objective`` the
+        objective on the path-domain model's prediction of that step.
     """
 
     reference: Reference
@@ -229,6 +252,7 @@ class ILCUpdate:
     parameterization: str = "previous"
     fold_halvings: int = 0
     du_weight: NDArray[np.float64] | None = None
+    inner: InnerResult | None = None
 
     @property
     def total_ms(self) -> float:
@@ -430,6 +454,11 @@ class FlexibleTimeILC:
             # the step that did not fold is the trust region's from now on
             self.step.scale = max(step.scale * 0.5 ** update.fold_halvings,
                                   self.step.rule.scale_min)
+        if update.inner is not None and self.step.rule is not None:
+            # the inner iterations sized the step on the model: the next update starts there
+            self.step.scale = min(max(self.step.scale * update.inner.factor,
+                                      self.step.rule.scale_min),
+                                  math.inf if self.step.proximal else self.step.rule.scale_max)
         update.step_scale = step.scale
         update.step_ratio, update.step_position_error = step.ratio, step.position_error
         self.step.record(nominal_objective, update.predicted_objective, update.state_predicted)
@@ -519,6 +548,13 @@ class FlexibleTimeILC:
                 if np.max(np.abs(refined - dx0)) <= 1e-9 * (1.0 + np.max(np.abs(offset0))):
                     break
                 dx0 = refined
+            inner = None
+            if settings.inner_iterations:
+                inner = self._inner(reference.path, x_nodes, x_steps, u_steps, lp, dx0,
+                                    objective, u_feedforward, limit, weight, step_times)
+                lp, predicted = inner.lp, inner.predicted
+                raw_predicted, u_next = predicted, u_steps + lp.du
+                raw_u_next = u_next
             if parameterization == "predicted":
                 break
             t_regrid = time.perf_counter()
@@ -556,12 +592,53 @@ class FlexibleTimeILC:
             reference=Reference(path_next, feedforward), lp=lp, s_nodes=self.s_nodes,
             state_nominal=x_nodes, input_nominal=u_steps, state_predicted=predicted,
             nominal_objective=math.nan,
-            predicted_objective=(self.objective_value(raw_predicted, raw_u_next)
+            predicted_objective=(inner.model_value if inner is not None
+                                 and not math.isnan(inner.model_value) else
+                                 self.objective_value(raw_predicted, raw_u_next)
                                  if objective is None else objective.value + lp.objective),
             timings_ms=timings, parameterization=parameterization, fold_halvings=halvings,
             du_limit=du_limit if limit is None else np.asarray(limit, dtype=float),
-            du_weight=weight,
+            du_weight=weight, inner=inner,
         )
+
+    def _inner(self, path, x_nodes, x_steps, u_steps, first, dx0, objective, u_feedforward,
+               limit, weight, step_times) -> InnerResult:
+        """:func:`inner_iterations` with this update's LP settings; ``dx0`` starts the
+        model's lap where the next lap starts."""
+        settings, plant = self.settings, self.plant
+        pos = list(plant.position_indices)
+        rule = self.step.rule
+        tolerance = math.inf if rule is None else rule.position_tolerance
+
+        def evaluate(x, u):
+            if objective is None:
+                return None, self.objective_value(x, u)
+            lin = self.problem.objective.linearize(plant, path, self.s_nodes, x, u)
+            return (lin.state_weights, lin.input_weights), lin.value
+
+        def solve(Ad, Bd, x, u, weights, offset, factor):
+            if weight is not None:  # a proximal step: the factor divides its weight
+                w, lim = weight / factor, limit
+            else:
+                w = None
+                lim = (np.asarray(self.problem.du_limit, dtype=float) if limit is None
+                       else limit) * factor
+            return self.lp.solve(Ad, Bd, x, u, None, settings.lp_method, u_feedforward,
+                                 objective_weights=weights, du_limit=lim,
+                                 step_times=step_times, du_weight=w, du_offset=offset)
+
+        def check(model, linear):
+            near = np.max(np.linalg.norm(model[:, pos] - linear[:, pos], axis=1))
+            # not the boxes: the next reference path is the linear prediction, which keeps
+            # them, and the feedback holds a lap to it at the waypoints (the flown lap is
+            # nearer to it than to the model's prediction: 18 against 39 mm at lap 12)
+            return bool(near <= tolerance)
+
+        start = None if dx0 is None else x_nodes[0] + dx0
+        return inner_iterations(plant, path, self.s_nodes, self.s_steps, x_nodes, x_steps,
+                                u_steps, first, settings.inner_iterations, solve, evaluate,
+                                check, self.problem.objective.sense, start,
+                                settings.linearization)
 
     def _gradient(self, Ad, Bd, weights) -> NDArray:
         """``g``, shape (N, m): the change of the objective per unit ``du_j`` (a gain for

@@ -1,0 +1,227 @@
+"""Inner iterations of an update: the step checked, and re-solved, on the path-domain model.
+
+The update (eqs. 18-26) predicts the next lap with the model linearised about the lap flown,
+``x^k + G du``. A step large enough to learn fast leaves the region where that holds: at the
+AWE lobe tips (a turn of 180 deg within 2-3 path steps), at lap 12 of a proximal
+trust-region run, the linear prediction of the objective's change was +17.6 and the lap
+flew +5.8, while the nonlinear path-domain model (eq. 5) integrated with the same input
+(:func:`path_rollout`) predicted +5.80 (docs/learning.md). The trust region between laps
+learns this only one flown lap later. The inner iterations learn it within the update, at
+the cost of model integrations instead of laps: a trust-region SQP on the model.
+
+1. Solve the update's LP (or proximal QP) about the current point ``(x_c, u^k + du)``
+   (first the lap flown) for a step ``d``, with the input-change limit and the proximal
+   term on the whole step ``du + d`` (``EconomicLP.solve``'s ``du_offset``).
+2. Integrate the model: ``x_try = x^k + X(u^k + du + d) - X(u^k)``, ``X`` the path-domain
+   model along the lap's reference path from the next lap's start with held inputs. The
+   difference form keeps what the recorded lap has and the model has not (the feedback,
+   the feedforward's interpolation, disturbances): with ``du + d = 0``, ``x_try = x^k``.
+3. ``rho_m`` = the objective's change on ``x_try`` over the change the linear step
+   predicted. Accept the step (``du += d``, ``x_c = x_try``) if ``rho_m >= 1/4`` and the
+   model's positions stay within the trust region's ``position_tolerance`` of the linear
+   prediction (the next reference path, on which the constraints hold); then double
+   the step factor if ``rho_m > 3/4``. Otherwise quarter the factor and solve again.
+   The factor divides a proximal weight or multiplies a box limit.
+4. Stop after ``iterations`` solves or when a step predicts no gain.
+
+What is handed on is the last accepted step: ``du``, the linear prediction that the
+constraints hold on (the next reference path) and the model's value of the objective
+there (what the lap is predicted to gain, for the trust region's ratio).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .discretization import zoh_discretize
+from .economic_lp import LPResult
+from .path_dynamics import path_dynamics, path_jacobians
+from .paths import Path
+from .plant import Plant
+
+__all__ = ["path_rollout", "inner_iterations", "InnerResult"]
+
+# the model's ratio below which an inner step is refused, and above which the next may grow
+# (the usual trust-region thresholds)
+_ACCEPT, _GROW = 0.25, 0.75
+
+
+def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
+                 input_steps: NDArray[np.float64], ds: float
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Integrate the path-domain model (eq. 5) over the path grid with held inputs.
+
+    Classical Runge-Kutta, one stage set per path step ``[q ds, (q + 1) ds)`` with the
+    step's input held (the zero-order hold of eqs. 13-14); the state at each step's middle
+    is the cubic Hermite interpolant of the step's ends and slopes.
+
+    Parameters
+    ----------
+    plant : Plant
+        The time-domain model ``f``.
+    path : Path
+        The reference path that defines s.
+    x0 : ndarray, shape (n,)
+        State at s = 0.
+    input_steps : ndarray, shape (N, m)
+        Inputs on the path steps.
+    ds : float
+        Path step.
+
+    Returns
+    -------
+    nodes : ndarray, shape (N+1, n)
+        States at ``s_q = q ds`` (not finite from where the motion turns perpendicular to
+        the path).
+    middles : ndarray, shape (N, n)
+        States at ``(q + 1/2) ds``.
+    """
+    u = np.asarray(input_steps, dtype=float)
+    N = len(u)
+    nodes = np.empty((N + 1, len(x0)))
+    middles = np.empty((N, len(x0)))
+    x = nodes[0] = np.asarray(x0, dtype=float)
+    h = float(ds)
+
+    def g(state, s, q):
+        return path_dynamics(plant, path, state[None], u[q][None], np.array([s]))[0]
+
+    for q in range(N):
+        s = q * h
+        k1 = g(x, s, q)
+        k2 = g(x + 0.5 * h * k1, s + 0.5 * h, q)
+        k3 = g(x + 0.5 * h * k2, s + 0.5 * h, q)
+        k4 = g(x + h * k3, s + h, q)
+        x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        middles[q] = 0.5 * (x + x_next) + (h / 8.0) * (k1 - k4)  # Hermite at the middle
+        nodes[q + 1] = x = x_next
+    return nodes, middles
+
+
+@dataclass
+class InnerResult:
+    """What :func:`inner_iterations` hands back to the update.
+
+    Attributes
+    ----------
+    lp : LPResult
+        The last accepted solve, with ``du`` the whole step from ``u^k`` and ``dx`` the
+        linear prediction (below) minus ``x^k`` (the first solve if none was accepted).
+    predicted : ndarray, shape (N+1, n)
+        The linear prediction of the last accepted step, about the point it was solved
+        from: the constraints hold on it.
+    model_value : float
+        The objective on the model's prediction of the whole step (NaN if no step was
+        accepted).
+    accepted, solves : int
+        Steps accepted and solves made.
+    factor : float
+        The step factor the iterations ended with (1: as they started).
+    """
+
+    lp: LPResult
+    predicted: NDArray[np.float64]
+    model_value: float
+    accepted: int
+    solves: int
+    factor: float
+
+
+def inner_iterations(
+    plant: Plant, path: Path, s_nodes: NDArray, s_steps: NDArray,
+    x_nodes: NDArray, x_steps: NDArray, u_steps: NDArray, first: LPResult,
+    iterations: int, solve: Callable[..., LPResult],
+    evaluate: Callable[[NDArray, NDArray], tuple[tuple | None, float]],
+    check: Callable[[NDArray, NDArray], bool],
+    sense: str = "maximize", start: NDArray | None = None, linearization: str = "midpoint",
+) -> InnerResult:
+    """Trust-region SQP iterations of an update on the path-domain model (module docstring).
+
+    Parameters
+    ----------
+    plant : Plant
+        The time-domain model.
+    path : Path
+        The reference path the lap was flown on.
+    s_nodes, s_steps : ndarray, shapes (N+1,) and (N,)
+        The path grid and the step middles.
+    x_nodes, x_steps : ndarray, shapes (N+1, n) and (N, n)
+        The lap at the nodes and at the step middles.
+    u_steps : ndarray, shape (N, m)
+        The lap's applied input on the steps.
+    first : LPResult
+        The update's solution about the lap flown, with factor 1.
+    iterations : int
+        Most solves (the first included, >= 1).
+    solve : callable
+        ``solve(Ad, Bd, x_nominal, u_nominal, objective_weights, du_offset, factor) ->
+        LPResult``: the update's LP with its own limits and constraints, its step scaled
+        by ``factor``.
+    evaluate : callable
+        ``(x_nodes, u_steps) -> (weights, value)``: the objective's value on a lap and,
+        for an objective linearised about each lap, its ``(Psi_x, Psi_u)`` there (None
+        for fixed weights).
+    check : callable
+        ``(model_prediction, linear_prediction) -> bool``: whether the model's prediction
+        stays near the linear one.
+    sense : {'maximize', 'minimize'}
+        The objective's sense.
+    start : ndarray, shape (n,), optional
+        Where the next lap starts (continuous operation); default ``x_nodes[0]``.
+    linearization : {'midpoint', 'node'}
+        Where each step's A, B are evaluated (:class:`ILCSettings`).
+
+    Returns
+    -------
+    InnerResult
+    """
+    sign = 1.0 if sense == "maximize" else -1.0
+    ds = float(s_nodes[1] - s_nodes[0])
+    x_start = x_nodes[0] if start is None else np.asarray(start, dtype=float)
+    base_nodes, base_middles = path_rollout(plant, path, x_nodes[0], u_steps, ds)
+    weights, value = evaluate(x_nodes, u_steps)
+    du = np.zeros_like(u_steps, dtype=float)
+    x_c, mid_c = x_nodes, x_steps
+    kept = InnerResult(first, x_nodes + first.dx, float("nan"), 0, 0, 1.0)
+    factor, step = 1.0, first
+    for solves in range(1, iterations + 1):
+        if solves > 1:  # about the current point, with the current factor
+            u_c = u_steps + du
+            if linearization == "midpoint":
+                A, B = path_jacobians(plant, path, mid_c, u_c, s_steps)
+            else:
+                A, B = path_jacobians(plant, path, x_c[:-1], u_c, s_nodes[:-1])
+            if not (np.isfinite(A).all() and np.isfinite(B).all()):
+                break
+            Ad, Bd = zoh_discretize(A, B, ds)
+            step = solve(Ad, Bd, x_c, u_c, weights, du, factor)
+            if not step.success:
+                break
+        kept.solves = solves
+        predicted_gain = sign * step.objective
+        if not predicted_gain > 1e-12 * (1.0 + abs(value)):
+            break  # nothing left to gain about this point
+        d = np.asarray(step.du, dtype=float).reshape(du.shape)
+        linear = x_c + step.dx
+        nodes, middles = path_rollout(plant, path, x_start, u_steps + du + d, ds)
+        x_try = x_nodes + (nodes - base_nodes)
+        ratio = -np.inf
+        if np.isfinite(x_try).all() and np.isfinite(middles).all():
+            weights_try, value_try = evaluate(x_try, u_steps + du + d)
+            ratio = sign * (value_try - value) / predicted_gain
+        if ratio >= _ACCEPT and check(x_try, linear):
+            du = du + d
+            x_c, mid_c = x_try, x_steps + (middles - base_middles)
+            weights, value = weights_try, value_try
+            kept = InnerResult(replace(step, du=du.copy(), dx=linear - x_nodes), linear,
+                               value, kept.accepted + 1, solves, factor)
+            if ratio > _GROW:
+                factor *= 2.0
+        else:
+            factor *= 0.25
+    kept.factor = factor
+    return kept
