@@ -35,10 +35,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import types
 from numpy.typing import NDArray
 
+from .compiled import DynamicsFunction, typed_kernel
 from .discretization import zoh_discretize
 from .economic_lp import LPResult
+from .kernels import path_eval
 from .path_dynamics import path_dynamics, path_jacobians
 from .paths import Path
 from .plant import Plant
@@ -80,7 +83,14 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
     middles : ndarray, shape (N, n)
         States at ``(q + 1/2) ds``.
     """
-    u = np.asarray(input_steps, dtype=float)
+    u = np.ascontiguousarray(input_steps, dtype=float)
+    if plant.compiled is not None:  # the same loop compiled, about 1 ms a lap
+        kind, params, coef = path.kernel_spec()
+        return _rollout_kernel(plant.compiled.dynamics_pointer, plant.compiled.params,
+                               int(kind), np.ascontiguousarray(params, dtype=float),
+                               np.ascontiguousarray(coef, dtype=float),
+                               np.asarray(plant.position_indices, dtype=np.intp),
+                               np.ascontiguousarray(x0, dtype=float), u, float(ds))
     N = len(u)
     nodes = np.empty((N + 1, len(x0)))
     middles = np.empty((N, len(x0)))
@@ -99,6 +109,53 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
         x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         middles[q] = 0.5 * (x + x_next) + (h / 8.0) * (k1 - k4)  # Hermite at the middle
         nodes[q + 1] = x = x_next
+    return nodes, middles
+
+
+@typed_kernel(types.UniTuple(types.float64[:, ::1], 2)(
+    DynamicsFunction, types.float64[::1], types.int64, types.float64[::1],
+    types.float64[:, :, ::1], types.intp[::1], types.float64[::1], types.float64[:, ::1],
+    types.float64), error_model="numpy")
+def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds
+                    ):  # pragma: no cover - compiled
+    """:func:`path_rollout` for a plant of kernels: the same stages, eq. (5) as in
+    :func:`~flexilc.core.path_dynamics.path_dynamics`."""
+    N, n = u.shape[0], x0.shape[0]
+    dim = pos.shape[0]
+    nodes = np.empty((N + 1, n))
+    middles = np.empty((N, n))
+    p, d1, d2 = np.empty(dim), np.empty(dim), np.empty(dim)
+    f = np.empty(n)
+    k = np.empty((4, n))
+    stage = np.empty(n)
+    x = x0.copy()
+    nodes[0] = x
+    h = ds
+    for q in range(N):
+        uq = u[q].copy()
+        for j in range(4):
+            if j == 0:
+                stage[:] = x
+                s = q * h
+            elif j < 3:
+                stage[:] = x + 0.5 * h * k[j - 1]
+                s = (q + 0.5) * h
+            else:
+                stage[:] = x + h * k[2]
+                s = (q + 1.0) * h
+            dynamics(stage, uq, params, f)
+            path_eval(kind, path_params, coef, s, p, d1, d2)
+            a = 0.0
+            den = 0.0
+            for i in range(dim):
+                a += f[pos[i]] * d1[i]
+                den += d1[i] * d1[i] - (stage[pos[i]] - p[i]) * d2[i]
+            for i in range(n):
+                k[j, i] = f[i] * (den / a)
+        x_next = x + (h / 6.0) * (k[0] + 2.0 * k[1] + 2.0 * k[2] + k[3])
+        middles[q] = 0.5 * (x + x_next) + (h / 8.0) * (k[0] - k[3])
+        x = x_next
+        nodes[q + 1] = x
     return nodes, middles
 
 
