@@ -627,17 +627,16 @@ class FlexibleTimeILC:
                                  objective_weights=weights, du_limit=lim,
                                  step_times=step_times, du_weight=w, du_offset=offset)
 
-        def check(model, linear):
-            near = np.max(np.linalg.norm(model[:, pos] - linear[:, pos], axis=1))
+        def distance(model, linear):
             # not the boxes: the next reference path is the linear prediction, which keeps
             # them, and the feedback holds a lap to it at the waypoints (the flown lap is
             # nearer to it than to the model's prediction: 18 against 39 mm at lap 12)
-            return bool(near <= tolerance)
+            return float(np.max(np.linalg.norm(model[:, pos] - linear[:, pos], axis=1)))
 
         start = None if dx0 is None else x_nodes[0] + dx0
         return inner_iterations(plant, path, self.s_nodes, self.s_steps, x_nodes, x_steps,
                                 u_steps, first, settings.inner_iterations, solve, evaluate,
-                                check, self.problem.objective.sense, start,
+                                distance, tolerance, self.problem.objective.sense, start,
                                 settings.linearization)
 
     def _gradient(self, Ad, Bd, weights) -> NDArray:

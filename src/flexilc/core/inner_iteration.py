@@ -20,8 +20,10 @@ the cost of model integrations instead of laps: a trust-region SQP on the model.
    predicted. Accept the step (``du += d``, ``x_c = x_try``) if ``rho_m >= 1/4`` and the
    model's positions stay within the trust region's ``position_tolerance`` of the linear
    prediction (the next reference path, on which the constraints hold); then double
-   the step factor if ``rho_m > 3/4``. Otherwise quarter the factor and solve again.
-   The factor divides a proximal weight or multiplies a box limit.
+   the step factor if ``rho_m > 3/4``. Otherwise scale the factor as the trust region
+   does between laps (:class:`~flexilc.core.TrustRegion`): by ``1 / (2 (1 - rho_m))`` or
+   ``sqrt(tolerance / distance)``, whichever is smaller, within [1/4, 1/2], and solve
+   again. The factor divides a proximal weight or multiplies a box limit.
 4. Stop after ``iterations`` solves or when a step predicts no gain.
 
 What is handed on is the last accepted step: ``du``, the linear prediction that the
@@ -51,6 +53,7 @@ __all__ = ["path_rollout", "inner_iterations", "InnerResult"]
 # the model's ratio below which an inner step is refused, and above which the next may grow
 # (the usual trust-region thresholds)
 _ACCEPT, _GROW = 0.25, 0.75
+_SHRINK_MOST = 0.25  # the smallest factor by which a refused step shrinks
 
 
 def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
@@ -193,7 +196,7 @@ def inner_iterations(
     x_nodes: NDArray, x_steps: NDArray, u_steps: NDArray, first: LPResult,
     iterations: int, solve: Callable[..., LPResult],
     evaluate: Callable[[NDArray, NDArray], tuple[tuple | None, float]],
-    check: Callable[[NDArray, NDArray], bool],
+    distance: Callable[[NDArray, NDArray], float], position_tolerance: float,
     sense: str = "maximize", start: NDArray | None = None, linearization: str = "midpoint",
 ) -> InnerResult:
     """Trust-region SQP iterations of an update on the path-domain model (module docstring).
@@ -222,9 +225,11 @@ def inner_iterations(
         ``(x_nodes, u_steps) -> (weights, value)``: the objective's value on a lap and,
         for an objective linearised about each lap, its ``(Psi_x, Psi_u)`` there (None
         for fixed weights).
-    check : callable
-        ``(model_prediction, linear_prediction) -> bool``: whether the model's prediction
-        stays near the linear one.
+    distance : callable
+        ``(model_prediction, linear_prediction) -> float``: the largest distance between
+        their positions.
+    position_tolerance : float
+        The largest ``distance`` of an accepted step (``inf`` for none).
     sense : {'maximize', 'minimize'}
         The objective's sense.
     start : ndarray, shape (n,), optional
@@ -266,11 +271,12 @@ def inner_iterations(
         linear = x_c + step.dx
         nodes, middles = path_rollout(plant, path, x_start, u_steps + du + d, ds)
         x_try = x_nodes + (nodes - base_nodes)
-        ratio = -np.inf
+        ratio, far = -np.inf, np.inf
         if np.isfinite(x_try).all() and np.isfinite(middles).all():
             weights_try, value_try = evaluate(x_try, u_steps + du + d)
             ratio = sign * (value_try - value) / predicted_gain
-        if ratio >= _ACCEPT and check(x_try, linear):
+            far = distance(x_try, linear)
+        if ratio >= _ACCEPT and far <= position_tolerance:
             du = du + d
             x_c, mid_c = x_try, x_steps + (middles - base_middles)
             weights, value = weights_try, value_try
@@ -278,7 +284,10 @@ def inner_iterations(
                                value, kept.accepted + 1, solves, factor)
             if ratio > _GROW:
                 factor *= 2.0
-        else:
-            factor *= 0.25
+        else:  # as the trust region between laps, at least halved
+            shrink = 1.0 / (2.0 * (1.0 - ratio)) if ratio < 1.0 else 1.0
+            if far > position_tolerance:
+                shrink = min(shrink, float(np.sqrt(position_tolerance / far)))
+            factor *= min(max(shrink, _SHRINK_MOST), 0.5)
     kept.factor = factor
     return kept
