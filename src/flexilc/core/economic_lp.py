@@ -59,6 +59,7 @@ __all__ = [
 # a row that misses its bound by less than HiGHS's primal feasibility tolerance (its default,
 # 1e-7) is not called unreachable by LPResult.explain_infeasibility
 _FEASIBILITY_TOLERANCE = 1e-7
+_QP_FEASIBILITY_TOLERANCE = 1e-4  # the proximal QP's (EconomicLP._set_hessian)
 _LISTED_ROWS = 8  # rows an infeasibility message names before "and k more"
 
 
@@ -1430,6 +1431,13 @@ class EconomicLP:
             raise FlexILCError(f"economic LP: HiGHS refused the proximal weight "
                                f"du_weight={weight}")
         self._hessian_on = weight is not None
+        # HiGHS's QP solver checks its answer against the LP's primal tolerance (1e-7) and
+        # calls it a 'Solve error' on the badly scaled sparse formulation with node rows
+        # (measured: 1.5e-5 on the turn-rate cap and corridor); a QP row met to 1e-4 (m,
+        # rad) is far inside the boxes' margins (waypoint_margin_m: 0.01 m)
+        h.setOptionValue("primal_feasibility_tolerance",
+                         _QP_FEASIBILITY_TOLERANCE if self._hessian_on else
+                         _FEASIBILITY_TOLERANCE)
 
 
 def _per_input(value, m: int, name: str) -> NDArray[np.float64]:

@@ -337,6 +337,7 @@ class FlexibleTimeILC:
             raise ConfigurationError("a TrustRegion scales the problem's du_limit: it must "
                                      "be finite")
         self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
+        self.qp_fallbacks = 0  # proximal solves HiGHS failed, taken as box steps instead
         # pay for loading compiled kernels now, not at the end of the first lap (~40 ms)
         # (with an empty numba cache they compile in a second process meanwhile)
         self._warm_up = UpdateWarmUp(plant.n_states, plant.n_inputs)
@@ -521,9 +522,9 @@ class FlexibleTimeILC:
                 limit = 0.5 * (du_limit if limit is None else limit)
                 weight = None if weight is None else 2.0 * weight
             for attempt in range(2):
-                lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method,
-                                   u_feedforward, Ad_free, objective_weights=weights,
-                                   du_limit=limit, step_times=step_times, du_weight=weight)
+                lp = self._solve_step(weight, limit, Ad, Bd, x_nodes, u_steps, dx0,
+                                      settings.lp_method, u_feedforward, Ad_free,
+                                      objective_weights=weights, step_times=step_times)
                 if not lp.success:
                     raise InfeasibleUpdateError(
                         f"economic LP not solved: HiGHS status {lp.status!r}. "
@@ -623,9 +624,9 @@ class FlexibleTimeILC:
                 w = None
                 lim = (np.asarray(self.problem.du_limit, dtype=float) if limit is None
                        else limit) * factor
-            return self.lp.solve(Ad, Bd, x, u, None, settings.lp_method, u_feedforward,
-                                 objective_weights=weights, du_limit=lim,
-                                 step_times=step_times, du_weight=w, du_offset=offset)
+            return self._solve_step(w, lim, Ad, Bd, x, u, None, settings.lp_method,
+                                    u_feedforward, objective_weights=weights,
+                                    step_times=step_times, du_offset=offset, factor=factor)
 
         def distance(model, linear):
             # not the boxes: the next reference path is the linear prediction, which keeps
@@ -638,6 +639,22 @@ class FlexibleTimeILC:
                                 u_steps, first, settings.inner_iterations, solve, evaluate,
                                 distance, tolerance, self.problem.objective.sense, start,
                                 settings.linearization)
+
+    def _solve_step(self, weight, limit, *args, factor: float = 1.0, **kwargs) -> LPResult:
+        """``self.lp.solve`` with a proximal ``weight`` (None: the LP) and the box
+        ``limit``. HiGHS's QP solver can fail on a feasible problem ('Solve error': on the
+        sparse formulation with node rows it met the rows only to 1.5e-5 and more, measured
+        with the turn-rate cap and corridor); that solve is then the box step as long as
+        the proximal step would be without constraints, ``|du_i| <= rms(g_i / weight_i)``
+        per input (``g`` the objective's gradient), within ``limit`` (counted in
+        ``self.qp_fallbacks``)."""
+        lp = self.lp.solve(*args, du_limit=limit, du_weight=weight, **kwargs)
+        if weight is None or lp.success or lp.status == "Infeasible":
+            return lp
+        self.qp_fallbacks += 1
+        g = self._gradient(args[0], args[1], kwargs.get("objective_weights"))
+        box = np.sqrt(np.mean((g / np.asarray(weight, dtype=float)) ** 2, axis=0))
+        return self.lp.solve(*args, du_limit=np.minimum(box, limit), **kwargs)
 
     def _gradient(self, Ad, Bd, weights) -> NDArray:
         """``g``, shape (N, m): the change of the objective per unit ``du_j`` (a gain for

@@ -28,7 +28,9 @@ the cost of model integrations instead of laps: a trust-region SQP on the model.
 
 What is handed on is the last accepted step: ``du``, the linear prediction that the
 constraints hold on (the next reference path) and the model's value of the objective
-there (what the lap is predicted to gain, for the trust region's ratio).
+there (what the lap is predicted to gain, for the trust region's ratio). When no step is
+accepted, the last one tried, the smallest (not the first: on the turn-rate cap and
+corridor the first, refused by the model, flew a lap that lost 0.7 % EAR).
 """
 
 from __future__ import annotations
@@ -170,13 +172,14 @@ class InnerResult:
     ----------
     lp : LPResult
         The last accepted solve, with ``du`` the whole step from ``u^k`` and ``dx`` the
-        linear prediction (below) minus ``x^k`` (the first solve if none was accepted).
+        linear prediction (below) minus ``x^k`` (if none was accepted: the last tried whose
+        model prediction is finite, else the first).
     predicted : ndarray, shape (N+1, n)
         The linear prediction of the last accepted step, about the point it was solved
         from: the constraints hold on it.
     model_value : float
-        The objective on the model's prediction of the whole step (NaN if no step was
-        accepted).
+        The objective on the model's prediction of the whole step (NaN if no model
+        prediction was finite).
     accepted, solves : int
         Steps accepted and solves made.
     factor : float
@@ -249,6 +252,7 @@ def inner_iterations(
     du = np.zeros_like(u_steps, dtype=float)
     x_c, mid_c = x_nodes, x_steps
     kept = InnerResult(first, x_nodes + first.dx, float("nan"), 0, 0, 1.0)
+    smallest = None  # the last step tried while none is accepted
     factor, step = 1.0, first
     for solves in range(1, iterations + 1):
         if solves > 1:  # about the current point, with the current factor
@@ -276,6 +280,9 @@ def inner_iterations(
             weights_try, value_try = evaluate(x_try, u_steps + du + d)
             ratio = sign * (value_try - value) / predicted_gain
             far = distance(x_try, linear)
+        if not kept.accepted and np.isfinite(ratio):
+            smallest = InnerResult(replace(step, du=d.copy(), dx=linear - x_nodes), linear,
+                                   value_try, 0, solves, factor)
         if ratio >= _ACCEPT and far <= position_tolerance:
             du = du + d
             x_c, mid_c = x_try, x_steps + (middles - base_middles)
@@ -289,5 +296,7 @@ def inner_iterations(
             if far > position_tolerance:
                 shrink = min(shrink, float(np.sqrt(position_tolerance / far)))
             factor *= min(max(shrink, _SHRINK_MOST), 0.5)
+    if not kept.accepted and smallest is not None:
+        kept = smallest
     kept.factor = factor
     return kept
