@@ -8,6 +8,10 @@ Each method and mode is one run folder under ``DIR/runs/<method>-<mode>/``, flow
   (``|du| <= ilc.du_lim_deg`` every lap);
 * ``flexible_time_trust_region`` -- the same with ``ilc.step_rule = 'trust_region'``, when
   this build has that key;
+* ``flexible_time_proximal`` -- the same with ``ilc.step_rule = 'proximal'`` and
+  ``ilc.inner_iterations = 4`` (each step in proportion to its gain, checked and
+  re-solved on the path-domain model before it is flown; docs/learning.md), when this
+  build has those keys;
 * ``feedback_only`` -- no learning: every lap flies the nominal reference;
 * ``fixed_time`` -- fixed-time point-to-point ILC (``run.method = 'fixed_time'``).
 
@@ -43,7 +47,11 @@ COLUMNS = ("method", "mode", "constraints", "laps", "ear_first", "ear_last",
            "bound_fraction_at_20", "bound_fraction_last", "laps_to_90pct_bound",
            "boxes_kept_all_laps", "worst_waypoint_miss_m", "median_update_ms")
 _CONSTRAINT_KEYS = ("corridor_m", "corridor_s", "turn_rate_max_rad_s", "speed_min_mps")
-LEARNING = ("flexible_time", "flexible_time_trust_region", "fixed_time")
+LEARNING = ("flexible_time", "flexible_time_trust_region", "flexible_time_proximal",
+            "fixed_time")
+# the proximal row's inner iterations: 4 reached 95.2 % of the discrete bound's gain at lap
+# 20 in 40 ms an update, 6 and 8 95.3-95.4 % in 3-8 times the time (docs/learning.md)
+_PROXIMAL_INNER = 4
 _SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")  # IPOPT's return statuses
 
 
@@ -53,12 +61,17 @@ def method_overrides() -> dict[str, list[str]]:
     Returns
     -------
     dict
-        Method name -> overrides; the trust-region row only where ``ilc.step_rule`` exists.
+        Method name -> overrides; the trust-region row only where ``ilc.step_rule`` exists,
+        the proximal row only where ``ilc.inner_iterations`` does too.
     """
     methods = {"flexible_time": ["run.method=flexible_time"]}
     if "step_rule" in SCHEMA.get("ilc", {}):
         methods["flexible_time_trust_region"] = ["run.method=flexible_time",
                                                  "ilc.step_rule=trust_region"]
+        if "inner_iterations" in SCHEMA["ilc"]:
+            methods["flexible_time_proximal"] = [
+                "run.method=flexible_time", "ilc.step_rule=proximal",
+                f"ilc.inner_iterations={_PROXIMAL_INNER}"]
     methods["feedback_only"] = ["run.method=feedback_only"]
     methods["fixed_time"] = ["run.method=fixed_time"]
     return methods
@@ -434,7 +447,7 @@ def plot_compare(rows: Sequence[CompareRow], bounds: dict[str, Bound], configs: 
     fig = Figure(figsize=(6.0 * len(modes), 6.6), dpi=110)
     grid = fig.add_gridspec(2, len(modes), height_ratios=(1.5, 1.0))
     colors = {"flexible_time": "C0", "flexible_time_trust_region": "C2",
-              "feedback_only": "C7", "fixed_time": "C3"}
+              "flexible_time_proximal": "C1", "feedback_only": "C7", "fixed_time": "C3"}
     for col, mode in enumerate(modes):
         ax = fig.add_subplot(grid[0, col])
         for r in (r for r in rows if r.values["mode"] == mode):

@@ -433,6 +433,8 @@ class RunWriter:
                  predicted_state=lap.update.state_predicted,
                  predicted_objective=_predicted_speed_sum(lap.update),
                  step_scale=self.case.ilc.step.scale,
+                 step_reference_weight=(math.nan if self.case.ilc.step.reference_weight is None
+                                        else self.case.ilc.step.reference_weight),
                  step_nominal_objective=lap.update.nominal_objective,
                  step_predicted_objective=lap.update.predicted_objective)
         _atomic_write(self.out / CHECKPOINT, buffer.getvalue())
@@ -490,6 +492,9 @@ class RunWriter:
         if "step_scale" in state:  # the step rule goes on where it was (docs/learning.md)
             step = self.case.ilc.step
             step.scale = float(state["step_scale"])
+            if "step_reference_weight" in state:  # a proximal region's h_ref
+                h_ref = float(state["step_reference_weight"])
+                step.reference_weight = None if math.isnan(h_ref) else h_ref
             step.record(float(state["step_nominal_objective"]),
                         float(state["step_predicted_objective"]), state["predicted_state"])
         return done, Reference(path, feedforward), start
