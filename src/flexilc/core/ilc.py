@@ -618,8 +618,10 @@ class FlexibleTimeILC:
             return (lin.state_weights, lin.input_weights), lin.value
 
         def solve(Ad, Bd, x, u, weights, offset, factor):
-            if weight is not None:  # a proximal step: the factor divides its weight
-                w, lim = weight / factor, limit
+            if weight is not None:  # a proximal step: the factor divides its weight,
+                # and shrinks its cap too (the steps at the cap, the lobe tips' turns, are
+                # the ones that move the lap most: a smaller weight alone left them there)
+                w, lim = weight / factor, limit * min(factor, 1.0)
             else:
                 w = None
                 lim = (np.asarray(self.problem.du_limit, dtype=float) if limit is None

@@ -23,7 +23,8 @@ the cost of model integrations instead of laps: a trust-region SQP on the model.
    the step factor if ``rho_m > 3/4``. Otherwise scale the factor as the trust region
    does between laps (:class:`~flexilc.core.TrustRegion`): by ``1 / (2 (1 - rho_m))`` or
    ``sqrt(tolerance / distance)``, whichever is smaller, within [1/4, 1/2], and solve
-   again. The factor divides a proximal weight or multiplies a box limit.
+   again. The factor divides a proximal weight (and, below 1, scales its cap) or
+   multiplies a box limit.
 4. Stop after ``iterations`` solves or when a step predicts no gain.
 
 What is handed on is the last accepted step: ``du``, the linear prediction that the
@@ -50,7 +51,9 @@ from .path_dynamics import path_dynamics, path_jacobians
 from .paths import Path
 from .plant import Plant
 
-__all__ = ["path_rollout", "inner_iterations", "InnerResult"]
+__all__ = ["path_rollout", "inner_iterations", "InnerResult", "ROLLOUT_SUBSTEPS"]
+
+ROLLOUT_SUBSTEPS = 4  # Runge-Kutta steps a path step (even: the middle is a node of them)
 
 # the model's ratio below which an inner step is refused, and above which the next may grow
 # (the usual trust-region thresholds)
@@ -63,9 +66,10 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Integrate the path-domain model (eq. 5) over the path grid with held inputs.
 
-    Classical Runge-Kutta, one stage set per path step ``[q ds, (q + 1) ds)`` with the
-    step's input held (the zero-order hold of eqs. 13-14); the state at each step's middle
-    is the cubic Hermite interpolant of the step's ends and slopes.
+    Classical Runge-Kutta, :data:`ROLLOUT_SUBSTEPS` steps per path step ``[q ds, (q + 1)
+    ds)`` with the step's input held (the zero-order hold of eqs. 13-14). One stage set a
+    path step was not enough: the kite's heading lag (tau_psi = 0.1 s) is about a path
+    step, and its error was 3e-4 rad over the lap against a tight adaptive integration.
 
     Parameters
     ----------
@@ -95,33 +99,36 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
                                int(kind), np.ascontiguousarray(params, dtype=float),
                                np.ascontiguousarray(coef, dtype=float),
                                np.asarray(plant.position_indices, dtype=np.intp),
-                               np.ascontiguousarray(x0, dtype=float), u, float(ds))
+                               np.ascontiguousarray(x0, dtype=float), u, float(ds),
+                               ROLLOUT_SUBSTEPS)
     N = len(u)
     nodes = np.empty((N + 1, len(x0)))
     middles = np.empty((N, len(x0)))
     x = nodes[0] = np.asarray(x0, dtype=float)
-    h = float(ds)
+    h = float(ds) / ROLLOUT_SUBSTEPS
 
     def g(state, s, q):
         return path_dynamics(plant, path, state[None], u[q][None], np.array([s]))[0]
 
     for q in range(N):
-        s = q * h
-        k1 = g(x, s, q)
-        k2 = g(x + 0.5 * h * k1, s + 0.5 * h, q)
-        k3 = g(x + 0.5 * h * k2, s + 0.5 * h, q)
-        k4 = g(x + h * k3, s + h, q)
-        x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        middles[q] = 0.5 * (x + x_next) + (h / 8.0) * (k1 - k4)  # Hermite at the middle
-        nodes[q + 1] = x = x_next
+        for j in range(ROLLOUT_SUBSTEPS):
+            if 2 * j == ROLLOUT_SUBSTEPS:
+                middles[q] = x
+            s = q * ds + j * h
+            k1 = g(x, s, q)
+            k2 = g(x + 0.5 * h * k1, s + 0.5 * h, q)
+            k3 = g(x + 0.5 * h * k2, s + 0.5 * h, q)
+            k4 = g(x + h * k3, s + h, q)
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        nodes[q + 1] = x
     return nodes, middles
 
 
 @typed_kernel(types.UniTuple(types.float64[:, ::1], 2)(
     DynamicsFunction, types.float64[::1], types.int64, types.float64[::1],
     types.float64[:, :, ::1], types.intp[::1], types.float64[::1], types.float64[:, ::1],
-    types.float64), error_model="numpy")
-def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds
+    types.float64, types.int64), error_model="numpy")
+def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds, substeps
                     ):  # pragma: no cover - compiled
     """:func:`path_rollout` for a plant of kernels: the same stages, eq. (5) as in
     :func:`~flexilc.core.path_dynamics.path_dynamics`."""
@@ -135,31 +142,33 @@ def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds
     stage = np.empty(n)
     x = x0.copy()
     nodes[0] = x
-    h = ds
+    h = ds / substeps
     for q in range(N):
         uq = u[q].copy()
-        for j in range(4):
-            if j == 0:
-                stage[:] = x
-                s = q * h
-            elif j < 3:
-                stage[:] = x + 0.5 * h * k[j - 1]
-                s = (q + 0.5) * h
-            else:
-                stage[:] = x + h * k[2]
-                s = (q + 1.0) * h
-            dynamics(stage, uq, params, f)
-            path_eval(kind, path_params, coef, s, p, d1, d2)
-            a = 0.0
-            den = 0.0
-            for i in range(dim):
-                a += f[pos[i]] * d1[i]
-                den += d1[i] * d1[i] - (stage[pos[i]] - p[i]) * d2[i]
-            for i in range(n):
-                k[j, i] = f[i] * (den / a)
-        x_next = x + (h / 6.0) * (k[0] + 2.0 * k[1] + 2.0 * k[2] + k[3])
-        middles[q] = 0.5 * (x + x_next) + (h / 8.0) * (k[0] - k[3])
-        x = x_next
+        for sub in range(substeps):
+            if 2 * sub == substeps:
+                middles[q] = x
+            s0 = q * ds + sub * h
+            for j in range(4):
+                if j == 0:
+                    stage[:] = x
+                    s = s0
+                elif j < 3:
+                    stage[:] = x + 0.5 * h * k[j - 1]
+                    s = s0 + 0.5 * h
+                else:
+                    stage[:] = x + h * k[2]
+                    s = s0 + h
+                dynamics(stage, uq, params, f)
+                path_eval(kind, path_params, coef, s, p, d1, d2)
+                a = 0.0
+                den = 0.0
+                for i in range(dim):
+                    a += f[pos[i]] * d1[i]
+                    den += d1[i] * d1[i] - (stage[pos[i]] - p[i]) * d2[i]
+                for i in range(n):
+                    k[j, i] = f[i] * (den / a)
+            x = x + (h / 6.0) * (k[0] + 2.0 * k[1] + 2.0 * k[2] + k[3])
         nodes[q + 1] = x
     return nodes, middles
 

@@ -1,0 +1,264 @@
+"""The proximal step (``TrustRegion(shape='proximal')``, ``ilc.step_rule = 'proximal'``) and
+the inner iterations on the path-domain model (``ilc.inner_iterations``,
+core/inner_iteration.py; docs/learning.md).
+
+The QP is checked against independent solutions: without active rows its step is
+``g / h`` clipped to the box (``g`` from a lifted matrix built column by column); with rows,
+against scipy's SLSQP on the same problem. The rollout is checked against scipy's
+``solve_ivp`` of the path dynamics, the compiled one against the Python one. The AWE runs
+check what the issue asks of a step rule: every box kept, no saw-tooth, the flown ratio
+near 1 (the model checked before the lap is flown), determinism.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.integrate import solve_ivp
+from scipy.optimize import minimize
+
+from flexilc.cases.awe import AWEParameters, build_awe_case, lap_metrics, trust_region
+from flexilc.config import config_from_dict
+from flexilc.core import (
+    ConfigurationError,
+    EconomicLP,
+    EconomicProblem,
+    ILCSettings,
+    LinearObjective,
+    TrustRegion,
+    run_laps,
+    waypoint_box,
+)
+from flexilc.core.inner_iteration import path_rollout
+from flexilc.core.path_dynamics import path_dynamics
+from flexilc.core.step_rule import StepController, proximal_reference_weight
+
+N, n, m = 30, 3, 1
+
+
+def _model(rng):
+    Ad = 0.97 * np.eye(n) + 0.03 * rng.standard_normal((N, n, n))
+    Bd = 0.1 * rng.standard_normal((N, n, m))
+    return Ad, Bd
+
+
+def _lifted(Ad, Bd):
+    """G (rows (q, state) for q = 0..N) by stepping eq. (15) with unit inputs."""
+    cols = []
+    for j in range(N * m):
+        du = np.zeros(N * m)
+        du[j] = 1.0
+        dx = [np.zeros(n)]
+        for q in range(N):
+            dx.append(Ad[q] @ dx[-1] + Bd[q] @ du.reshape(N, m)[q])
+        cols.append(np.array(dx).ravel())
+    return np.array(cols).T
+
+
+def _problem(constraints=(), limit=0.2):
+    objective = LinearObjective(state_weights=np.array([0.0, 0.0, 1.0]), sense="maximize")
+    return EconomicProblem(objective, constraints, du_limit=limit)
+
+
+# -- the proximal QP -----------------------------------------------------------------------
+
+def test_the_proximal_step_is_the_gradient_over_the_weight_clipped_to_the_box(rng):
+    Ad, Bd = _model(rng)
+    x_nom, u_nom = rng.standard_normal((N + 1, n)), rng.standard_normal((N, m))
+    lp = EconomicLP(_problem(), N, n, m)
+    G = _lifted(Ad, Bd)
+    g = (np.tile([0.0, 0.0, 1.0], N + 1) @ G)  # d(sum of state 2)/d du, independently
+    for h in (5.0, 50.0):
+        result = lp.solve(Ad, Bd, x_nom, u_nom, du_weight=h)
+        assert result.success
+        # HiGHS's QP solver stops at its own optimality tolerance: 1e-7 of a 0.2 step
+        assert_allclose(result.du.ravel(), np.clip(g / h, -0.2, 0.2), atol=2e-7)
+        # the reported objective is the linear model's change, without the penalty
+        assert result.objective == pytest.approx(g @ result.du.ravel(), rel=1e-9)
+    plain = lp.solve(Ad, Bd, x_nom, u_nom)  # the LP again, after a QP on the same model
+    assert_allclose(np.abs(plain.du), 0.2, atol=1e-12)  # bang-bang: every step at the box
+
+
+def test_the_proximal_step_with_active_rows_is_the_qp_optimum(rng):
+    Ad, Bd = _model(rng)
+    x_nom, u_nom = rng.standard_normal((N + 1, n)), rng.standard_normal((N, m))
+    G = _lifted(Ad, Bd)
+    c = np.tile([0.0, 0.0, 1.0], N + 1) @ G
+    # a box at s = 0.5 on states 0, 1 that the unconstrained step would leave
+    q = N // 2
+    free = np.clip(c / 5.0, -0.2, 0.2)
+    dx_free = (G @ free).reshape(N + 1, n)
+    centre = x_nom[q, :2] + 0.3 * dx_free[q, :2]
+    box = waypoint_box(q / N, centre, 0.02, (0, 1), name="wp")
+    lp = EconomicLP(_problem([box]), N, n, m)
+    result = lp.solve(Ad, Bd, x_nom, u_nom, du_weight=5.0)
+    assert result.success
+    rows = G.reshape(N + 1, n, N * m)[q, :2]
+    cons = [{"type": "ineq", "fun": lambda d, i=i, s=s: s * (centre[i] + s * 0.02
+                                                             - x_nom[q, i] - rows[i] @ d)}
+            for i in range(2) for s in (1.0, -1.0)]
+    ref = minimize(lambda d: -(c @ d) + 2.5 * d @ d, np.zeros(N * m),
+                   jac=lambda d: -c + 5.0 * d, bounds=[(-0.2, 0.2)] * (N * m),
+                   constraints=cons, method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
+    assert ref.success
+    # both solvers to ~1e-6 of a 0.2 step (SLSQP's and HiGHS's tolerances)
+    assert_allclose(result.du.ravel(), ref.x, atol=5e-6)
+    values = x_nom[q, :2] + rows @ result.du.ravel()
+    assert np.all(np.abs(values - centre) <= 0.02 + 1e-4)  # the QP's row tolerance
+
+
+def test_du_offset_bounds_the_whole_step(rng):
+    Ad, Bd = _model(rng)
+    x_nom, u_nom = rng.standard_normal((N + 1, n)), rng.standard_normal((N, m))
+    lp = EconomicLP(_problem(), N, n, m)
+    offset = rng.uniform(-0.15, 0.15, (N, m))
+    result = lp.solve(Ad, Bd, x_nom, u_nom, du_offset=offset)
+    total = offset + result.du
+    assert np.all(np.abs(total) <= 0.2 + 1e-12)
+    # a linear objective goes to the box of the whole step: |offset + du| = 0.2
+    assert_allclose(np.abs(total), 0.2, atol=1e-12)
+    with pytest.raises(ConfigurationError, match="du_offset"):
+        lp.solve(Ad, Bd, x_nom, u_nom, du_offset=np.zeros((N + 1, m)))
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ConfigurationError, match="du_weight"):
+            lp.solve(Ad, Bd, x_nom, u_nom, du_weight=bad)
+
+
+# -- the step rule -------------------------------------------------------------------------
+
+def test_the_reference_weight_gives_the_first_step_the_papers_length(rng):
+    g = rng.standard_normal((40, 2))
+    lim = np.array([0.02, 0.05])
+    h = proximal_reference_weight(g, lim)
+    assert h == pytest.approx(np.sqrt(np.mean((g * lim) ** 2)), rel=1e-12)
+    weight = h / lim ** 2  # per input, as StepController.proximal_weight
+    step = g / weight  # the unconstrained proximal step
+    # as long (scaled by the limits) as a step of du_limit at every path step
+    assert np.linalg.norm(step / lim) == pytest.approx(np.sqrt(g.size), rel=1e-12)
+    assert math.isnan(proximal_reference_weight(np.zeros((4, 1)), 0.1))
+    assert math.isnan(proximal_reference_weight(g, [0.1, 0.0]))
+
+
+def test_the_proximal_region_scale_is_bounded_below_only():
+    rule = TrustRegion(scale_min=1.0, scale_max=8.0, shape="proximal")
+    box = dataclasses.replace(rule, shape="box")
+    assert rule.next_scale(8.0, 1.0, math.nan) == 16.0 and box.next_scale(8.0, 1.0, 0) == 8.0
+    assert rule.next_scale(1.0, -3.0, math.nan) == 1.0
+    with pytest.raises(ConfigurationError, match="shape must be one of"):
+        TrustRegion(shape="ball")
+    ctl = StepController(rule, "maximize", [0, 1])
+    assert ctl.proximal and not StepController(box, "maximize", [0, 1]).proximal
+    calls = []
+    g = np.ones((10, 1))
+    w1 = ctl.proximal_weight(lambda: calls.append(1) or g, [0.5])
+    ctl.scale = 4.0
+    w4 = ctl.proximal_weight(lambda: calls.append(1) or g, [0.5])
+    assert calls == [1]  # h_ref from the first gradient only
+    assert_allclose(w1, [0.5 / 0.25]) and assert_allclose(w4, w1 / 4.0)
+
+
+# -- the rollout ---------------------------------------------------------------------------
+
+def test_path_rollout_is_the_path_dynamics_integrated():
+    case = build_awe_case(AWEParameters())
+    plant, path = case.ilc.plant, case.initial_reference.path
+    s_steps = case.ilc.s_steps
+    u = case.initial_reference.feedforward(s_steps)
+    x0 = np.array(case.initial_state, dtype=float)
+    ds = case.ilc.settings.ds
+    nodes, middles = path_rollout(plant, path, x0, u, ds)
+    python = path_rollout(dataclasses.replace(plant, compiled=None), path, x0, u, ds)
+    assert_allclose(nodes, python[0], rtol=0, atol=1e-12)  # one loop, compiled or not
+    assert_allclose(middles, python[1], rtol=0, atol=1e-12)
+
+    def rhs(s, x):
+        q = min(int(s / ds), len(u) - 1)
+        return path_dynamics(plant, path, x[None], u[q][None], np.array([s]))[0]
+
+    # a tight adaptive integration, restarted at every step (the input is held)
+    x, fine, mids = x0, [x0], []
+    for q in range(len(u)):
+        sol = solve_ivp(rhs, (q * ds, (q + 1) * ds), x, rtol=1e-11, atol=1e-11,
+                        dense_output=True)
+        mids.append(sol.sol((q + 0.5) * ds))
+        x = sol.y[:, -1]
+        fine.append(x)
+    # RK4 at 200 steps: the error of a 10 m/s lap stays below 1e-4 of its states
+    assert_allclose(nodes, np.array(fine), atol=1e-4)
+    assert_allclose(middles, np.array(mids), atol=1e-4)  # the Hermite middle
+
+
+# -- settings and configuration ------------------------------------------------------------
+
+def test_inner_iterations_settings_and_config():
+    assert ILCSettings().inner_iterations == 0
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ConfigurationError, match="inner_iterations must be an integer"):
+            ILCSettings(inner_iterations=bad)
+    with pytest.raises(ConfigurationError, match="needs start_deviation_model='open_loop'"):
+        ILCSettings(inner_iterations=2, start_deviation_model="closed_loop")
+    config = config_from_dict({"ilc": {"step_rule": "proximal", "inner_iterations": 3}})
+    assert config.ilc.inner_iterations == 3
+    rule = trust_region(config.params)
+    assert rule.shape == "proximal" and rule.scale_max == 8.0
+    assert trust_region(config_from_dict({"ilc": {"step_rule": "trust_region"}}).params
+                        ).shape == "box"
+    with pytest.raises(ConfigurationError, match="ilc.inner_iterations"):
+        config_from_dict({"ilc": {"inner_iterations": -2}})
+    with pytest.raises(ConfigurationError, match="step_du_min_deg <= du_lim_deg"):
+        config_from_dict({"ilc": {"step_rule": "proximal", "du_lim_deg": 16.0}})
+
+
+# -- the AWE case --------------------------------------------------------------------------
+
+def _run(laps, settings=None, **params):
+    case = build_awe_case(AWEParameters(**params), settings=settings)
+    result = run_laps(case.simulator, case.ilc, case.initial_reference, case.initial_state,
+                      laps)
+    assert result.error is None, result.error
+    return case, result, [lap_metrics(case, lap) for lap in result.laps]
+
+
+def test_proximal_steps_learn_faster_than_the_box_and_keep_every_box():
+    # measured 2026-12-15 (8 laps): box trust region 17.097 at lap 8, proximal 16.683
+    # (its first step is the paper's length, then it grows), proximal with 4 inner
+    # iterations 17.690; every box kept, every lap rose
+    _, _, box = _run(8, step_rule="trust_region")
+    _, result, rows = _run(8, ILCSettings(inner_iterations=4), step_rule="proximal")
+    ear = np.array([r.ear for r in rows])
+    assert np.all(np.diff(ear) > 0), ear
+    assert all(r.waypoints_inside == 4 and r.final_heading_inside for r in rows)
+    assert ear[-1] > box[-1].ear + 0.4  # +0.59 measured
+    updates = [lap.update for lap in result.laps]
+    for before, after in zip(updates, updates[1:], strict=False):
+        # the step was checked on the model before it was flown: it gains as predicted
+        flown = after.nominal_objective - before.nominal_objective
+        predicted = before.predicted_objective - before.nominal_objective
+        assert flown == pytest.approx(predicted, rel=0.1)
+        assert before.inner is not None and before.du_weight is not None  # a QP
+    assert sum(u.inner.accepted > 0 for u in updates) >= len(updates) - 1
+
+
+def test_the_inner_prediction_is_the_models_value_of_the_step():
+    case, result, _ = _run(3, ILCSettings(inner_iterations=3), step_rule="proximal")
+    update, lap = result.laps[-1].update, result.laps[-1]
+    ilc = case.ilc
+    path = lap.reference.path
+    x_k, u_k = update.state_nominal, update.input_nominal
+    ds = ilc.settings.ds
+    # independently: the model integrated with the input handed on, in difference form
+    base = path_rollout(ilc.plant, path, x_k[0], u_k, ds)[0]
+    moved = path_rollout(ilc.plant, path, x_k[0], u_k + update.lp.du, ds)[0]
+    value = ilc.objective_value(x_k + moved - base, u_k + update.lp.du)
+    assert update.predicted_objective == pytest.approx(value, rel=1e-12)
+    assert np.all(np.abs(update.lp.du) <= update.du_limit + 1e-9)  # the cap on the step
+
+
+def test_proximal_runs_are_deterministic():
+    runs = [_run(4, ILCSettings(inner_iterations=2), step_rule="proximal")[2]
+            for _ in range(2)]
+    assert [r.ear for r in runs[0]] == [r.ear for r in runs[1]]
