@@ -44,6 +44,7 @@ from .fixed_time import (
     run_fixed_time_laps,
 )
 from .ilc import FlexibleTimeILC, ILCSettings, ILCUpdate
+from .inner_iteration import InnerResult, inner_iterations, path_rollout
 from .lap import LapRecord, SparseLapWarning, reparameterize
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
 from .loop import MODES, LapResult, LapStart, RunResult, run_laps
@@ -91,7 +92,13 @@ from .simulate import (
     rk4_step,
     wrap_angle,
 )
-from .step_rule import STEP_RULES, StepDecision, TrustRegion, improvement_ratio
+from .step_rule import (
+    STEP_RULES,
+    StepDecision,
+    TrustRegion,
+    improvement_ratio,
+    proximal_reference_weight,
+)
 
 __all__ = [
     "FeedbackOnly", "FixedTimeILC", "FixedTimeSimulator", "NO_UPDATE", "TimeReference",
@@ -122,4 +129,5 @@ __all__ = [
     "OptimalLapProblem", "OptimalLapResult", "casadi_path", "guess_from_trajectory",
     "refine_solution", "require_casadi", "rk4_rollout", "solve_optimal_lap",
     "STEP_RULES", "StepDecision", "TrustRegion", "improvement_ratio",
+    "proximal_reference_weight", "InnerResult", "inner_iterations", "path_rollout",
 ]
