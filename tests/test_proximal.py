@@ -224,15 +224,15 @@ def _run(laps, settings=None, **params):
 
 
 def test_proximal_steps_learn_faster_than_the_box_and_keep_every_box():
-    # measured 2026-12-15 (8 laps): box trust region 17.097 at lap 8, proximal 16.683
-    # (its first step is the paper's length, then it grows), proximal with 4 inner
-    # iterations 17.690; every box kept, every lap rose
+    # measured 2026-12-15 (8 laps): box trust region 17.097 at lap 8, proximal with 4
+    # inner iterations 17.808; every box kept, every lap rose. The flown gain is within
+    # 10 % of the predicted one (measured: the ratio 0.999-1.003 on laps 2-8)
     _, _, box = _run(8, step_rule="trust_region")
     _, result, rows = _run(8, ILCSettings(inner_iterations=4), step_rule="proximal")
     ear = np.array([r.ear for r in rows])
     assert np.all(np.diff(ear) > 0), ear
     assert all(r.waypoints_inside == 4 and r.final_heading_inside for r in rows)
-    assert ear[-1] > box[-1].ear + 0.4  # +0.59 measured
+    assert ear[-1] > box[-1].ear + 0.4  # +0.71 measured
     updates = [lap.update for lap in result.laps]
     for before, after in zip(updates, updates[1:], strict=False):
         # the step was checked on the model before it was flown: it gains as predicted
@@ -262,3 +262,22 @@ def test_proximal_runs_are_deterministic():
     runs = [_run(4, ILCSettings(inner_iterations=2), step_rule="proximal")[2]
             for _ in range(2)]
     assert [r.ear for r in runs[0]] == [r.ear for r in runs[1]]
+
+
+def test_resume_goes_on_with_the_proximal_weight_where_it_was(tmp_path):
+    # the checkpoint keeps h_ref: without it the resumed run took its first step again
+    from flexilc.cli import main
+
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    rule = ["--set", 'ilc.step_rule="proximal"', "--set", "ilc.inner_iterations=2",
+            "--quiet"]
+    assert main(["run", "--laps", "5", "--out", str(whole), *rule]) == 0
+    assert main(["run", "--laps", "3", "--out", str(part), *rule]) == 0
+    assert main(["run", "--resume", str(part), "--laps", "5", "--quiet"]) == 0
+
+    def rows(folder):
+        header, *lines = (folder / "laps.csv").read_text().splitlines()
+        skip = header.split(",").index("update_ms")  # a wall time
+        return [[v for i, v in enumerate(line.split(",")) if i != skip] for line in lines]
+
+    assert rows(part) == rows(whole)
