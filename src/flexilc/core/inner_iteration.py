@@ -29,9 +29,13 @@ the cost of model integrations instead of laps: a trust-region SQP on the model.
 
 What is handed on is the last accepted step: ``du``, the linear prediction that the
 constraints hold on (the next reference path) and the model's value of the objective
-there (what the lap is predicted to gain, for the trust region's ratio). When no step is
-accepted, the last one tried, the smallest (not the first: on the turn-rate cap and
-corridor the first, refused by the model, flew a lap that lost 0.7 % EAR).
+there (what the lap is predicted to gain, for the trust region's ratio). A first step
+that predicts no gain (near the optimum: the step that puts the lap back inside its boxes)
+is handed on as it is. When every step tried was refused, the one the model gives the
+largest gain, if it gains at all, else no step (``du = 0``): handing on the refused first
+step flew, on the turn-rate cap and corridor, a lap that lost 0.71 % EAR, and with one
+inner iteration a run that fell from 94.5 % of the bound's gain at lap 30 to 84.5 % at
+lap 40.
 """
 
 from __future__ import annotations
@@ -181,14 +185,15 @@ class InnerResult:
     ----------
     lp : LPResult
         The last accepted solve, with ``du`` the whole step from ``u^k`` and ``dx`` the
-        linear prediction (below) minus ``x^k`` (if none was accepted: the last tried whose
-        model prediction is finite, else the first).
+        linear prediction (below) minus ``x^k``. If none was accepted: the first solve when
+        it predicted no gain; when steps were refused, the one of the largest model gain
+        above zero, else the first solve with ``du = 0``.
     predicted : ndarray, shape (N+1, n)
         The linear prediction of the last accepted step, about the point it was solved
         from: the constraints hold on it.
     model_value : float
-        The objective on the model's prediction of the whole step (NaN if no model
-        prediction was finite).
+        The objective on the model's prediction of the whole step (NaN when the first
+        solve, predicting no gain, is handed on unchecked).
     accepted, solves : int
         Steps accepted and solves made.
     factor : float
@@ -261,7 +266,7 @@ def inner_iterations(
     du = np.zeros_like(u_steps, dtype=float)
     x_c, mid_c = x_nodes, x_steps
     kept = InnerResult(first, x_nodes + first.dx, float("nan"), 0, 0, 1.0)
-    smallest = None  # the last step tried while none is accepted
+    best, refused = None, False  # the refused step of the largest model gain
     factor, step = 1.0, first
     for solves in range(1, iterations + 1):
         if solves > 1:  # about the current point, with the current factor
@@ -289,9 +294,10 @@ def inner_iterations(
             weights_try, value_try = evaluate(x_try, u_steps + du + d)
             ratio = sign * (value_try - value) / predicted_gain
             far = distance(x_try, linear)
-        if not kept.accepted and np.isfinite(ratio):
-            smallest = InnerResult(replace(step, du=d.copy(), dx=linear - x_nodes), linear,
-                                   value_try, 0, solves, factor)
+        if not kept.accepted and ratio > 0 and (
+                best is None or sign * (value_try - best.model_value) > 0):
+            best = InnerResult(replace(step, du=d.copy(), dx=linear - x_nodes), linear,
+                               value_try, 0, solves, factor)
         if ratio >= _ACCEPT and far <= position_tolerance:
             du = du + d
             x_c, mid_c = x_try, x_steps + (middles - base_middles)
@@ -301,11 +307,15 @@ def inner_iterations(
             if ratio > _GROW:
                 factor *= 2.0
         else:  # as the trust region between laps, at least halved
+            refused = True
             shrink = 1.0 / (2.0 * (1.0 - ratio)) if ratio < 1.0 else 1.0
             if far > position_tolerance:
                 shrink = min(shrink, float(np.sqrt(position_tolerance / far)))
             factor *= min(max(shrink, _SHRINK_MOST), 0.5)
-    if not kept.accepted and smallest is not None:
-        kept = smallest
+    if refused and not kept.accepted:  # the model's best refused step, or none
+        kept = best if best is not None else InnerResult(
+            replace(first, du=np.zeros_like(np.asarray(first.du)), dx=np.zeros_like(
+                first.dx), objective=0.0), x_nodes.copy(), value, 0, kept.solves, factor)
+        kept.solves = solves
     kept.factor = factor
     return kept
