@@ -281,3 +281,69 @@ def test_resume_goes_on_with_the_proximal_weight_where_it_was(tmp_path):
         return [[v for i, v in enumerate(line.split(",")) if i != skip] for line in lines]
 
     assert rows(part) == rows(whole)
+
+
+# -- the inner iterations' acceptance, on a synthetic model --------------------------------
+
+def _synthetic(monkeypatch, curvature):
+    """A 1-state model ``x_{q+1} = x_q + u_q - curvature u_q^2`` (``X(0) = 0``), the
+    objective the sum of x, and a solver that always proposes ``du = 0.5 factor``."""
+    import flexilc.core.inner_iteration as inner
+    from flexilc.core import LPResult
+
+    Ns = 4
+
+    def rollout(plant, path, x0, u, ds):
+        u = np.asarray(u, dtype=float).ravel()
+        nodes = np.concatenate([[0.0], np.cumsum(u - curvature * u ** 2)])[:, None]
+        return nodes + x0, 0.5 * (nodes[1:] + nodes[:-1]) + x0
+
+    monkeypatch.setattr(inner, "path_rollout", rollout)
+    monkeypatch.setattr(inner, "path_jacobians",
+                        lambda plant, path, x, u, s: (np.zeros((Ns, 1, 1)), np.ones((Ns, 1, 1))))
+
+    def result(du, dx):
+        return LPResult("Optimal", True, float(np.sum(dx)), du, dx, [], np.zeros(0),
+                        np.zeros(0), np.zeros(0))
+
+    def linear_step(factor):  # the linear model about u = du_c: slope 1 - 2 c du_c ~ 1
+        d = np.full((Ns, 1), 0.5 * factor)
+        return result(d, np.concatenate([[0.0], np.cumsum(d)])[:, None])
+
+    def solve(Ad, Bd, x, u, weights, offset, factor):
+        return linear_step(factor)
+
+    grid = np.linspace(0.0, 1.0, Ns + 1)
+    args = dict(plant=None, path=None, s_nodes=grid, s_steps=grid[:-1] + 0.125,
+                x_nodes=np.zeros((Ns + 1, 1)), x_steps=np.zeros((Ns, 1)),
+                u_steps=np.zeros((Ns, 1)), first=linear_step(1.0), solve=solve,
+                evaluate=lambda x, u: (None, float(np.sum(x))),
+                distance=lambda a, b: float(np.max(np.abs(a - b))), position_tolerance=np.inf)
+    return inner.inner_iterations, args
+
+
+def test_inner_steps_that_the_model_confirms_are_accepted_and_grow(monkeypatch):
+    run, args = _synthetic(monkeypatch, curvature=0.0)  # the linear model is exact
+    out = run(iterations=3, **args)
+    assert out.accepted == 3 and out.factor == 8.0  # rho_m = 1 > 3/4: doubled each time
+    assert_allclose(out.lp.du, 0.5 * (1 + 2 + 4))  # the whole step from u^k
+    # the model's value of the whole step: sum over the nodes of the cumulative input
+    assert out.model_value == pytest.approx(np.sum(np.cumsum(np.full(4, 3.5))))
+
+
+def test_refused_steps_hand_on_the_models_best_or_none(monkeypatch):
+    # curvature 100: every step tried loses (0.5, 0.125, 0.031: rho_m < 0, shrunk by 1/4
+    # each time), so no step is handed on
+    run, args = _synthetic(monkeypatch, curvature=100.0)
+    out = run(iterations=3, **args)
+    assert out.accepted == 0 and np.all(out.lp.du == 0) and np.all(out.predicted == 0)
+    assert out.factor < 1.0
+    # curvature 1.8: a step of 0.5 gains 0.05 a path step of 0.5 predicted (rho_m 0.1,
+    # refused), one of 0.25 gains 0.1375 (rho_m 0.55): the smaller one is accepted
+    run, args = _synthetic(monkeypatch, curvature=1.8)
+    out = run(iterations=3, **args)
+    assert out.accepted >= 1 and 0 < out.lp.du[0, 0] < 0.5
+    # one solve, refused, that gains a little: handed on as the model's best
+    out = run(iterations=1, **args)
+    assert out.accepted == 0 and out.lp.du[0, 0] == pytest.approx(0.5)
+    assert out.model_value == pytest.approx(np.sum(np.cumsum(np.full(4, 0.5 - 1.8 / 4))))
