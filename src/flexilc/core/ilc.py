@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from .discretization import zoh_discretize
 from .economic_lp import EconomicLP, EconomicProblem, LPResult
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
-from .inner_iteration import InnerResult, inner_iterations
+from .inner_iteration import InnerResult, inner_iterations, stage_points
 from .kernels import regrid_on_normals
 from .lap import LapRecord, interpolate, interpolation_weights
 from .lifting import adjoint_functionals, propagate
@@ -551,7 +551,7 @@ class FlexibleTimeILC:
                 dx0 = refined
             inner = None
             if settings.inner_iterations:
-                inner = self._inner(reference.path, x_nodes, x_steps, u_steps, lp, dx0,
+                inner = self._inner(lap, reference.path, x_nodes, x_steps, u_steps, lp, dx0,
                                     objective, u_feedforward, limit, weight, step_times)
                 lp, predicted = inner.lp, inner.predicted
                 raw_predicted, u_next = predicted, u_steps + lp.du
@@ -602,11 +602,23 @@ class FlexibleTimeILC:
             du_weight=weight, inner=inner,
         )
 
-    def _inner(self, path, x_nodes, x_steps, u_steps, first, dx0, objective, u_feedforward,
-               limit, weight, step_times) -> InnerResult:
+    def _inner(self, lap, path, x_nodes, x_steps, u_steps, first, dx0, objective,
+               u_feedforward, limit, weight, step_times) -> InnerResult:
         """:func:`inner_iterations` with this update's LP settings; ``dx0`` starts the
-        model's lap where the next lap starts."""
+        model's lap where the next lap starts. The model flies the input as the lap does:
+        the lap's applied input as recorded, and the next feedforward as it interpolates."""
         settings, plant = self.settings, self.plant
+        points = stage_points(settings.n_steps, settings.ds)
+        i, w = interpolation_weights(lap.path_position, points.ravel())
+        lap_inputs = interpolate(lap.input, i, w).reshape(points.shape + (plant.n_inputs,))
+
+        def flown_inputs(du):
+            if settings.feedforward_resolution > 1:
+                feedforward = self._fine_feedforward(lap, du)
+            else:
+                feedforward = Feedforward(u_steps + du, 0.5 * settings.ds, settings.ds,
+                                          settings.feedforward_interpolation)
+            return feedforward(points)
         pos = list(plant.position_indices)
         rule = self.step.rule
         tolerance = math.inf if rule is None else rule.position_tolerance
@@ -640,7 +652,7 @@ class FlexibleTimeILC:
         return inner_iterations(plant, path, self.s_nodes, self.s_steps, x_nodes, x_steps,
                                 u_steps, first, settings.inner_iterations, solve, evaluate,
                                 distance, tolerance, self.problem.objective.sense, start,
-                                settings.linearization)
+                                settings.linearization, flown_inputs, lap_inputs)
 
     def _solve_step(self, weight, limit, *args, factor: float = 1.0, **kwargs) -> LPResult:
         """``self.lp.solve`` with a proximal ``weight`` (None: the LP) and the box

@@ -25,13 +25,17 @@ the cost of model integrations instead of laps: a trust-region SQP on the model.
    ``sqrt(tolerance / distance)``, whichever is smaller, within [1/4, 1/2], and solve
    again. The factor divides a proximal weight (and, below 1, scales its cap) or
    multiplies a box limit.
-4. Stop after ``iterations`` solves or when a step predicts no gain.
+4. Stop after ``iterations`` solves or when a step predicts no gain after one was
+   accepted or refused. A first step that predicts none (near the optimum the QP may
+   only put the lap back inside its boxes, at a small cost) is followed by one 4 times
+   longer: without that, a proximal run stalled for 50 laps while re-flying its input
+   lost 0.02 % EAR a lap.
 
 What is handed on is the last accepted step: ``du``, the linear prediction that the
 constraints hold on (the next reference path) and the model's value of the objective
-there (what the lap is predicted to gain, for the trust region's ratio). A first step
-that predicts no gain (near the optimum: the step that puts the lap back inside its boxes)
-is handed on as it is. When every step tried was refused, the one the model gives the
+there (what the lap is predicted to gain, for the trust region's ratio). If no longer step
+gains either, the first step is handed on as it is (it puts the lap back inside its
+boxes). When every step tried was refused, the one the model gives the
 largest gain, if it gains at all, else no step (``du = 0``): handing on the refused first
 step flew, on the turn-rate cap and corridor, a lap that lost 0.71 % EAR, and with one
 inner iteration a run that fell from 94.5 % of the bound's gain at lap 30 to 84.5 % at
@@ -55,7 +59,8 @@ from .path_dynamics import path_dynamics, path_jacobians
 from .paths import Path
 from .plant import Plant
 
-__all__ = ["path_rollout", "inner_iterations", "InnerResult", "ROLLOUT_SUBSTEPS"]
+__all__ = ["path_rollout", "stage_points", "inner_iterations", "InnerResult",
+           "ROLLOUT_SUBSTEPS"]
 
 ROLLOUT_SUBSTEPS = 4  # Runge-Kutta steps a path step (even: the middle is a node of them)
 
@@ -63,17 +68,40 @@ ROLLOUT_SUBSTEPS = 4  # Runge-Kutta steps a path step (even: the middle is a nod
 # (the usual trust-region thresholds)
 _ACCEPT, _GROW = 0.25, 0.75
 _SHRINK_MOST = 0.25  # the smallest factor by which a refused step shrinks
+_LONGER = 4.0  # how much longer the next step when one predicts no gain
+
+
+def stage_points(n_steps: int, ds: float) -> NDArray[np.float64]:
+    """The path positions at which :func:`path_rollout` evaluates the input.
+
+    Parameters
+    ----------
+    n_steps : int
+        N, the path steps.
+    ds : float
+        Path step.
+
+    Returns
+    -------
+    ndarray, shape (N, ROLLOUT_SUBSTEPS, 3)
+        For each Runge-Kutta step of each path step: its start, middle and end.
+    """
+    h = ds / ROLLOUT_SUBSTEPS
+    start = (np.arange(n_steps)[:, None] * ds + np.arange(ROLLOUT_SUBSTEPS)[None] * h)
+    return start[:, :, None] + np.array([0.0, 0.5, 1.0]) * h
 
 
 def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
-                 input_steps: NDArray[np.float64], ds: float
+                 input_steps: NDArray[np.float64], ds: float,
+                 stage_inputs: NDArray[np.float64] | None = None,
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Integrate the path-domain model (eq. 5) over the path grid with held inputs.
+    """Integrate the path-domain model (eq. 5) over the path grid.
 
     Classical Runge-Kutta, :data:`ROLLOUT_SUBSTEPS` steps per path step ``[q ds, (q + 1)
-    ds)`` with the step's input held (the zero-order hold of eqs. 13-14). One stage set a
-    path step was not enough: the kite's heading lag (tau_psi = 0.1 s) is about a path
-    step, and its error was 3e-4 rad over the lap against a tight adaptive integration.
+    ds)``, with the step's input held (the zero-order hold of eqs. 13-14) or, given
+    ``stage_inputs``, the input as it is flown at each stage. One stage set a path step was
+    not enough: the kite's heading lag (tau_psi = 0.1 s) is about a path step, and its
+    error was 3e-4 rad over the lap against a tight adaptive integration.
 
     Parameters
     ----------
@@ -84,9 +112,12 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
     x0 : ndarray, shape (n,)
         State at s = 0.
     input_steps : ndarray, shape (N, m)
-        Inputs on the path steps.
+        Inputs on the path steps (held over each; unused with ``stage_inputs``).
     ds : float
         Path step.
+    stage_inputs : ndarray, shape (N, ROLLOUT_SUBSTEPS, 3, m), optional
+        The input at each Runge-Kutta step's start, middle and end (at
+        :func:`stage_points`), e.g. a feedforward as the lap will interpolate it.
 
     Returns
     -------
@@ -96,33 +127,36 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
     middles : ndarray, shape (N, n)
         States at ``(q + 1/2) ds``.
     """
-    u = np.ascontiguousarray(input_steps, dtype=float)
+    if stage_inputs is None:  # held over each path step
+        u_held = np.asarray(input_steps, dtype=float)
+        stage_inputs = np.broadcast_to(u_held[:, None, None, :],
+                                       (len(u_held), ROLLOUT_SUBSTEPS, 3, u_held.shape[1]))
+    u = np.ascontiguousarray(stage_inputs, dtype=float)
     if plant.compiled is not None:  # the same loop compiled, about 1 ms a lap
         kind, params, coef = path.kernel_spec()
         return _rollout_kernel(plant.compiled.dynamics_pointer, plant.compiled.params,
                                int(kind), np.ascontiguousarray(params, dtype=float),
                                np.ascontiguousarray(coef, dtype=float),
                                np.asarray(plant.position_indices, dtype=np.intp),
-                               np.ascontiguousarray(x0, dtype=float), u, float(ds),
-                               ROLLOUT_SUBSTEPS)
+                               np.ascontiguousarray(x0, dtype=float), u, float(ds))
     N = len(u)
     nodes = np.empty((N + 1, len(x0)))
     middles = np.empty((N, len(x0)))
     x = nodes[0] = np.asarray(x0, dtype=float)
     h = float(ds) / ROLLOUT_SUBSTEPS
 
-    def g(state, s, q):
-        return path_dynamics(plant, path, state[None], u[q][None], np.array([s]))[0]
+    def g(state, s, ui):
+        return path_dynamics(plant, path, state[None], ui[None], np.array([s]))[0]
 
     for q in range(N):
         for j in range(ROLLOUT_SUBSTEPS):
             if 2 * j == ROLLOUT_SUBSTEPS:
                 middles[q] = x
             s = q * ds + j * h
-            k1 = g(x, s, q)
-            k2 = g(x + 0.5 * h * k1, s + 0.5 * h, q)
-            k3 = g(x + 0.5 * h * k2, s + 0.5 * h, q)
-            k4 = g(x + h * k3, s + h, q)
+            k1 = g(x, s, u[q, j, 0])
+            k2 = g(x + 0.5 * h * k1, s + 0.5 * h, u[q, j, 1])
+            k3 = g(x + 0.5 * h * k2, s + 0.5 * h, u[q, j, 1])
+            k4 = g(x + h * k3, s + h, u[q, j, 2])
             x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         nodes[q + 1] = x
     return nodes, middles
@@ -130,13 +164,13 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
 
 @typed_kernel(types.UniTuple(types.float64[:, ::1], 2)(
     DynamicsFunction, types.float64[::1], types.int64, types.float64[::1],
-    types.float64[:, :, ::1], types.intp[::1], types.float64[::1], types.float64[:, ::1],
-    types.float64, types.int64), error_model="numpy")
-def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds, substeps
+    types.float64[:, :, ::1], types.intp[::1], types.float64[::1],
+    types.float64[:, :, :, ::1], types.float64), error_model="numpy")
+def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds
                     ):  # pragma: no cover - compiled
     """:func:`path_rollout` for a plant of kernels: the same stages, eq. (5) as in
     :func:`~flexilc.core.path_dynamics.path_dynamics`."""
-    N, n = u.shape[0], x0.shape[0]
+    N, substeps, n = u.shape[0], u.shape[1], x0.shape[0]
     dim = pos.shape[0]
     nodes = np.empty((N + 1, n))
     middles = np.empty((N, n))
@@ -147,8 +181,8 @@ def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds, s
     x = x0.copy()
     nodes[0] = x
     h = ds / substeps
+    uq = np.empty(u.shape[3])
     for q in range(N):
-        uq = u[q].copy()
         for sub in range(substeps):
             if 2 * sub == substeps:
                 middles[q] = x
@@ -157,12 +191,15 @@ def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds, s
                 if j == 0:
                     stage[:] = x
                     s = s0
+                    uq[:] = u[q, sub, 0]
                 elif j < 3:
                     stage[:] = x + 0.5 * h * k[j - 1]
                     s = s0 + 0.5 * h
+                    uq[:] = u[q, sub, 1]
                 else:
                     stage[:] = x + h * k[2]
                     s = s0 + h
+                    uq[:] = u[q, sub, 2]
                 dynamics(stage, uq, params, f)
                 path_eval(kind, path_params, coef, s, p, d1, d2)
                 a = 0.0
@@ -215,6 +252,8 @@ def inner_iterations(
     evaluate: Callable[[NDArray, NDArray], tuple[tuple | None, float]],
     distance: Callable[[NDArray, NDArray], float], position_tolerance: float,
     sense: str = "maximize", start: NDArray | None = None, linearization: str = "midpoint",
+    flown_inputs: Callable[[NDArray], NDArray] | None = None,
+    lap_inputs: NDArray | None = None,
 ) -> InnerResult:
     """Trust-region SQP iterations of an update on the path-domain model (module docstring).
 
@@ -253,6 +292,13 @@ def inner_iterations(
         Where the next lap starts (continuous operation); default ``x_nodes[0]``.
     linearization : {'midpoint', 'node'}
         Where each step's A, B are evaluated (:class:`ILCSettings`).
+    flown_inputs : callable, optional
+        ``du -> stage inputs`` (:func:`path_rollout`): the input the next lap will apply
+        for the step ``du``, as its feedforward interpolates it. With ``lap_inputs`` (the
+        lap's applied input at the same points) the model sees what re-flying an input
+        costs (module docstring); without, both are held over each path step.
+    lap_inputs : ndarray, shape (N, ROLLOUT_SUBSTEPS, 3, m), optional
+        See ``flown_inputs``.
 
     Returns
     -------
@@ -261,7 +307,8 @@ def inner_iterations(
     sign = 1.0 if sense == "maximize" else -1.0
     ds = float(s_nodes[1] - s_nodes[0])
     x_start = x_nodes[0] if start is None else np.asarray(start, dtype=float)
-    base_nodes, base_middles = path_rollout(plant, path, x_nodes[0], u_steps, ds)
+    flown = (lambda du: None) if flown_inputs is None else flown_inputs
+    base_nodes, base_middles = path_rollout(plant, path, x_nodes[0], u_steps, ds, lap_inputs)
     weights, value = evaluate(x_nodes, u_steps)
     du = np.zeros_like(u_steps, dtype=float)
     x_c, mid_c = x_nodes, x_steps
@@ -284,10 +331,16 @@ def inner_iterations(
         kept.solves = solves
         predicted_gain = sign * step.objective
         if not predicted_gain > 1e-12 * (1.0 + abs(value)):
-            break  # nothing left to gain about this point
+            if kept.accepted or refused:
+                break  # nothing left to gain about this point
+            # the step predicts no gain (near the optimum, it only puts the lap back inside
+            # its boxes): a longer one may, and the model checks it before it is flown
+            factor *= _LONGER
+            continue
         d = np.asarray(step.du, dtype=float).reshape(du.shape)
         linear = x_c + step.dx
-        nodes, middles = path_rollout(plant, path, x_start, u_steps + du + d, ds)
+        nodes, middles = path_rollout(plant, path, x_start, u_steps + du + d, ds,
+                                      flown(du + d))
         x_try = x_nodes + (nodes - base_nodes)
         ratio, far = -np.inf, np.inf
         if np.isfinite(x_try).all() and np.isfinite(middles).all():
