@@ -250,9 +250,18 @@ def test_the_inner_prediction_is_the_models_value_of_the_step():
     path = lap.reference.path
     x_k, u_k = update.state_nominal, update.input_nominal
     ds = ilc.settings.ds
-    # independently: the model integrated with the input handed on, in difference form
-    base = path_rollout(ilc.plant, path, x_k[0], u_k, ds)[0]
-    moved = path_rollout(ilc.plant, path, x_k[0], u_k + update.lp.du, ds)[0]
+    # independently: the model flying the lap's recorded input and u^k + du as the next
+    # feedforward interpolates it, in difference form (the feedforward handed on is that
+    # one re-gridded onto the path's normals: 3e-6 of the objective apart)
+    from flexilc.core import Feedforward
+    from flexilc.core.inner_iteration import stage_points
+
+    points = stage_points(len(u_k), ds)
+    rec = lap.trajectory
+    flown = np.interp(points, rec.path_position, rec.input[:, 0])[..., None]
+    base = path_rollout(ilc.plant, path, x_k[0], u_k, ds, flown)[0]
+    next_ff = Feedforward(u_k + update.lp.du, 0.5 * ds, ds, "linear")
+    moved = path_rollout(ilc.plant, path, x_k[0], u_k, ds, next_ff(points))[0]
     value = ilc.objective_value(x_k + moved - base, u_k + update.lp.du)
     assert update.predicted_objective == pytest.approx(value, rel=1e-12)
     assert np.all(np.abs(update.lp.du) <= update.du_limit + 1e-9)  # the cap on the step
@@ -293,7 +302,7 @@ def _synthetic(monkeypatch, curvature):
 
     Ns = 4
 
-    def rollout(plant, path, x0, u, ds):
+    def rollout(plant, path, x0, u, ds, stage_inputs=None):
         u = np.asarray(u, dtype=float).ravel()
         nodes = np.concatenate([[0.0], np.cumsum(u - curvature * u ** 2)])[:, None]
         return nodes + x0, 0.5 * (nodes[1:] + nodes[:-1]) + x0
@@ -347,3 +356,21 @@ def test_refused_steps_hand_on_the_models_best_or_none(monkeypatch):
     out = run(iterations=1, **args)
     assert out.accepted == 0 and out.lp.du[0, 0] == pytest.approx(0.5)
     assert out.model_value == pytest.approx(np.sum(np.cumsum(np.full(4, 0.5 - 1.8 / 4))))
+
+
+def test_a_step_that_predicts_no_gain_is_followed_by_a_longer_one(monkeypatch):
+    from flexilc.core import LPResult
+
+    run, args = _synthetic(monkeypatch, curvature=0.0)
+
+    def solve(Ad, Bd, x, u, weights, offset, factor):  # a gain only from 4 times longer
+        d = np.full((4, 1), 0.5 * factor if factor >= 4 else 0.0)
+        dx = np.concatenate([[0.0], np.cumsum(d)])[:, None]
+        return LPResult("Optimal", True, float(np.sum(dx)), d, dx, [], np.zeros(0),
+                        np.zeros(0), np.zeros(0))
+
+    args["solve"], args["first"] = solve, solve(None, None, None, None, None, None, 1.0)
+    out = run(iterations=2, **args)
+    assert out.accepted == 1 and out.lp.du[0, 0] == pytest.approx(2.0)
+    out = run(iterations=1, **args)  # no second solve: the first, no step, is handed on
+    assert out.accepted == 0 and np.all(out.lp.du == 0)
