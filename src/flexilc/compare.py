@@ -9,7 +9,7 @@ Each method and mode is one run folder under ``DIR/runs/<method>-<mode>/``, flow
 * ``flexible_time_trust_region`` -- the same with ``ilc.step_rule = 'trust_region'``, when
   this build has that key;
 * ``flexible_time_proximal`` -- the same with ``ilc.step_rule = 'proximal'`` and
-  ``ilc.inner_iterations = 4`` (each step in proportion to its gain, checked and
+  ``ilc.inner_iterations = 6`` (each step in proportion to its gain, checked and
   re-solved on the path-domain model before it is flown; docs/learning.md), when this
   build has those keys;
 * ``feedback_only`` -- no learning: every lap flies the nominal reference;
@@ -49,9 +49,9 @@ COLUMNS = ("method", "mode", "constraints", "laps", "ear_first", "ear_last",
 _CONSTRAINT_KEYS = ("corridor_m", "corridor_s", "turn_rate_max_rad_s", "speed_min_mps")
 LEARNING = ("flexible_time", "flexible_time_trust_region", "flexible_time_proximal",
             "fixed_time")
-# the proximal row's inner iterations: 4 reached 95.2 % of the discrete bound's gain at lap
-# 20 in 40 ms an update, 6 and 8 95.3-95.4 % in 3-8 times the time (docs/learning.md)
-_PROXIMAL_INNER = 4
+# the proximal row's inner iterations: 3, 4 and 6 reached 94.8, 95.2 and 95.5 % of the
+# discrete bound's gain at lap 20 (docs/learning.md); 6 for the margin to the 95 % target
+_PROXIMAL_INNER = 6
 _SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")  # IPOPT's return statuses
 
 
