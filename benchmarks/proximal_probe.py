@@ -11,6 +11,10 @@ predicted by the linear model, by the path-domain model integrated with the same
 (``path_rollout``, in difference form) and flown.
 
     python benchmarks/proximal_probe.py --laps 12
+
+For the rows with inner iterations the first column is what the update predicts (the
+model flying the next feedforward as interpolated, the value the trust region measures
+the lap against).
 """
 
 from __future__ import annotations
@@ -65,7 +69,7 @@ def main() -> None:
         print(f"box |du| <= {du:g} deg: {lin:+.3f} {model:+.3f} {flown:+.3f} "
               f"{flown / lin:+.2f}")
     for scale in (4.0, 16.0, 32.0, 64.0):
-        for inner in (0, 4):
+        for inner in (0, 6):
             probe = _case({"step_rule": "proximal"})
             ilc = probe.ilc
             ilc.settings = dataclasses.replace(ilc.settings, inner_iterations=inner)
@@ -73,7 +77,7 @@ def main() -> None:
             ilc.step.scale, ilc.step.last = scale, None
             update = ilc.update(lap.trajectory, lap.reference, x0)
             lin, model, flown = _fly(probe, judge, update, lap, x0)
-            if inner:  # the step's linear prediction is about the last inner point
+            if inner:  # what the update predicts: the model flying the next feedforward
                 lin = update.predicted_objective - update.nominal_objective
             weight = float(update.du_weight[0]) if update.du_weight is not None else math.nan
             print(f"proximal h = {weight:7.2f} /rad^2, {inner} inner: {lin:+.3f} "
