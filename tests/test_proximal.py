@@ -5,9 +5,10 @@ core/inner_iteration.py; docs/learning.md).
 The QP is checked against independent solutions: without active rows its step is
 ``g / h`` clipped to the box (``g`` from a lifted matrix built column by column); with rows,
 against scipy's SLSQP on the same problem. The rollout is checked against scipy's
-``solve_ivp`` of the path dynamics, the compiled one against the Python one. The AWE runs
-check what the issue asks of a step rule: every box kept, no saw-tooth, the flown ratio
-near 1 (the model checked before the lap is flown), determinism.
+``solve_ivp`` of the path dynamics, the compiled one against the Python one. The inner
+iterations' acceptance is checked on a synthetic model whose answers are worked out by hand.
+The AWE runs check what the issue asks of a step rule: every box kept, no saw-tooth, the
+flown ratio near 1 (the model checked before the lap is flown), determinism.
 """
 
 from __future__ import annotations
