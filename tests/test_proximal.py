@@ -386,3 +386,18 @@ def test_a_step_the_model_flies_past_a_node_row_is_refused(monkeypatch):
     assert out.accepted == 1 and out.lp.du[0, 0] == pytest.approx(0.125)
     out = run(iterations=1, **args)  # the only step refused: none is handed on
     assert out.accepted == 0 and np.all(out.lp.du == 0)
+
+
+def test_with_node_rows_the_update_takes_the_box_step():
+    # the turn-rate cap and corridor: the proximal step lost 1.0 % EAR in one lap there,
+    # and with inner iterations the flown laps passed the cap (docs/learning.md)
+    case, result, rows = _run(2, ILCSettings(inner_iterations=4), step_rule="proximal",
+                              objective="ear", corridor_m=5.0, turn_rate_max_rad_s=2.0)
+    assert case.ilc.node_rows_use_box and case.ilc.step.rule.shape == "box"
+    assert all(lap.update.inner is None and lap.update.du_weight is None
+               for lap in result.laps)
+    box, _, box_rows = _run(2, step_rule="trust_region", objective="ear", corridor_m=5.0,
+                            turn_rate_max_rad_s=2.0)
+    assert [r.ear for r in rows] == [r.ear for r in box_rows]  # the same laps as the box
+    plain, _, _ = _run(1, ILCSettings(inner_iterations=4), step_rule="proximal")
+    assert not plain.ilc.node_rows_use_box

@@ -24,6 +24,7 @@ the feedforward stores it. Over 25 AWE laps neither predicted the next lap clear
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -120,7 +121,8 @@ class ILCSettings:
         (:mod:`flexilc.core.inner_iteration`): the model is integrated with the step found,
         linearised about that prediction and the LP (or QP) solved again for the whole
         step, this many times at most. 0 (default, the paper): the step of the model
-        linearised about the lap flown. Needs ``start_deviation_model='open_loop'``.
+        linearised about the lap flown. Needs ``start_deviation_model='open_loop'``. Not
+        used when the problem has node rows (:attr:`FlexibleTimeILC.node_rows_use_box`).
     """
 
     ds: float = 0.005
@@ -296,7 +298,16 @@ class FlexibleTimeILC:
         ``start_deviation_model='closed_loop'``.
     step_rule : TrustRegion, optional
         How the input-change limit changes from lap to lap (:mod:`flexilc.core.step_rule`);
-        None (default) keeps the problem's ``du_limit`` on every lap, as the paper.
+        None (default) keeps the problem's ``du_limit`` on every lap, as the paper. A
+        region of shape 'proximal' is used as a box when the problem has node rows
+        (``node_rows_use_box``).
+
+    Attributes
+    ----------
+    node_rows_use_box : bool
+        True when the problem has node rows (a corridor, state and input rows, an input
+        rate) and a proximal region or inner iterations were asked for: the update then
+        takes the box trust region's step and no inner iterations (docs/learning.md).
 
     Examples
     --------
@@ -336,6 +347,16 @@ class FlexibleTimeILC:
                                                                         dtype=float))):
             raise ConfigurationError("a TrustRegion scales the problem's du_limit: it must "
                                      "be finite")
+        # with node rows (a turn-rate cap, a corridor, an input rate) the proximal step and
+        # the inner iterations are not used: on the AWE cap and corridor the proximal step
+        # lost 1.0 % EAR in one lap, and with inner iterations the flown laps passed the cap
+        # (2.10-2.14 rad/s at the start) where the model's prediction kept it, until an LP
+        # was infeasible (docs/learning.md); the box trust region keeps them
+        proximal = step_rule is not None and step_rule.shape == "proximal"
+        self.node_rows_use_box = bool(self.lp.n_node_rows) and (
+            proximal or self.settings.inner_iterations > 0)
+        if self.node_rows_use_box and proximal:
+            step_rule = dataclasses.replace(step_rule, shape="box")
         self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
         self.qp_fallbacks = 0  # proximal solves HiGHS failed, taken as box steps instead
         # pay for loading compiled kernels now, not at the end of the first lap (~40 ms)
@@ -550,7 +571,7 @@ class FlexibleTimeILC:
                     break
                 dx0 = refined
             inner = None
-            if settings.inner_iterations:
+            if settings.inner_iterations and not self.node_rows_use_box:
                 inner = self._inner(lap, reference.path, x_nodes, x_steps, u_steps, lp, dx0,
                                     objective, u_feedforward, limit, weight, step_times)
                 lp, predicted = inner.lp, inner.predicted

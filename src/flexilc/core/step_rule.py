@@ -40,8 +40,10 @@ gain it buys. The weight is ``h = h_ref / scale``, ``h_ref = rms(g^1 du_limit)``
 the first step has the Euclidean length of the paper's first step (every step at
 ``du_limit``); the scale (bounded below by ``scale_min`` only) then follows the same
 ratio and position rules (along the QP's direction the step is proportional to
-``1 / h``). Measured on the AWE case at lap 15 (docs/learning.md): the best box step gains
-1.38 in the objective flown, the proximal step 3.89.
+``1 / h``). :class:`FlexibleTimeILC` uses a proximal region as a box when the problem has
+node rows (``node_rows_use_box``). Measured on the AWE case from lap 12
+(benchmarks/proximal_probe.py, docs/learning.md): the best box step gained 4.72 in the
+objective flown, the best proximal step 6.54.
 """
 
 from __future__ import annotations

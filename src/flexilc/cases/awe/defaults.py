@@ -146,7 +146,9 @@ class AWEParameters:
         the same trust region as the weight of a proximal term ``|du / du_lim|^2`` in the
         update (a QP; the first step as long as the paper's, in the Euclidean norm), each
         step in proportion to what it gains, with ``|du| <= step_du_max_deg`` as a cap
-        (``TrustRegion(shape='proximal')``, docs/learning.md).
+        (``TrustRegion(shape='proximal')``, docs/learning.md). With a corridor, a
+        turn-rate cap, a speed floor or an input rate (node rows) the update takes the
+        box trust region's step instead (``FlexibleTimeILC.node_rows_use_box``).
     step_du_min_deg, step_du_max_deg : float
         Bounds of the trust region's limit (deg, default 1 and 8); ``step_du_min_deg <=
         du_lim_deg <= step_du_max_deg``. A cap of 16 deg learned as fast (94.0 against
