@@ -377,17 +377,6 @@ def test_a_step_that_predicts_no_gain_is_followed_by_a_longer_one(monkeypatch):
     assert out.accepted == 0 and np.all(out.lp.du == 0)
 
 
-def test_a_step_the_model_flies_past_a_node_row_is_refused(monkeypatch):
-    run, args = _synthetic(monkeypatch, curvature=0.0)
-    # a "turn-rate cap" on the input: a model lap with |u| above 0.3 misses it
-    args["row_violation"] = lambda x, u: float(max(np.max(np.abs(u)) - 0.3, 0.0))
-    out = run(iterations=2, **args)
-    # 0.5 refused (shrunk by 1/4), 0.125 accepted: never a step past the row
-    assert out.accepted == 1 and out.lp.du[0, 0] == pytest.approx(0.125)
-    out = run(iterations=1, **args)  # the only step refused: none is handed on
-    assert out.accepted == 0 and np.all(out.lp.du == 0)
-
-
 def test_with_node_rows_the_update_takes_the_box_step():
     # the turn-rate cap and corridor: the proximal step lost 1.0 % EAR in one lap there,
     # and with inner iterations the flown laps passed the cap (docs/learning.md)

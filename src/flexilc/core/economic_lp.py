@@ -979,30 +979,6 @@ class EconomicLP:
         return self._solve_condensed(Ad, Bd, x_nominal, u_nominal, dx0, method, u_feedforward,
                                      Ad_free)
 
-    def node_row_violation(self, x_nodes: NDArray[np.float64],
-                           u_steps: NDArray[np.float64]) -> float:
-        """How far a lap misses the node rows (corridor, state and input rows, input rate)
-        as the last solve built them.
-
-        Parameters
-        ----------
-        x_nodes : ndarray, shape (N+1, n)
-            Absolute states at the grid nodes (e.g. a model's prediction of the next lap).
-        u_steps : ndarray, shape (N, m)
-            Absolute inputs on the path steps.
-
-        Returns
-        -------
-        float
-            The largest miss, in each row's unit (0 when all hold or there are none).
-        """
-        if not self.n_node_rows:
-            return 0.0
-        values = self._node_offset(np.asarray(x_nodes, dtype=float),
-                                   np.asarray(u_steps, dtype=float))
-        miss = np.maximum(self._node_lower - values, values - self._node_upper)
-        return float(max(np.max(miss), 0.0))
-
     def _input_columns(self, u_nominal, u_feedforward):
         """Bounds of the du columns (eq. 26, absolute input bounds, feedforward change)."""
         m = self.n_inputs

@@ -673,8 +673,7 @@ class FlexibleTimeILC:
         return inner_iterations(plant, path, self.s_nodes, self.s_steps, x_nodes, x_steps,
                                 u_steps, first, settings.inner_iterations, solve, evaluate,
                                 distance, tolerance, self.problem.objective.sense, start,
-                                settings.linearization, flown_inputs, lap_inputs,
-                                self.lp.node_row_violation if self.lp.n_node_rows else None)
+                                settings.linearization, flown_inputs, lap_inputs)
 
     def _solve_step(self, weight, limit, *args, factor: float = 1.0, **kwargs) -> LPResult:
         """``self.lp.solve`` with a proximal ``weight`` (None: the LP) and the box

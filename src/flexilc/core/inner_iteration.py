@@ -19,8 +19,7 @@ the cost of model integrations instead of laps: a trust-region SQP on the model.
 3. ``rho_m`` = the objective's change on ``x_try`` over the change the linear step
    predicted. Accept the step (``du += d``, ``x_c = x_try``) if ``rho_m >= 1/4`` and the
    model's positions stay within the trust region's ``position_tolerance`` of the linear
-   prediction (the next reference path, on which the constraints hold) and its node rows
-   (a turn-rate cap, a corridor) are missed by no more than on the lap flown; then double
+   prediction (the next reference path, on which the constraints hold); then double
    the step factor if ``rho_m > 3/4``. Otherwise scale the factor as the trust region
    does between laps (:class:`~flexilc.core.TrustRegion`): by ``1 / (2 (1 - rho_m))`` or
    ``sqrt(tolerance / distance)``, whichever is smaller, within [1/4, 1/2], and solve
@@ -255,7 +254,6 @@ def inner_iterations(
     sense: str = "maximize", start: NDArray | None = None, linearization: str = "midpoint",
     flown_inputs: Callable[[NDArray], NDArray] | None = None,
     lap_inputs: NDArray | None = None,
-    row_violation: Callable[[NDArray, NDArray], float] | None = None,
 ) -> InnerResult:
     """Trust-region SQP iterations of an update on the path-domain model (module docstring).
 
@@ -301,10 +299,6 @@ def inner_iterations(
         costs (module docstring); without, both are held over each path step.
     lap_inputs : ndarray, shape (N, ROLLOUT_SUBSTEPS, 3, m), optional
         See ``flown_inputs``.
-    row_violation : callable, optional
-        ``(x_nodes, u_steps) -> float``: how far a lap misses the node rows (a turn-rate
-        cap, a corridor). A step whose model prediction misses them by more than the lap
-        flown does is refused, and is not handed on.
 
     Returns
     -------
@@ -316,9 +310,7 @@ def inner_iterations(
     flown = (lambda du: None) if flown_inputs is None else flown_inputs
     base_nodes, base_middles = path_rollout(plant, path, x_nodes[0], u_steps, ds, lap_inputs)
     weights, value = evaluate(x_nodes, u_steps)
-    # the node rows' miss that a step may keep: the lap flown's (the rows' margins, e.g.
-    # turn_rate_margin_rad_s, are where a flown lap may be and the LP is not)
-    allowed = 0.0 if row_violation is None else row_violation(x_nodes, u_steps) + 1e-9
+
     du = np.zeros_like(u_steps, dtype=float)
     x_c, mid_c = x_nodes, x_steps
     kept = InnerResult(first, x_nodes + first.dx, float("nan"), 0, 0, 1.0)
@@ -356,8 +348,6 @@ def inner_iterations(
             weights_try, value_try = evaluate(x_try, u_steps + du + d)
             ratio = sign * (value_try - value) / predicted_gain
             far = distance(x_try, linear)
-            if row_violation is not None and row_violation(x_try, u_steps + du + d) > allowed:
-                ratio = -np.inf  # the model flies past a node row: refused, never handed on
         if not kept.accepted and ratio > 0 and (
                 best is None or sign * (value_try - best.model_value) > 0):
             best = InnerResult(replace(step, du=d.copy(), dx=linear - x_nodes), linear,
