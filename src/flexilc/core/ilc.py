@@ -308,6 +308,9 @@ class FlexibleTimeILC:
         True when the problem has node rows (a corridor, state and input rows, an input
         rate) and a proximal region or inner iterations were asked for: the update then
         takes the box trust region's step and no inner iterations (docs/learning.md).
+    qp_fallbacks : int
+        Proximal solves that HiGHS's QP solver failed on a feasible problem, taken as box
+        steps of the same rms length instead (:meth:`_solve_step`).
 
     Examples
     --------
