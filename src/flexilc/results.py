@@ -433,6 +433,8 @@ class RunWriter:
                  predicted_state=lap.update.state_predicted,
                  predicted_objective=_predicted_speed_sum(lap.update),
                  step_scale=self.case.ilc.step.scale,
+                 step_reference_weight=(math.nan if self.case.ilc.step.reference_weight is None
+                                        else self.case.ilc.step.reference_weight),
                  # what the step rule measures the next lap against (in continuous operation
                  # from the start's free response, with the end's value, FlexibleTimeILC)
                  step_nominal_objective=lap.update.nominal_objective + lap.update.start_effect,
@@ -495,6 +497,9 @@ class RunWriter:
         if "step_scale" in state:  # the step rule goes on where it was (docs/learning.md)
             step = self.case.ilc.step
             step.scale = float(state["step_scale"])
+            if "step_reference_weight" in state:  # a proximal region's h_ref
+                h_ref = float(state["step_reference_weight"])
+                step.reference_weight = None if math.isnan(h_ref) else h_ref
             step.record(float(state["step_nominal_objective"]),
                         float(state["step_predicted_objective"]), state["predicted_state"])
         if "end_weight" in state and state["end_weight"].size:

@@ -24,6 +24,7 @@ the feedforward stores it. Over 25 AWE laps neither predicted the next lap clear
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ from numpy.typing import NDArray
 from .discretization import zoh_discretize
 from .economic_lp import EconomicLP, EconomicProblem, LPResult
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathSpeedError
+from .inner_iteration import InnerResult, inner_iterations, stage_points
 from .kernels import regrid_on_normals
 from .lap import LapRecord, interpolate, interpolation_weights
 from .lifting import adjoint_functionals, propagate
@@ -128,6 +130,14 @@ class ILCSettings:
         weight on node N. Over a run of laps the updates then climb towards the best
         periodic lap instead of a lap that is best only from where it starts
         (docs/constraints.md, "Continuous operation under the cap").
+    inner_iterations : int
+        Gauss-Newton iterations of each update on the path-domain model
+        (:mod:`flexilc.core.inner_iteration`): the model is integrated with the step found,
+        linearised about that prediction and the LP (or QP) solved again for the whole
+        step, this many times at most. 0 (default, the paper): the step of the model
+        linearised about the lap flown. Needs ``start_deviation_model='open_loop'`` and
+        ``end_state_value='none'``. Not used when the problem has node rows
+        (:attr:`FlexibleTimeILC.node_rows_use_box`).
     """
 
     ds: float = 0.005
@@ -140,6 +150,7 @@ class ILCSettings:
     start_deviation_model: str = "open_loop"
     feedforward_resolution: int = 1
     end_state_value: str = "none"
+    inner_iterations: int = 0
 
     def __post_init__(self) -> None:
         if not self.ds > 0:
@@ -175,6 +186,22 @@ class ILCSettings:
                                      f"needs path_parameterization='predicted' (the fine "
                                      f"samples of the input are not re-gridded), got "
                                      f"{self.path_parameterization!r}")
+
+        if isinstance(self.inner_iterations, bool) or not isinstance(
+                self.inner_iterations, int) or self.inner_iterations < 0:
+            raise ConfigurationError(f"inner_iterations must be an integer >= 0, got "
+                                     f"{self.inner_iterations!r}")
+        if self.inner_iterations and self.start_deviation_model != "open_loop":
+            raise ConfigurationError(f"inner_iterations={self.inner_iterations} needs "
+                                     f"start_deviation_model='open_loop' (the closed-loop "
+                                     f"start deviation is not integrated), got "
+                                     f"{self.start_deviation_model!r}")
+        if self.inner_iterations and self.end_state_value != "none":
+            # the inner iterations value the model's lap alone, not the end's worth to the
+            # next lap, so the two would judge the same step by different objectives
+            raise ConfigurationError(f"inner_iterations={self.inner_iterations} cannot be "
+                                     f"combined with end_state_value="
+                                     f"{self.end_state_value!r}: use one of them")
 
     @property
     def n_steps(self) -> int:
@@ -241,6 +268,14 @@ class ILCUpdate:
         end (``lambda . dx_0`` of the update after it). 0 otherwise.
     end_weight : ndarray, shape (n,), or None
         ``lambda``, the weight the LP added to the objective on node N (None without).
+    du_weight : ndarray, shape (m,), or None
+        The proximal weight of the update's QP (a :class:`TrustRegion` of shape
+        'proximal'; doubled at each fold halving), None for an LP.
+    inner : InnerResult or None
+        The inner iterations' outcome (``settings.inner_iterations``; None without): steps
+        accepted, solves, the step factor they ended with. With them ``lp`` is the last
+        accepted solve with ``du`` the whole step, and ``predicted_objective`` the
+        objective on the path-domain model's prediction of that step.
     """
 
     reference: Reference
@@ -261,6 +296,8 @@ class ILCUpdate:
     start_effect: float = 0.0
     end_value: float = 0.0
     end_weight: NDArray[np.float64] | None = None
+    du_weight: NDArray[np.float64] | None = None
+    inner: InnerResult | None = None
 
     @property
     def total_ms(self) -> float:
@@ -327,10 +364,19 @@ class FlexibleTimeILC:
         ``start_deviation_model='closed_loop'``.
     step_rule : TrustRegion, optional
         How the input-change limit changes from lap to lap (:mod:`flexilc.core.step_rule`);
-        None (default) keeps the problem's ``du_limit`` on every lap, as the paper.
+        None (default) keeps the problem's ``du_limit`` on every lap, as the paper. A
+        region of shape 'proximal' is used as a box when the problem has node rows
+        (``node_rows_use_box``).
 
     Attributes
     ----------
+    node_rows_use_box : bool
+        True when the problem has node rows (a corridor, state and input rows, an input
+        rate) and a proximal region or inner iterations were asked for: the update then
+        takes the box trust region's step and no inner iterations (docs/learning.md).
+    qp_fallbacks : int
+        Proximal solves that HiGHS's QP solver failed on a feasible problem, taken as box
+        steps of the same rms length instead (:meth:`_solve_step`).
     step : StepController
         The step rule's state between updates (:mod:`flexilc.core.step_rule`).
     end_weight : ndarray, shape (n,), or None
@@ -377,8 +423,19 @@ class FlexibleTimeILC:
                                                                         dtype=float))):
             raise ConfigurationError("a TrustRegion scales the problem's du_limit: it must "
                                      "be finite")
+        # with node rows (a turn-rate cap, a corridor, an input rate) the proximal step and
+        # the inner iterations are not used: on the AWE cap and corridor the proximal step
+        # lost 1.0 % EAR in one lap, and with inner iterations the flown laps passed the cap
+        # (2.10-2.14 rad/s at the start) where the model's prediction kept it, until an LP
+        # was infeasible (docs/learning.md); the box trust region keeps them
+        proximal = step_rule is not None and step_rule.shape == "proximal"
+        self.node_rows_use_box = bool(self.lp.n_node_rows) and (
+            proximal or self.settings.inner_iterations > 0)
+        if self.node_rows_use_box and proximal:
+            step_rule = dataclasses.replace(step_rule, shape="box")
         self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
         self.end_weight: NDArray[np.float64] | None = None
+        self.qp_fallbacks = 0  # proximal solves HiGHS failed, taken as box steps instead
         # pay for loading compiled kernels now, not at the end of the first lap (~40 ms)
         # (with an empty numba cache they compile in a second process meanwhile)
         self._warm_up = UpdateWarmUp(plant.n_states, plant.n_inputs)
@@ -506,7 +563,9 @@ class FlexibleTimeILC:
                                                                          x_nodes[0]))
         self.end_weight = None
         step = self.step.decide(nominal_objective + flown_end, x_nodes)
-        du_limit = np.broadcast_to(np.asarray(self.problem.du_limit, dtype=float) * step.scale,
+        # a proximal region's step is set by its weight: the box is only its cap
+        box_scale = self.step.rule.scale_max if self.step.proximal else step.scale
+        du_limit = np.broadcast_to(np.asarray(self.problem.du_limit, dtype=float) * box_scale,
                                    (plant.n_inputs,)).copy()  # inf: no limit (fixed rule)
         try:
             update = self._solve(lap, reference, next_initial_state, x_nodes, x_steps, u_steps,
@@ -520,6 +579,11 @@ class FlexibleTimeILC:
             # the step that did not fold is the trust region's from now on
             self.step.scale = max(step.scale * 0.5 ** update.fold_halvings,
                                   self.step.rule.scale_min)
+        if update.inner is not None and self.step.rule is not None:
+            # the inner iterations sized the step on the model: the next update starts there
+            self.step.scale = min(max(self.step.scale * update.inner.factor,
+                                      self.step.rule.scale_min),
+                                  math.inf if self.step.proximal else self.step.rule.scale_max)
         update.step_scale = step.scale
         update.step_ratio, update.step_position_error = step.ratio, step.position_error
         # the improvement du buys is measured from the lap the start alone predicts
@@ -585,16 +649,22 @@ class FlexibleTimeILC:
         parameterization = settings.path_parameterization
         anchor = self.nominal_path if parameterization == "nominal" else reference.path
         limit = None if self.step.rule is None else du_limit
+        weight = self.step.proximal_weight(
+            lambda: self._gradient(Ad, Bd, weights), self.problem.du_limit)
+        if weight is None and self.step.proximal:  # no gradient yet: the box step
+            limit = du_limit * (self.step.scale / self.step.rule.scale_max)
         regrid_s = 0.0  # the re-gridding is timed as part of the next reference
         for halvings in range(_FOLD_HALVINGS + 1):
             if halvings:
                 # the prediction folds back on the path it is re-gridded on: the step is
-                # too large for the model there; the same lap, half the step
+                # too large for the model there; the same lap, half the step (a proximal
+                # step: twice the weight, and half its cap)
                 limit = 0.5 * (du_limit if limit is None else limit)
+                weight = None if weight is None else 2.0 * weight
             for attempt in range(2):
-                lp = self.lp.solve(Ad, Bd, x_nodes, u_steps, dx0, settings.lp_method,
-                                   u_feedforward, Ad_free, objective_weights=weights,
-                                   du_limit=limit, step_times=step_times)
+                lp = self._solve_step(weight, limit, Ad, Bd, x_nodes, u_steps, dx0,
+                                      settings.lp_method, u_feedforward, Ad_free,
+                                      objective_weights=weights, step_times=step_times)
                 if not lp.success:
                     raise InfeasibleUpdateError(
                         f"economic LP not solved: HiGHS status {lp.status!r}. "
@@ -619,6 +689,13 @@ class FlexibleTimeILC:
                 if np.max(np.abs(refined - dx0)) <= 1e-9 * (1.0 + np.max(np.abs(offset0))):
                     break
                 dx0 = refined
+            inner = None
+            if settings.inner_iterations and not self.node_rows_use_box:
+                inner = self._inner(lap, reference.path, x_nodes, x_steps, u_steps, lp, dx0,
+                                    objective, u_feedforward, limit, weight, step_times)
+                lp, predicted = inner.lp, inner.predicted
+                raw_predicted, u_next = predicted, u_steps + lp.du
+                raw_u_next = u_next
             if parameterization == "predicted":
                 break
             t_regrid = time.perf_counter()
@@ -661,7 +738,9 @@ class FlexibleTimeILC:
             reference=Reference(path_next, feedforward), lp=lp, s_nodes=self.s_nodes,
             state_nominal=x_nodes, input_nominal=u_steps, state_predicted=predicted,
             nominal_objective=math.nan,
-            predicted_objective=(self.objective_value(raw_predicted, raw_u_next)
+            predicted_objective=(inner.model_value if inner is not None
+                                 and not math.isnan(inner.model_value) else
+                                 self.objective_value(raw_predicted, raw_u_next)
                                  if objective is None else objective.value + lp.objective
                                  - (0.0 if end_weight is None
                                     else float(end_weight @ lp.dx[-1]))),
@@ -669,8 +748,84 @@ class FlexibleTimeILC:
             du_limit=du_limit if limit is None else np.asarray(limit, dtype=float),
             start_effect=start_effect,
             end_value=0.0 if end_weight is None else float(end_weight @ lp.dx[-1]),
-            end_weight=end_weight,
+            end_weight=end_weight, du_weight=weight, inner=inner,
         )
+
+    def _inner(self, lap, path, x_nodes, x_steps, u_steps, first, dx0, objective,
+               u_feedforward, limit, weight, step_times) -> InnerResult:
+        """:func:`inner_iterations` with this update's LP settings; ``dx0`` starts the
+        model's lap where the next lap starts. The model flies the input as the lap does:
+        the lap's applied input as recorded, and the next feedforward as it interpolates."""
+        settings, plant = self.settings, self.plant
+        points = stage_points(settings.n_steps, settings.ds)
+        i, w = interpolation_weights(lap.path_position, points.ravel())
+        lap_inputs = interpolate(lap.input, i, w).reshape(points.shape + (plant.n_inputs,))
+
+        def flown_inputs(du):
+            if settings.feedforward_resolution > 1:
+                feedforward = self._fine_feedforward(lap, du)
+            else:
+                feedforward = Feedforward(u_steps + du, 0.5 * settings.ds, settings.ds,
+                                          settings.feedforward_interpolation)
+            return feedforward(points)
+        pos = list(plant.position_indices)
+        rule = self.step.rule
+        tolerance = math.inf if rule is None else rule.position_tolerance
+
+        def evaluate(x, u):
+            if objective is None:
+                return None, self.objective_value(x, u)
+            lin = self.problem.objective.linearize(plant, path, self.s_nodes, x, u)
+            return (lin.state_weights, lin.input_weights), lin.value
+
+        def solve(Ad, Bd, x, u, weights, offset, factor):
+            if weight is not None:  # a proximal step: the factor divides its weight,
+                # and shrinks its cap too (the steps at the cap, the lobe tips' turns, are
+                # the ones that move the lap most: a smaller weight alone left them there)
+                w, lim = weight / factor, limit * min(factor, 1.0)
+            else:
+                w = None
+                lim = (np.asarray(self.problem.du_limit, dtype=float) if limit is None
+                       else limit) * factor
+            return self._solve_step(w, lim, Ad, Bd, x, u, None, settings.lp_method,
+                                    u_feedforward, objective_weights=weights,
+                                    step_times=step_times, du_offset=offset, factor=factor)
+
+        def distance(model, linear):
+            # not the boxes: the next reference path is the linear prediction, which keeps
+            # them, and the feedback holds a lap to it at the waypoints (the flown lap is
+            # nearer to it than to the model's prediction: 18 against 39 mm at lap 12)
+            return float(np.max(np.linalg.norm(model[:, pos] - linear[:, pos], axis=1)))
+
+        start = None if dx0 is None else x_nodes[0] + dx0
+        return inner_iterations(plant, path, self.s_nodes, self.s_steps, x_nodes, x_steps,
+                                u_steps, first, settings.inner_iterations, solve, evaluate,
+                                distance, tolerance, self.problem.objective.sense, start,
+                                settings.linearization, flown_inputs, lap_inputs)
+
+    def _solve_step(self, weight, limit, *args, factor: float = 1.0, **kwargs) -> LPResult:
+        """``self.lp.solve`` with a proximal ``weight`` (None: the LP) and the box
+        ``limit``. HiGHS's QP solver can fail on a feasible problem ('Solve error': on the
+        sparse formulation with node rows it met the rows only to 1.5e-5 and more, measured
+        with the turn-rate cap and corridor); that solve is then the box step as long as
+        the proximal step would be without constraints, ``|du_i| <= rms(g_i / weight_i)``
+        per input (``g`` the objective's gradient), within ``limit`` (counted in
+        ``self.qp_fallbacks``)."""
+        lp = self.lp.solve(*args, du_limit=limit, du_weight=weight, **kwargs)
+        if weight is None or lp.success or lp.status == "Infeasible":
+            return lp
+        self.qp_fallbacks += 1
+        g = self._gradient(args[0], args[1], kwargs.get("objective_weights"))
+        box = np.sqrt(np.mean((g / np.asarray(weight, dtype=float)) ** 2, axis=0))
+        return self.lp.solve(*args, du_limit=np.minimum(box, limit), **kwargs)
+
+    def _gradient(self, Ad, Bd, weights) -> NDArray:
+        """``g``, shape (N, m): the change of the objective per unit ``du_j`` (a gain for
+        either sense), by one adjoint sweep (for a proximal region's ``h_ref``)."""
+        wx, wu = self._objective_weights if weights is None else weights
+        cu, _ = adjoint_functionals(Ad, Bd, np.ascontiguousarray(wx)[:, :, None])
+        sign = 1.0 if self.problem.objective.sense == "maximize" else -1.0
+        return sign * (cu[0] + wu)
 
     def _fine_feedforward(self, lap: LapRecord, du: NDArray) -> Feedforward:
         """``u^k + du`` on ``feedforward_resolution`` points a path step: ``u^k`` sampled

@@ -1,0 +1,375 @@
+"""Inner iterations of an update: the step checked, and re-solved, on the path-domain model.
+
+The update (eqs. 18-26) predicts the next lap with the model linearised about the lap flown,
+``x^k + G du``. A step large enough to learn fast leaves the region where that holds: at the
+AWE lobe tips (a turn of 180 deg within 2-3 path steps), at lap 12 of a proximal
+trust-region run, the linear prediction of the objective's change was +17.6 and the lap
+flew +5.8, while the nonlinear path-domain model (eq. 5) integrated with the same input
+(:func:`path_rollout`) predicted +5.80 (docs/learning.md). The trust region between laps
+learns this only one flown lap later. The inner iterations learn it within the update, at
+the cost of model integrations instead of laps: a trust-region SQP on the model.
+
+1. Solve the update's LP (or proximal QP) about the current point ``(x_c, u^k + du)``
+   (first the lap flown) for a step ``d``, with the input-change limit and the proximal
+   term on the whole step ``du + d`` (``EconomicLP.solve``'s ``du_offset``).
+2. Integrate the model: ``x_try = x^k + X(u^k + du + d) - X(u^k)``, ``X`` the path-domain
+   model along the lap's reference path from the next lap's start with held inputs. The
+   difference form keeps what the recorded lap has and the model has not (the feedback,
+   the feedforward's interpolation, disturbances): with ``du + d = 0``, ``x_try = x^k``.
+3. ``rho_m`` = the objective's change on ``x_try`` over the change the linear step
+   predicted. Accept the step (``du += d``, ``x_c = x_try``) if ``rho_m >= 1/4`` and the
+   model's positions stay within the trust region's ``position_tolerance`` of the linear
+   prediction (the next reference path, on which the constraints hold); then double
+   the step factor if ``rho_m > 3/4``. Otherwise scale the factor as the trust region
+   does between laps (:class:`~flexilc.core.TrustRegion`): by ``1 / (2 (1 - rho_m))`` or
+   ``sqrt(tolerance / distance)``, whichever is smaller, within [1/4, 1/2], and solve
+   again. The factor divides a proximal weight (and, below 1, scales its cap) or
+   multiplies a box limit.
+4. Stop after ``iterations`` solves or when a step predicts no gain after one was
+   accepted or refused. A first step that predicts none (near the optimum the QP may
+   only put the lap back inside its boxes, at a small cost) is followed by one 4 times
+   longer: without that, a proximal run stalled for 50 laps while re-flying its input
+   lost 0.02 % EAR a lap.
+
+What is handed on is the last accepted step: ``du``, the linear prediction that the
+constraints hold on (the next reference path) and the model's value of the objective
+there (what the lap is predicted to gain, for the trust region's ratio). If no longer step
+gains either, the first step is handed on as it is (it puts the lap back inside its
+boxes). When every step tried was refused, the one the model gives the
+largest gain, if it gains at all, else no step (``du = 0``): handing on the refused first
+step flew, on the turn-rate cap and corridor, a lap that lost 0.71 % EAR, and with one
+inner iteration a run that fell from 94.5 % of the bound's gain at lap 30 to 84.5 % at
+lap 40.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numba import types
+from numpy.typing import NDArray
+
+from .compiled import DynamicsFunction, typed_kernel
+from .discretization import zoh_discretize
+from .economic_lp import LPResult
+from .kernels import path_eval
+from .path_dynamics import path_dynamics, path_jacobians
+from .paths import Path
+from .plant import Plant
+
+__all__ = ["path_rollout", "stage_points", "inner_iterations", "InnerResult",
+           "ROLLOUT_SUBSTEPS"]
+
+ROLLOUT_SUBSTEPS = 4  # Runge-Kutta steps a path step (even: the middle is a node of them)
+
+# the model's ratio below which an inner step is refused, and above which the next may grow
+# (the usual trust-region thresholds)
+_ACCEPT, _GROW = 0.25, 0.75
+_SHRINK_MOST = 0.25  # the smallest factor by which a refused step shrinks
+_LONGER = 4.0  # how much longer the next step when one predicts no gain
+
+
+def stage_points(n_steps: int, ds: float) -> NDArray[np.float64]:
+    """The path positions at which :func:`path_rollout` evaluates the input.
+
+    Parameters
+    ----------
+    n_steps : int
+        N, the path steps.
+    ds : float
+        Path step.
+
+    Returns
+    -------
+    ndarray, shape (N, ROLLOUT_SUBSTEPS, 3)
+        For each Runge-Kutta step of each path step: its start, middle and end.
+    """
+    h = ds / ROLLOUT_SUBSTEPS
+    start = (np.arange(n_steps)[:, None] * ds + np.arange(ROLLOUT_SUBSTEPS)[None] * h)
+    return start[:, :, None] + np.array([0.0, 0.5, 1.0]) * h
+
+
+def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
+                 input_steps: NDArray[np.float64], ds: float,
+                 stage_inputs: NDArray[np.float64] | None = None,
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Integrate the path-domain model (eq. 5) over the path grid.
+
+    Classical Runge-Kutta, :data:`ROLLOUT_SUBSTEPS` steps per path step ``[q ds, (q + 1)
+    ds)``, with the step's input held (the zero-order hold of eqs. 13-14) or, given
+    ``stage_inputs``, the input as it is flown at each stage. One stage set a path step was
+    not enough: the kite's heading lag (tau_psi = 0.1 s) is about a path step, and its
+    error was 3e-4 rad over the lap against a tight adaptive integration.
+
+    Parameters
+    ----------
+    plant : Plant
+        The time-domain model ``f``.
+    path : Path
+        The reference path that defines s.
+    x0 : ndarray, shape (n,)
+        State at s = 0.
+    input_steps : ndarray, shape (N, m)
+        Inputs on the path steps (held over each; unused with ``stage_inputs``).
+    ds : float
+        Path step.
+    stage_inputs : ndarray, shape (N, ROLLOUT_SUBSTEPS, 3, m), optional
+        The input at each Runge-Kutta step's start, middle and end (at
+        :func:`stage_points`), e.g. a feedforward as the lap will interpolate it.
+
+    Returns
+    -------
+    nodes : ndarray, shape (N+1, n)
+        States at ``s_q = q ds`` (not finite from where the motion turns perpendicular to
+        the path).
+    middles : ndarray, shape (N, n)
+        States at ``(q + 1/2) ds``.
+    """
+    if stage_inputs is None:  # held over each path step
+        u_held = np.asarray(input_steps, dtype=float)
+        stage_inputs = np.broadcast_to(u_held[:, None, None, :],
+                                       (len(u_held), ROLLOUT_SUBSTEPS, 3, u_held.shape[1]))
+    u = np.ascontiguousarray(stage_inputs, dtype=float)
+    if plant.compiled is not None:  # the same loop compiled, about 1 ms a lap
+        kind, params, coef = path.kernel_spec()
+        return _rollout_kernel(plant.compiled.dynamics_pointer, plant.compiled.params,
+                               int(kind), np.ascontiguousarray(params, dtype=float),
+                               np.ascontiguousarray(coef, dtype=float),
+                               np.asarray(plant.position_indices, dtype=np.intp),
+                               np.ascontiguousarray(x0, dtype=float), u, float(ds))
+    N = len(u)
+    nodes = np.empty((N + 1, len(x0)))
+    middles = np.empty((N, len(x0)))
+    x = nodes[0] = np.asarray(x0, dtype=float)
+    h = float(ds) / ROLLOUT_SUBSTEPS
+
+    def g(state, s, ui):
+        return path_dynamics(plant, path, state[None], ui[None], np.array([s]))[0]
+
+    for q in range(N):
+        for j in range(ROLLOUT_SUBSTEPS):
+            if 2 * j == ROLLOUT_SUBSTEPS:
+                middles[q] = x
+            s = q * ds + j * h
+            k1 = g(x, s, u[q, j, 0])
+            k2 = g(x + 0.5 * h * k1, s + 0.5 * h, u[q, j, 1])
+            k3 = g(x + 0.5 * h * k2, s + 0.5 * h, u[q, j, 1])
+            k4 = g(x + h * k3, s + h, u[q, j, 2])
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        nodes[q + 1] = x
+    return nodes, middles
+
+
+@typed_kernel(types.UniTuple(types.float64[:, ::1], 2)(
+    DynamicsFunction, types.float64[::1], types.int64, types.float64[::1],
+    types.float64[:, :, ::1], types.intp[::1], types.float64[::1],
+    types.float64[:, :, :, ::1], types.float64), error_model="numpy")
+def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds
+                    ):  # pragma: no cover - compiled
+    """:func:`path_rollout` for a plant of kernels: the same stages, eq. (5) as in
+    :func:`~flexilc.core.path_dynamics.path_dynamics`."""
+    N, substeps, n = u.shape[0], u.shape[1], x0.shape[0]
+    dim = pos.shape[0]
+    nodes = np.empty((N + 1, n))
+    middles = np.empty((N, n))
+    p, d1, d2 = np.empty(dim), np.empty(dim), np.empty(dim)
+    f = np.empty(n)
+    k = np.empty((4, n))
+    stage = np.empty(n)
+    x = x0.copy()
+    nodes[0] = x
+    h = ds / substeps
+    uq = np.empty(u.shape[3])
+    for q in range(N):
+        for sub in range(substeps):
+            if 2 * sub == substeps:
+                middles[q] = x
+            s0 = q * ds + sub * h
+            for j in range(4):
+                if j == 0:
+                    stage[:] = x
+                    s = s0
+                    uq[:] = u[q, sub, 0]
+                elif j < 3:
+                    stage[:] = x + 0.5 * h * k[j - 1]
+                    s = s0 + 0.5 * h
+                    uq[:] = u[q, sub, 1]
+                else:
+                    stage[:] = x + h * k[2]
+                    s = s0 + h
+                    uq[:] = u[q, sub, 2]
+                dynamics(stage, uq, params, f)
+                path_eval(kind, path_params, coef, s, p, d1, d2)
+                a = 0.0
+                den = 0.0
+                for i in range(dim):
+                    a += f[pos[i]] * d1[i]
+                    den += d1[i] * d1[i] - (stage[pos[i]] - p[i]) * d2[i]
+                for i in range(n):
+                    k[j, i] = f[i] * (den / a)
+            x = x + (h / 6.0) * (k[0] + 2.0 * k[1] + 2.0 * k[2] + k[3])
+        nodes[q + 1] = x
+    return nodes, middles
+
+
+@dataclass
+class InnerResult:
+    """What :func:`inner_iterations` hands back to the update.
+
+    Attributes
+    ----------
+    lp : LPResult
+        The last accepted solve, with ``du`` the whole step from ``u^k`` and ``dx`` the
+        linear prediction (below) minus ``x^k``. If none was accepted: the first solve when
+        it predicted no gain; when steps were refused, the one of the largest model gain
+        above zero, else the first solve with ``du = 0``.
+    predicted : ndarray, shape (N+1, n)
+        The linear prediction of the last accepted step, about the point it was solved
+        from: the constraints hold on it.
+    model_value : float
+        The objective on the model's prediction of the whole step (NaN when the first
+        solve, predicting no gain, is handed on unchecked).
+    accepted, solves : int
+        Steps accepted and solves made.
+    factor : float
+        The step factor the iterations ended with (1: as they started).
+    """
+
+    lp: LPResult
+    predicted: NDArray[np.float64]
+    model_value: float
+    accepted: int
+    solves: int
+    factor: float
+
+
+def inner_iterations(
+    plant: Plant, path: Path, s_nodes: NDArray, s_steps: NDArray,
+    x_nodes: NDArray, x_steps: NDArray, u_steps: NDArray, first: LPResult,
+    iterations: int, solve: Callable[..., LPResult],
+    evaluate: Callable[[NDArray, NDArray], tuple[tuple | None, float]],
+    distance: Callable[[NDArray, NDArray], float], position_tolerance: float,
+    sense: str = "maximize", start: NDArray | None = None, linearization: str = "midpoint",
+    flown_inputs: Callable[[NDArray], NDArray] | None = None,
+    lap_inputs: NDArray | None = None,
+) -> InnerResult:
+    """Trust-region SQP iterations of an update on the path-domain model (module docstring).
+
+    Parameters
+    ----------
+    plant : Plant
+        The time-domain model.
+    path : Path
+        The reference path the lap was flown on.
+    s_nodes, s_steps : ndarray, shapes (N+1,) and (N,)
+        The path grid and the step middles.
+    x_nodes, x_steps : ndarray, shapes (N+1, n) and (N, n)
+        The lap at the nodes and at the step middles.
+    u_steps : ndarray, shape (N, m)
+        The lap's applied input on the steps.
+    first : LPResult
+        The update's solution about the lap flown, with factor 1.
+    iterations : int
+        Most solves (the first included, >= 1).
+    solve : callable
+        ``solve(Ad, Bd, x_nominal, u_nominal, objective_weights, du_offset, factor) ->
+        LPResult``: the update's LP with its own limits and constraints, its step scaled
+        by ``factor``.
+    evaluate : callable
+        ``(x_nodes, u_steps) -> (weights, value)``: the objective's value on a lap and,
+        for an objective linearised about each lap, its ``(Psi_x, Psi_u)`` there (None
+        for fixed weights).
+    distance : callable
+        ``(model_prediction, linear_prediction) -> float``: the largest distance between
+        their positions.
+    position_tolerance : float
+        The largest ``distance`` of an accepted step (``inf`` for none).
+    sense : {'maximize', 'minimize'}
+        The objective's sense.
+    start : ndarray, shape (n,), optional
+        Where the next lap starts (continuous operation); default ``x_nodes[0]``.
+    linearization : {'midpoint', 'node'}
+        Where each step's A, B are evaluated (:class:`ILCSettings`).
+    flown_inputs : callable, optional
+        ``du -> stage inputs`` (:func:`path_rollout`): the input the next lap will apply
+        for the step ``du``, as its feedforward interpolates it. With ``lap_inputs`` (the
+        lap's applied input at the same points) the model sees what re-flying an input
+        costs (module docstring); without, both are held over each path step.
+    lap_inputs : ndarray, shape (N, ROLLOUT_SUBSTEPS, 3, m), optional
+        See ``flown_inputs``.
+
+    Returns
+    -------
+    InnerResult
+    """
+    sign = 1.0 if sense == "maximize" else -1.0
+    ds = float(s_nodes[1] - s_nodes[0])
+    x_start = x_nodes[0] if start is None else np.asarray(start, dtype=float)
+    flown = (lambda du: None) if flown_inputs is None else flown_inputs
+    base_nodes, base_middles = path_rollout(plant, path, x_nodes[0], u_steps, ds, lap_inputs)
+    weights, value = evaluate(x_nodes, u_steps)
+
+    du = np.zeros_like(u_steps, dtype=float)
+    x_c, mid_c = x_nodes, x_steps
+    kept = InnerResult(first, x_nodes + first.dx, float("nan"), 0, 0, 1.0)
+    best, refused = None, False  # the refused step of the largest model gain
+    factor, step = 1.0, first
+    for solves in range(1, iterations + 1):
+        if solves > 1:  # about the current point, with the current factor
+            u_c = u_steps + du
+            if linearization == "midpoint":
+                A, B = path_jacobians(plant, path, mid_c, u_c, s_steps)
+            else:
+                A, B = path_jacobians(plant, path, x_c[:-1], u_c, s_nodes[:-1])
+            if not (np.isfinite(A).all() and np.isfinite(B).all()):
+                break
+            Ad, Bd = zoh_discretize(A, B, ds)
+            step = solve(Ad, Bd, x_c, u_c, weights, du, factor)
+            if not step.success:
+                break
+        kept.solves = solves
+        predicted_gain = sign * step.objective
+        if not predicted_gain > 1e-12 * (1.0 + abs(value)):
+            if kept.accepted or refused:
+                break  # nothing left to gain about this point
+            # the step predicts no gain (near the optimum, it only puts the lap back inside
+            # its boxes): a longer one may, and the model checks it before it is flown
+            factor *= _LONGER
+            continue
+        d = np.asarray(step.du, dtype=float).reshape(du.shape)
+        linear = x_c + step.dx
+        nodes, middles = path_rollout(plant, path, x_start, u_steps + du + d, ds,
+                                      flown(du + d))
+        x_try = x_nodes + (nodes - base_nodes)
+        ratio, far = -np.inf, np.inf
+        if np.isfinite(x_try).all() and np.isfinite(middles).all():
+            weights_try, value_try = evaluate(x_try, u_steps + du + d)
+            ratio = sign * (value_try - value) / predicted_gain
+            far = distance(x_try, linear)
+        if not kept.accepted and ratio > 0 and (
+                best is None or sign * (value_try - best.model_value) > 0):
+            best = InnerResult(replace(step, du=d.copy(), dx=linear - x_nodes), linear,
+                               value_try, 0, solves, factor)
+        if ratio >= _ACCEPT and far <= position_tolerance:
+            du = du + d
+            x_c, mid_c = x_try, x_steps + (middles - base_middles)
+            weights, value = weights_try, value_try
+            kept = InnerResult(replace(step, du=du.copy(), dx=linear - x_nodes), linear,
+                               value, kept.accepted + 1, solves, factor)
+            if ratio > _GROW:
+                factor *= 2.0
+        else:  # as the trust region between laps, at least halved
+            refused = True
+            shrink = 1.0 / (2.0 * (1.0 - ratio)) if ratio < 1.0 else 1.0
+            if far > position_tolerance:
+                shrink = min(shrink, float(np.sqrt(position_tolerance / far)))
+            factor *= min(max(shrink, _SHRINK_MOST), 0.5)
+    if refused and not kept.accepted:  # the model's best refused step, or none
+        kept = best if best is not None else InnerResult(
+            replace(first, du=np.zeros_like(np.asarray(first.du)), dx=np.zeros_like(
+                first.dx), objective=0.0), x_nodes.copy(), value, 0, kept.solves, factor)
+        kept.solves = solves
+    kept.factor = factor
+    return kept
