@@ -37,6 +37,7 @@ from flexilc.core import (
 from flexilc.core.inner_iteration import path_rollout
 from flexilc.core.path_dynamics import path_dynamics
 from flexilc.core.step_rule import StepController, proximal_reference_weight
+from flexilc.runner import build_run
 
 N, n, m = 30, 3, 1
 
@@ -202,10 +203,13 @@ def test_inner_iterations_settings_and_config():
             ILCSettings(inner_iterations=bad)
     with pytest.raises(ConfigurationError, match="needs start_deviation_model='open_loop'"):
         ILCSettings(inner_iterations=2, start_deviation_model="closed_loop")
-    with pytest.raises(ConfigurationError, match="cannot be combined with end_state_value"):
-        ILCSettings(inner_iterations=2, end_state_value="next_lap")
-    with pytest.raises(ConfigurationError, match="end_state_value"):
-        config_from_dict({"ilc": {"inner_iterations": 2, "end_state_value": "next_lap"}})
+    # the inner iterations and the end's value judge a step by different objectives: refused
+    # where both would act, allowed with node rows (where the inner iterations are off)
+    both = {"inner_iterations": 2, "end_state_value": "next_lap"}
+    with pytest.raises(ConfigurationError, match="cannot be combined with ilc.end_state_value"):
+        build_run(config_from_dict({"ilc": both}))
+    case, _, ilc = build_run(config_from_dict({"ilc": both, "constraints": {"corridor_m": 5.0}}))
+    assert ilc.node_rows_use_box and ilc.settings.end_state_value == "next_lap"
     config = config_from_dict({"ilc": {"step_rule": "proximal", "inner_iterations": 3}})
     assert config.ilc.inner_iterations == 3
     rule = trust_region(config.params)

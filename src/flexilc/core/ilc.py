@@ -135,9 +135,9 @@ class ILCSettings:
         (:mod:`flexilc.core.inner_iteration`): the model is integrated with the step found,
         linearised about that prediction and the LP (or QP) solved again for the whole
         step, this many times at most. 0 (default, the paper): the step of the model
-        linearised about the lap flown. Needs ``start_deviation_model='open_loop'`` and
-        ``end_state_value='none'``. Not used when the problem has node rows
-        (:attr:`FlexibleTimeILC.node_rows_use_box`).
+        linearised about the lap flown. Needs ``start_deviation_model='open_loop'``, and
+        ``end_state_value='none'`` (:class:`FlexibleTimeILC` refuses the two together).
+        Not used when the problem has node rows (:attr:`FlexibleTimeILC.node_rows_use_box`).
     """
 
     ds: float = 0.005
@@ -196,12 +196,6 @@ class ILCSettings:
                                      f"start_deviation_model='open_loop' (the closed-loop "
                                      f"start deviation is not integrated), got "
                                      f"{self.start_deviation_model!r}")
-        if self.inner_iterations and self.end_state_value != "none":
-            # the inner iterations value the model's lap alone, not the end's worth to the
-            # next lap, so the two would judge the same step by different objectives
-            raise ConfigurationError(f"inner_iterations={self.inner_iterations} cannot be "
-                                     f"combined with end_state_value="
-                                     f"{self.end_state_value!r}: use one of them")
 
     @property
     def n_steps(self) -> int:
@@ -433,6 +427,15 @@ class FlexibleTimeILC:
             proximal or self.settings.inner_iterations > 0)
         if self.node_rows_use_box and proximal:
             step_rule = dataclasses.replace(step_rule, shape="box")
+        if (self.settings.inner_iterations and not self.node_rows_use_box
+                and self.settings.end_state_value != "none"):
+            # the inner iterations value the model's lap alone, not the end's worth to the
+            # next lap: the two would judge one step by different objectives
+            raise ConfigurationError(
+                f"ilc.inner_iterations={self.settings.inner_iterations} cannot be combined "
+                f"with ilc.end_state_value={self.settings.end_state_value!r} on an LP "
+                f"without node rows: use one of them (with node rows the inner iterations "
+                f"are off and end_state_value applies)")
         self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
         self.end_weight: NDArray[np.float64] | None = None
         self.qp_fallbacks = 0  # proximal solves HiGHS failed, taken as box steps instead
