@@ -28,6 +28,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,6 +48,9 @@ from .reference import FEEDFORWARD_INTERPOLATIONS, Feedforward, Reference, path_
 from .simulate import FeedbackLaw, feedback_jacobians
 from .step_rule import StepController, TrustRegion
 from .warmup import UpdateWarmUp
+
+if TYPE_CHECKING:
+    from .disturbance import ActuatorLimits
 
 __all__ = ["ILCSettings", "ILCUpdate", "FlexibleTimeILC"]
 
@@ -361,6 +365,11 @@ class FlexibleTimeILC:
         None (default) keeps the problem's ``du_limit`` on every lap, as the paper. A
         region of shape 'proximal' is used as a box when the problem has node rows
         (``node_rows_use_box``).
+    actuator : ActuatorLimits, optional
+        A known actuator between the command and the plant (a rate limit and a saturation,
+        :class:`~flexilc.core.ActuatorLimits`): the inner iterations' model flies what it
+        delivers (:func:`~flexilc.core.inner_iteration.path_rollout`). None (default): the
+        model receives the command. Used only with ``settings.inner_iterations``.
 
     Attributes
     ----------
@@ -388,8 +397,9 @@ class FlexibleTimeILC:
 
     def __init__(self, plant: Plant, problem: EconomicProblem, settings: ILCSettings | None = None,
                  nominal_path: Path | None = None, feedback: FeedbackLaw | None = None,
-                 step_rule: TrustRegion | None = None):
+                 step_rule: TrustRegion | None = None, actuator: ActuatorLimits | None = None):
         self.plant = plant
+        self.actuator = actuator
         self.feedback = feedback
         self.nominal_path = nominal_path
         self.problem = problem
@@ -804,7 +814,8 @@ class FlexibleTimeILC:
         return inner_iterations(plant, path, self.s_nodes, self.s_steps, x_nodes, x_steps,
                                 u_steps, first, settings.inner_iterations, solve, evaluate,
                                 distance, tolerance, self.problem.objective.sense, start,
-                                settings.linearization, flown_inputs, lap_inputs)
+                                settings.linearization, flown_inputs, lap_inputs,
+                                self.actuator)
 
     def _solve_step(self, weight, limit, *args, factor: float = 1.0, **kwargs) -> LPResult:
         """``self.lp.solve`` with a proximal ``weight`` (None: the LP) and the box

@@ -44,18 +44,24 @@ lap 40.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import types
 from numpy.typing import NDArray
 
+if TYPE_CHECKING:
+    from .disturbance import ActuatorLimits
+
 from .compiled import DynamicsFunction, typed_kernel
 from .discretization import zoh_discretize
 from .economic_lp import LPResult
+from .errors import ConfigurationError
 from .kernels import path_eval
-from .path_dynamics import path_dynamics, path_jacobians
+from .path_dynamics import _path_terms, path_jacobians
 from .paths import Path
 from .plant import Plant
 
@@ -94,6 +100,7 @@ def stage_points(n_steps: int, ds: float) -> NDArray[np.float64]:
 def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
                  input_steps: NDArray[np.float64], ds: float,
                  stage_inputs: NDArray[np.float64] | None = None,
+                 actuator: ActuatorLimits | None = None,
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Integrate the path-domain model (eq. 5) over the path grid.
 
@@ -102,6 +109,13 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
     ``stage_inputs``, the input as it is flown at each stage. One stage set a path step was
     not enough: the kite's heading lag (tau_psi = 0.1 s) is about a path step, and its
     error was 3e-4 rad over the lap against a tight adaptive integration.
+
+    With an ``actuator`` the model flies what a known actuator delivers, as
+    :class:`~flexilc.core.ClosedLoopSimulator` does in time: the input moves towards the
+    command by at most ``rate_max * dt`` over each Runge-Kutta step (``dt = h / s_dot``,
+    the step's time at its start), half of that to its middle, and is then clipped to within
+    ``saturation`` of its centre state at each stage. It starts at s = 0 from the command
+    there (within the saturation).
 
     Parameters
     ----------
@@ -118,6 +132,9 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
     stage_inputs : ndarray, shape (N, ROLLOUT_SUBSTEPS, 3, m), optional
         The input at each Runge-Kutta step's start, middle and end (at
         :func:`stage_points`), e.g. a feedforward as the lap will interpolate it.
+    actuator : ActuatorLimits, optional
+        The rate limit and saturation between the command and the plant (None: the plant
+        receives the command).
 
     Returns
     -------
@@ -132,32 +149,60 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
         stage_inputs = np.broadcast_to(u_held[:, None, None, :],
                                        (len(u_held), ROLLOUT_SUBSTEPS, 3, u_held.shape[1]))
     u = np.ascontiguousarray(stage_inputs, dtype=float)
+    m = u.shape[3]
+    if actuator is None:  # no bound: the kernel's clips and rate steps do nothing
+        rate, sat, centre = np.full(m, np.inf), np.full(m, np.inf), np.full(m, -1, np.intp)
+    else:
+        rate = np.ascontiguousarray(actuator.rate_max, dtype=float)
+        sat = np.ascontiguousarray(actuator.saturation, dtype=float)
+        centre = np.ascontiguousarray(actuator.saturation_state, dtype=np.intp)
+        if rate.shape != (m,):
+            raise ConfigurationError(f"path_rollout: the actuator has {rate.size} inputs, "
+                                     f"the plant {m}")
     if plant.compiled is not None:  # the same loop compiled, about 1 ms a lap
         kind, params, coef = path.kernel_spec()
         return _rollout_kernel(plant.compiled.dynamics_pointer, plant.compiled.params,
                                int(kind), np.ascontiguousarray(params, dtype=float),
                                np.ascontiguousarray(coef, dtype=float),
                                np.asarray(plant.position_indices, dtype=np.intp),
-                               np.ascontiguousarray(x0, dtype=float), u, float(ds))
+                               np.ascontiguousarray(x0, dtype=float), u, float(ds),
+                               rate, sat, centre)
     N = len(u)
     nodes = np.empty((N + 1, len(x0)))
     middles = np.empty((N, len(x0)))
     x = nodes[0] = np.asarray(x0, dtype=float)
     h = float(ds) / ROLLOUT_SUBSTEPS
 
-    def g(state, s, ui):
-        return path_dynamics(plant, path, state[None], ui[None], np.array([s]))[0]
+    def g(state, s, ui):  # dx/ds and dt/ds
+        f = plant.dynamics(state[None], ui[None])
+        _, _, _, a, den = _path_terms(plant, path, state[None], f, np.array([s]))
+        return f[0] * (den[0] / a[0]), float(den[0] / a[0])
 
+    def clip(value, state):
+        mid = np.where(centre >= 0, state[np.maximum(centre, 0)], 0.0)
+        return np.clip(value, mid - sat, mid + sat)
+
+    ua = clip(u[0, 0, 0], x)  # the actuator's position
     for q in range(N):
         for j in range(ROLLOUT_SUBSTEPS):
             if 2 * j == ROLLOUT_SUBSTEPS:
                 middles[q] = x
             s = q * ds + j * h
-            k1 = g(x, s, u[q, j, 0])
-            k2 = g(x + 0.5 * h * k1, s + 0.5 * h, u[q, j, 1])
-            k3 = g(x + 0.5 * h * k2, s + 0.5 * h, u[q, j, 1])
-            k4 = g(x + h * k3, s + h, u[q, j, 2])
+            # the actuator's position at the step's start (without a rate limit: the command)
+            ua = np.where(np.isinf(rate), u[q, j, 0], ua)
+            u0 = clip(ua, x)
+            k1, dt_ds = g(x, s, u0)
+            step = rate * (0.5 * h * abs(dt_ds))  # the move over half the step's time
+            u_mid = ua + np.clip(u[q, j, 1] - ua, -step, step)
+            u_end = u_mid + np.clip(u[q, j, 2] - u_mid, -step, step)
+            x2 = x + 0.5 * h * k1
+            k2 = g(x2, s + 0.5 * h, clip(u_mid, x2))[0]
+            x3 = x + 0.5 * h * k2
+            k3 = g(x3, s + 0.5 * h, clip(u_mid, x3))[0]
+            x4 = x + h * k3
+            k4 = g(x4, s + h, clip(u_end, x4))[0]
             x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            ua = clip(u_end, x)
         nodes[q + 1] = x
     return nodes, middles
 
@@ -165,9 +210,10 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
 @typed_kernel(types.UniTuple(types.float64[:, ::1], 2)(
     DynamicsFunction, types.float64[::1], types.int64, types.float64[::1],
     types.float64[:, :, ::1], types.intp[::1], types.float64[::1],
-    types.float64[:, :, :, ::1], types.float64), error_model="numpy")
-def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds
-                    ):  # pragma: no cover - compiled
+    types.float64[:, :, :, ::1], types.float64, types.float64[::1], types.float64[::1],
+    types.intp[::1]), error_model="numpy")
+def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds, rate, sat,
+                    centre):  # pragma: no cover - compiled
     """:func:`path_rollout` for a plant of kernels: the same stages, eq. (5) as in
     :func:`~flexilc.core.path_dynamics.path_dynamics`."""
     N, substeps, n = u.shape[0], u.shape[1], x0.shape[0]
@@ -181,25 +227,39 @@ def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds
     x = x0.copy()
     nodes[0] = x
     h = ds / substeps
-    uq = np.empty(u.shape[3])
+    m = u.shape[3]
+    uq = np.empty(m)
+    ua = np.empty(m)  # the actuator's position
+    u_mid = np.empty(m)
+    u_end = np.empty(m)
+    for i in range(m):
+        c = x[centre[i]] if centre[i] >= 0 else 0.0
+        ua[i] = min(max(u[0, 0, 0, i], c - sat[i]), c + sat[i])
     for q in range(N):
         for sub in range(substeps):
             if 2 * sub == substeps:
                 middles[q] = x
             s0 = q * ds + sub * h
+            dt_ds = 0.0
             for j in range(4):
                 if j == 0:
                     stage[:] = x
                     s = s0
-                    uq[:] = u[q, sub, 0]
+                    for i in range(m):
+                        if math.isinf(rate[i]):
+                            ua[i] = u[q, sub, 0, i]
+                    uq[:] = ua
                 elif j < 3:
                     stage[:] = x + 0.5 * h * k[j - 1]
                     s = s0 + 0.5 * h
-                    uq[:] = u[q, sub, 1]
+                    uq[:] = u_mid
                 else:
                     stage[:] = x + h * k[2]
                     s = s0 + h
-                    uq[:] = u[q, sub, 2]
+                    uq[:] = u_end
+                for i in range(m):  # the saturation about the stage's centre state
+                    c = stage[centre[i]] if centre[i] >= 0 else 0.0
+                    uq[i] = min(max(uq[i], c - sat[i]), c + sat[i])
                 dynamics(stage, uq, params, f)
                 path_eval(kind, path_params, coef, s, p, d1, d2)
                 a = 0.0
@@ -209,7 +269,16 @@ def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds
                     den += d1[i] * d1[i] - (stage[pos[i]] - p[i]) * d2[i]
                 for i in range(n):
                     k[j, i] = f[i] * (den / a)
+                if j == 0:  # the rate-limited command over this step (time h dt/ds)
+                    dt_ds = abs(den / a)
+                    for i in range(m):
+                        step = rate[i] * 0.5 * h * dt_ds
+                        u_mid[i] = ua[i] + min(max(u[q, sub, 1, i] - ua[i], -step), step)
+                        u_end[i] = u_mid[i] + min(max(u[q, sub, 2, i] - u_mid[i], -step), step)
             x = x + (h / 6.0) * (k[0] + 2.0 * k[1] + 2.0 * k[2] + k[3])
+            for i in range(m):
+                c = x[centre[i]] if centre[i] >= 0 else 0.0
+                ua[i] = min(max(u_end[i], c - sat[i]), c + sat[i])
         nodes[q + 1] = x
     return nodes, middles
 
@@ -253,7 +322,7 @@ def inner_iterations(
     distance: Callable[[NDArray, NDArray], float], position_tolerance: float,
     sense: str = "maximize", start: NDArray | None = None, linearization: str = "midpoint",
     flown_inputs: Callable[[NDArray], NDArray] | None = None,
-    lap_inputs: NDArray | None = None,
+    lap_inputs: NDArray | None = None, actuator: ActuatorLimits | None = None,
 ) -> InnerResult:
     """Trust-region SQP iterations of an update on the path-domain model (module docstring).
 
@@ -299,6 +368,10 @@ def inner_iterations(
         costs (module docstring); without, both are held over each path step.
     lap_inputs : ndarray, shape (N, ROLLOUT_SUBSTEPS, 3, m), optional
         See ``flown_inputs``.
+    actuator : ActuatorLimits, optional
+        A known actuator between the command and the plant (:func:`path_rollout`): the
+        model flies what it delivers, so a step that asks for more than the actuator can
+        give predicts less gain and is shrunk. None (default): the plant gets the command.
 
     Returns
     -------
@@ -308,7 +381,8 @@ def inner_iterations(
     ds = float(s_nodes[1] - s_nodes[0])
     x_start = x_nodes[0] if start is None else np.asarray(start, dtype=float)
     flown = (lambda du: None) if flown_inputs is None else flown_inputs
-    base_nodes, base_middles = path_rollout(plant, path, x_nodes[0], u_steps, ds, lap_inputs)
+    base_nodes, base_middles = path_rollout(plant, path, x_nodes[0], u_steps, ds, lap_inputs,
+                                            actuator)
     weights, value = evaluate(x_nodes, u_steps)
 
     du = np.zeros_like(u_steps, dtype=float)
@@ -341,7 +415,7 @@ def inner_iterations(
         d = np.asarray(step.du, dtype=float).reshape(du.shape)
         linear = x_c + step.dx
         nodes, middles = path_rollout(plant, path, x_start, u_steps + du + d, ds,
-                                      flown(du + d))
+                                      flown(du + d), actuator)
         x_try = x_nodes + (nodes - base_nodes)
         ratio, far = -np.inf, np.inf
         if np.isfinite(x_try).all() and np.isfinite(middles).all():

@@ -10,6 +10,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flexilc.core import (
+    ActuatorLimits,
+    ConfigurationError,
     Corridor,
     EconomicProblem,
     FlexibleTimeILC,
@@ -259,8 +261,10 @@ def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True
                                                         if params.ff_change_lim_deg > 0
                                                         else None),
                               region_slack_penalty=params.box_slack_penalty)
-    ilc = FlexibleTimeILC(plant, problem, settings or ILCSettings(ds=params.ds),
-                          feedback=pursuit.feedback, step_rule=trust_region(params))
+    settings = settings or ILCSettings(ds=params.ds)
+    ilc = FlexibleTimeILC(plant, problem, settings, feedback=pursuit.feedback,
+                          step_rule=trust_region(params),
+                          actuator=model_actuator(params, settings))
     simulator = AWESimulator(plant, pursuit, polar, params.tau_v_s, params.tau_psi_s,
                              compiled=compiled, dt=params.dt_s,
                              max_lap_time=params.max_lap_time_s,
@@ -270,6 +274,37 @@ def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True
     initial_state = np.array([p0[0], p0[1], float(polar.speed(psi0)), psi0])
     return AWECase(params, polar, path, pursuit, ilc, simulator, reference, initial_state,
                    centers, psi_end)
+
+
+def model_actuator(params: AWEParameters, settings: ILCSettings) -> ActuatorLimits | None:
+    """The heading actuator the inner iterations' model flies (None without one).
+
+    Parameters
+    ----------
+    params : AWEParameters
+        ``model_heading_rate_max_deg_s`` and ``model_heading_saturation_deg`` (0: no bound).
+    settings : ILCSettings
+        Its ``inner_iterations`` must be at least 1 for the model to be used.
+
+    Returns
+    -------
+    ActuatorLimits or None
+
+    Raises
+    ------
+    ConfigurationError
+        An actuator is given without inner iterations (it would have no effect).
+    """
+    rate, sat = params.model_heading_rate_max_deg_s, params.model_heading_saturation_deg
+    if not (rate or sat):
+        return None
+    if settings.inner_iterations < 1:
+        raise ConfigurationError(
+            f"ilc.model_heading_rate_max_deg_s={rate:g} / ilc.model_heading_saturation_deg="
+            f"{sat:g} need ilc.inner_iterations >= 1 (only the inner iterations' model "
+            f"flies the actuator), got {settings.inner_iterations}")
+    return ActuatorLimits([math.radians(rate) or math.inf], [math.radians(sat) or math.inf],
+                          [PSI_INDEX])
 
 
 def trust_region(params: AWEParameters) -> TrustRegion | None:

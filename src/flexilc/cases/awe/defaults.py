@@ -131,7 +131,14 @@ class AWEParameters:
         Not in the paper, default 0 (none): the learned heading set-point's rate along the
         lap, ``|u_{q+1} - u_q| <= heading_rate_max_deg_s * dt_q`` between consecutive step
         middles (``dt_q`` the time the lap flown spent between them): set it to an
-        actuator's set-point rate limit (docs/constraints.md). Appended last.
+        actuator's set-point rate limit (docs/constraints.md).
+    model_heading_rate_max_deg_s, model_heading_saturation_deg : float
+        Not in the paper, default 0 (none): a known heading actuator in the model of the
+        inner iterations (``ilc.inner_iterations``, :func:`flexilc.core.inner_iteration.
+        path_rollout`): the set-point the model's plant receives moves at most this fast and
+        stays within this angle of the heading (the ``[disturbance]`` keys
+        ``heading_rate_max_deg_s`` and ``heading_saturation_deg`` of the actuator flown).
+        Need ``inner_iterations >= 1``. Appended last.
     box_slack_penalty : float
         Not in the paper, default 0 (hard boxes): makes the waypoint boxes and the
         final-heading window soft (issue 9). The LP may then miss them by a slack at this cost
@@ -204,6 +211,8 @@ class AWEParameters:
     step_position_tol_m: float = 0.05
     turn_rate_margin_rad_s: float = 0.1
     heading_rate_max_deg_s: float = 0.0
+    model_heading_rate_max_deg_s: float = 0.0
+    model_heading_saturation_deg: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waypoints", tuple(float(w) for w in self.waypoints))
@@ -219,7 +228,8 @@ class AWEParameters:
                         "du_lim_deg", "final_heading_margin_deg", "ff_change_lim_deg",
                         "corridor_m", "turn_rate_max_rad_s", "speed_min_mps",
                         "box_slack_penalty", "step_position_tol_m", "turn_rate_margin_rad_s",
-                        "heading_rate_max_deg_s")
+                        "heading_rate_max_deg_s", "model_heading_rate_max_deg_s",
+                        "model_heading_saturation_deg")
         for name in non_negative:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
