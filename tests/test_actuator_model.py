@@ -109,7 +109,8 @@ def test_model_actuator_config_keys():
     keys = {"inner_iterations": 2, "model_heading_rate_max_deg_s": 120.0,
             "model_heading_saturation_deg": 12.0}
     _, _, ilc = build_run(config_from_dict({"ilc": keys}))
-    assert_allclose(ilc.actuator.rate_max, [RATE]) and assert_allclose(ilc.actuator.saturation, [SAT])
+    assert_allclose(ilc.actuator.rate_max, [RATE])
+    assert_allclose(ilc.actuator.saturation, [SAT])
     assert list(ilc.actuator.saturation_state) == [3]
     _, _, ilc = build_run(config_from_dict({"ilc": {"inner_iterations": 1,
                                                     "model_heading_saturation_deg": 12.0}}))

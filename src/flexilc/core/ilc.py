@@ -36,12 +36,11 @@ from numpy.typing import NDArray
 from .discretization import zoh_discretize
 from .economic_lp import EconomicLP, EconomicProblem, LPResult
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathSpeedError
-from .inner_iteration import InnerResult, inner_iterations, stage_points
+from .inner_iteration import InnerResult, actuated_jacobians, inner_iterations, stage_points
 from .kernels import regrid_on_normals
 from .lap import LapRecord, interpolate, interpolation_weights
 from .lifting import adjoint_functionals, propagate
 from .objectives import LapObjective
-from .path_dynamics import path_jacobians
 from .paths import Path
 from .plant import Plant
 from .reference import FEEDFORWARD_INTERPOLATIONS, Feedforward, Reference, path_through_prediction
@@ -368,7 +367,9 @@ class FlexibleTimeILC:
     actuator : ActuatorLimits, optional
         A known actuator between the command and the plant (a rate limit and a saturation,
         :class:`~flexilc.core.ActuatorLimits`): the inner iterations' model flies what it
-        delivers (:func:`~flexilc.core.inner_iteration.path_rollout`). None (default): the
+        delivers (:func:`~flexilc.core.inner_iteration.path_rollout`) and the update
+        linearises the model through its saturation
+        (:func:`~flexilc.core.inner_iteration.actuated_jacobians`). None (default): the
         model receives the command. Used only with ``settings.inner_iterations``.
 
     Attributes
@@ -438,14 +439,16 @@ class FlexibleTimeILC:
         if self.node_rows_use_box and proximal:
             step_rule = dataclasses.replace(step_rule, shape="box")
         if (self.settings.inner_iterations and not self.node_rows_use_box
-                and self.settings.end_state_value != "none"):
+                and self.settings.end_state_value != "none" and actuator is None):
             # the inner iterations value the model's lap alone, not the end's worth to the
-            # next lap: the two would judge one step by different objectives
+            # next lap: the two would judge one step by different objectives (with a known
+            # actuator they value the end too, measured in docs/robustness.md)
             raise ConfigurationError(
                 f"ilc.inner_iterations={self.settings.inner_iterations} cannot be combined "
                 f"with ilc.end_state_value={self.settings.end_state_value!r} on an LP "
                 f"without node rows: use one of them (with node rows the inner iterations "
-                f"are off and end_state_value applies)")
+                f"are off and end_state_value applies; with a model actuator, "
+                f"ilc.model_heading_*, the inner iterations value the end too)")
         self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
         self.end_weight: NDArray[np.float64] | None = None
         self.qp_fallbacks = 0  # proximal solves HiGHS failed, taken as box steps instead
@@ -612,11 +615,14 @@ class FlexibleTimeILC:
         """Steps 2-5 of :meth:`update` (module docstring) with this lap's input-change
         limit; ``nominal_objective`` and the step fields are filled in by the caller."""
         settings, plant = self.settings, self.plant
+        # through a known actuator's saturation when the inner iterations fly it
+        actuator = self.actuator if settings.inner_iterations else None
         if settings.linearization == "midpoint":
-            A, B = path_jacobians(plant, reference.path, x_steps, u_steps, self.s_steps)
+            A, B = actuated_jacobians(plant, reference.path, x_steps, u_steps, self.s_steps,
+                                      actuator)
         else:  # eq. (13) as printed: at the node s_q, with the step's (held) input
-            A, B = path_jacobians(plant, reference.path, x_nodes[:-1], u_steps,
-                                  self.s_nodes[:-1])
+            A, B = actuated_jacobians(plant, reference.path, x_nodes[:-1], u_steps,
+                                      self.s_nodes[:-1], actuator)
         lap_time("linearize")
         Ad, Bd = zoh_discretize(A, B, settings.ds)
         lap_time("discretize")
@@ -705,7 +711,8 @@ class FlexibleTimeILC:
             inner = None
             if settings.inner_iterations and not self.node_rows_use_box:
                 inner = self._inner(lap, reference.path, x_nodes, x_steps, u_steps, lp, dx0,
-                                    objective, u_feedforward, limit, weight, step_times)
+                                    objective, u_feedforward, limit, weight, step_times,
+                                    end_weight)
                 lp, predicted = inner.lp, inner.predicted
                 raw_predicted, u_next = predicted, u_steps + lp.du
                 raw_u_next = u_next
@@ -751,7 +758,8 @@ class FlexibleTimeILC:
             reference=Reference(path_next, feedforward), lp=lp, s_nodes=self.s_nodes,
             state_nominal=x_nodes, input_nominal=u_steps, state_predicted=predicted,
             nominal_objective=math.nan,
-            predicted_objective=(inner.model_value if inner is not None
+            predicted_objective=(inner.model_value - (0.0 if end_weight is None else float(
+                                     end_weight @ lp.dx[-1])) if inner is not None
                                  and not math.isnan(inner.model_value) else
                                  self.objective_value(raw_predicted, raw_u_next)
                                  if objective is None else objective.value + lp.objective
@@ -765,10 +773,12 @@ class FlexibleTimeILC:
         )
 
     def _inner(self, lap, path, x_nodes, x_steps, u_steps, first, dx0, objective,
-               u_feedforward, limit, weight, step_times) -> InnerResult:
+               u_feedforward, limit, weight, step_times, end_weight=None) -> InnerResult:
         """:func:`inner_iterations` with this update's LP settings; ``dx0`` starts the
         model's lap where the next lap starts. The model flies the input as the lap does:
-        the lap's applied input as recorded, and the next feedforward as it interpolates."""
+        the lap's applied input as recorded, and the next feedforward as it interpolates.
+        With ``end_weight`` (the end valued, a known actuator) a lap's value includes its
+        end's, ``end_weight . (x_N - x^k_N)``, as the LP's objective does."""
         settings, plant = self.settings, self.plant
         points = stage_points(settings.n_steps, settings.ds)
         i, w = interpolation_weights(lap.path_position, points.ravel())
@@ -787,9 +797,16 @@ class FlexibleTimeILC:
 
         def evaluate(x, u):
             if objective is None:
-                return None, self.objective_value(x, u)
-            lin = self.problem.objective.linearize(plant, path, self.s_nodes, x, u)
-            return (lin.state_weights, lin.input_weights), lin.value
+                weights, value = None, self.objective_value(x, u)
+            else:
+                lin = self.problem.objective.linearize(plant, path, self.s_nodes, x, u)
+                weights, value = (lin.state_weights, lin.input_weights), lin.value
+            if end_weight is None:
+                return weights, value
+            wx, wu = self._objective_weights if weights is None else weights
+            wx = np.array(wx, dtype=float)
+            wx[-1] = wx[-1] + end_weight
+            return (wx, wu), value + float(end_weight @ (x[-1] - x_nodes[-1]))
 
         def solve(Ad, Bd, x, u, weights, offset, factor):
             if weight is not None:  # a proximal step: the factor divides its weight,

@@ -66,7 +66,7 @@ from .paths import Path
 from .plant import Plant
 
 __all__ = ["path_rollout", "stage_points", "inner_iterations", "InnerResult",
-           "ROLLOUT_SUBSTEPS"]
+           "ROLLOUT_SUBSTEPS", "actuated_jacobians"]
 
 ROLLOUT_SUBSTEPS = 4  # Runge-Kutta steps a path step (even: the middle is a node of them)
 
@@ -283,6 +283,55 @@ def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds, r
     return nodes, middles
 
 
+def actuated_jacobians(plant: Plant, path: Path, x: NDArray, u: NDArray, s: NDArray,
+                       actuator: ActuatorLimits | None = None
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The path-domain Jacobians (eq. 13) of the model through a known actuator's saturation.
+
+    The plant receives ``u_a = clip(u, c(x) - sat, c(x) + sat)``, ``c`` the centre state.
+    Where the command is beyond the saturation, ``u_a = c(x) +- sat``: the command has no
+    effect (``B = 0`` for that input) and the centre state acts through the input
+    (``A[:, :, c] += B``). Elsewhere the plain Jacobians at the command. The rate limit,
+    a dynamic of its own, is not linearised (only :func:`path_rollout` flies it).
+
+    Parameters
+    ----------
+    plant : Plant
+        The time-domain model.
+    path : Path
+        The reference path that defines s.
+    x : ndarray, shape (N, n)
+        States.
+    u : ndarray, shape (N, m)
+        Commanded inputs.
+    s : ndarray, shape (N,)
+        Path positions of ``x``.
+    actuator : ActuatorLimits, optional
+        None: :func:`~flexilc.core.path_jacobians` at ``u``.
+
+    Returns
+    -------
+    A : ndarray, shape (N, n, n)
+    B : ndarray, shape (N, n, m)
+    """
+    if actuator is None:
+        return path_jacobians(plant, path, x, u, s)
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    sat = np.asarray(actuator.saturation, dtype=float)
+    centre = np.asarray(actuator.saturation_state, dtype=np.intp)
+    c = np.where(centre >= 0, x[:, np.maximum(centre, 0)], 0.0)
+    applied = np.clip(u, c - sat, c + sat)
+    A, B = path_jacobians(plant, path, x, applied, s)
+    clipped = applied != u  # (N, m)
+    for j in range(u.shape[1]):
+        rows = clipped[:, j]
+        if centre[j] >= 0:
+            A[rows, :, centre[j]] += B[rows, :, j]
+        B[rows, :, j] = 0.0
+    return A, B
+
+
 @dataclass
 class InnerResult:
     """What :func:`inner_iterations` hands back to the update.
@@ -394,9 +443,9 @@ def inner_iterations(
         if solves > 1:  # about the current point, with the current factor
             u_c = u_steps + du
             if linearization == "midpoint":
-                A, B = path_jacobians(plant, path, mid_c, u_c, s_steps)
+                A, B = actuated_jacobians(plant, path, mid_c, u_c, s_steps, actuator)
             else:
-                A, B = path_jacobians(plant, path, x_c[:-1], u_c, s_nodes[:-1])
+                A, B = actuated_jacobians(plant, path, x_c[:-1], u_c, s_nodes[:-1], actuator)
             if not (np.isfinite(A).all() and np.isfinite(B).all()):
                 break
             Ad, Bd = zoh_discretize(A, B, ds)
