@@ -13,17 +13,21 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
 from flexilc.cases.awe import AWEParameters, build_awe_case
-from flexilc.config import config_from_dict
-from flexilc.core import ActuatorLimits, ConfigurationError
-from flexilc.core.inner_iteration import path_rollout
-from flexilc.core.path_dynamics import _path_terms
+from flexilc.config import config_from_dict, load_config
+from flexilc.core import ActuatorLimits, ConfigurationError, path_jacobians
+from flexilc.core.inner_iteration import actuated_jacobians, path_rollout
+from flexilc.core.path_dynamics import _path_terms, path_dynamics
+from flexilc.robustness import run_scenario
 from flexilc.runner import build_run
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 RATE, SAT = math.radians(120.0), math.radians(12.0)  # issue 9's moderate actuator
 
@@ -119,3 +123,59 @@ def test_model_actuator_config_keys():
         build_run(config_from_dict({"ilc": {"model_heading_saturation_deg": 12.0}}))
     with pytest.raises(ConfigurationError, match="model_heading_rate_max_deg_s must be a non"):
         config_from_dict({"ilc": {"model_heading_rate_max_deg_s": -1.0}})
+
+
+def test_jacobians_through_the_saturation_are_its_finite_differences():
+    plant, path, x0, u, ds = _lap()
+    nodes = path_rollout(plant, path, x0, u, ds)[0][:-1]
+    s = np.arange(len(u)) * ds
+    act = ActuatorLimits([RATE], [SAT], [3])
+    A, B = actuated_jacobians(plant, path, nodes, u, s, act)
+    clipped = np.abs(u[:, 0] - nodes[:, 3]) > SAT
+    assert 20 < clipped.sum() < len(u) - 20  # both kinds of step are checked
+
+    def g(x, v):
+        applied = np.clip(v, x[:, 3:4] - SAT, x[:, 3:4] + SAT)
+        return path_dynamics(plant, path, x, applied, s)
+
+    eps = 1e-6  # central differences: error ~eps^2 * g''' + rounding ~1e-10 / eps
+    A_fd = np.empty_like(A)
+    for i in range(plant.n_states):
+        e = np.zeros(plant.n_states)
+        e[i] = eps
+        A_fd[:, :, i] = (g(nodes + e, u) - g(nodes - e, u)) / (2 * eps)
+    B_fd = ((g(nodes, u + eps) - g(nodes, u - eps)) / (2 * eps))[:, :, None]
+    far = np.abs(np.abs(u[:, 0] - nodes[:, 3]) - SAT) > 1e-4  # not on the kink itself
+    assert_allclose(A[far], A_fd[far], rtol=1e-5, atol=1e-6)
+    assert_allclose(B[far], B_fd[far], rtol=1e-5, atol=1e-6)
+    assert np.all(B[clipped] == 0.0)  # a saturated command has no effect
+    plain = actuated_jacobians(plant, path, nodes, u, s)
+    assert_allclose(plain[0], path_jacobians(plant, path, nodes, u, s)[0], rtol=0, atol=0)
+
+
+def test_known_actuator_predicts_the_flown_lap_and_values_its_end():
+    """Issue 9's moderate actuator, 5 continuous laps of the proximal step with 4 inner
+    iterations: with the actuator in the model the flown lap is where the update said
+    (prediction error at most 0.15 m; measured 0.12 and 0.11), without it 1.25 m off; with
+    the end valued as well the EAR of lap 5 is higher (15.67 against 15.53: the lap ends
+    turned towards the next lap's start, +21.6 deg against -0.7, docs/robustness.md)."""
+    controller = load_config(EXAMPLES / "robustness.toml")
+    base = {"step_rule": "proximal", "inner_iterations": 4, "objective": "ear"}
+    known = {**base, "model_heading_rate_max_deg_s": 120.0,
+             "model_heading_saturation_deg": 12.0}
+    runs = {}
+    for name, ilc in (("plain", base), ("known", known),
+                      ("end", {**known, "end_state_value": "next_lap"})):
+        config = config_from_dict({"run": {"on_update_error": "keep_feedforward"},
+                                   "ilc": {**ilc, "lap_filter_hz": 5.0,
+                                           "box_slack_penalty": 100.0}})
+        assert config.params.box_slack_penalty == controller.params.box_slack_penalty
+        runs[name] = run_scenario(config, "actuation", "moderate", 0, 5)
+    assert runs["plain"].row["max_prediction_error_m"] > 0.3
+    for name in ("known", "end"):
+        assert runs[name].row["laps_completed"] == 5
+        assert runs[name].row["max_prediction_error_m"] < 0.15
+        assert runs[name].row["worst_box_miss_m"] < 0.5  # twice the box (issue 9)
+    assert runs["end"].row["ear_last"] > runs["known"].row["ear_last"]
+    with pytest.raises(ConfigurationError, match="cannot be combined with ilc.end_state_value"):
+        build_run(config_from_dict({"ilc": {**base, "end_state_value": "next_lap"}}))

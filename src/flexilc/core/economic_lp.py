@@ -62,6 +62,7 @@ _FEASIBILITY_TOLERANCE = 1e-7
 _QP_FEASIBILITY_TOLERANCE = 1e-4  # the proximal QP's (EconomicLP._set_hessian)
 _LISTED_ROWS = 8  # rows an infeasibility message names before "and k more"
 # HiGHS model statuses that say nothing about the LP (HiGHS stopped without a verdict)
+QP_ITERATION_LIMIT = 10_000  # far above a proximal step's (tens to hundreds)
 _NO_VERDICT = (highspy.HighsModelStatus.kNotset, highspy.HighsModelStatus.kUnknown)
 
 
@@ -1430,6 +1431,10 @@ class EconomicLP:
             h.setOptionValue("output_flag", False)
             h.setOptionValue("presolve", "off")  # small LP, warm-started: presolve only costs
             h.setOptionValue("solver", "simplex")
+            # HiGHS's QP solver can cycle on a proximal step (measured: a lap of the known-
+            # actuator run, docs/robustness.md, ran for minutes); a bound makes it a failed
+            # solve, which _solve_step takes as its box step
+            h.setOptionValue("qp_iteration_limit", QP_ITERATION_LIMIT)
             if structure[0] == "sparse":
                 # Dantzig pricing: dual steepest-edge weights are recomputed after setBasis,
                 # one BTRAN per row, O(rows^2) for the ~6 N rows here (measured at N = 1600:
