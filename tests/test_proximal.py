@@ -311,7 +311,7 @@ def _synthetic(monkeypatch, curvature):
 
     Ns = 4
 
-    def rollout(plant, path, x0, u, ds, stage_inputs=None):
+    def rollout(plant, path, x0, u, ds, stage_inputs=None, actuator=None):
         u = np.asarray(u, dtype=float).ravel()
         nodes = np.concatenate([[0.0], np.cumsum(u - curvature * u ** 2)])[:, None]
         return nodes + x0, 0.5 * (nodes[1:] + nodes[:-1]) + x0
