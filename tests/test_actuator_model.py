@@ -179,3 +179,13 @@ def test_known_actuator_predicts_the_flown_lap_and_values_its_end():
     assert runs["end"].row["ear_last"] > runs["known"].row["ear_last"]
     with pytest.raises(ConfigurationError, match="cannot be combined with ilc.end_state_value"):
         build_run(config_from_dict({"ilc": {**base, "end_state_value": "next_lap"}}))
+
+
+def test_known_actuator_example_is_the_measured_controller():
+    config = load_config(EXAMPLES / "robustness_known_actuator.toml")
+    _, _, ilc = build_run(config)
+    assert_allclose(ilc.actuator.rate_max, [RATE])
+    assert_allclose(ilc.actuator.saturation, [SAT])
+    assert config.ilc.inner_iterations == 4 and config.ilc.end_state_value == "next_lap"
+    assert config.params.step_rule == "proximal" and config.params.objective == "ear"
+    assert config.params.step_position_tol_m == 0.02
