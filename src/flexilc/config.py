@@ -27,6 +27,8 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
               heading_saturation_deg, log_drop_fraction, log_jitter_s
     [ilc] lap_filter_hz (0 = off): filter each logged lap before the update
     [ilc] logged_input ('commanded' | 'applied'): the input the update learns from
+    [ilc] model_heading_rate_max_deg_s, model_heading_saturation_deg (0 = off): a known
+              heading actuator in the inner iterations' model (needs inner_iterations)
 
 An unknown section or key, a key outside any section, a value of the wrong type or out of
 range (NaN and inf included), or a file that is not UTF-8 TOML raises

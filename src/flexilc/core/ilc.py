@@ -139,7 +139,8 @@ class ILCSettings:
         linearised about that prediction and the LP (or QP) solved again for the whole
         step, this many times at most. 0 (default, the paper): the step of the model
         linearised about the lap flown. Needs ``start_deviation_model='open_loop'``, and
-        ``end_state_value='none'`` (:class:`FlexibleTimeILC` refuses the two together).
+        ``end_state_value='none'`` (:class:`FlexibleTimeILC` refuses the two together unless
+        it is given a known ``actuator``: its inner iterations then value the end too).
         Not used when the problem has node rows (:attr:`FlexibleTimeILC.node_rows_use_box`).
     """
 

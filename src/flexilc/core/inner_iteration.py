@@ -31,6 +31,12 @@ the cost of model integrations instead of laps: a trust-region SQP on the model.
    longer: without that, a proximal run stalled for 50 laps while re-flying its input
    lost 0.02 % EAR a lap.
 
+With a known actuator (``actuator``, :class:`~flexilc.core.ActuatorLimits`) the model
+flies what the actuator delivers (its rate limit and saturation in :func:`path_rollout`) and
+the update's Jacobians go through its saturation (:func:`actuated_jacobians`): under issue
+9's moderate actuator the flown lap then stays within 0.14-0.5 m of the prediction instead
+of 1.0 m (docs/robustness.md, "A known actuator in the model").
+
 What is handed on is the last accepted step: ``du``, the linear prediction that the
 constraints hold on (the next reference path) and the model's value of the objective
 there (what the lap is predicted to gain, for the trust region's ratio). If no longer step
