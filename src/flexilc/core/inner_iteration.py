@@ -55,7 +55,7 @@ from .compiled import DynamicsFunction, typed_kernel
 from .discretization import zoh_discretize
 from .economic_lp import LPResult
 from .kernels import path_eval
-from .path_dynamics import path_dynamics, path_jacobians
+from .path_dynamics import path_jacobians
 from .paths import Path
 from .plant import Plant
 
@@ -132,34 +132,20 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
         stage_inputs = np.broadcast_to(u_held[:, None, None, :],
                                        (len(u_held), ROLLOUT_SUBSTEPS, 3, u_held.shape[1]))
     u = np.ascontiguousarray(stage_inputs, dtype=float)
-    if plant.compiled is not None:  # the same loop compiled, about 1 ms a lap
-        kind, params, coef = path.kernel_spec()
-        return _rollout_kernel(plant.compiled.dynamics_pointer, plant.compiled.params,
-                               int(kind), np.ascontiguousarray(params, dtype=float),
-                               np.ascontiguousarray(coef, dtype=float),
-                               np.asarray(plant.position_indices, dtype=np.intp),
-                               np.ascontiguousarray(x0, dtype=float), u, float(ds))
-    N = len(u)
-    nodes = np.empty((N + 1, len(x0)))
-    middles = np.empty((N, len(x0)))
-    x = nodes[0] = np.asarray(x0, dtype=float)
-    h = float(ds) / ROLLOUT_SUBSTEPS
+    kind, params, coef = path.kernel_spec()
+    if plant.compiled is not None:  # compiled, about 0.2 ms a lap
+        rollout = _rollout_kernel
+        dynamics, plant_params = plant.compiled.dynamics_pointer, plant.compiled.params
+    else:  # the same loop as Python source, calling the plant written in Python
+        rollout, plant_params = _rollout_kernel.py_func, np.zeros(0)
+        f = plant.dynamics
 
-    def g(state, s, ui):
-        return path_dynamics(plant, path, state[None], ui[None], np.array([s]))[0]
-
-    for q in range(N):
-        for j in range(ROLLOUT_SUBSTEPS):
-            if 2 * j == ROLLOUT_SUBSTEPS:
-                middles[q] = x
-            s = q * ds + j * h
-            k1 = g(x, s, u[q, j, 0])
-            k2 = g(x + 0.5 * h * k1, s + 0.5 * h, u[q, j, 1])
-            k3 = g(x + 0.5 * h * k2, s + 0.5 * h, u[q, j, 1])
-            k4 = g(x + h * k3, s + h, u[q, j, 2])
-            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        nodes[q + 1] = x
-    return nodes, middles
+        def dynamics(x, ui, _params, out):
+            out[:] = np.asarray(f(x, ui), dtype=float).reshape(out.shape)
+    return rollout(dynamics, plant_params, int(kind), np.ascontiguousarray(params, dtype=float),
+                   np.ascontiguousarray(coef, dtype=float),
+                   np.asarray(plant.position_indices, dtype=np.intp),
+                   np.ascontiguousarray(x0, dtype=float), u, float(ds))
 
 
 @typed_kernel(types.UniTuple(types.float64[:, ::1], 2)(
@@ -167,9 +153,11 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
     types.float64[:, :, ::1], types.intp[::1], types.float64[::1],
     types.float64[:, :, :, ::1], types.float64), error_model="numpy")
 def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds
-                    ):  # pragma: no cover - compiled
-    """:func:`path_rollout` for a plant of kernels: the same stages, eq. (5) as in
-    :func:`~flexilc.core.path_dynamics.path_dynamics`."""
+                    ):  # pragma: no cover - compiled (its py_func is tested)
+    """:func:`path_rollout`'s one loop: classical Runge-Kutta on eq. (5), ``ds/dt`` and
+    ``dx/ds = f / (ds/dt)`` as in :func:`~flexilc.core.path_dynamics.path_dynamics`.
+    Compiled for a plant of kernels; run as Python source (``py_func``) with a Python
+    ``dynamics(x, u, params, out)`` for a plant written in Python."""
     N, substeps, n = u.shape[0], u.shape[1], x0.shape[0]
     dim = pos.shape[0]
     nodes = np.empty((N + 1, n))
