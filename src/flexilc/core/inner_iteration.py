@@ -67,7 +67,7 @@ from .discretization import zoh_discretize
 from .economic_lp import LPResult
 from .errors import ConfigurationError
 from .kernels import path_eval
-from .path_dynamics import _path_terms, path_jacobians
+from .path_dynamics import path_jacobians
 from .paths import Path
 from .plant import Plant
 
@@ -165,52 +165,20 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
         if rate.shape != (m,):
             raise ConfigurationError(f"path_rollout: the actuator has {rate.size} inputs, "
                                      f"the plant {m}")
-    if plant.compiled is not None:  # the same loop compiled, about 1 ms a lap
-        kind, params, coef = path.kernel_spec()
-        return _rollout_kernel(plant.compiled.dynamics_pointer, plant.compiled.params,
-                               int(kind), np.ascontiguousarray(params, dtype=float),
-                               np.ascontiguousarray(coef, dtype=float),
-                               np.asarray(plant.position_indices, dtype=np.intp),
-                               np.ascontiguousarray(x0, dtype=float), u, float(ds),
-                               rate, sat, centre)
-    N = len(u)
-    nodes = np.empty((N + 1, len(x0)))
-    middles = np.empty((N, len(x0)))
-    x = nodes[0] = np.asarray(x0, dtype=float)
-    h = float(ds) / ROLLOUT_SUBSTEPS
+    kind, params, coef = path.kernel_spec()
+    if plant.compiled is not None:  # compiled, about 0.2 ms a lap
+        rollout = _rollout_kernel
+        dynamics, plant_params = plant.compiled.dynamics_pointer, plant.compiled.params
+    else:  # the same loop as Python source, calling the plant written in Python
+        rollout, plant_params = _rollout_kernel.py_func, np.zeros(0)
+        f = plant.dynamics
 
-    def g(state, s, ui):  # dx/ds and dt/ds
-        f = plant.dynamics(state[None], ui[None])
-        _, _, _, a, den = _path_terms(plant, path, state[None], f, np.array([s]))
-        return f[0] * (den[0] / a[0]), float(den[0] / a[0])
-
-    def clip(value, state):
-        mid = np.where(centre >= 0, state[np.maximum(centre, 0)], 0.0)
-        return np.clip(value, mid - sat, mid + sat)
-
-    ua = clip(u[0, 0, 0], x)  # the actuator's position
-    for q in range(N):
-        for j in range(ROLLOUT_SUBSTEPS):
-            if 2 * j == ROLLOUT_SUBSTEPS:
-                middles[q] = x
-            s = q * ds + j * h
-            # the actuator's position at the step's start (without a rate limit: the command)
-            ua = np.where(np.isinf(rate), u[q, j, 0], ua)
-            u0 = clip(ua, x)
-            k1, dt_ds = g(x, s, u0)
-            step = rate * (0.5 * h * abs(dt_ds))  # the move over half the step's time
-            u_mid = ua + np.clip(u[q, j, 1] - ua, -step, step)
-            u_end = u_mid + np.clip(u[q, j, 2] - u_mid, -step, step)
-            x2 = x + 0.5 * h * k1
-            k2 = g(x2, s + 0.5 * h, clip(u_mid, x2))[0]
-            x3 = x + 0.5 * h * k2
-            k3 = g(x3, s + 0.5 * h, clip(u_mid, x3))[0]
-            x4 = x + h * k3
-            k4 = g(x4, s + h, clip(u_end, x4))[0]
-            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            ua = clip(u_end, x)
-        nodes[q + 1] = x
-    return nodes, middles
+        def dynamics(x, ui, _params, out):
+            out[:] = np.asarray(f(x, ui), dtype=float).reshape(out.shape)
+    return rollout(dynamics, plant_params, int(kind), np.ascontiguousarray(params, dtype=float),
+                   np.ascontiguousarray(coef, dtype=float),
+                   np.asarray(plant.position_indices, dtype=np.intp),
+                   np.ascontiguousarray(x0, dtype=float), u, float(ds), rate, sat, centre)
 
 
 @typed_kernel(types.UniTuple(types.float64[:, ::1], 2)(
@@ -219,9 +187,12 @@ def path_rollout(plant: Plant, path: Path, x0: NDArray[np.float64],
     types.float64[:, :, :, ::1], types.float64, types.float64[::1], types.float64[::1],
     types.intp[::1]), error_model="numpy")
 def _rollout_kernel(dynamics, params, kind, path_params, coef, pos, x0, u, ds, rate, sat,
-                    centre):  # pragma: no cover - compiled
-    """:func:`path_rollout` for a plant of kernels: the same stages, eq. (5) as in
-    :func:`~flexilc.core.path_dynamics.path_dynamics`."""
+                    centre):  # pragma: no cover - compiled (its py_func is tested)
+    """:func:`path_rollout`'s one loop: classical Runge-Kutta on eq. (5), ``ds/dt`` and
+    ``dx/ds = f / (ds/dt)`` as in :func:`~flexilc.core.path_dynamics.path_dynamics`, the
+    actuator's rate limit and saturation applied to the input at each stage. Compiled for a
+    plant of kernels; run as Python source (``py_func``) with a Python
+    ``dynamics(x, u, params, out)`` for a plant written in Python."""
     N, substeps, n = u.shape[0], u.shape[1], x0.shape[0]
     dim = pos.shape[0]
     nodes = np.empty((N + 1, n))
