@@ -120,10 +120,32 @@ class RegionConstraint:
     name: str = ""
 
     def __post_init__(self) -> None:
-        if not (len(self.states) == len(self.lower) == len(self.upper)) or not self.states:
-            raise ConfigurationError("a region constraint needs one lower and upper per state")
-        if any(lo > hi for lo, hi in zip(self.lower, self.upper, strict=True)):
-            raise ConfigurationError(f"region constraint {self.name!r}: lower > upper")
+        check_state_box(f"region constraint {self.name!r}", self.states, self.lower,
+                        self.upper)
+
+
+def check_state_box(label: str, states: Sequence[int], lower: Sequence[float],
+                    upper: Sequence[float]) -> None:
+    """Check a box on states: one lower and one upper bound per state, lower <= upper.
+
+    Parameters
+    ----------
+    label : str
+        What the box is, named in the error (e.g. ``"region constraint 'wp1'"``).
+    states : sequence of int
+        The bounded states (at least one).
+    lower, upper : sequence of float
+        Their bounds.
+
+    Raises
+    ------
+    ConfigurationError
+        The lengths differ, there is no state, or a lower bound is above its upper.
+    """
+    if not (len(states) == len(lower) == len(upper)) or not len(states):
+        raise ConfigurationError(f"{label}: one lower and one upper bound per state")
+    if any(lo > hi for lo, hi in zip(lower, upper, strict=True)):
+        raise ConfigurationError(f"{label}: lower > upper")
 
 
 def waypoint_box(
@@ -1090,16 +1112,9 @@ class EconomicLP:
             cost = np.concatenate([cost, np.full(S, self._penalty)])
             col_lo = np.concatenate([col_lo, np.zeros(S)])
             col_hi = np.concatenate([col_hi, np.full(S, np.inf)])
-        t0 = time.perf_counter()
         model = (("condensed", K), cost, col_lo, col_hi, row_lo, row_hi, starts, index,
                  values)
-        h = self._load(*model)
-        h.run()
-        h = self._fresh_if_no_verdict(h, model)  # a verdict first, then (infeasible) widen
-        row_lo, row_hi = self._widen_if_infeasible(h, row_lo, row_hi, transient)
-        solve_ms = (time.perf_counter() - t0) * 1e3
-        status = h.modelStatusToString(h.getModelStatus())
-        success = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
+        h, row_lo, row_hi, solve_ms, status, success = self._run(model, transient)
         if success:
             self._basis = h.getBasis()
             sol = h.getSolution()
@@ -1162,24 +1177,10 @@ class EconomicLP:
         transient = (self._start_transient_bounds(row_lo, row_hi,
                                                   self._node_offset(free, np.zeros((N, m))))
                      if K else None)
-        t0 = time.perf_counter()
         model = (("sparse",), cost, lo, hi, row_lo, row_hi, P["starts"], P["index"], values,
                  P["col_index"], P["row_index"])
-        h = self._load(*model)
-        h.run()
-        if h.getModelStatus() not in (highspy.HighsModelStatus.kOptimal,
-                                      highspy.HighsModelStatus.kInfeasible):
-            # Dantzig pricing can stall on a badly scaled LP (a du bound of 1e-7 did):
-            # once more from scratch with HiGHS's own choice of pricing
-            h.setOptionValue("simplex_dual_edge_weight_strategy", -1)
-            h.clearSolver()
-            h.run()
-            h.setOptionValue("simplex_dual_edge_weight_strategy", 0)
-        h = self._fresh_if_no_verdict(h, model)  # a verdict first, then (infeasible) widen
-        row_lo, row_hi = self._widen_if_infeasible(h, row_lo, row_hi, transient)
-        solve_ms = (time.perf_counter() - t0) * 1e3
-        status = h.modelStatusToString(h.getModelStatus())
-        success = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
+        h, row_lo, row_hi, solve_ms, status, success = self._run(model, transient,
+                                                                 pricing_retry=True)
         R = R0 + K
         if success:
             self._basis = h.getBasis()
@@ -1278,6 +1279,34 @@ class EconomicLP:
         wide_lo[rows] += np.minimum(effect, 0.0)
         wide_hi[rows] += np.maximum(effect, 0.0)
         return rows, wide_lo, wide_hi
+
+    def _run(self, model: tuple, transient, pricing_retry: bool = False):
+        """Load and solve ``model`` (the arguments of :meth:`_load`): HiGHS's verdict, from a
+        fresh model if it gave none, then the start transient's widened rows if infeasible.
+
+        Returns ``(h, row_lo, row_hi, solve_ms, status, success)``: the row bounds of the
+        solve kept, its time in ms (loading included), HiGHS's model status and whether it
+        is optimal. ``pricing_retry`` (the sparse LP): a solve that ends neither optimal nor
+        infeasible is first run again from scratch with HiGHS's own choice of pricing.
+        """
+        row_lo, row_hi = model[4], model[5]
+        t0 = time.perf_counter()
+        h = self._load(*model)
+        h.run()
+        if pricing_retry and h.getModelStatus() not in (highspy.HighsModelStatus.kOptimal,
+                                                        highspy.HighsModelStatus.kInfeasible):
+            # Dantzig pricing can stall on a badly scaled LP (a du bound of 1e-7 did):
+            # once more from scratch with HiGHS's own choice of pricing
+            h.setOptionValue("simplex_dual_edge_weight_strategy", -1)
+            h.clearSolver()
+            h.run()
+            h.setOptionValue("simplex_dual_edge_weight_strategy", 0)
+        h = self._fresh_if_no_verdict(h, model)  # a verdict first, then (infeasible) widen
+        row_lo, row_hi = self._widen_if_infeasible(h, row_lo, row_hi, transient)
+        solve_ms = (time.perf_counter() - t0) * 1e3
+        status = h.modelStatusToString(h.getModelStatus())
+        return (h, row_lo, row_hi, solve_ms, status,
+                h.getModelStatus() == highspy.HighsModelStatus.kOptimal)
 
     def _widen_if_infeasible(self, h, row_lo, row_hi, transient):
         """Solve once more with the start transient's widened node rows

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .economic_lp import check_state_box
 from .errors import ConfigurationError, FlexILCError
 from .paths import LissajousPath, Path
 
@@ -94,11 +95,7 @@ class BoundaryBox:
     name: str = ""
 
     def __post_init__(self) -> None:
-        if not (len(self.states) == len(self.lower) == len(self.upper)) or not self.states:
-            raise ConfigurationError(f"boundary box {self.name!r}: one lower and one upper "
-                                     f"bound per state")
-        if any(lo > hi for lo, hi in zip(self.lower, self.upper, strict=True)):
-            raise ConfigurationError(f"boundary box {self.name!r}: lower > upper")
+        check_state_box(f"boundary box {self.name!r}", self.states, self.lower, self.upper)
 
 
 @dataclass(frozen=True)
