@@ -5,6 +5,9 @@ docs/robustness.md, "The ceiling with every moderate disturbance":
     flexilc robustness examples/robustness_actuator.toml --scenarios all,mismatch \
         --workers 2 --out DIR
     python benchmarks/ceiling_all.py DIR/robustness.csv          # the table (markdown)
+    python benchmarks/ceiling_all.py --chain 0,10,1,1.02,1.04,1.0651
+        # seed 0, 10 m: a wind continuation through the winds given, each solve started
+        # from lap 1 and from the lap before ('all' moderate)
 
 For each seed of the 'all' and the 'mismatch' moderate scenarios, ``flexilc optimum --mode
 continuous`` (``best_lap``, objective EAR) on the plant the scenario flies: ``plant.tau_v_s``
@@ -16,8 +19,10 @@ as ``constraints.heading_rate_max_deg_s``. The wind: the flown laps' own wind is
 (the scenario flown again, its lap winds read), and the optimum is solved at ``w_0`` and
 at the mean wind of the last 10 % of the laps (``plant.wind_mps`` and ``plant.vmax_mps``
 both scaled by it: a crosswind kite's speed is proportional to the wind). Gusts, noise and
-logging are left out: the ceiling is an upper bound. Each optimum is replayed in the closed
-loop (``best_lap``'s replay) and once more through the actuator (a
+logging are left out: the ceiling is an upper bound. The problem is not convex: each solve
+also starts from the laps of the narrower corridors and the other wind, and the last-laps
+wind from a wind continuation (steps of 0.02 w_0 from the w_0 lap). Each optimum is
+replayed in the closed loop (``best_lap``'s replay) and once more through the actuator (a
 :class:`~flexilc.core.DisturbedSimulator` with the saturation and the rate limit only).
 """
 
@@ -156,7 +161,7 @@ def actuator_replay(result, d: DisturbanceParameters) -> dict | None:
     return replay_optimal_lap(case, result.solution)
 
 
-def solve_cell(config, starts: list) -> tuple:
+def solve_cell(config, starts: list, replay: bool = True) -> tuple:
     """The best periodic EAR lap of one configuration, from lap 1 and from other laps.
 
     Parameters
@@ -167,6 +172,8 @@ def solve_cell(config, starts: list) -> tuple:
         Solutions of neighbouring settings (a narrower corridor, another wind) to start
         from as well: the problem is not convex, and from lap 1 alone a wider corridor
         ended below a narrower one.
+    replay : bool
+        Replay the best lap in the closed loop (``result.replay``; None without).
 
     Returns
     -------
@@ -189,8 +196,41 @@ def solve_cell(config, starts: list) -> tuple:
         if solved.success and solved_ear > ear:
             best, ear, start = solved, solved_ear, str(i)
     result = replace(result, solution=best, ear=ear, ipopt_status=best.status,
-                     lap_time_s=best.lap_time, replay=replay_optimal_lap(case, best))
+                     lap_time_s=best.lap_time,
+                     replay=replay_optimal_lap(case, best) if replay else None)
     return result, start
+
+
+def wind_continuation(d: DisturbanceParameters, corridor_m: float, result, factor: float):
+    """The lap at ``factor w_0`` reached from ``result``'s lap in wind steps of 0.02 w_0.
+
+    Parameters
+    ----------
+    d : DisturbanceParameters
+        The world.
+    corridor_m : float
+        The corridor.
+    result : OptimumResult
+        The lap to start from (its wind below ``factor``).
+    factor : float
+        The target wind, a multiple of ``w_0``.
+
+    Returns
+    -------
+    OptimalLapResult
+        The lap at the last step below ``factor`` (a start for the solve at ``factor``):
+        measured, seed 0 at 10 m, every solve at 1.065 w_0 from the laps of the table
+        ended at EAR 9.08 (a 25 s lap), from this one at 11.27.
+    """
+    p = result.case.params
+    last = result.solution
+    steps = np.arange(p.wind_mps / load_config(None).params.wind_mps + 0.02, factor - 1e-9,
+                      0.02)
+    for mid in steps:
+        step, _ = solve_cell(load_config(None, flown_overrides(d, corridor_m, float(mid))),
+                             [last], replay=False)
+        last = step.solution
+    return last
 
 
 def _replayed(r: dict) -> str:
@@ -201,10 +241,30 @@ def _replayed(r: dict) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("robustness_csv", help="robustness.csv with the scenarios' ear_first")
+    parser.add_argument("robustness_csv", nargs="?",
+                        help="robustness.csv with the scenarios' ear_first")
+    parser.add_argument("--chain", help="SEED,CORRIDOR,F1,F2,...: a wind continuation of "
+                        "the 'all' moderate world instead of the table")
     parser.add_argument("--scenarios", default="all,mismatch")
     parser.add_argument("--seeds", default="0,1,2")
     args = parser.parse_args()
+    if args.chain:
+        seed, corridor, *factors = args.chain.split(",")
+        d = scenario_disturbance("all", "moderate", int(seed))
+        last: list = []
+        for i, factor in enumerate(factors):
+            config = load_config(None, flown_overrides(d, float(corridor), float(factor)))
+            result, start = solve_cell(config, last, replay=i == len(factors) - 1)
+            last = [result.solution]
+            print(f"seed {seed}, {float(corridor):g} m, {float(factor):.4f} w_0: EAR "
+                  f"{result.ear:.3f} ({result.ipopt_status}, from "
+                  f"{'lap 1' if start == 'lap 1' else 'the lap before'}, lap time "
+                  f"{result.lap_time_s:.2f} s)", flush=True)
+        print(f"replayed: {_replayed(result.replay)}; through the actuator: "
+              f"{_replayed(actuator_replay(result, d))}")
+        return
+    if not args.robustness_csv:
+        parser.error("give robustness.csv (or --chain)")
     rows = list(csv.DictReader(open(args.robustness_csv)))
     nominal = float(next(r for r in rows if r["scenario"] == "nominal")["ear_gain_pct"])
     w0 = load_config(None).params.wind_mps
@@ -236,8 +296,13 @@ def main() -> None:
             for corridor in corridors:
                 for factor in factors:
                     config = load_config(None, flown_overrides(d, corridor, factor))
-                    result, start = solve_cell(config, [r.solution for r in solved])
-                    if start != "lap 1":
+                    starts = [r.solution for r in solved]
+                    if factor > 1.0 and solved:
+                        starts.append(wind_continuation(d, corridor, solved[-1], factor))
+                    result, start = solve_cell(config, starts)
+                    if start == str(len(solved)):
+                        start = "wind continuation"
+                    elif start != "lap 1":
                         r = solved[int(start)]
                         start = (f"{r.case.params.corridor_m:g} m, "
                                  f"{r.case.params.wind_mps / w0:.4f} w_0")
