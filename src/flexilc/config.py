@@ -12,7 +12,8 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
               inner_iterations,
               final_heading_margin_deg, ff_change_lim_deg, objective, box_slack_penalty,
               step_rule ('fixed' | 'trust_region' | 'proximal'), step_du_min_deg, step_du_max_deg,
-              step_grow, step_shrink, step_position_tol_m
+              step_grow, step_shrink, step_position_tol_m, step_du_floor_deg (0 = off: a
+              floor of the trust region that adapts to the prediction error), step_floor_tol_m
     [constraints] corridor_m, corridor_s, turn_rate_max_rad_s, turn_rate_margin_rad_s,
               speed_min_mps, heading_rate_max_deg_s
     [control] lead, dt_s, max_path_distance_m, max_lap_time_s
@@ -93,7 +94,9 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
             "step_shrink": (_AWE, "step_shrink", float),
             "step_position_tol_m": (_AWE, "step_position_tol_m", float),
             "model_heading_rate_max_deg_s": (_AWE, "model_heading_rate_max_deg_s", float),
-            "model_heading_saturation_deg": (_AWE, "model_heading_saturation_deg", float)},
+            "model_heading_saturation_deg": (_AWE, "model_heading_saturation_deg", float),
+            "step_du_floor_deg": (_AWE, "step_du_floor_deg", float),
+            "step_floor_tol_m": (_AWE, "step_floor_tol_m", float)},
     "constraints": {"corridor_m": (_AWE, "corridor_m", float),
                     "corridor_s": (_AWE, "corridor_s", list),
                     "turn_rate_max_rad_s": (_AWE, "turn_rate_max_rad_s", float),

@@ -24,6 +24,16 @@ the lap just flown:
   grows with the square of the step, so the limit is scaled by
   ``sqrt(position_tolerance / error)`` (clipped as above) when that is smaller.
 * The limit stays within ``[scale_min, scale_max]`` times the problem's ``du_limit``.
+* **A floor that adapts to the prediction** (``scale_floor``, ``floor_tolerance``; off by
+  default). A fixed floor is what keeps the learning going near the optimum, where the
+  ratio is lost in a model error of its own (docs/learning.md); but under disturbances it
+  also keeps the step at that floor when the lap flown is far from its prediction. With
+  ``scale_floor`` set, the floor after a lap whose positions missed the prediction by
+  ``e`` is ``scale_floor * min(1, floor_tolerance / e)``, never below ``scale_min``: a
+  model that predicted within the tolerance keeps the fixed floor, one that missed by ten
+  times the tolerance lets the limit fall to a tenth of it (at most ``shrink`` per lap, as
+  any change of the limit). Linear in ``1 / e``, not the position rule's square root: the
+  floor answers the error the lap showed, whatever part of it the step caused.
 
 A predicted improvement that is zero or below round-off gives no ratio (NaN): the limit
 is then set by the position test alone.
@@ -148,6 +158,14 @@ class TrustRegion:
         'box' (default): the limit ``|du| <= scale du_limit`` at every step. 'proximal':
         the QP with the weight ``h_ref / scale`` on ``|du / du_limit|^2 / 2`` and the box
         ``|du| <= scale_max du_limit`` (module docstring).
+    scale_floor : float or None
+        None (default): the floor is ``scale_min`` on every lap. A number
+        (``scale_min <= scale_floor <= scale_initial``): the floor after a lap flown within
+        ``floor_tolerance`` of its prediction; after one that missed it by ``e`` the floor
+        is ``scale_floor * floor_tolerance / e``, never below ``scale_min`` (:meth:`floor`).
+    floor_tolerance : float
+        Position error (the plant's position units) up to which the floor stays
+        ``scale_floor``; needed (finite, positive) with ``scale_floor``.
     """
 
     scale_min: float = 0.25
@@ -157,6 +175,8 @@ class TrustRegion:
     shrink: float = 0.25
     position_tolerance: float = math.inf
     shape: str = "box"
+    scale_floor: float | None = None
+    floor_tolerance: float = math.inf
 
     def __post_init__(self) -> None:
         for name in ("scale_min", "scale_max", "scale_initial", "grow", "shrink"):
@@ -181,6 +201,39 @@ class TrustRegion:
         if self.shape not in SHAPES:
             raise ConfigurationError(f"the trust region's shape must be one of {SHAPES}, "
                                      f"got {self.shape!r}")
+        if self.scale_floor is not None:
+            floor, tol = self.scale_floor, self.floor_tolerance
+            if not (isinstance(floor, int | float) and math.isfinite(floor) and floor > 0):
+                raise ConfigurationError(f"scale_floor must be a positive finite number "
+                                         f"(None for the fixed floor scale_min), got {floor!r}")
+            if not self.scale_min <= floor <= self.scale_initial:
+                raise ConfigurationError(
+                    f"the adaptive floor needs scale_min <= scale_floor <= scale_initial, got "
+                    f"{self.scale_min:g}, {floor:g}, {self.scale_initial:g}")
+            if not (isinstance(tol, int | float) and math.isfinite(tol) and tol > 0):
+                raise ConfigurationError(f"floor_tolerance must be a positive finite distance "
+                                         f"with scale_floor, got {tol!r}")
+
+    def floor(self, position_error: float) -> float:
+        """The lowest scale after a lap with this position error (module docstring).
+
+        Parameters
+        ----------
+        position_error : float
+            Largest distance between the lap's and the predicted positions (NaN: none).
+
+        Returns
+        -------
+        float
+            ``scale_min`` without ``scale_floor``; else ``scale_floor`` where the error is
+            within ``floor_tolerance`` (or unknown), ``max(scale_min, scale_floor *
+            floor_tolerance / position_error)`` where it is above.
+        """
+        if self.scale_floor is None:
+            return self.scale_min
+        if not position_error > self.floor_tolerance:  # NaN: nothing measured
+            return self.scale_floor
+        return max(self.scale_min, self.scale_floor * self.floor_tolerance / position_error)
 
     def factor(self, ratio: float, position_error: float) -> float:
         """The factor by which the scale changes after a lap with these diagnostics.
@@ -219,13 +272,15 @@ class TrustRegion:
         Returns
         -------
         float
-            ``scale * factor``, within ``[scale_min, scale_max]`` (``[scale_min, inf)`` for
-            the shape 'proximal', whose box is ``scale_max du_limit`` whatever the scale).
+            ``scale * factor``, within ``[floor(position_error), scale_max]``
+            (``[floor, inf)`` for the shape 'proximal', whose box is ``scale_max du_limit``
+            whatever the scale); the floor is ``scale_min`` without ``scale_floor``.
         """
         # a proximal region's scale sets its weight, not the box (its cap is scale_max):
         # only the ratio and position rules bound it above
         upper = self.scale_max if self.shape == "box" else math.inf
-        return min(max(scale * self.factor(ratio, position_error), self.scale_min), upper)
+        return min(max(scale * self.factor(ratio, position_error), self.floor(position_error)),
+                   upper)
 
 
 @dataclass(frozen=True)

@@ -322,11 +322,17 @@ def trust_region(params: AWEParameters) -> TrustRegion | None:
     if params.step_rule == "fixed":
         return None
     du = params.du_lim_deg
-    return TrustRegion(scale_min=params.step_du_min_deg / du,
+    # with an adaptive floor, step_du_min_deg is the floor while the model predicts well and
+    # step_du_floor_deg the lowest the limit may go (scale_min)
+    adaptive = params.step_du_floor_deg > 0
+    return TrustRegion(scale_min=(params.step_du_floor_deg if adaptive
+                                  else params.step_du_min_deg) / du,
                        scale_max=params.step_du_max_deg / du, scale_initial=1.0,
                        grow=params.step_grow, shrink=params.step_shrink,
                        position_tolerance=params.step_position_tol_m or math.inf,
-                       shape="proximal" if params.step_rule == "proximal" else "box")
+                       shape="proximal" if params.step_rule == "proximal" else "box",
+                       scale_floor=params.step_du_min_deg / du if adaptive else None,
+                       floor_tolerance=params.step_floor_tol_m if adaptive else math.inf)
 
 
 @dataclass(frozen=True)

@@ -172,6 +172,18 @@ class AWEParameters:
     step_position_tol_m : float
         The trust region also shrinks when a lap's positions are farther than this from the
         predicted ones (m, over the path grid; default 0.05 m); 0 for no position test.
+    step_du_floor_deg : float
+        Not in the paper, default 0 (off: the trust region's floor is ``step_du_min_deg``
+        on every lap). Positive (at most ``step_du_min_deg``; needs a ``step_rule`` other
+        than 'fixed'): a floor that adapts to the prediction error. After a lap flown
+        within ``step_floor_tol_m`` of its prediction the limit cannot fall below
+        ``step_du_min_deg``; after one that missed it by ``e`` m it can fall to
+        ``step_du_min_deg * step_floor_tol_m / e``, never below this
+        (``TrustRegion(scale_floor=...)``, docs/robustness.md). Appended last.
+    step_floor_tol_m : float
+        The prediction error (m, over the path grid) up to which the adaptive floor stays
+        ``step_du_min_deg`` (default 0.05 m; positive when ``step_du_floor_deg`` is set).
+        Appended last.
     """
 
     path_kind: str = "figure8"
@@ -213,6 +225,8 @@ class AWEParameters:
     heading_rate_max_deg_s: float = 0.0
     model_heading_rate_max_deg_s: float = 0.0
     model_heading_saturation_deg: float = 0.0
+    step_du_floor_deg: float = 0.0
+    step_floor_tol_m: float = 0.05
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waypoints", tuple(float(w) for w in self.waypoints))
@@ -229,7 +243,8 @@ class AWEParameters:
                         "corridor_m", "turn_rate_max_rad_s", "speed_min_mps",
                         "box_slack_penalty", "step_position_tol_m", "turn_rate_margin_rad_s",
                         "heading_rate_max_deg_s", "model_heading_rate_max_deg_s",
-                        "model_heading_saturation_deg")
+                        "model_heading_saturation_deg", "step_du_floor_deg",
+                        "step_floor_tol_m")
         for name in non_negative:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -294,6 +309,21 @@ class AWEParameters:
             raise ConfigurationError(f"step_grow must be above 1, got {self.step_grow:g}")
         if not self.step_shrink < 1.0:
             raise ConfigurationError(f"step_shrink must be in (0, 1), got {self.step_shrink:g}")
+        if self.step_du_floor_deg > 0:
+            if self.step_rule == "fixed":
+                raise ConfigurationError(
+                    f"step_du_floor_deg needs step_rule 'trust_region' or 'proximal' (the "
+                    f"fixed rule has no floor to adapt), got {self.step_du_floor_deg:g} with "
+                    f"step_rule 'fixed'")
+            if self.step_du_floor_deg > self.step_du_min_deg:
+                raise ConfigurationError(
+                    f"step_du_floor_deg ({self.step_du_floor_deg:g}, the lowest floor) must not "
+                    f"exceed step_du_min_deg ({self.step_du_min_deg:g}, the floor while the "
+                    f"model predicts well)")
+            if not self.step_floor_tol_m > 0:
+                raise ConfigurationError(
+                    f"step_floor_tol_m must be positive with step_du_floor_deg (the error up "
+                    f"to which the floor stays step_du_min_deg), got {self.step_floor_tol_m:g}")
         if not self.lead < 0.25:
             raise ConfigurationError(f"lead must be below 0.25 of the path, got {self.lead}")
         for w in self.waypoints:
