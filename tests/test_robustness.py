@@ -52,6 +52,11 @@ def test_robustness_table_short(tmp_path):
         assert row["ear_last"] == pytest.approx(run.ear[-1])  # last 10 % of 3 laps: one
         assert row["ear_gain_pct"] == pytest.approx(100 * (run.ear[-1] / run.ear[0] - 1))
         assert row["max_prediction_error_m"] < 0.2 and row["worst_box_miss_m"] < 0.5
+        # the box reading of the worst pass against the Euclidean one, box +-0.25 m: the
+        # box-shaped distance lies between the Euclidean / sqrt(2) and the Euclidean
+        miss, scale = row["worst_box_miss_m"], row["worst_box_scale"]
+        assert miss / (0.25 * math.sqrt(2)) - 1e-9 <= scale <= miss / 0.25 + 1e-9
+        assert (scale <= 1.0) is (row["box_violations"] == 0)
     assert (tmp_path / "robustness.png").stat().st_size > 10_000
     saved = json.loads((tmp_path / "robustness.json").read_text())
     assert saved["scenarios"][1]["disturbance"]["noise_position_m"] == 0.02

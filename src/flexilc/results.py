@@ -5,7 +5,7 @@ are fixed; columns are only ever added at the end).
   max_waypoint_miss_m, final_heading_error_deg, lp_status, update_ms, then waypoints_inside,
   predicted_performance_index, max_path_distance_m, prediction_error_m,
   prediction_error_waypoint_m, performance_index_prediction_error, final_heading_inside,
-  du_limit_deg, step_ratio, parameterization, fold_halvings.
+  du_limit_deg, step_ratio, parameterization, fold_halvings, max_box_scale.
 * ``trajectories.csv`` -- every integration step: lap, t_s, s, rx_m, ry_m, v_mps, psi_rad, u_rad.
 * ``iterations.csv`` -- the feedforward and reference path each lap used: lap, s, u_ff_rad,
   path_x_m, path_y_m.
@@ -54,7 +54,7 @@ LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear
                 "prediction_error_m", "prediction_error_waypoint_m",
                 "performance_index_prediction_error", "final_heading_inside", "box_slack_m",
                 "max_turn_rate_rad_s", "max_nominal_offset_m", "du_limit_deg", "step_ratio",
-                "parameterization", "fold_halvings")
+                "parameterization", "fold_halvings", "max_box_scale")
 TRAJECTORY_COLUMNS = ("lap", "t_s", "s", "rx_m", "ry_m", "v_mps", "psi_rad", "u_rad")
 ITERATION_COLUMNS = ("lap", "s", "u_ff_rad", "path_x_m", "path_y_m")
 _V = 2  # the speed v in the AWE state [r_x, r_y, v, psi]

@@ -14,6 +14,9 @@ Columns of ``robustness.csv`` (:data:`COLUMNS`):
 * ``box_violations``: waypoint passes, over all laps, outside their box (Table I: +-0.25 m in
   x and in y, no margin); ``worst_box_miss_m``: the largest closest approach of a lap to a
   waypoint centre (m, eq. 3; a pass through the box is at most 0.354 m away, the corner);
+  ``worst_box_scale`` (the last column): the largest factor by which a waypoint's box must
+  be grown about its centre for the pass to enter it (``box_scale``: <= 1 inside the box, 2
+  on the edge of the box twice as large), the box-shaped reading of "twice the box";
 * ``ear_first``: EAR of lap 1; ``ear_last``: mean EAR of the last 10 % of the laps (at least
   one), both with the lap's wind; ``ear_gain_pct`` = 100 (ear_last / ear_first - 1);
   ``gain_vs_nominal``: ``ear_gain_pct`` over the nominal scenario's of the same seed;
@@ -50,7 +53,7 @@ __all__ = ["COLUMNS", "SCENARIOS", "LEVELS", "ScenarioRun", "scenario_disturbanc
 
 COLUMNS = ("scenario", "level", "seed", "laps_completed", "box_violations", "worst_box_miss_m",
            "ear_first", "ear_last", "ear_gain_pct", "gain_vs_nominal", "feedforward_drift",
-           "max_prediction_error_m", "median_update_ms", "stopped_reason")
+           "max_prediction_error_m", "median_update_ms", "stopped_reason", "worst_box_scale")
 LEVELS = ("moderate", "severe")
 
 # the disturbance of each scenario at each level; 'mismatch' is a magnitude, its signs
@@ -173,7 +176,7 @@ def run_scenario(config: RunConfig, scenario: str, level: str, seed: int,
                          disturbance=disturbance)
     case, simulator, ilc = build_run(run_config)
     n_waypoints = len(case.params.waypoints)
-    state = dict(violations=0, worst=0.0, prediction=float("nan"), failed=0)
+    state = dict(violations=0, worst=0.0, worst_scale=0.0, prediction=float("nan"), failed=0)
     ears, feedforwards, update_ms = [], [], []
     previous = {"predicted": None}
 
@@ -182,6 +185,7 @@ def run_scenario(config: RunConfig, scenario: str, level: str, seed: int,
         ears.append(m.ear)
         state["violations"] += n_waypoints - m.waypoints_inside
         state["worst"] = max(state["worst"], m.max_waypoint_miss_m)
+        state["worst_scale"] = max(state["worst_scale"], m.max_box_scale)
         feedforwards.append(np.array(lap.reference.feedforward.values[:, 0]))
         tr = lap.trajectory
         flown = tr.flown if isinstance(tr, DisturbedLap) and tr.flown is not None else tr
@@ -220,7 +224,7 @@ def run_scenario(config: RunConfig, scenario: str, level: str, seed: int,
                gain_vs_nominal=float("nan"), feedforward_drift=_feedforward_drift(feedforwards),
                max_prediction_error_m=state["prediction"],
                median_update_ms=float(np.median(update_ms)) if update_ms else float("nan"),
-               stopped_reason=reason.replace("\n", " "))
+               stopped_reason=reason.replace("\n", " "), worst_box_scale=state["worst_scale"])
     return ScenarioRun(row, ears, disturbance)
 
 

@@ -23,6 +23,7 @@ from .disturbance import (
 )
 from .fast_simulator import AWESimulator
 from .metrics import (
+    box_scale,
     closest_approach,
     ear_objective,
     energy_augmentation_ratio,
@@ -42,6 +43,7 @@ __all__ = [
     "TabulatedPolar", "awe_objective", "awe_plant", "build_awe_case", "closest_approach",
     "ear_objective", "ellipse_path", "physical_constraints",
     "energy_augmentation_ratio", "figure_eight_path", "lap_metrics", "passes_through_box",
+    "box_scale",
     "power_augmentation_ratio", "run_awe", "time_average", "waypoint_passes",
     "trust_region",
 ]

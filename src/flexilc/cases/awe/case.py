@@ -388,6 +388,10 @@ class LapMetrics:
         every halving of the step fails the update instead).
     fold_halvings : int
         How often the update halved its step because the prediction folded (0: none).
+    max_box_scale : float
+        Largest :func:`~flexilc.cases.awe.box_scale` of the lap's waypoint passes: how many
+        times its box (Table I: +-0.25 m, without the LP's margin) the worst pass needed
+        (<= 1: every box entered; 2: the worst on the edge of the box twice as large).
     """
 
     lap: int
@@ -410,6 +414,7 @@ class LapMetrics:
     step_ratio: float = math.nan
     parameterization: str = ""
     fold_halvings: int = 0
+    max_box_scale: float = math.nan
 
 
 def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
@@ -471,6 +476,7 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
         step_ratio=upd.step_ratio if upd else float("nan"),
         parameterization=upd.parameterization if upd else "",
         fold_halvings=upd.fold_halvings if upd else 0,
+        max_box_scale=max(p.box_scale for p in passes),
     )
 
 

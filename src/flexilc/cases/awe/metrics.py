@@ -22,6 +22,7 @@ __all__ = [
     "time_average",
     "closest_approach",
     "passes_through_box",
+    "box_scale",
     "WaypointPass",
     "waypoint_passes",
 ]
@@ -186,6 +187,51 @@ def passes_through_box(points: ArrayLike, lower: ArrayLike, upper: ArrayLike) ->
     return bool(np.any(start <= end))
 
 
+def box_scale(points: ArrayLike, center: ArrayLike, half_width: ArrayLike) -> float:
+    """The smallest factor ``k`` such that the polyline through ``points`` enters the box
+    ``center +- k half_width``: 1 on the box's edge, 2 on the edge of the box twice as large.
+
+    The box-shaped (weighted Chebyshev) distance ``max_i |p_i - c_i| / half_width_i``,
+    minimised over the polyline. On each segment it is convex and piecewise linear in the
+    segment's parameter, so its minimum lies at an end, where one component is zero, or
+    where two components are equal in magnitude: all those candidates are evaluated
+    (exact, no sampling). ``box_scale <= 1`` exactly when :func:`passes_through_box` holds
+    for the box itself.
+
+    Parameters
+    ----------
+    points : array_like, shape (n, d)
+        Polyline vertices, e.g. positions ``(r_x, r_y)`` (m), n >= 1.
+    center : array_like, shape (d,)
+        Box centre, e.g. a waypoint centre (m).
+    half_width : array_like, shape (d,)
+        Box half-widths ``(Delta_x, Delta_y)`` (m, eq. (30)), all positive.
+
+    Returns
+    -------
+    float
+        The factor (dimensionless, >= 0).
+    """
+    P = np.asarray(points, dtype=float)
+    w = 1.0 / np.asarray(half_width, dtype=float)
+    e = (P - np.asarray(center, dtype=float)) * w  # box-scaled offsets of the vertices
+    if len(e) == 1:
+        return float(np.max(np.abs(e[0])))
+    a, d = e[:-1], np.diff(e, axis=0)
+    candidates = [np.zeros(len(a)), np.ones(len(a))]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dims = a.shape[1]
+        for i in range(dims):
+            candidates.append(-a[:, i] / d[:, i])  # component i crosses zero
+            for j in range(i + 1, dims):
+                for sign in (1.0, -1.0):  # |component i| = |component j|
+                    candidates.append((sign * a[:, j] - a[:, i]) / (d[:, i] - sign * d[:, j]))
+    t = np.clip(np.nan_to_num(np.stack(candidates, axis=1), nan=0.0, posinf=0.0,
+                              neginf=0.0), 0.0, 1.0)  # (segments, candidates)
+    offsets = a[:, None, :] + t[:, :, None] * d[:, None, :]
+    return float(np.min(np.max(np.abs(offsets), axis=2)))
+
+
 @dataclass(frozen=True)
 class WaypointPass:
     """How a lap passed one waypoint.
@@ -200,12 +246,16 @@ class WaypointPass:
         Closest approach to the centre (m, eq. (3)); ``inf`` if no sample was near s_w.
     inside_box : bool
         Whether the trajectory entered the waypoint's box.
+    box_scale : float
+        :func:`box_scale`: how many times the box the pass needed (<= 1: inside it; 2: on
+        the edge of the box twice as large); ``inf`` if no sample was near s_w.
     """
 
     s: float
     center: tuple[float, float]
     miss_m: float
     inside_box: bool
+    box_scale: float = float("inf")
 
 
 def waypoint_passes(
@@ -250,11 +300,12 @@ def waypoint_passes(
                       strict=True):
         near = np.abs(s - s_w) <= window
         if not np.any(near):
-            out.append(WaypointPass(float(s_w), tuple(c), float("inf"), False))
+            out.append(WaypointPass(float(s_w), tuple(c), float("inf"), False, float("inf")))
             continue
         idx = np.flatnonzero(near)
         segment = r[max(idx[0] - 1, 0): idx[-1] + 2]
         out.append(WaypointPass(float(s_w), (float(c[0]), float(c[1])),
                                 closest_approach(segment, c),
-                                passes_through_box(segment, c - tol, c + tol)))
+                                passes_through_box(segment, c - tol, c + tol),
+                                box_scale(segment, c, tol)))
     return out
