@@ -68,7 +68,16 @@ def test_robustness_command(tmp_path, capsys):
     assert code == 0
     _, rows = _read(tmp_path / "robustness.csv")
     assert len(rows) == 3
-    assert "robustness.csv" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "robustness.csv" in out
+    # the printed table: a header and one line a row, the reason last and once
+    lines = out.splitlines()
+    header = lines[1].split()
+    assert header[-1] == "stopped_reason" and header[-2] == "worst_box_"
+    for line, row in zip(lines[2:5], rows, strict=True):
+        assert line.split()[-1] == row["stopped_reason"] == "completed"
+        assert line.count("completed") == 1
+        assert float(line.split()[-2]) == pytest.approx(float(row["worst_box_scale"]), rel=1e-3)
 
 
 def test_robustness_bad_input_is_named(tmp_path):

@@ -118,8 +118,9 @@ def _cmd_robustness(args) -> int:
     config = load_config(args.config, args.set)
     print(f"flexilc: robustness table, {args.laps} laps x {args.seeds} seeds a scenario, "
           f"continuous operation -> {args.out}")
-    shown = [c for c in COLUMNS[:-1] if c != "gain_vs_nominal"]  # known once nominal ran
-    print(" ".join(f"{c[:10]:>10}" for c in shown))
+    # gain_vs_nominal is known once nominal ran; the reason, free text, goes last
+    shown = [c for c in COLUMNS if c not in ("gain_vs_nominal", "stopped_reason")]
+    print(" ".join(f"{c[:10]:>10}" for c in shown), "stopped_reason")
 
     def on_row(row):
         print(" ".join(f"{row[c]:>10.4g}" if isinstance(row[c], float) else f"{row[c]!s:>10}"
