@@ -28,7 +28,9 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
     [ilc] lap_filter_hz (0 = off): filter each logged lap before the update
     [ilc] logged_input ('commanded' | 'applied'): the input the update learns from
     [ilc] model_heading_rate_max_deg_s, model_heading_saturation_deg (0 = off): a known
-              heading actuator in the inner iterations' model (needs inner_iterations)
+              heading actuator in the inner iterations' model (needs inner_iterations);
+              model_saturation ('two_sided' | 'one_sided': how the update linearises
+              through its saturation), model_saturation_tol (fraction of the saturation)
 
 An unknown section or key, a key outside any section, a value of the wrong type or out of
 range (NaN and inf included), or a file that is not UTF-8 TOML raises
@@ -112,6 +114,8 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
 }
 SCHEMA["ilc"]["lap_filter_hz"] = (_RUN, "lap_filter_hz", float)
 SCHEMA["ilc"]["logged_input"] = (_RUN, "logged_input", str)
+SCHEMA["ilc"]["model_saturation"] = (_ILC, "model_saturation", str)
+SCHEMA["ilc"]["model_saturation_tol"] = (_ILC, "model_saturation_tol", float)
 
 
 @dataclass(frozen=True)

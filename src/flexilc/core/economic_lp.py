@@ -628,6 +628,7 @@ class EconomicLP:
         self._du_limit = lim
         self._du_lo = np.tile(-lim, N)  # eq. (26), flattened like du
         self._du_limit_now = None  # a solve's own |du| bound (solve's du_limit)
+        self._du_step_now = (None, None)  # a solve's per-step du_lower, du_upper (flat)
         self._du_weight_now = None  # a solve's proximal weight (solve's du_weight)
         self._du_offset_now = None  # the step already taken (solve's du_offset), flat
         self._hessian_on = False  # whether the HiGHS model holds that weight's Hessian
@@ -915,6 +916,8 @@ class EconomicLP:
         step_times: ArrayLike | None = None,
         du_weight: float | ArrayLike | None = None,
         du_offset: ArrayLike | None = None,
+        du_lower: ArrayLike | None = None,
+        du_upper: ArrayLike | None = None,
     ) -> LPResult:
         """Solve the LP about a nominal lap.
 
@@ -965,6 +968,13 @@ class EconomicLP:
             ``u^k + du_offset`` (an inner iteration, :mod:`flexilc.core.inner_iteration`):
             the input-change limit (eq. 26) then bounds the whole step ``du_offset + du``
             from the lap flown; the proximal term weighs ``du``, the step from that point.
+        du_lower, du_upper : array_like, shape (N, m), optional
+            Per-step bounds ``du_lower <= du <= du_upper`` on this solve's step (from
+            ``u_nominal``, not counting ``du_offset``), narrowing the other input bounds;
+            ``-inf``/``inf`` where there is none. E.g. the one-sided bound of a known
+            actuator's saturation (``du <= 0`` where the input sits on its upper limit:
+            :func:`~flexilc.core.inner_iteration.saturation_bounds`). None (default): no
+            narrowing, the solution as without them. The proximal QP has the same columns.
 
         Returns
         -------
@@ -1004,6 +1014,8 @@ class EconomicLP:
                                          f"({self.n_steps}, {self.n_inputs}), got "
                                          f"{offset.shape}")
             self._du_offset_now = offset.ravel()
+        self._du_step_now = (self._step_bound(du_lower, "du_lower", -np.inf),
+                             self._step_bound(du_upper, "du_upper", np.inf))
         if self.n_node_rows:
             self._lap_node_rows(x_nominal, u_nominal, step_times)
         if method == "sparse" or (method == "adjoint" and self.n_node_rows):
@@ -1011,6 +1023,18 @@ class EconomicLP:
                                       Ad_free)
         return self._solve_condensed(Ad, Bd, x_nominal, u_nominal, dx0, method, u_feedforward,
                                      Ad_free)
+
+    def _step_bound(self, value, name: str, none: float) -> NDArray[np.float64] | None:
+        """A per-step bound of :meth:`solve` flattened like du (None: none given)."""
+        if value is None:
+            return None
+        bound = np.asarray(value, dtype=float)
+        if bound.shape != (self.n_steps, self.n_inputs) or np.isnan(bound).any() or (
+                bound == -none).any():
+            raise ConfigurationError(f"{name} must have shape ({self.n_steps}, "
+                                     f"{self.n_inputs}) without NaN or {-none}, got shape "
+                                     f"{bound.shape}")
+        return bound.ravel()
 
     def _input_columns(self, u_nominal, u_feedforward):
         """Bounds of the du columns (eq. 26, absolute input bounds, feedforward change)."""
@@ -1386,6 +1410,15 @@ class EconomicLP:
                 how = f"above input_upper {upper:.4f}"
             elif lower is not None and value + lim < lower:
                 how = f"below input_lower {lower:.4f}"
+            elif any(b is not None for b in self._du_step_now):
+                step_lo, step_hi = (np.full(N * m, none) if b is None else b
+                                    for b, none in zip(self._du_step_now, (-np.inf, np.inf),
+                                                       strict=True))
+                out.append(f"input {j} at step {q}: the per-step bounds du_lower "
+                           f"{step_lo[q * m + j]:.4g} / du_upper {step_hi[q * m + j]:.4g} "
+                           f"leave no du within the other input bounds (input-change limit "
+                           f"{lim:.4f}; {steps.size} of {N} steps of input {j})")
+                continue
             else:  # not reached: EconomicProblem refuses crossed bounds
                 how = f"outside [{lower}, {upper}]"
             out.append(f"input {j} at step {q} (s in [{q / N:.4f}, {(q + 1) / N:.4f})): the "
@@ -1408,6 +1441,11 @@ class EconomicLP:
             lo = np.maximum(lo, (self._u_lower - u_nominal).ravel())
         if self._u_upper is not None:
             hi = np.minimum(hi, (self._u_upper - u_nominal).ravel())
+        step_lo, step_hi = self._du_step_now
+        if step_lo is not None:
+            lo = np.maximum(lo, step_lo)
+        if step_hi is not None:
+            hi = np.minimum(hi, step_hi)
         return lo, hi
 
     def _feedforward_change_bounds(self, u_nominal, u_feedforward, lo, hi):

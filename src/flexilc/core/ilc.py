@@ -36,7 +36,13 @@ from numpy.typing import NDArray
 from .discretization import zoh_discretize
 from .economic_lp import EconomicLP, EconomicProblem, LPResult
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathSpeedError
-from .inner_iteration import InnerResult, actuated_jacobians, inner_iterations, stage_points
+from .inner_iteration import (
+    InnerResult,
+    actuated_jacobians,
+    inner_iterations,
+    one_sided_jacobians,
+    stage_points,
+)
 from .kernels import regrid_on_normals
 from .lap import LapRecord, interpolate, interpolation_weights
 from .lifting import adjoint_functionals, propagate
@@ -60,6 +66,7 @@ _REGRID_WINDOW = 0.02
 # (down to 1/16 of it), before the lap's next reference keeps the raw parameterisation
 _FOLD_HALVINGS = 4
 END_STATE_VALUES = ("none", "next_lap")
+MODEL_SATURATIONS = ("two_sided", "one_sided")
 
 
 def _limit_deg(limit) -> str:
@@ -142,6 +149,21 @@ class ILCSettings:
         ``end_state_value='none'`` (:class:`FlexibleTimeILC` refuses the two together unless
         it is given a known ``actuator``: its inner iterations then value the end too).
         Not used when the problem has node rows (:attr:`FlexibleTimeILC.node_rows_use_box`).
+    model_saturation : {'two_sided', 'one_sided'}
+        How the update linearises through a known actuator's saturation
+        (:class:`FlexibleTimeILC` ``actuator``). 'two_sided' (default): a command on or past
+        it has no effect either way (``B = 0``,
+        :func:`~flexilc.core.inner_iteration.actuated_jacobians`), so the LP cannot
+        shorten a saturated turn. 'one_sided': the locally exact model
+        (:func:`~flexilc.core.inner_iteration.one_sided_jacobians`): the recorded input is
+        first clipped into the actuator's range (what the plant received), and at a step on
+        the saturation the full ``B`` with the step bounded to the side that acts (``du <=
+        0`` from the upper bound, ``>= 0`` from the lower), at the first solve and at every
+        inner iteration. Needs an actuator with a saturation.
+    model_saturation_tol : float
+        With 'one_sided': how near the saturation a command counts as on it, as a fraction
+        of the saturation, in [0, 1) (default 0.05: 0.6 deg of the AWE's 12 deg). Further
+        past it the step is two-sided (no effect).
     """
 
     ds: float = 0.005
@@ -155,6 +177,8 @@ class ILCSettings:
     feedforward_resolution: int = 1
     end_state_value: str = "none"
     inner_iterations: int = 0
+    model_saturation: str = "two_sided"
+    model_saturation_tol: float = 0.05
 
     def __post_init__(self) -> None:
         if not self.ds > 0:
@@ -200,6 +224,13 @@ class ILCSettings:
                                      f"start_deviation_model='open_loop' (the closed-loop "
                                      f"start deviation is not integrated), got "
                                      f"{self.start_deviation_model!r}")
+        if self.model_saturation not in MODEL_SATURATIONS:
+            raise ConfigurationError(f"model_saturation must be one of {MODEL_SATURATIONS}, "
+                                     f"got {self.model_saturation!r}")
+        tol = self.model_saturation_tol
+        if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not 0 <= tol < 1:
+            raise ConfigurationError(f"model_saturation_tol must be a fraction of the "
+                                     f"saturation in [0, 1), got {tol!r}")
 
     @property
     def n_steps(self) -> int:
@@ -450,6 +481,13 @@ class FlexibleTimeILC:
                 f"without node rows: use one of them (with node rows the inner iterations "
                 f"are off and end_state_value applies; with a model actuator, "
                 f"ilc.model_heading_*, the inner iterations value the end too)")
+        if self.settings.model_saturation == "one_sided" and (
+                actuator is None or not np.isfinite(actuator.saturation).any()):
+            raise ConfigurationError(
+                "ilc.model_saturation='one_sided' needs a known actuator with a saturation "
+                "(FlexibleTimeILC(..., actuator=ActuatorLimits(...)); in a config "
+                "ilc.model_heading_saturation_deg > 0), got "
+                f"{'none' if actuator is None else 'one without a saturation'}")
         self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
         self.end_weight: NDArray[np.float64] | None = None
         self.qp_fallbacks = 0  # proximal solves HiGHS failed, taken as box steps instead
@@ -618,12 +656,23 @@ class FlexibleTimeILC:
         settings, plant = self.settings, self.plant
         # through a known actuator's saturation when the inner iterations fly it
         actuator = self.actuator if settings.inner_iterations else None
-        if settings.linearization == "midpoint":
-            A, B = actuated_jacobians(plant, reference.path, x_steps, u_steps, self.s_steps,
-                                      actuator)
-        else:  # eq. (13) as printed: at the node s_q, with the step's (held) input
-            A, B = actuated_jacobians(plant, reference.path, x_nodes[:-1], u_steps,
-                                      self.s_nodes[:-1], actuator)
+        # eq. (13) as printed with 'node': at the node s_q, with the step's (held) input
+        xs, ss = ((x_steps, self.s_steps) if settings.linearization == "midpoint"
+                  else (x_nodes[:-1], self.s_nodes[:-1]))
+        one_sided = self._one_sided_tolerance(actuator)
+        step_bounds: dict[str, NDArray] = {}
+        if one_sided is not None:
+            # what the plant received: a command past the saturation is the bound itself
+            # (the next feedforward starts there, not from a wound-up command)
+            sat = np.asarray(actuator.saturation, dtype=float)
+            centre = np.asarray(actuator.saturation_state, dtype=np.intp)
+            c = np.where(centre >= 0, xs[:, np.maximum(centre, 0)], 0.0)
+            u_steps = np.clip(u_steps, c - sat, c + sat)
+            A, B, du_lower, du_upper = one_sided_jacobians(plant, reference.path, xs, u_steps,
+                                                           ss, actuator, one_sided)
+            step_bounds = {"du_lower": du_lower, "du_upper": du_upper}
+        else:
+            A, B = actuated_jacobians(plant, reference.path, xs, u_steps, ss, actuator)
         lap_time("linearize")
         Ad, Bd = zoh_discretize(A, B, settings.ds)
         lap_time("discretize")
@@ -684,7 +733,8 @@ class FlexibleTimeILC:
             for attempt in range(2):
                 lp = self._solve_step(weight, limit, Ad, Bd, x_nodes, u_steps, dx0,
                                       settings.lp_method, u_feedforward, Ad_free,
-                                      objective_weights=weights, step_times=step_times)
+                                      objective_weights=weights, step_times=step_times,
+                                      **step_bounds)
                 if not lp.success:
                     raise InfeasibleUpdateError(
                         f"economic LP not solved: HiGHS status {lp.status!r}. "
@@ -809,7 +859,7 @@ class FlexibleTimeILC:
             wx[-1] = wx[-1] + end_weight
             return (wx, wu), value + float(end_weight @ (x[-1] - x_nodes[-1]))
 
-        def solve(Ad, Bd, x, u, weights, offset, factor):
+        def solve(Ad, Bd, x, u, weights, offset, factor, bounds=None):
             if weight is not None:  # a proximal step: the factor divides its weight,
                 # and shrinks its cap too (the steps at the cap, the lobe tips' turns, are
                 # the ones that move the lap most: a smaller weight alone left them there)
@@ -818,9 +868,17 @@ class FlexibleTimeILC:
                 w = None
                 lim = (np.asarray(self.problem.du_limit, dtype=float) if limit is None
                        else limit) * factor
+            step_bounds = {}
+            if bounds is not None:
+                # the one-sided bound gives way where the shrunk box already forces the
+                # whole step back further (both would leave no step)
+                lim = np.broadcast_to(np.asarray(lim, dtype=float), (plant.n_inputs,))
+                step_bounds = {"du_lower": np.minimum(bounds[0], lim - offset),
+                               "du_upper": np.maximum(bounds[1], -lim - offset)}
             return self._solve_step(w, lim, Ad, Bd, x, u, None, settings.lp_method,
                                     u_feedforward, objective_weights=weights,
-                                    step_times=step_times, du_offset=offset, factor=factor)
+                                    step_times=step_times, du_offset=offset, factor=factor,
+                                    **step_bounds)
 
         def distance(model, linear):
             # not the boxes: the next reference path is the linear prediction, which keeps
@@ -833,7 +891,14 @@ class FlexibleTimeILC:
                                 u_steps, first, settings.inner_iterations, solve, evaluate,
                                 distance, tolerance, self.problem.objective.sense, start,
                                 settings.linearization, flown_inputs, lap_inputs,
-                                self.actuator)
+                                self.actuator, self._one_sided_tolerance(self.actuator))
+
+    def _one_sided_tolerance(self, actuator: ActuatorLimits | None) -> float | None:
+        """``model_saturation_tol`` when the update models ``actuator``'s saturation
+        one-sidedly (``model_saturation='one_sided'``), else None."""
+        if actuator is None or self.settings.model_saturation != "one_sided":
+            return None
+        return float(self.settings.model_saturation_tol)
 
     def _solve_step(self, weight, limit, *args, factor: float = 1.0, **kwargs) -> LPResult:
         """``self.lp.solve`` with a proximal ``weight`` (None: the LP) and the box

@@ -72,7 +72,7 @@ from .paths import Path
 from .plant import Plant
 
 __all__ = ["path_rollout", "stage_points", "inner_iterations", "InnerResult",
-           "ROLLOUT_SUBSTEPS", "actuated_jacobians"]
+           "ROLLOUT_SUBSTEPS", "actuated_jacobians", "one_sided_jacobians"]
 
 ROLLOUT_SUBSTEPS = 4  # Runge-Kutta steps a path step (even: the middle is a node of them)
 
@@ -309,6 +309,71 @@ def actuated_jacobians(plant: Plant, path: Path, x: NDArray, u: NDArray, s: NDAr
     return A, B
 
 
+def one_sided_jacobians(plant: Plant, path: Path, x: NDArray, u: NDArray, s: NDArray,
+                        actuator: ActuatorLimits, tolerance: float
+                        ) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                   NDArray[np.float64], NDArray[np.float64]]:
+    """The Jacobians (eq. 13) through a known actuator's saturation, one-sided on it.
+
+    The plant receives ``u_a = clip(u, c(x) - sat, c(x) + sat)``. At a command *on* the
+    saturation, within ``tolerance * sat`` of ``c +- sat`` (the logged lap is resampled on
+    the path grid, so a saturated input lands near, not on, the bound), the effect is
+    one-sided: lowering the command at the upper bound acts fully, raising it does
+    nothing. Locally exact there: the plain Jacobians at ``u_a`` (the full ``B``) with the
+    step bounded to the actuator's side, ``du <= c + sat - u`` at the upper bound (``du >=
+    c - sat - u`` at the lower), measured from the bound: the LP may shorten a saturated
+    turn but not ask for more than the actuator gives. Further past the bound the
+    command has no effect for any small step: ``B = 0`` and ``A[:, :, c] += B``, as
+    :func:`actuated_jacobians`. Elsewhere the plain Jacobians at ``u`` and no bound. The
+    bound ignores the heading's own change under the step (the bound moves with it: a step
+    that also lowers the heading there gives less than predicted); the inner iterations'
+    rollout (:func:`path_rollout`) measures what is given.
+
+    Parameters
+    ----------
+    plant : Plant
+        The time-domain model.
+    path : Path
+        The reference path that defines s.
+    x : ndarray, shape (N, n)
+        States.
+    u : ndarray, shape (N, m)
+        Commanded inputs.
+    s : ndarray, shape (N,)
+        Path positions of ``x``.
+    actuator : ActuatorLimits
+        The known actuator (its saturation; inputs without one, ``inf``, are unbounded).
+    tolerance : float
+        How near the bound, as a fraction of ``sat`` (>= 0), a command counts as on it.
+
+    Returns
+    -------
+    A : ndarray, shape (N, n, n)
+    B : ndarray, shape (N, n, m)
+    du_lower, du_upper : ndarray, shape (N, m)
+        The per-step bounds on ``du`` (``-inf``/``inf`` off the saturation), for
+        :meth:`~flexilc.core.EconomicLP.solve`.
+    """
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    sat = np.asarray(actuator.saturation, dtype=float)
+    centre = np.asarray(actuator.saturation_state, dtype=np.intp)
+    c = np.where(centre >= 0, x[:, np.maximum(centre, 0)], 0.0)
+    excess = np.abs(u - c) - sat  # > 0: past the saturation
+    with np.errstate(invalid="ignore"):  # inf - inf for an input without saturation
+        on = np.abs(excess) <= tolerance * sat
+        past = excess > tolerance * sat
+    A, B = path_jacobians(plant, path, x, np.clip(u, c - sat, c + sat), s)
+    for j in range(u.shape[1]):
+        rows = past[:, j]
+        if centre[j] >= 0:
+            A[rows, :, centre[j]] += B[rows, :, j]
+        B[rows, :, j] = 0.0
+    du_lower = np.where(on & (u < c), c - sat - u, -np.inf)
+    du_upper = np.where(on & (u > c), c + sat - u, np.inf)
+    return A, B, du_lower, du_upper
+
+
 @dataclass
 class InnerResult:
     """What :func:`inner_iterations` hands back to the update.
@@ -349,6 +414,7 @@ def inner_iterations(
     sense: str = "maximize", start: NDArray | None = None, linearization: str = "midpoint",
     flown_inputs: Callable[[NDArray], NDArray] | None = None,
     lap_inputs: NDArray | None = None, actuator: ActuatorLimits | None = None,
+    one_sided: float | None = None,
 ) -> InnerResult:
     """Trust-region SQP iterations of an update on the path-domain model (module docstring).
 
@@ -369,9 +435,10 @@ def inner_iterations(
     iterations : int
         Most solves (the first included, >= 1).
     solve : callable
-        ``solve(Ad, Bd, x_nominal, u_nominal, objective_weights, du_offset, factor) ->
-        LPResult``: the update's LP with its own limits and constraints, its step scaled
-        by ``factor``.
+        ``solve(Ad, Bd, x_nominal, u_nominal, objective_weights, du_offset, factor,
+        bounds) -> LPResult``: the update's LP with its own limits and constraints, its step
+        scaled by ``factor``; ``bounds`` is None or the per-step ``(du_lower, du_upper)``
+        of a one-sided saturation (:func:`one_sided_jacobians`) on the new step.
     evaluate : callable
         ``(x_nodes, u_steps) -> (weights, value)``: the objective's value on a lap and,
         for an objective linearised about each lap, its ``(Psi_x, Psi_u)`` there (None
@@ -398,6 +465,10 @@ def inner_iterations(
         A known actuator between the command and the plant (:func:`path_rollout`): the
         model flies what it delivers, so a step that asks for more than the actuator can
         give predicts less gain and is shrunk. None (default): the plant gets the command.
+    one_sided : float, optional
+        With an ``actuator``: linearise through its saturation one-sidedly
+        (:func:`one_sided_jacobians`, this tolerance) instead of two-sidedly
+        (:func:`actuated_jacobians`, None, the default).
 
     Returns
     -------
@@ -419,14 +490,18 @@ def inner_iterations(
     for solves in range(1, iterations + 1):
         if solves > 1:  # about the current point, with the current factor
             u_c = u_steps + du
-            if linearization == "midpoint":
-                A, B = actuated_jacobians(plant, path, mid_c, u_c, s_steps, actuator)
+            xs, ss = (mid_c, s_steps) if linearization == "midpoint" else (x_c[:-1],
+                                                                            s_nodes[:-1])
+            bounds = None
+            if one_sided is not None and actuator is not None:
+                A, B, *bounds = one_sided_jacobians(plant, path, xs, u_c, ss, actuator,
+                                                    one_sided)
             else:
-                A, B = actuated_jacobians(plant, path, x_c[:-1], u_c, s_nodes[:-1], actuator)
+                A, B = actuated_jacobians(plant, path, xs, u_c, ss, actuator)
             if not (np.isfinite(A).all() and np.isfinite(B).all()):
                 break
             Ad, Bd = zoh_discretize(A, B, ds)
-            step = solve(Ad, Bd, x_c, u_c, weights, du, factor)
+            step = solve(Ad, Bd, x_c, u_c, weights, du, factor, bounds)
             if not step.success:
                 break
         kept.solves = solves
