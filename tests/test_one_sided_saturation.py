@@ -40,6 +40,7 @@ from flexilc.core.inner_iteration import (
 from flexilc.core.lifting import propagate
 from flexilc.core.path_dynamics import path_dynamics
 from flexilc.core.reference import Feedforward
+from flexilc.robustness import run_scenario
 from flexilc.runner import build_run
 
 N, n = 40, 4
@@ -275,3 +276,31 @@ def test_model_saturation_keys():
         FlexibleTimeILC(case.ilc.plant, case.ilc.problem,
                         ILCSettings(inner_iterations=1, model_saturation="one_sided"),
                         actuator=ActuatorLimits([1.0], [math.inf], [3]))
+
+
+def test_one_sided_model_learns_from_the_applied_set_point():
+    """Issue 9's moderate actuator, the applied set-point logged (on the saturation), the
+    controller of examples/robustness_known_actuator.toml, 8 continuous laps: the one-sided
+    model learns faster and predicts better than the two-sided one, which sees no
+    saturated step in a logged input that sits on the bound (measured EAR 15.562 against
+    15.447 at lap 8, prediction error 0.084 against 0.107 m; by lap 100 16.11 against 14.74,
+    docs/robustness.md). Deterministic: the same configuration gives the same row."""
+    base = {"step_rule": "proximal", "inner_iterations": 4, "objective": "ear",
+            "lap_filter_hz": 5.0, "box_slack_penalty": 100.0,
+            "model_heading_rate_max_deg_s": 120.0, "model_heading_saturation_deg": 12.0,
+            "end_state_value": "next_lap", "step_position_tol_m": 0.02,
+            "logged_input": "applied"}
+    rows = {}
+    for model in ("two_sided", "one_sided", "one_sided"):
+        config = config_from_dict({"run": {"on_update_error": "keep_feedforward"},
+                                   "ilc": {**base, "model_saturation": model}})
+        row = run_scenario(config, "actuation", "moderate", 0, 8).row
+        numbers = {k: v for k, v in row.items() if k not in ("median_update_ms",
+                                                             "gain_vs_nominal")}
+        assert {k: v for k, v in rows.setdefault(model, row).items()
+                if k in numbers} == numbers  # every number but the wall time (and NaN)
+    one, two = rows["one_sided"], rows["two_sided"]
+    assert one["laps_completed"] == two["laps_completed"] == 8
+    assert one["ear_last"] > two["ear_last"] + 0.05
+    assert one["max_prediction_error_m"] < 0.1 < two["max_prediction_error_m"]
+    assert one["worst_box_miss_m"] < 0.5  # twice the box (issue 9)

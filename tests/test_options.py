@@ -56,6 +56,9 @@ OPTIONS = {
     "start_deviation_model": ("open_loop", "closed_loop"),
     "end_state_value": ("none", "next_lap"),
 }
+# keys that act only with a known actuator in the model (ilc.model_heading_*; refused
+# without one): run in tests/test_one_sided_saturation.py and docs/robustness.md, not here
+NEEDS_ACTUATOR = {"model_saturation": ("two_sided", "one_sided")}
 COMBINATIONS = (
     {"linearization": "node", "feedforward_interpolation": "zoh"},
     {"path_parameterization": "nominal", "feedforward_interpolation": "zoh"},
@@ -121,8 +124,9 @@ def test_options_cover_every_algorithm_key():
     """The table above is every string key of [ilc] and every run mode (a new one fails)."""
     ilc_string_keys = {key for key, (target, _, typ) in SCHEMA["ilc"].items()
                        if target == "ilc" and typ is str}
-    assert set(OPTIONS) == ilc_string_keys
-    assert all(getattr(DEFAULTS, key) == values[0] for key, values in OPTIONS.items())
+    assert set(OPTIONS) | set(NEEDS_ACTUATOR) == ilc_string_keys
+    assert all(getattr(DEFAULTS, key) == values[0]
+               for key, values in (OPTIONS | NEEDS_ACTUATOR).items())
     assert set(MODES) == {"discrete", "continuous"}
 
 
