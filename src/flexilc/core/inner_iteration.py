@@ -435,10 +435,11 @@ def inner_iterations(
     iterations : int
         Most solves (the first included, >= 1).
     solve : callable
-        ``solve(Ad, Bd, x_nominal, u_nominal, objective_weights, du_offset, factor,
-        bounds) -> LPResult``: the update's LP with its own limits and constraints, its step
-        scaled by ``factor``; ``bounds`` is None or the per-step ``(du_lower, du_upper)``
-        of a one-sided saturation (:func:`one_sided_jacobians`) on the new step.
+        ``solve(Ad, Bd, x_nominal, u_nominal, objective_weights, du_offset, factor) ->
+        LPResult``: the update's LP with its own limits and constraints, its step scaled
+        by ``factor``; with ``one_sided`` called with an eighth argument, the per-step
+        ``(du_lower, du_upper)`` of the one-sided saturation (:func:`one_sided_jacobians`)
+        on the new step.
     evaluate : callable
         ``(x_nodes, u_steps) -> (weights, value)``: the objective's value on a lap and,
         for an objective linearised about each lap, its ``(Psi_x, Psi_u)`` there (None
@@ -501,7 +502,8 @@ def inner_iterations(
             if not (np.isfinite(A).all() and np.isfinite(B).all()):
                 break
             Ad, Bd = zoh_discretize(A, B, ds)
-            step = solve(Ad, Bd, x_c, u_c, weights, du, factor, bounds)
+            step = (solve(Ad, Bd, x_c, u_c, weights, du, factor) if bounds is None
+                    else solve(Ad, Bd, x_c, u_c, weights, du, factor, bounds))
             if not step.success:
                 break
         kept.solves = solves
