@@ -277,7 +277,10 @@ def test_a_forced_fold_no_longer_ends_a_run(tmp_path):
     assert summary["all_waypoints_inside"]
     header, *lines = (out / "laps.csv").read_text().splitlines()
     columns = header.split(",")
-    assert columns[-4:] == ["du_limit_deg", "step_ratio", "parameterization", "fold_halvings"]
+    # appended together, in this order (columns appended later follow them)
+    first = columns.index("du_limit_deg")
+    assert columns[first:first + 4] == ["du_limit_deg", "step_ratio", "parameterization",
+                                        "fold_halvings"]
     rows = [dict(zip(columns, line.split(","), strict=True)) for line in lines]
     folded = [r for r in rows if r["fold_halvings"] != "0"]
     assert folded, "no fold: the test no longer forces one"
