@@ -33,7 +33,10 @@ the lap just flown:
   model that predicted within the tolerance keeps the fixed floor, one that missed by ten
   times the tolerance lets the limit fall to a tenth of it (at most ``shrink`` per lap, as
   any change of the limit). Linear in ``1 / e``, not the position rule's square root: the
-  floor answers the error the lap showed, whatever part of it the step caused.
+  floor answers the error the lap showed, whatever part of it the step caused. Measured on
+  the AWE case under all moderate disturbances at once (docs/robustness.md) it made the
+  worst waypoint pass worse, not better: a lap that a gust pushed out of a box needs a
+  step to come back, and a limit of a tenth of a degree is not one.
 
 A predicted improvement that is zero or below round-off gives no ratio (NaN): the limit
 is then set by the position test alone.
