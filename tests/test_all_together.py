@@ -43,3 +43,23 @@ def test_all_moderate_worst_pass_below_twice_the_box_with_the_proximal_step():
     assert proximal["box_violations"] < fixed["box_violations"]
     assert proximal["ear_gain_pct"] > 0.0  # it still learns
     assert math.isfinite(proximal["max_prediction_error_m"])  # updates solved
+
+
+def test_the_known_actuator_example_is_that_controller_one_sided_with_a_margin():
+    known = load_config(EXAMPLES / "robustness_known_actuator.toml")
+    together = load_config(EXAMPLES / "robustness_known_actuator_all.toml")
+    assert together.params == replace(known.params, waypoint_margin_m=0.05)
+    assert together.ilc == replace(known.ilc, model_saturation="one_sided")
+    assert (together.logged_input, together.lap_filter_hz, together.on_update_error) == (
+        known.logged_input, known.lap_filter_hz, known.on_update_error)
+
+
+def test_all_moderate_with_the_known_actuator_keeps_the_worst_pass_below_twice_the_box():
+    """The same world, 30 laps, with the actuator known to the model (one-sided saturation,
+    5 cm margin): the worst pass stays below twice the box where the fixed step of
+    examples/robustness_actuator.toml goes to 0.693 m (previous test)."""
+    row = run_scenario(load_config(EXAMPLES / "robustness_known_actuator_all.toml"), "all",
+                       "moderate", 0, 30).row
+    assert row["laps_completed"] == 30
+    assert row["worst_box_miss_m"] < 0.4  # measured 0.258 m over 100 laps
+    assert row["ear_gain_pct"] > 0.0
