@@ -12,7 +12,8 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
               inner_iterations,
               final_heading_margin_deg, ff_change_lim_deg, objective, box_slack_penalty,
               step_rule ('fixed' | 'trust_region' | 'proximal'), step_du_min_deg, step_du_max_deg,
-              step_grow, step_shrink, step_position_tol_m
+              step_grow, step_shrink, step_position_tol_m, step_du_floor_deg (0 = off: a
+              floor of the trust region that adapts to the prediction error), step_floor_tol_m
     [constraints] corridor_m, corridor_s, turn_rate_max_rad_s, turn_rate_margin_rad_s,
               speed_min_mps, heading_rate_max_deg_s
     [control] lead, dt_s, max_path_distance_m, max_lap_time_s
@@ -28,7 +29,9 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
     [ilc] lap_filter_hz (0 = off): filter each logged lap before the update
     [ilc] logged_input ('commanded' | 'applied'): the input the update learns from
     [ilc] model_heading_rate_max_deg_s, model_heading_saturation_deg (0 = off): a known
-              heading actuator in the inner iterations' model (needs inner_iterations)
+              heading actuator in the inner iterations' model (needs inner_iterations);
+              model_saturation ('two_sided' | 'one_sided': how the update linearises
+              through its saturation), model_saturation_tol (fraction of the saturation)
 
 An unknown section or key, a key outside any section, a value of the wrong type or out of
 range (NaN and inf included), or a file that is not UTF-8 TOML raises
@@ -93,7 +96,9 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
             "step_shrink": (_AWE, "step_shrink", float),
             "step_position_tol_m": (_AWE, "step_position_tol_m", float),
             "model_heading_rate_max_deg_s": (_AWE, "model_heading_rate_max_deg_s", float),
-            "model_heading_saturation_deg": (_AWE, "model_heading_saturation_deg", float)},
+            "model_heading_saturation_deg": (_AWE, "model_heading_saturation_deg", float),
+            "step_du_floor_deg": (_AWE, "step_du_floor_deg", float),
+            "step_floor_tol_m": (_AWE, "step_floor_tol_m", float)},
     "constraints": {"corridor_m": (_AWE, "corridor_m", float),
                     "corridor_s": (_AWE, "corridor_s", list),
                     "turn_rate_max_rad_s": (_AWE, "turn_rate_max_rad_s", float),
@@ -112,6 +117,8 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
 }
 SCHEMA["ilc"]["lap_filter_hz"] = (_RUN, "lap_filter_hz", float)
 SCHEMA["ilc"]["logged_input"] = (_RUN, "logged_input", str)
+SCHEMA["ilc"]["model_saturation"] = (_ILC, "model_saturation", str)
+SCHEMA["ilc"]["model_saturation_tol"] = (_ILC, "model_saturation_tol", float)
 
 
 @dataclass(frozen=True)

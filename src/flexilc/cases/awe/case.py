@@ -322,11 +322,17 @@ def trust_region(params: AWEParameters) -> TrustRegion | None:
     if params.step_rule == "fixed":
         return None
     du = params.du_lim_deg
-    return TrustRegion(scale_min=params.step_du_min_deg / du,
+    # with an adaptive floor, step_du_min_deg is the floor while the model predicts well and
+    # step_du_floor_deg the lowest the limit may go (scale_min)
+    adaptive = params.step_du_floor_deg > 0
+    return TrustRegion(scale_min=(params.step_du_floor_deg if adaptive
+                                  else params.step_du_min_deg) / du,
                        scale_max=params.step_du_max_deg / du, scale_initial=1.0,
                        grow=params.step_grow, shrink=params.step_shrink,
                        position_tolerance=params.step_position_tol_m or math.inf,
-                       shape="proximal" if params.step_rule == "proximal" else "box")
+                       shape="proximal" if params.step_rule == "proximal" else "box",
+                       scale_floor=params.step_du_min_deg / du if adaptive else None,
+                       floor_tolerance=params.step_floor_tol_m if adaptive else math.inf)
 
 
 @dataclass(frozen=True)
@@ -388,6 +394,10 @@ class LapMetrics:
         every halving of the step fails the update instead).
     fold_halvings : int
         How often the update halved its step because the prediction folded (0: none).
+    max_box_scale : float
+        Largest :func:`~flexilc.cases.awe.box_scale` of the lap's waypoint passes: how many
+        times its box (Table I: +-0.25 m, without the LP's margin) the worst pass needed
+        (<= 1: every box entered; 2: the worst on the edge of the box twice as large).
     """
 
     lap: int
@@ -410,6 +420,7 @@ class LapMetrics:
     step_ratio: float = math.nan
     parameterization: str = ""
     fold_halvings: int = 0
+    max_box_scale: float = math.nan
 
 
 def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
@@ -471,6 +482,7 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
         step_ratio=upd.step_ratio if upd else float("nan"),
         parameterization=upd.parameterization if upd else "",
         fold_halvings=upd.fold_halvings if upd else 0,
+        max_box_scale=max(p.box_scale for p in passes),
     )
 
 
