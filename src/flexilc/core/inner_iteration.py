@@ -293,19 +293,9 @@ def actuated_jacobians(plant: Plant, path: Path, x: NDArray, u: NDArray, s: NDAr
     """
     if actuator is None:
         return path_jacobians(plant, path, x, u, s)
-    x = np.asarray(x, dtype=float)
-    u = np.asarray(u, dtype=float)
-    sat = np.asarray(actuator.saturation, dtype=float)
-    centre = np.asarray(actuator.saturation_state, dtype=np.intp)
-    c = np.where(centre >= 0, x[:, np.maximum(centre, 0)], 0.0)
-    applied = np.clip(u, c - sat, c + sat)
-    A, B = path_jacobians(plant, path, x, applied, s)
-    clipped = applied != u  # (N, m)
-    for j in range(u.shape[1]):
-        rows = clipped[:, j]
-        if centre[j] >= 0:
-            A[rows, :, centre[j]] += B[rows, :, j]
-        B[rows, :, j] = 0.0
+    # with no tolerance only a command exactly on the bound counts as on it, and its
+    # one-sided bound is dropped: B = 0 wherever the command is clipped, as described
+    A, B, _, _ = one_sided_jacobians(plant, path, x, u, s, actuator, 0.0)
     return A, B
 
 
