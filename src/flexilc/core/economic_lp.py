@@ -973,7 +973,7 @@ class EconomicLP:
             ``u_nominal``, not counting ``du_offset``), narrowing the other input bounds;
             ``-inf``/``inf`` where there is none. E.g. the one-sided bound of a known
             actuator's saturation (``du <= 0`` where the input sits on its upper limit:
-            :func:`~flexilc.core.inner_iteration.saturation_bounds`). None (default): no
+            :func:`~flexilc.core.inner_iteration.one_sided_jacobians`). None (default): no
             narrowing, the solution as without them. The proximal QP has the same columns.
 
         Returns

@@ -41,6 +41,7 @@ from .inner_iteration import (
     actuated_jacobians,
     inner_iterations,
     one_sided_jacobians,
+    received_input,
     stage_points,
 )
 from .kernels import regrid_on_normals
@@ -664,10 +665,7 @@ class FlexibleTimeILC:
         if one_sided is not None:
             # what the plant received: a command past the saturation is the bound itself
             # (the next feedforward starts there, not from a wound-up command)
-            sat = np.asarray(actuator.saturation, dtype=float)
-            centre = np.asarray(actuator.saturation_state, dtype=np.intp)
-            c = np.where(centre >= 0, xs[:, np.maximum(centre, 0)], 0.0)
-            u_steps = np.clip(u_steps, c - sat, c + sat)
+            u_steps = received_input(xs, u_steps, actuator)
             A, B, du_lower, du_upper = one_sided_jacobians(plant, reference.path, xs, u_steps,
                                                            ss, actuator, one_sided)
             step_bounds = {"du_lower": du_lower, "du_upper": du_upper}

@@ -299,6 +299,37 @@ def actuated_jacobians(plant: Plant, path: Path, x: NDArray, u: NDArray, s: NDAr
     return A, B
 
 
+def _saturation_window(x: NDArray, actuator: ActuatorLimits
+                       ) -> tuple[NDArray[np.float64], NDArray[np.intp], NDArray[np.float64]]:
+    """The saturation ``sat`` (m,), its centre state's index (m,; -1: none) and the centre
+    ``c`` at each state (N, m; 0 where there is no centre state)."""
+    sat = np.asarray(actuator.saturation, dtype=float)
+    centre = np.asarray(actuator.saturation_state, dtype=np.intp)
+    return sat, centre, np.where(centre >= 0, x[:, np.maximum(centre, 0)], 0.0)
+
+
+def received_input(x: NDArray, u: NDArray, actuator: ActuatorLimits) -> NDArray[np.float64]:
+    """What the plant receives of the commands ``u`` through the actuator's saturation,
+    ``clip(u, c(x) - sat, c(x) + sat)`` (the rate limit, a dynamic, is not applied).
+
+    Parameters
+    ----------
+    x : ndarray, shape (N, n)
+        States (the saturation's centre state among them).
+    u : ndarray, shape (N, m)
+        Commanded inputs.
+    actuator : ActuatorLimits
+        The known actuator.
+
+    Returns
+    -------
+    ndarray, shape (N, m)
+    """
+    x = np.asarray(x, dtype=float)
+    sat, _, c = _saturation_window(x, actuator)
+    return np.clip(np.asarray(u, dtype=float), c - sat, c + sat)
+
+
 def one_sided_jacobians(plant: Plant, path: Path, x: NDArray, u: NDArray, s: NDArray,
                         actuator: ActuatorLimits, tolerance: float
                         ) -> tuple[NDArray[np.float64], NDArray[np.float64],
@@ -346,9 +377,7 @@ def one_sided_jacobians(plant: Plant, path: Path, x: NDArray, u: NDArray, s: NDA
     """
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
-    sat = np.asarray(actuator.saturation, dtype=float)
-    centre = np.asarray(actuator.saturation_state, dtype=np.intp)
-    c = np.where(centre >= 0, x[:, np.maximum(centre, 0)], 0.0)
+    sat, centre, c = _saturation_window(x, actuator)
     excess = np.abs(u - c) - sat  # > 0: past the saturation
     with np.errstate(invalid="ignore"):  # inf - inf for an input without saturation
         on = np.abs(excess) <= tolerance * sat
