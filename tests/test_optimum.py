@@ -39,6 +39,7 @@ from flexilc.core import (  # noqa: E402
     ConfigurationError,
     FlexILCError,
     LapGuess,
+    NodeTube,
     OptimalLapProblem,
     OptimalRateConstraint,
     SplinePath,
@@ -395,3 +396,43 @@ def test_heading_rate_row_holds_in_the_optimal_lap():
     assert r.objective <= free.objective + 1e-6
     nodes = _fly(params, r)  # the NLP's RK4 against solve_ivp, as the capped test: 1e-4 m
     np.testing.assert_allclose(nodes[:, :2], r.state[:, :2], atol=1e-3)
+
+
+def test_core_node_tube_bounds_every_node_about_its_own_centre():
+    # the bang-bang double integrator with its speed held in a tube of radius 0.5 about 0
+    # at every node: accelerate 0.5 s to 0.5, cruise 0.75 m (1.5 s), brake 0.5 s, so the
+    # fastest lap takes exactly 2.5 s; on 20 intervals of 0.125 s the switches fall on
+    # nodes, so the held controls represent it exactly
+    ca = require_casadi()
+    x, a = ca.MX.sym("x", 2), ca.MX.sym("a", 1)
+    f = ca.Function("f", [x, a], [ca.vertcat(x[1], a[0])])
+    tube = NodeTube(np.zeros((21, 1)), (1,), 0.5, "speed")
+    problem = OptimalLapProblem(f, 2, 1, [BoundaryBox((0, 1), (1.0, 0.0), (1.0, 0.0))], [1.0],
+                                [20], objective="lap_time", start_state=np.zeros(2),
+                                input_bounds=(-1.0, 1.0), tubes=(tube,))
+    guess = LapGuess(np.zeros((21, 2)), np.zeros((20, 1)), np.array([3.0]))
+    result = solve_optimal_lap(problem, guess)
+    assert result.success, result.status
+    assert result.lap_time == pytest.approx(2.5, abs=1e-5)
+    assert np.all(np.abs(result.state[:, 1]) <= 0.5 + 1e-7)  # IPOPT's tolerance
+    # a centre per node: the tube about a lap (positions 2-D, Euclidean) moves with it
+    centre = np.column_stack([np.linspace(0.0, 1.0, 21), np.full(21, 0.25)])
+    moved = NodeTube(centre, (0, 1), 0.3, "lap")
+    problem = OptimalLapProblem(f, 2, 1, [BoundaryBox((0, 1), (1.0, 0.0), (1.0, 0.0))], [1.0],
+                                [20], objective="lap_time", start_state=np.zeros(2),
+                                input_bounds=(-1.0, 1.0), tubes=(moved,))
+    result = solve_optimal_lap(problem, guess)
+    assert result.success, result.status
+    distance = np.linalg.norm(result.state - centre, axis=1)
+    assert np.all(distance <= 0.3 + 1e-7)
+    assert distance.max() == pytest.approx(0.3, abs=1e-6)  # it binds: 2 s needs v = 1
+    assert result.lap_time > 2.0 + 1e-3
+    with pytest.raises(ConfigurationError, match="radius"):
+        NodeTube(centre, (0, 1), 0.0)
+    with pytest.raises(ConfigurationError, match="centre"):
+        NodeTube(centre, (0,), 0.3)
+    with pytest.raises(ConfigurationError, match="nodes"):
+        solve_optimal_lap(OptimalLapProblem(
+            f, 2, 1, [BoundaryBox((0, 1), (1.0, 0.0), (1.0, 0.0))], [1.0], [10],
+            objective="lap_time", start_state=np.zeros(2), input_bounds=(-1.0, 1.0),
+            tubes=(moved,)), LapGuess(np.zeros((11, 2)), np.zeros((10, 1)), np.array([3.0])))

@@ -44,7 +44,7 @@ from .errors import ConfigurationError, FlexILCError
 from .paths import LissajousPath, Path
 
 __all__ = [
-    "BoundaryBox", "OptimalNodeConstraint", "OptimalRateConstraint", "NominalPath",
+    "BoundaryBox", "NodeTube", "OptimalNodeConstraint", "OptimalRateConstraint", "NominalPath",
     "OptimalLapProblem", "OptimalLapResult",
     "LapGuess", "require_casadi", "casadi_path", "solve_optimal_lap", "guess_from_trajectory",
     "rk4_rollout", "refine_solution", "OPTIMAL_OBJECTIVES",
@@ -116,6 +116,58 @@ class OptimalNodeConstraint:
     lower: float
     upper: float
     name: str = ""
+
+
+@dataclass(frozen=True)
+class NodeTube:
+    """``|x_k[states] - centre_k| <= radius`` at every node k: a neighbourhood of a lap.
+
+    The Euclidean distance of the selected states at node k from their own centre (e.g. a
+    learned lap's positions at the same node), so that a solve started from that lap can
+    only move within ``radius`` of it: whether it is a local optimum (docs/robustness.md,
+    "Is the learned lap a local optimum?").
+
+    Parameters
+    ----------
+    centre : array_like, shape (K + 1, len(states))
+        The centre at each node.
+    states : sequence of int
+        The state indices held in the tube.
+    radius : float
+        The tube's radius (unit of the states), positive and finite.
+    name : str
+        Label.
+
+    Raises
+    ------
+    ConfigurationError
+        A radius that is not positive and finite, or a centre that is not one row of
+        ``len(states)`` finite values per node.
+    """
+
+    centre: Any
+    states: tuple[int, ...]
+    radius: float
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        centre = np.asarray(self.centre, dtype=float)
+        states = tuple(int(i) for i in self.states)
+        if centre.ndim != 2 or centre.shape[1] != len(states) or not np.all(
+                np.isfinite(centre)):
+            raise ConfigurationError(f"tube {self.name!r}: its centre must be finite, one row of "
+                                     f"{len(states)} values (the states {states}) per node; "
+                                     f"got shape {centre.shape}")
+        try:
+            radius = float(self.radius)
+        except (TypeError, ValueError):
+            radius = float("nan")
+        if not (np.isfinite(radius) and radius > 0):
+            raise ConfigurationError(f"tube {self.name!r}: the radius must be positive and "
+                                     f"finite, got {self.radius!r}")
+        object.__setattr__(self, "centre", centre)
+        object.__setattr__(self, "states", states)
+        object.__setattr__(self, "radius", radius)
 
 
 @dataclass(frozen=True)
@@ -234,6 +286,9 @@ class OptimalLapProblem:
     rate_constraints : sequence of OptimalRateConstraint
         Rate rows between consecutive interval starts (and across the lap end when
         periodic).
+    tubes : sequence of NodeTube
+        Neighbourhoods: the selected states of every node within a radius of their centre
+        at that node (none by default).
     """
 
     dynamics: Any
@@ -255,6 +310,7 @@ class OptimalLapProblem:
     phase_time_bounds: tuple[float, float] = (1e-3, 1e3)
     control_weight: float = 0.0
     rate_constraints: Sequence[OptimalRateConstraint] = field(default_factory=tuple)
+    tubes: Sequence[NodeTube] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
         n_phases = len(self.boundaries)
@@ -670,6 +726,12 @@ def solve_optimal_lap(problem: OptimalLapProblem, guess: LapGuess, *,
         limit = c.max_rate * H[:change.shape[1]]
         opti.subject_to(change <= limit)  # the bound moves with the free interval length
         opti.subject_to(change >= -limit)
+    for tube in problem.tubes:
+        if tube.centre.shape[0] != K + 1:
+            raise ConfigurationError(f"tube {tube.name!r} has a centre for "
+                                     f"{tube.centre.shape[0]} nodes; the problem has {K + 1}")
+        gap = ca.vertcat(*[X[i, :] for i in tube.states]) - tube.centre.T
+        opti.subject_to(ca.sum1(gap ** 2) <= tube.radius ** 2)
     sigma = None
     nominal = problem.nominal
     if nominal is not None:
