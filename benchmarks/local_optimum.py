@@ -1,0 +1,139 @@
+"""Is a learned lap a local optimum of the best-lap problem? (docs/robustness.md, "Is the
+learned lap a local optimum?", issue 9)
+
+Solves the best-lap problem of ``flexilc optimum`` (continuous operation, EAR objective,
+the configuration's constraints) started from a run's last lap, with every node's position
+held within a tube of radius r of that lap's position at the same node
+(:class:`flexilc.core.NodeTube`), for each radius given, and prints the EAR of each. EAR
+that rises with r from the smallest feasible tube on says the lap is not a local optimum
+(an ascent direction exists); EAR flat in small tubes and rising only from some radius says
+how far the better lap is.
+
+The tube is about the lap's position at the same node, so where the phase boundaries sit
+on the lap matters: ``--align nominal`` takes them where the lap's projection onto the
+nominal path reaches each waypoint (``flexilc optimum --init``'s guess), ``--align
+closest`` (default) at the lap's closest pass to each box (the lap's start and end stay
+the crossing): the problem's boxes hold the phase-end nodes, so only the second makes the
+learned lap itself nearly feasible in a small tube.
+
+    python benchmarks/local_optimum.py RUN_DIR [--config TOML] [--set K=V ...] \\
+        --radii 0.05 0.1 0.25 0.5 1 [--align closest|nominal] [--intervals 200] [--replay]
+
+``--replay`` also flies each tube's lap in the closed loop (``replay_optimal_lap``): its
+EAR shows the grid/replay noise of the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from flexilc.cases.awe import build_awe_case
+from flexilc.cases.awe.optimal_model import (
+    DegenerateOptimumWarning,
+    awe_optimal_problem,
+    lap_guess,
+)
+from flexilc.config import load_config
+from flexilc.core import BoundaryBox, NodeTube, solve_optimal_lap
+from flexilc.optimum import _run_guess, optimal_lap_ear, replay_optimal_lap
+
+
+def _closest_pass_guess(run: Path, problem, case, nominal_guess):
+    """A guess from the run's last lap with phase boundary j at the lap's closest pass to
+    box j (j < last; the last boundary stays the lap's end), and its box excess there."""
+    data = np.loadtxt(run / "trajectories.csv", delimiter=",", skiprows=1, ndmin=2)
+    last = data[data[:, 0] == data[-1, 0]]
+    t, X, u = last[:, 1] - last[0, 1], last[:, 3:7], last[:, 7]
+    end = float(np.sum(nominal_guess.phase_durations))
+    if t[-1] < end:  # the rows stop one step before s = 1: extend linearly (as --init)
+        slope = (X[-1] - X[-2]) / (t[-1] - t[-2])
+        X = np.vstack([X, X[-1] + slope * (end - t[-1])])
+        t, u = np.append(t, end), np.append(u, u[-1])
+    p = case.params
+    tol = np.array([p.tol_x_m, p.tol_y_m])
+    nominal_bounds = np.cumsum(nominal_guess.phase_durations)
+    times, excess = [0.0], []
+    for j, centre in enumerate(case.waypoint_centers[:-1]):
+        near = np.flatnonzero(np.abs(t - nominal_bounds[j]) <= 1.0)  # within 1 s of it
+        out = np.max(np.abs(X[near, :2] - centre) - tol, axis=1)
+        k = near[np.argmin(out)]
+        times.append(float(t[k]))
+        excess.append(max(float(out.min()), 0.0))
+    times.append(end)
+    excess.append(max(float(np.max(np.abs(X[-1, :2] - case.waypoint_centers[-1]) - tol)), 0.0))
+    marks = np.concatenate([[0.0], np.asarray(problem.boundary_positions, float)])
+    s = np.interp(t, times, marks)  # only places the phase boundaries
+    return lap_guess(problem, case, t, X, u, s), excess
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run", help="run folder whose last lap is the centre of the tubes")
+    parser.add_argument("--config", help="configuration TOML (the problem's constraints)")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    parser.add_argument("--radii", type=float, nargs="+", default=[0.05, 0.1, 0.25, 0.5, 1.0])
+    parser.add_argument("--align", choices=("closest", "nominal"), default="closest",
+                        help="phase boundaries at the closest box passes or the nominal s_w")
+    parser.add_argument("--heading-window", type=float, default=0.0, metavar="DEG",
+                        help="also hold the lap's final heading within +-DEG of the nominal "
+                             "tangent at s = 1 (the learning's window less its margin)")
+    parser.add_argument("--start", choices=("periodic", "fixed"), default="periodic",
+                        help="periodic (flexilc optimum's continuous lap); fixed: the lap's start "
+                             "state held, the end only in the last box (one lap, its end not "
+                             "valued)")
+    parser.add_argument("--intervals", type=int, default=200)
+    parser.add_argument("--replay", action="store_true", help="fly each lap in the closed loop")
+    args = parser.parse_args()
+    params = load_config(args.config, args.set).params
+    case = build_awe_case(params)
+    with warnings.catch_warnings():  # without a corridor the tube bounds the lap
+        warnings.simplefilter("ignore", DegenerateOptimumWarning)
+        problem = awe_optimal_problem(case, "continuous", "ear", args.intervals)
+    guess = _run_guess(problem, case, Path(args.run))
+    if args.align == "closest":
+        guess, excess = _closest_pass_guess(Path(args.run), problem, case, guess)
+        print("box excess of the lap at its closest passes (m): "
+              + ", ".join(f"{e:.4f}" for e in excess))
+    gap = guess.state[-1] - guess.state[0] - np.asarray(problem.periodic_offset)
+    print(f"periodic gap of the lap x_K - x_0: {np.array2string(gap, precision=4)}")
+    centre = guess.state[:, :2]
+    terminal = ()
+    if args.heading_window > 0:
+        window = np.radians(args.heading_window)
+        terminal = (BoundaryBox((3,), (case.final_heading - window,),
+                                (case.final_heading + window,), "final heading"),)
+    psi_end = np.degrees(guess.state[-1, 3] - case.final_heading)
+    print(f"final heading of the lap: {psi_end:+.2f} deg from the nominal tangent")
+    print(f"run {args.run}: tube centre = its last lap at the {len(centre)} nodes; "
+          f"corridor {params.corridor_m:g} m, turn rate {params.turn_rate_max_rad_s:g} rad/s, "
+          f"set-point rate {params.heading_rate_max_deg_s:g} deg/s; phases {args.align}; "
+          f"start {args.start}")
+    print("radius_m,ear,lap_time_s,status,iterations,max_node_offset_m,final_heading_deg,solve_s"
+          + (",replay_ear,replay_box_misses,replay_worst_excess_m" if args.replay else ""))
+    for radius in args.radii:
+        tube = NodeTube(centre, (0, 1), radius, f"tube {radius:g} m")
+        held = dataclasses.replace(problem, tubes=(tube,), terminal=terminal)
+        if args.start != "periodic":
+            held = dataclasses.replace(held, start_state=guess.state[0].copy())
+        started = time.perf_counter()
+        result = solve_optimal_lap(held, guess)
+        offset = float(np.linalg.norm(result.state[:, :2] - centre, axis=1).max())
+        heading = np.degrees(result.state[-1, 3] - case.final_heading)
+        row = (f"{radius:g},{optimal_lap_ear(case, result):.4f},{result.lap_time:.3f},"
+               f"{result.status},{result.iterations},{offset:.4f},{heading:+.2f},"
+               f"{time.perf_counter() - started:.1f}")
+        if args.replay:
+            replay = replay_optimal_lap(case, result)
+            row += (f",{replay.get('ear', float('nan')):.4f},{replay.get('box_misses')},"
+                    f"{replay.get('worst_box_excess_m', float('nan')):.4f}")
+        print(row, flush=True)
+
+
+if __name__ == "__main__":
+    main()
