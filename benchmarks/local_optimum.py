@@ -199,8 +199,6 @@ def main() -> None:
         window = np.radians(args.heading_window)
         terminal = (BoundaryBox((3,), (case.final_heading - window,),
                                 (case.final_heading + window,), "final heading"),)
-        if args.actuator == "exact":
-            raise SystemExit("--heading-window with --actuator exact is not built")
     psi_end = np.degrees(guess.state[-1, 3] - case.final_heading)
     print(f"final heading of the lap: {psi_end:+.2f} deg from the nominal tangent")
     print(f"run {args.run}: tube centre = its last lap at the {len(centre)} nodes; "
