@@ -58,7 +58,7 @@ def capture_last_update(config, out: Path) -> dict:
     def keep_solve(self, weight, limit, *args, factor=1.0, **kwargs):
         if factor == 1.0 and kwargs.get("du_offset") is None:  # the update's own solves
             state["solve"] = dict(zip(_ARGS, args, strict=False)) | {
-                "weight": weight, "limit": limit, **kwargs}
+                "weight": weight, "limit": limit, "row_shift": self._row_shift, **kwargs}
         return solve_step(self, weight, limit, *args, factor=factor, **kwargs)
 
     def keep_inner(self, lap, path, x_nodes, x_steps, u_steps, first, dx0, objective,
@@ -66,6 +66,7 @@ def capture_last_update(config, out: Path) -> dict:
         state["inner"] = {"lap": lap, "path": path, "x_steps": x_steps, "first": first,
                           "objective": objective, "end_weight": end_weight}
         state["first_solve"] = dict(state["solve"])
+        state.setdefault("gains", []).append(first.objective)
         return inner(self, lap, path, x_nodes, x_steps, u_steps, first, dx0, objective,
                      u_feedforward, limit, weight, step_times, end_weight)
 
@@ -74,8 +75,11 @@ def capture_last_update(config, out: Path) -> dict:
         outcome = run_to_folder(config, out, how="overwrite")
     finally:
         FlexibleTimeILC._solve_step, FlexibleTimeILC._inner = solve_step, inner
-    print(f"run {out}: {outcome.result.n_laps} laps")
-    return {"solve": state["first_solve"], **state["inner"]}
+    gains = np.asarray(state["gains"])
+    print(f"run {out}: {outcome.result.n_laps} laps; the first solve's predicted gain at "
+          "updates 1, 10, 20, ...: " + ", ".join(f"{g:+.3f}" for g in gains[[0, *range(9, len(
+              gains), 10)]]) + f"; laps 40-100: {gains[39:].min():+.3f}..{gains[39:].max():+.3f}")
+    return {"solve": state["first_solve"], **state["inner"], "gains": gains}
 
 
 def ocp_lap(config, case, run: Path, radius: float, intervals: int = 200):
@@ -97,19 +101,20 @@ def _functionals(ilc, solve):
     """The LP's objective and region-row coefficients on du, and their offsets."""
     lp = ilc.lp
     lp._set_objective(solve["objective_weights"])
-    coeff_u, coeff_0 = lp._functionals(solve["Ad"], solve["Bd"], "adjoint", lp._weights)
+    lp._row_shift_now = lp._check_row_shift(solve.get("row_shift"), "adjoint")
+    weights, nominal_rows = lp._row_weights_and_values(solve["x_nodes"])
+    coeff_u, coeff_0 = lp._functionals(solve["Ad"], solve["Bd"], "adjoint", weights)
     if solve["Ad_free"] is not None:
-        coeff_0 = lp._functionals(solve["Ad_free"], solve["Bd"], "adjoint", lp._weights)[1]
+        coeff_0 = lp._functionals(solve["Ad_free"], solve["Bd"], "adjoint", weights)[1]
     dx0 = np.zeros(ilc.plant.n_states) if solve["dx0"] is None else solve["dx0"]
     free = coeff_0 @ dx0
-    nominal_rows = solve["x_nodes"][lp._row_q, lp._row_state]
     return coeff_u, free, nominal_rows + free[1:], dx0
 
 
 def _columns(ilc, solve):
     """The du columns' bounds of that solve: (box and feedforward change), (one-sided)."""
     lp = ilc.lp
-    lp._du_limit_now = solve["limit"]
+    lp._du_limit_now, lp._du_step_now = solve["limit"], (None, None)
     lo, hi = lp._input_columns(solve["u_steps"], solve["u_feedforward"])
     return (lo, hi), (solve.get("du_lower"), solve.get("du_upper"))
 
@@ -124,7 +129,7 @@ def evaluate_direction(ilc, cap: dict, du: np.ndarray, x_ocp: np.ndarray) -> dic
     rows = coeff_u[1:] @ flat + row_offset
     lower, upper = lp._all_lower(), lp._all_upper()
     excess = np.maximum(rows - upper, lower - rows)
-    ocp_rows = x_ocp[lp._row_q, lp._row_state]
+    ocp_rows = lp._row_weights_and_values(x_ocp)[1]
     ocp_excess = np.maximum(ocp_rows - upper, lower - ocp_rows)
     h = solve["weight"]
     penalty = 0.0 if h is None else float(0.5 * np.sum(np.asarray(h) * du ** 2))
@@ -219,6 +224,72 @@ def _report(name: str, ilc, cap: dict, du: np.ndarray, x_ocp: np.ndarray, ear=No
           f"{np.degrees(np.abs(first.du).max()):.3f} deg")
 
 
+def resolve(ilc, cap: dict, widen: dict[str, float] | None = None, one_sided: bool = True,
+            weight_factor: float = 1.0):
+    """The update's first solve again with rows widened (row name -> metres each side), the
+    one-sided bounds dropped, or the proximal weight scaled: what each restriction costs."""
+    lp, solve = ilc.lp, dict(cap["solve"])
+    lower, upper = lp._row_lower.copy(), lp._row_upper.copy()
+    for r, name in enumerate(lp.row_names):
+        extra = (widen or {}).get(name, 0.0)
+        lp._row_lower[r], lp._row_upper[r] = lower[r] - extra, upper[r] + extra
+    try:
+        args = [solve[k] for k in _ARGS]
+        weight = solve["weight"] if solve["weight"] is None else solve["weight"] * weight_factor
+        kwargs = {k: solve[k] for k in ("objective_weights", "step_times", "row_shift")
+                  if k in solve}
+        if one_sided:
+            kwargs |= {k: solve[k] for k in ("du_lower", "du_upper") if k in solve}
+        result = lp.solve(*args, du_limit=solve["limit"], du_weight=weight, **kwargs)
+    finally:
+        lp._row_lower[:], lp._row_upper[:] = lower, upper
+    return result
+
+
+def rows_moved(ilc, cap: dict, shift: int):
+    """The first solve with the waypoint rows of s = 0.25, 0.5, 0.75 at node q_w + shift
+    (the lap's end, s = 1, and the heading window stay)."""
+    lp = ilc.lp
+    q0 = lp._row_q.copy()
+
+    def place(q):
+        lp._row_q[:] = q
+        lp._weights[:, :, 1:] = 0.0
+        for r, (node, state) in enumerate(zip(lp._row_q, lp._row_state, strict=True)):
+            lp._weights[node, state, r + 1] = 1.0
+
+    moved = q0.copy()
+    moved[:6] += shift
+    place(moved)
+    try:
+        return resolve(ilc, cap)
+    finally:
+        place(q0)
+
+
+def along_track_widening(ilc, cap: dict, fraction: float):
+    """The first solve with each inner waypoint's box widened by the lap's own track
+    segment of +-``fraction`` of a node spacing (the box's x row by ``a |t_x|``, y by ``a
+    |t_y|``), and the normal component ``|n . (p - c)| / (|n_x| tol_x + |n_y| tol_y)`` of
+    its linear prediction: > 1 where the widened box alone lets the lap miss the box and
+    its segment (the row a sound version would add)."""
+    x, lp = cap["solve"]["x_nodes"], ilc.lp
+    lower, upper = lp._row_lower, lp._row_upper
+    widen, normal = {}, []
+    for r in range(0, 6, 2):
+        q = int(lp._row_q[r])
+        d = x[q + 1, :2] - x[q - 1, :2]
+        half, t = fraction * np.linalg.norm(d) / 2, d / np.linalg.norm(d)
+        widen[lp.row_names[r]], widen[lp.row_names[r + 1]] = half * abs(t[0]), half * abs(t[1])
+        centre = 0.5 * (lower[r:r + 2] + upper[r:r + 2])
+        tol = 0.5 * (upper[r:r + 2] - lower[r:r + 2])
+        n = np.array([-t[1], t[0]])
+        normal.append((q, n, centre, float(np.abs(n) @ tol)))
+    result = resolve(ilc, cap, widen=widen)
+    pred = x + result.dx
+    return result, [float(n @ (pred[q, :2] - c)) / b for q, n, c, b in normal]
+
+
 def _ranges(idx: np.ndarray) -> str:
     out, start = [], idx[0]
     for a, b in zip(idx, np.append(idx[1:], -10), strict=True):
@@ -237,6 +308,8 @@ def main() -> None:
     parser.add_argument("--ocp-set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="more settings of the best-lap problem only (its constraints)")
     parser.add_argument("--radii", type=float, nargs="+", default=[0.05, 0.25])
+    parser.add_argument("--relax", action="store_true",
+                        help="also re-solve the first LP with restrictions lifted")
     parser.add_argument("--capture", help="pickle of the last update (reused if it exists)")
     args = parser.parse_args()
     config = load_config(args.config, args.set, args.laps, None)
@@ -255,7 +328,43 @@ def main() -> None:
     _report("the LP's own first solution", ilc, cap,
             np.asarray(cap["first"].du).reshape(cap["solve"]["u_steps"].shape),
             cap["solve"]["x_nodes"] + cap["first"].dx)
-    ocp_config = load_config(args.config, args.set + args.ocp_set, args.laps, None)
+    if args.relax:
+        x_rows = {"waypoint s=0.25 x0": 1.0, "waypoint s=0.75 x0": 1.0}
+        y_rows = {"waypoint s=0.5 x1": 1.0, "waypoint s=1 x1": 1.0}
+        every = {name: 1.0 for name in ilc.lp.row_names}
+        print("\nthe first solve again (objective = the LP's linear gain, end valued):")
+        for label, kw in (("as the update", {}), ("x rows at s=0.25, 0.75 off", {"widen": x_rows}),
+                          ("y rows at s=0.5, 1 off", {"widen": y_rows}),
+                          ("every row off", {"widen": every}),
+                          ("one-sided bounds off", {"one_sided": False}),
+                          ("rows and one-sided bounds off", {"widen": every, "one_sided": False}),
+                          ("proximal weight / 10", {"weight_factor": 0.1}),
+                          ("x rows off, weight / 10", {"widen": x_rows, "weight_factor": 0.1}),
+                          ("every row off, weight / 10", {"widen": every, "weight_factor": 0.1})):
+            r = resolve(ilc, cap, **kw)
+            d = np.asarray(r.du).reshape(cap["solve"]["u_steps"].shape)
+            rms = np.degrees(np.sqrt(np.mean(d ** 2)))
+            print(f"  {label:32s} {r.status:8s} gain {r.objective:+.5f} |du| max "
+                  f"{np.degrees(np.abs(d).max()):6.3f} deg rms {rms:.3f}")
+        print("the waypoint rows at a neighbouring node (s = 0.25, 0.5, 0.75), and the lap's "
+              "own box excess there (m, x and y):")
+        x, lp = cap["solve"]["x_nodes"], ilc.lp
+        for shift in (-4, -2, -1, 0, 1, 2, 4):
+            r = rows_moved(ilc, cap, shift)
+            q = lp._row_q[:6] + shift
+            ex = np.maximum(lp._row_lower[:6] - x[q, lp._row_state[:6]],
+                            x[q, lp._row_state[:6]] - lp._row_upper[:6])
+            print(f"  shift {shift:+d}: {r.status} gain {r.objective:+.5f} |du| max "
+                  f"{np.degrees(np.abs(r.du).max()):.3f} deg; excess {np.round(ex, 3)}")
+        print("the inner boxes widened along the lap's track (no normal row):")
+        for fraction in (0.25, 0.5, 1.0):
+            r, ratio = along_track_widening(ilc, cap, fraction)
+            print(f"  +-{fraction:g} node: gain {r.objective:+.5f} |du| max "
+                  f"{np.degrees(np.abs(r.du).max()):.3f} deg; normal component / bound "
+                  f"{np.round(ratio, 3)}")
+    # the best-lap problem has the turn-rate rows (node rows): the boxes as in the OCP
+    ocp_config = load_config(args.config, [*args.set, *args.ocp_set, "ilc.waypoint_rows=\"node\""],
+                             args.laps, None)
     ocp_case = build_run(ocp_config)[0]
     for radius in args.radii:
         result = ocp_lap(ocp_config, ocp_case, Path(args.out), radius)

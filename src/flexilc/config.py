@@ -32,6 +32,8 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
               heading actuator in the inner iterations' model (needs inner_iterations);
               model_saturation ('two_sided' | 'one_sided': how the update linearises
               through its saturation), model_saturation_tol (fraction of the saturation)
+    [ilc] waypoint_rows ('node' | 'closest_pass'): where the LP holds a lap in a waypoint
+              box (at the grid node s_w, or at the lap's closest pass between its neighbours)
 
 An unknown section or key, a key outside any section, a value of the wrong type or out of
 range (NaN and inf included), or a file that is not UTF-8 TOML raises
@@ -119,6 +121,7 @@ SCHEMA["ilc"]["lap_filter_hz"] = (_RUN, "lap_filter_hz", float)
 SCHEMA["ilc"]["logged_input"] = (_RUN, "logged_input", str)
 SCHEMA["ilc"]["model_saturation"] = (_ILC, "model_saturation", str)
 SCHEMA["ilc"]["model_saturation_tol"] = (_ILC, "model_saturation_tol", float)
+SCHEMA["ilc"]["waypoint_rows"] = (_ILC, "waypoint_rows", str)
 
 
 @dataclass(frozen=True)

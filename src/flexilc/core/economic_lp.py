@@ -588,10 +588,11 @@ class EconomicLP:
         self._overridden = False  # weights of a solve's objective_weights in place
         self._lap_objective = isinstance(problem.objective, LapObjective)
         rows: list[tuple[int, int]] = []  # (grid index, state)
+        self._row_group: list[int] = []  # the constraint (index in problem.constraints) of each
         self.row_names: list[str] = []
         lower, upper = [], []
         node_specs = []  # (constraint, nodes)
-        for c in problem.constraints:
+        for group, c in enumerate(problem.constraints):
             if isinstance(c, (NodeConstraint, Corridor, InputRateConstraint)):
                 node_specs.append((c, self._check_node_constraint(c)))
                 continue
@@ -601,6 +602,7 @@ class EconomicLP:
                     raise ConfigurationError(f"constraint {c.name!r}: state {state} "
                                              f"not in 0..{n - 1}")
                 rows.append((q, state))
+                self._row_group.append(group)
                 self.row_names.append(f"{c.name} x{state}")
                 lower.append(lo)
                 upper.append(hi)
@@ -631,6 +633,7 @@ class EconomicLP:
         self._du_step_now = (None, None)  # a solve's per-step du_lower, du_upper (flat)
         self._du_weight_now = None  # a solve's proximal weight (solve's du_weight)
         self._du_offset_now = None  # the step already taken (solve's du_offset), flat
+        self._row_shift_now = None  # a solve's region rows between nodes (solve's row_shift)
         self._hessian_on = False  # whether the HiGHS model holds that weight's Hessian
         self._du_hi = np.tile(lim, N)
         self._u_lower = (None if problem.input_lower is None else
@@ -918,6 +921,7 @@ class EconomicLP:
         du_offset: ArrayLike | None = None,
         du_lower: ArrayLike | None = None,
         du_upper: ArrayLike | None = None,
+        row_shift: ArrayLike | None = None,
     ) -> LPResult:
         """Solve the LP about a nominal lap.
 
@@ -975,6 +979,15 @@ class EconomicLP:
             actuator's saturation (``du <= 0`` where the input sits on its upper limit:
             :func:`~flexilc.core.inner_iteration.one_sided_jacobians`). None (default): no
             narrowing, the solution as without them. The proximal QP has the same columns.
+        row_shift : array_like, shape (R,), optional
+            Where each region row (a waypoint box's or window's state, in
+            :attr:`row_names` order) holds its state, in path steps from its node ``q``,
+            each in [-1, 1]: the row is on ``(1 - w) x_a + w x_b``, the linear
+            interpolation between the node and its neighbour (``a, b, w = q, q + 1, d`` for
+            ``d >= 0``, ``q - 1, q, 1 + d`` below; clipped to the grid), e.g. a lap's closest
+            pass to a box between two nodes (:meth:`closest_pass_shift`). None or zeros
+            (default): at the node, the paper's rows (eq. 22). Only the condensed
+            formulation (no node rows, ``method`` 'adjoint' or 'full').
 
         Returns
         -------
@@ -1016,6 +1029,7 @@ class EconomicLP:
             self._du_offset_now = offset.ravel()
         self._du_step_now = (self._step_bound(du_lower, "du_lower", -np.inf),
                              self._step_bound(du_upper, "du_upper", np.inf))
+        self._row_shift_now = self._check_row_shift(row_shift, method)
         if self.n_node_rows:
             self._lap_node_rows(x_nominal, u_nominal, step_times)
         if method == "sparse" or (method == "adjoint" and self.n_node_rows):
@@ -1023,6 +1037,100 @@ class EconomicLP:
                                       Ad_free)
         return self._solve_condensed(Ad, Bd, x_nominal, u_nominal, dx0, method, u_feedforward,
                                      Ad_free)
+
+    def _check_row_shift(self, row_shift, method: str) -> NDArray[np.float64] | None:
+        """A solve's ``row_shift`` (None when none is given or all are zero)."""
+        if row_shift is None:
+            return None
+        shift = np.asarray(row_shift, dtype=float)
+        R = len(self._rows)
+        if shift.shape != (R,) or not np.isfinite(shift).all() or np.abs(shift).max(
+                initial=0.0) > 1.0:
+            raise ConfigurationError(f"row_shift must have shape ({R},) with values in "
+                                     f"[-1, 1] (path steps), got shape {shift.shape}")
+        if not shift.any():
+            return None
+        if self.n_node_rows or method == "sparse":
+            raise ConfigurationError(
+                "row_shift (region rows between nodes, ilc.waypoint_rows='closest_pass') "
+                "needs the condensed LP: no node rows (corridor, node constraints, input "
+                "rate) and lp_method 'adjoint' or 'full'")
+        return shift
+
+    def _row_nodes(self, shift: NDArray[np.float64]
+                   ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+        """``(a, b, w)`` of every region row at ``shift``: its value is ``(1 - w) x_a[state]
+        + w x_b[state]``."""
+        q, N = self._row_q, self.n_steps
+        up = shift >= 0.0
+        a = np.where(up, q, np.maximum(q - 1, 0))
+        b = np.where(up, np.minimum(q + 1, N), q)
+        w = np.where(up, shift, 1.0 + shift)
+        w = np.where(a == b, 0.0, w)  # at the grid's end: the node itself
+        return a, b, w
+
+    def _row_weights_and_values(self, x_nominal):
+        """The functional weights (objective and region rows) and the rows' nominal values,
+        with this solve's ``row_shift``."""
+        if self._row_shift_now is None:
+            return self._weights, x_nominal[self._row_q, self._row_state]
+        a, b, w = self._row_nodes(self._row_shift_now)
+        weights = self._weights.copy()
+        R = len(self._rows)
+        r = np.arange(1, R + 1)
+        weights[self._row_q, self._row_state, r] = 0.0
+        np.add.at(weights, (a, self._row_state, r), 1.0 - w)
+        np.add.at(weights, (b, self._row_state, r), w)
+        values = (1.0 - w) * x_nominal[a, self._row_state] + w * x_nominal[b, self._row_state]
+        return weights, values
+
+    def closest_pass_shift(self, x_nominal: ArrayLike, states: Sequence[int]
+                           ) -> NDArray[np.float64]:
+        """Where a lap passes closest to each box, for :meth:`solve`'s ``row_shift``.
+
+        For every region constraint whose states all lie in ``states`` (a waypoint box on
+        the position), the point of the lap's polyline between the nodes ``q - 1`` and ``q
+        + 1`` (``q`` the box's node) nearest the box's centre, in the norm scaled by the
+        box's half-widths, as a shift in path steps from ``q``; 0 for the other rows (a
+        window on the heading). A lap that crosses a box obliquely passes the grid node
+        ``s_w`` (the reference path's normal there) off the box's middle, where a row on
+        the node binds along the track although the lap passes through the box.
+
+        Parameters
+        ----------
+        x_nominal : array_like, shape (N+1, n)
+            The lap's states on the path grid.
+        states : sequence of int
+            The position states (the plant's ``position_indices``).
+
+        Returns
+        -------
+        ndarray, shape (R,)
+            Shifts in [-1, 1], in :attr:`row_names` order.
+        """
+        x = np.asarray(x_nominal, dtype=float)
+        shift = np.zeros(len(self._rows))
+        groups = np.asarray(self._row_group, dtype=np.intp)
+        N = self.n_steps
+        for g in np.unique(groups):
+            rows = np.flatnonzero(groups == g)
+            st = self._row_state[rows]
+            if not set(st.tolist()) <= set(states):
+                continue
+            q = int(self._row_q[rows[0]])
+            lo, hi = self._row_lower[rows], self._row_upper[rows]
+            centre, half = 0.5 * (lo + hi), np.maximum(0.5 * (hi - lo), 1e-12)
+            best, best_d = 0.0, np.sum(((x[q, st] - centre) / half) ** 2)
+            for nb, sign in ((q + 1, 1.0), (q - 1, -1.0)):
+                if not 0 <= nb <= N:
+                    continue
+                p, e = (x[q, st] - centre) / half, (x[nb, st] - x[q, st]) / half
+                t = float(np.clip(-(p @ e) / max(float(e @ e), 1e-300), 0.0, 1.0))
+                d = float(np.sum((p + t * e) ** 2))
+                if d < best_d:
+                    best, best_d = sign * t, d
+            shift[rows] = best
+        return shift
 
     def _step_bound(self, value, name: str, none: float) -> NDArray[np.float64] | None:
         """A per-step bound of :meth:`solve` flattened like du (None: none given)."""
@@ -1083,7 +1191,7 @@ class EconomicLP:
         N, n, m = self.n_steps, self.n_states, self.n_inputs
         dx0 = np.zeros(n) if dx0 is None else np.asarray(dx0, dtype=float)
         K = self.n_node_rows
-        weights = self._weights
+        weights, nominal_rows = self._row_weights_and_values(x_nominal)
         if K:  # node rows as functionals ('full' only: the dense triangle, for checking)
             weights = np.concatenate([weights, np.zeros((N + 1, n, K))], axis=2)
             self._node_state_weights(weights, len(self._rows) + 1)
@@ -1093,7 +1201,6 @@ class EconomicLP:
         free = coeff_0 @ dx0  # effect of dx_0 on every functional
         cost = self._sign * (coeff_u[0] + self._wu_flat)
         A_rows = coeff_u[1:]
-        nominal_rows = x_nominal[self._row_q, self._row_state]
         if K:
             A_rows = A_rows.copy()
             self._node_input_rows(A_rows, len(self._rows))

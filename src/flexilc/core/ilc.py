@@ -68,6 +68,7 @@ _REGRID_WINDOW = 0.02
 _FOLD_HALVINGS = 4
 END_STATE_VALUES = ("none", "next_lap")
 MODEL_SATURATIONS = ("two_sided", "one_sided")
+WAYPOINT_ROWS = ("node", "closest_pass")
 
 
 def _limit_deg(limit) -> str:
@@ -165,6 +166,16 @@ class ILCSettings:
         With 'one_sided': how near the saturation a command counts as on it, as a fraction
         of the saturation, in [0, 1) (default 0.05: 0.6 deg of the AWE's 12 deg). Further
         past it the step is two-sided (no effect).
+    waypoint_rows : {'node', 'closest_pass'}
+        Where the LP holds a lap inside a waypoint box (eq. 22). 'node' (default, the
+        paper): the position at the grid node ``s_w``, where the lap crosses the reference
+        path's normal. 'closest_pass': at the point of the lap's polyline between the
+        neighbouring nodes nearest the box's centre, found on the lap flown and kept for
+        the update's solves (:meth:`EconomicLP.closest_pass_shift`, ``solve(row_shift=)``):
+        a lap that crosses its box obliquely passes ``s_w``'s normal near the box's edge,
+        where the node row binds along the track although the lap passes through the box
+        (docs/robustness.md, "What the LP sees of the better lap"). Only the condensed LP
+        (no node rows, ``lp_method`` not 'sparse').
     """
 
     ds: float = 0.005
@@ -180,6 +191,7 @@ class ILCSettings:
     inner_iterations: int = 0
     model_saturation: str = "two_sided"
     model_saturation_tol: float = 0.05
+    waypoint_rows: str = "node"
 
     def __post_init__(self) -> None:
         if not self.ds > 0:
@@ -232,6 +244,12 @@ class ILCSettings:
         if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not 0 <= tol < 1:
             raise ConfigurationError(f"model_saturation_tol must be a fraction of the "
                                      f"saturation in [0, 1), got {tol!r}")
+        if self.waypoint_rows not in WAYPOINT_ROWS:
+            raise ConfigurationError(f"waypoint_rows must be one of {WAYPOINT_ROWS}, got "
+                                     f"{self.waypoint_rows!r}")
+        if self.waypoint_rows == "closest_pass" and self.lp_method == "sparse":
+            raise ConfigurationError("waypoint_rows='closest_pass' needs the condensed LP: "
+                                     "lp_method 'adjoint' or 'full', got 'sparse'")
 
     @property
     def n_steps(self) -> int:
@@ -489,6 +507,12 @@ class FlexibleTimeILC:
                 "(FlexibleTimeILC(..., actuator=ActuatorLimits(...)); in a config "
                 "ilc.model_heading_saturation_deg > 0), got "
                 f"{'none' if actuator is None else 'one without a saturation'}")
+        if self.settings.waypoint_rows == "closest_pass" and self.lp.n_node_rows:
+            raise ConfigurationError(
+                "ilc.waypoint_rows='closest_pass' needs the condensed LP, without node rows "
+                f"(this problem has {self.lp.n_node_rows}: a corridor, node constraints or an "
+                "input rate)")
+        self._row_shift: NDArray[np.float64] | None = None  # this update's row_shift
         self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
         self.end_weight: NDArray[np.float64] | None = None
         self.qp_fallbacks = 0  # proximal solves HiGHS failed, taken as box steps instead
@@ -661,6 +685,10 @@ class FlexibleTimeILC:
         xs, ss = ((x_steps, self.s_steps) if settings.linearization == "midpoint"
                   else (x_nodes[:-1], self.s_nodes[:-1]))
         one_sided = self._one_sided_tolerance(actuator)
+        # the boxes held where the lap flown passes closest to them, for every solve of
+        # this update (the inner iterations' too)
+        self._row_shift = (self.lp.closest_pass_shift(x_nodes, plant.position_indices)
+                           if settings.waypoint_rows == "closest_pass" else None)
         step_bounds: dict[str, NDArray] = {}
         if one_sided is not None:
             # what the plant received: a command past the saturation is the bound itself
@@ -906,6 +934,7 @@ class FlexibleTimeILC:
         the proximal step would be without constraints, ``|du_i| <= rms(g_i / weight_i)``
         per input (``g`` the objective's gradient), within ``limit`` (counted in
         ``self.qp_fallbacks``)."""
+        kwargs.setdefault("row_shift", self._row_shift)
         lp = self.lp.solve(*args, du_limit=limit, du_weight=weight, **kwargs)
         if weight is None or lp.success or lp.status == "Infeasible":
             return lp
