@@ -55,6 +55,7 @@ OPTIONS = {
     "lp_method": ("adjoint", "full"),
     "start_deviation_model": ("open_loop", "closed_loop"),
     "end_state_value": ("none", "next_lap"),
+    "waypoint_rows": ("node", "closest_pass"),
 }
 # keys that act only with a known actuator in the model (ilc.model_heading_*; refused
 # without one): run in tests/test_one_sided_saturation.py and docs/robustness.md, not here
