@@ -24,7 +24,8 @@ plan is planned d the other way.
 
 Prints one CSV row per iteration: the OCP's EAR, the flown EAR, the flown lap's box misses
 and worst box excess (as laps.csv judges them: ``waypoint_passes`` on the flown lap's path
-positions), its largest distance from the OCP lap's path, the solve time.
+positions), its largest distance from the OCP lap's path, the solve time, the flown lap time and its
+largest distance from the nominal path (no corridor holds the lap near it).
 """
 
 from __future__ import annotations
@@ -189,9 +190,14 @@ def _judge(world, lap, path):
     excess = [_box_excess(lap.state[:, :2], lap.path_position, s_w, c, tol)
               for s_w, c in zip(p.waypoints, world.waypoint_centers, strict=True)]
     distance = np.linalg.norm(lap.state[:, :2] - path.evaluate(lap.path_position), axis=1)
+    # how far the lap wanders from the nominal path (no corridor holds it: the best-EAR lap
+    # without one is degenerate, docs/optimum.md)
+    dense = world.path.evaluate(np.linspace(0.0, 1.0, 4001))  # 1 cm apart
+    nominal = np.sqrt(((lap.state[:, None, :2] - dense[None]) ** 2).sum(axis=2).min(axis=1))
     return {"ear": energy_augmentation_ratio(lap.time, lap.state[:, 2], p.wind_mps),
             "box_misses": int(sum(not q.inside_box for q in passes)),
-            "worst_excess": float(max(excess)), "distance": float(distance.max())}
+            "worst_excess": float(max(excess)), "distance": float(distance.max()),
+            "lap_time": float(lap.lap_time), "nominal": float(nominal.max())}
 
 
 def _shifted_boxes(problem, shifts):
@@ -229,7 +235,7 @@ def main() -> None:
     print(f"start: {args.run}'s last lap, EAR {flown_ear:.4f} (its rows; laps.csv has the lap's "
           f"own); tube r = {args.radius:g} m; correct = {args.correct}")
     print("iteration,ocp_ear,flown_ear,box_misses,worst_excess_m,distance_from_ocp_m,"
-          "centre_excess_max_m,status,solve_s,max_shift_m")
+          "centre_excess_max_m,status,solve_s,max_shift_m,lap_time_s,from_nominal_path_m")
     shifts = np.zeros((len(problem.boundaries), 2))
     for k in range(1, args.iterations + 1):
         guess, excess = _guess(problem, case, t, X, u, s)
@@ -244,7 +250,8 @@ def main() -> None:
         print(f"{k},{optimal_lap_ear(case, result):.4f},{judged['ear']:.4f},"
               f"{judged['box_misses']},{judged['worst_excess']:.4f},{judged['distance']:.4f},"
               f"{max(excess):.4f},{result.status},{solve_s:.1f},"
-              f"{np.abs(shifts).max():.4f}", flush=True)
+              f"{np.abs(shifts).max():.4f},{judged['lap_time']:.3f},{judged['nominal']:.3f}",
+              flush=True)
         if args.correct:  # the flight's offset at each OCP box node, planned the other way
             nodes = np.cumsum(_phase_intervals(result))
             shifts = np.array([-polyline_offset(lap.state[:, :2], result.state[n, :2])
