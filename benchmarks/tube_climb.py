@@ -17,10 +17,12 @@ An experiment on an update that is not the LP's first-order step: from a run's l
 ``--correct`` adds the ILC-like correction of the model-plant gap: each box of the next
 OCP is shifted by minus the flown lap's offset from the OCP lap at the OCP's box node (the
 point of the flown polyline nearest the node), so that a flight that lands d beside the
-plan is planned d the other way.
+plan is planned d the other way. ``--ocp-centre-on-miss``: when the flight misses a box,
+the next centre is the OCP lap itself (inside its boxes), so the next tube problem stays
+feasible.
 
     python benchmarks/tube_climb.py RUN_DIR [--config TOML] [--set K=V ...] \\
-        --radius 0.25 --iterations 12 [--correct] [--intervals 200]
+        --radius 0.25 --iterations 12 [--correct] [--ocp-centre-on-miss] [--intervals 200]
 
 Prints one CSV row per iteration: the OCP's EAR, the flown EAR, the flown lap's box misses
 and worst box excess (as laps.csv judges them: ``waypoint_passes`` on the flown lap's path
@@ -216,6 +218,9 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=12, help="K updates")
     parser.add_argument("--correct", action="store_true",
                         help="shift the next OCP's boxes by minus the flight's offset")
+    parser.add_argument("--ocp-centre-on-miss", action="store_true",
+                        help="when the flight misses a box, the next centre is the OCP lap "
+                             "(a lap inside the boxes), not the flown one")
     parser.add_argument("--intervals", type=int, default=200)
     args = parser.parse_args()
     config = load_config(args.config, args.set)
@@ -256,7 +261,11 @@ def main() -> None:
             nodes = np.cumsum(_phase_intervals(result))
             shifts = np.array([-polyline_offset(lap.state[:, :2], result.state[n, :2])
                                for n in nodes])
-        t, X, u, s = trim_to_lap_end(lap.time, lap.state, lap.input[:, 0], lap.path_position)
+        if args.ocp_centre_on_miss and judged["box_misses"]:
+            t, X, u, s = _dense_lap(world, result)  # ends at s = 1, its boxes held
+        else:
+            t, X, u, s = trim_to_lap_end(lap.time, lap.state, lap.input[:, 0],
+                                         lap.path_position)
 
 
 if __name__ == "__main__":
