@@ -58,3 +58,60 @@ def test_polyline_offset_is_the_perpendicular_foot():
                                [-0.2, 0.0], atol=1e-12)
     np.testing.assert_allclose(tube_climb.polyline_offset(points, np.array([-1.0, -1.0])),
                                [1.0, 1.0], atol=1e-12)  # beyond the end: the vertex
+
+
+_SETS = ['ilc.objective="ear"', "constraints.turn_rate_max_rad_s=2.0943951",
+         "constraints.heading_rate_max_deg_s=120", "disturbance.heading_rate_max_deg_s=120",
+         "disturbance.heading_saturation_deg=12"]
+
+
+@pytest.fixture(scope="module")
+def lap1_run(tmp_path_factory):
+    """A one-lap pure-pursuit run through issue 9's actuator (its lap is the first centre)."""
+    from flexilc.config import load_config
+    from flexilc.runner import run_to_folder
+
+    out = tmp_path_factory.mktemp("climb") / "lap1"
+    config = load_config(None, ["run.laps=1", 'run.mode="continuous"',
+                                "disturbance.heading_rate_max_deg_s=120",
+                                "disturbance.heading_saturation_deg=12",
+                                'ilc.logged_input="applied"'])
+    run_to_folder(config, out)
+    return out
+
+
+def _climb(monkeypatch, capsys, run, *options, updates=3):
+    """Rows of tube_climb.main at N = 40 (0.3 s a solve), r = 0.5 m."""
+    argv = ["tube_climb.py", str(run), "--radius", "0.5", "--iterations", str(updates),
+            "--intervals", "40", *options]
+    for item in _SETS:
+        argv += ["--set", item]
+    monkeypatch.setattr("sys.argv", argv)
+    tube_climb.main()
+    lines = capsys.readouterr().out.splitlines()
+    header = lines[1].split(",")
+    return [dict(zip(header, line.split(","), strict=True)) for line in lines[2:]]
+
+
+def _without_time(rows):
+    return [{k: v for k, v in r.items() if k != "solve_s"} for r in rows]
+
+
+def test_climb_loop_options_and_determinism(monkeypatch, capsys, lap1_run):
+    plain = _climb(monkeypatch, capsys, lap1_run)
+    assert len(plain) == 3 and all(r["status"] == "Solve_Succeeded" for r in plain)
+    assert _without_time(_climb(monkeypatch, capsys, lap1_run)) == _without_time(plain)
+    # the OCP within 0.5 m of the lap beats the lap (12.953) and every update climbs
+    assert float(plain[0]["ocp_ear"]) > 13.0
+    assert all(float(r["max_shift_m"]) == 0.0 for r in plain)
+    corrected = _climb(monkeypatch, capsys, lap1_run, "--correct", updates=2)
+    assert _without_time(corrected)[0] == _without_time(plain)[0]  # acts from update 2 on
+    assert float(corrected[1]["max_shift_m"]) > 0.0
+    assert corrected[1]["ocp_ear"] != plain[1]["ocp_ear"]
+    # a flight that misses a box: the next centre is the OCP lap, inside its boxes (to the
+    # dense replay's sampling, 1 mm), where the flown centre lies outside by the miss
+    missed = next(k for k, r in enumerate(plain[:-1]) if r["box_misses"] != "0")
+    assert float(plain[missed + 1]["centre_excess_max_m"]) > 0.05
+    kept = _climb(monkeypatch, capsys, lap1_run, "--ocp-centre-on-miss")
+    assert _without_time(kept)[:missed + 1] == _without_time(plain)[:missed + 1]
+    assert float(kept[missed + 1]["centre_excess_max_m"]) < 1e-3
