@@ -101,7 +101,7 @@ def test_climb_loop_options_and_determinism(monkeypatch, capsys, lap1_run):
     plain = _climb(monkeypatch, capsys, lap1_run)
     assert len(plain) == 3 and all(r["status"] == "Solve_Succeeded" for r in plain)
     assert _without_time(_climb(monkeypatch, capsys, lap1_run)) == _without_time(plain)
-    # the OCP within 0.5 m of the lap beats the lap (12.953) and every update climbs
+    # the OCP within 0.5 m of the lap beats the lap (12.953)
     assert float(plain[0]["ocp_ear"]) > 13.0
     assert all(float(r["max_shift_m"]) == 0.0 for r in plain)
     corrected = _climb(monkeypatch, capsys, lap1_run, "--correct", updates=2)
