@@ -118,6 +118,18 @@ class OptimalNodeConstraint:
     name: str = ""
 
 
+def _positive_finite(value: Any, what: str) -> float:
+    """``value`` as a float, or a ConfigurationError naming ``what`` if it is not a
+    positive finite number."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = float("nan")
+    if not (np.isfinite(number) and number > 0):
+        raise ConfigurationError(f"{what} must be positive and finite, got {value!r}")
+    return number
+
+
 @dataclass(frozen=True)
 class NodeTube:
     """``|x_k[states] - centre_k| <= radius`` at every node k: a neighbourhood of a lap.
@@ -158,13 +170,7 @@ class NodeTube:
             raise ConfigurationError(f"tube {self.name!r}: its centre must be finite, one row of "
                                      f"{len(states)} values (the states {states}) per node; "
                                      f"got shape {centre.shape}")
-        try:
-            radius = float(self.radius)
-        except (TypeError, ValueError):
-            radius = float("nan")
-        if not (np.isfinite(radius) and radius > 0):
-            raise ConfigurationError(f"tube {self.name!r}: the radius must be positive and "
-                                     f"finite, got {self.radius!r}")
+        radius = _positive_finite(self.radius, f"tube {self.name!r}: the radius")
         object.__setattr__(self, "centre", centre)
         object.__setattr__(self, "states", states)
         object.__setattr__(self, "radius", radius)
@@ -202,14 +208,8 @@ class OptimalRateConstraint:
     name: str = ""
 
     def __post_init__(self) -> None:
-        try:
-            rate = float(self.max_rate)
-        except (TypeError, ValueError):
-            rate = float("nan")
-        if not (np.isfinite(rate) and rate > 0):
-            raise ConfigurationError(f"rate constraint {self.name!r}: max_rate must be positive "
-                                     f"and finite, got {self.max_rate!r}")
-        object.__setattr__(self, "max_rate", rate)
+        object.__setattr__(self, "max_rate", _positive_finite(
+            self.max_rate, f"rate constraint {self.name!r}: max_rate"))
 
 
 @dataclass(frozen=True)
