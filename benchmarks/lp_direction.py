@@ -37,12 +37,13 @@ from pathlib import Path
 import numpy as np
 
 from flexilc.cases.awe.optimal_model import DegenerateOptimumWarning, awe_optimal_problem
+from flexilc.cases.awe.tube import dense_lap
 from flexilc.config import load_config
 from flexilc.core import Feedforward, FlexibleTimeILC, NodeTube, solve_optimal_lap
 from flexilc.core.inner_iteration import path_rollout, stage_points
 from flexilc.core.lifting import propagate
 from flexilc.core.projection import track_path_positions
-from flexilc.optimum import _dense_lap, _run_guess, optimal_lap_ear
+from flexilc.optimum import _run_guess, optimal_lap_ear
 from flexilc.runner import run_to_folder
 
 _ARGS = ("Ad", "Bd", "x_nodes", "u_steps", "dx0", "method", "u_feedforward", "Ad_free")
@@ -184,7 +185,7 @@ def _value(ilc, cap, x, u) -> float:
 def map_onto_grid(ilc, cap: dict, case, result) -> tuple[np.ndarray, np.ndarray]:
     """The OCP lap's applied set-point change on the LP's path steps and its states at the
     LP's nodes, by projecting its dense positions onto the lap's reference path."""
-    _, X, u, _ = _dense_lap(case, result)
+    _, X, u, _ = dense_lap(case, result)
     path = cap["path"]
     s = track_path_positions(path, X[:, :2], 0.0)
     if np.any(np.diff(s) <= 0):

@@ -51,115 +51,22 @@ from flexilc.cases.awe.optimal_model import (
     awe_optimal_problem,
     lap_guess,
 )
+from flexilc.cases.awe.tube import dense_lap, replay_reference
 from flexilc.config import load_config
 from flexilc.core import (
-    BoundaryBox,
-    Feedforward,
     NodeTube,
-    Reference,
-    SplinePath,
+    closest_pass_times,
+    phase_intervals,
+    polyline_offset,
+    shifted_boxes,
     solve_optimal_lap,
     track_path_positions,
+    trim_to_lap_end,
 )
-from flexilc.optimum import (
-    _REPLAY_FF_STEPS,
-    _REPLAY_KNOTS,
-    _box_excess,
-    _dense_lap,
-    _phase_intervals,
-    optimal_lap_ear,
-)
+from flexilc.optimum import _box_excess, optimal_lap_ear
 
-
-def trim_to_lap_end(t, X, u, s):
-    """A lap's rows with ``s < 1`` and one row at ``s = 1`` (interpolated between the last
-    two rows about it, or extrapolated linearly from the last two rows if the lap stops short).
-
-    Parameters
-    ----------
-    t : ndarray, shape (M,)
-        Sample times (s).
-    X : ndarray, shape (M, n)
-        States.
-    u : ndarray, shape (M,)
-        Set-points.
-    s : ndarray, shape (M,)
-        Path positions, increasing.
-
-    Returns
-    -------
-    tuple of ndarray
-        ``t, X, u, s`` ending exactly at ``s = 1``.
-    """
-    inside = np.flatnonzero(s < 1.0)
-    i = inside[-1]
-    j = i + 1 if i + 1 < len(s) else i - 1  # the row past s = 1, or the one before i
-    a = (1.0 - s[i]) / (s[j] - s[i])  # > 1 when extrapolating
-    keep = slice(0, i + 1)
-    return (np.append(t[keep], t[i] + a * (t[j] - t[i])),
-            np.vstack([X[keep], X[i] + a * (X[j] - X[i])]),
-            np.append(u[keep], u[i]), np.append(s[keep], 1.0))
-
-
-def closest_pass_times(t, X, s, waypoints, centres, tol, window: float = 1.0):
-    """Phase boundary times at a lap's closest pass to each box (the last boundary the lap's
-    end), and how far outside its box each pass lies (0 inside).
-
-    Parameters
-    ----------
-    t, X, s : ndarray
-        The lap's times, states (positions in columns 0, 1) and path positions, ending at s = 1.
-    waypoints : sequence of float
-        The boxes' path positions s_w (the last 1).
-    centres : ndarray, shape (n_w, 2)
-        The boxes' centres.
-    tol : (float, float)
-        The boxes' half-widths.
-    window : float
-        Search the pass within this many seconds of the time the lap reaches s_w.
-
-    Returns
-    -------
-    times : ndarray, shape (n_w + 1,)
-        0, the pass times of boxes 1..n_w-1, the lap's end.
-    excess : list of float
-        Per box, the larger of the x and y excess (m) at the pass (the last box: at the end).
-    """
-    tol = np.asarray(tol, float)
-    times, excess = [0.0], []
-    for s_w, centre in zip(waypoints[:-1], centres[:-1], strict=True):
-        near = np.flatnonzero(np.abs(t - np.interp(s_w, s, t)) <= window)
-        out = np.max(np.abs(X[near, :2] - centre) - tol, axis=1)
-        k = near[np.argmin(out)]
-        times.append(float(t[k]))
-        excess.append(max(float(out.min()), 0.0))
-    times.append(float(t[-1]))
-    excess.append(max(float(np.max(np.abs(X[-1, :2] - centres[-1]) - tol)), 0.0))
-    return np.asarray(times), excess
-
-
-def polyline_offset(points, target):
-    """The vector from ``target`` to the nearest point of the polyline ``points``.
-
-    Parameters
-    ----------
-    points : ndarray, shape (M, 2)
-        The polyline's vertices.
-    target : ndarray, shape (2,)
-        The point.
-
-    Returns
-    -------
-    ndarray, shape (2,)
-        ``nearest - target``.
-    """
-    a, b = points[:-1], points[1:]
-    d = b - a
-    lam = np.clip(np.einsum("ij,ij->i", target - a, d) / np.maximum(
-        np.einsum("ij,ij->i", d, d), 1e-300), 0.0, 1.0)
-    foot = a + lam[:, None] * d
-    k = int(np.argmin(np.linalg.norm(foot - target, axis=1)))
-    return foot[k] - target
+# the helpers the tube update (flexilc.core.TubeILC) shares with this experiment
+__all__ = ["trim_to_lap_end", "closest_pass_times", "polyline_offset", "main"]
 
 
 def _guess(problem, case, t, X, u, s):
@@ -173,14 +80,8 @@ def _guess(problem, case, t, X, u, s):
 
 def _fly(world, result):
     """Fly an OCP lap as ``replay_optimal_lap`` does; the flown lap and its reference."""
-    t, X, u, s = _dense_lap(world, result)
-    knots = np.arange(_REPLAY_KNOTS) / _REPLAY_KNOTS
-    path = SplinePath(np.column_stack([np.interp(knots, s, X[:, i]) for i in (0, 1)]),
-                      drift=X[-1, :2] - X[0, :2])
-    ds = 1.0 / _REPLAY_FF_STEPS
-    grid = ds / 2 + ds * np.arange(_REPLAY_FF_STEPS)
-    reference = Reference(path, Feedforward(np.interp(grid, s, u), ds / 2, ds))
-    return world.simulator.simulate_lap(result.state[0], reference), path
+    reference = replay_reference(world, result)
+    return world.simulator.simulate_lap(result.state[0], reference), reference.path
 
 
 def _judge(world, lap, path):
@@ -200,13 +101,6 @@ def _judge(world, lap, path):
             "box_misses": int(sum(not q.inside_box for q in passes)),
             "worst_excess": float(max(excess)), "distance": float(distance.max()),
             "lap_time": float(lap.lap_time), "nominal": float(nominal.max())}
-
-
-def _shifted_boxes(problem, shifts):
-    """The problem's phase-end boxes moved by ``shifts`` (one (dx, dy) a box)."""
-    return dataclasses.replace(problem, boundaries=tuple(
-        BoundaryBox(b.states, tuple(np.add(b.lower, d)), tuple(np.add(b.upper, d)), b.name)
-        for b, d in zip(problem.boundaries, shifts, strict=True)))
 
 
 def main() -> None:
@@ -245,7 +139,7 @@ def main() -> None:
     for k in range(1, args.iterations + 1):
         guess, excess = _guess(problem, case, t, X, u, s)
         centre = guess.state[:, :2]
-        held = dataclasses.replace(_shifted_boxes(problem, shifts),
+        held = dataclasses.replace(shifted_boxes(problem, shifts),
                                    tubes=(NodeTube(centre, (0, 1), args.radius, "tube"),))
         started = time.perf_counter()
         result = solve_optimal_lap(held, guess)
@@ -258,11 +152,11 @@ def main() -> None:
               f"{np.abs(shifts).max():.4f},{judged['lap_time']:.3f},{judged['nominal']:.3f}",
               flush=True)
         if args.correct:  # the flight's offset at each OCP box node, planned the other way
-            nodes = np.cumsum(_phase_intervals(result))
+            nodes = np.cumsum(phase_intervals(result))
             shifts = np.array([-polyline_offset(lap.state[:, :2], result.state[n, :2])
                                for n in nodes])
         if args.ocp_centre_on_miss and judged["box_misses"]:
-            t, X, u, s = _dense_lap(world, result)  # ends at s = 1, its boxes held
+            t, X, u, s = dense_lap(world, result)  # ends at s = 1, its boxes held
         else:
             t, X, u, s = trim_to_lap_end(lap.time, lap.state, lap.input[:, 0],
                                          lap.path_position)

@@ -34,15 +34,17 @@ from .cases.awe.optimal_model import (
     heading_setpoints,
     lap_guess,
 )
+from .cases.awe.tube import (
+    dense_lap,
+    numpy_turn_rate_dynamics,
+    replay_reference,
+)
 from .config import RunConfig
 from .core import (
     ConfigurationError,
-    Feedforward,
     LapGuess,
     OptimalLapResult,
     PathLostError,
-    Reference,
-    SplinePath,
     refine_solution,
     require_casadi,
     rk4_rollout,
@@ -54,9 +56,6 @@ __all__ = ["OptimumResult", "best_lap", "write_optimum", "replay_optimal_lap",
            "optimal_lap_ear", "OPTIMUM_FILES"]
 
 OPTIMUM_FILES = ("optimum.json", "optimum.png", "optimum_lap.csv")
-_DENSE = 10  # RK4 steps per interval of the dense rollout (replay, figure, checks)
-_REPLAY_KNOTS = 1000  # knots of the replay's reference spline
-_REPLAY_FF_STEPS = 2000  # path steps of the replay's feedforward
 
 
 @dataclass
@@ -146,18 +145,6 @@ class OptimumResult:
         return {key: getattr(self, key) for key in keys}
 
 
-def _numpy_dynamics(case: AWECase):
-    """Eq. (27) with the turn rate as input, on numpy (the checks' independent model)."""
-    polar, tau_v = case.polar, case.params.tau_v_s
-
-    def f(x, omega):
-        v, psi = x[2], x[3]
-        return np.array([v * math.cos(psi), v * math.sin(psi),
-                         (float(polar.speed(psi)) - v) / tau_v, float(omega[0])])
-
-    return f
-
-
 def optimal_lap_ear(case: AWECase, solution: OptimalLapResult, substeps: int = 2) -> float:
     """EAR (eq. 34) of an optimal lap, its controls integrated by RK4 on numpy.
 
@@ -179,34 +166,9 @@ def optimal_lap_ear(case: AWECase, solution: OptimalLapResult, substeps: int = 2
     def par(x, _u):
         return ((wind ** 2 + x[2] ** 2) / wind ** 2) ** 1.5
 
-    _, _, integral = rk4_rollout(_numpy_dynamics(case), solution.state[0], solution.control,
-                                 np.diff(solution.time), substeps, par)
+    _, _, integral = rk4_rollout(numpy_turn_rate_dynamics(case), solution.state[0],
+                                 solution.control, np.diff(solution.time), substeps, par)
     return integral / solution.lap_time
-
-
-def _dense_lap(case: AWECase, solution: OptimalLapResult):
-    """The optimal lap at ``_DENSE`` RK4 steps an interval: t, X, u, s (phase-wise arc length)."""
-    t, X, _ = rk4_rollout(_numpy_dynamics(case), solution.state[0], solution.control,
-                          np.diff(solution.time), _DENSE)
-    omega = np.append(np.repeat(solution.control[:, 0], _DENSE), solution.control[-1, 0])
-    u = heading_setpoints(X, omega, case.params.tau_psi_s)
-    # path position: arc length within each phase, scaled onto [s_{j-1}, s_j]
-    step = np.linalg.norm(np.diff(X[:, :2], axis=0), axis=1)
-    ends = np.concatenate([[0], np.cumsum(_phase_intervals(solution)) * _DENSE])
-    marks = np.concatenate([[0.0], np.asarray(case.params.waypoints, float)])
-    s = np.empty(len(t))
-    for j in range(len(ends) - 1):
-        a, b = int(ends[j]), int(ends[j + 1])
-        arc = np.concatenate([[0.0], np.cumsum(step[a:b])])
-        s[a:b + 1] = marks[j] + (marks[j + 1] - marks[j]) * arc / max(arc[-1], 1e-12)
-    return t, X, u, s
-
-
-def _phase_intervals(solution: OptimalLapResult) -> np.ndarray:
-    """Intervals per phase of an optimal lap (from its node times and phase durations)."""
-    boundary_times = np.cumsum(solution.phase_durations)
-    nodes = np.searchsorted(solution.time, boundary_times - 1e-9 * solution.lap_time)
-    return np.diff(np.concatenate([[0], nodes]))
 
 
 def replay_optimal_lap(case: AWECase, solution: OptimalLapResult) -> dict:
@@ -233,15 +195,10 @@ def replay_optimal_lap(case: AWECase, solution: OptimalLapResult) -> dict:
         max_distance_from_optimal_m, final_heading_error_deg; or ``{"error": message}``
         when the lap is lost.
     """
-    t, X, u, s = _dense_lap(case, solution)
-    knots = np.arange(_REPLAY_KNOTS) / _REPLAY_KNOTS
-    points = np.column_stack([np.interp(knots, s, X[:, i]) for i in (0, 1)])
-    path = SplinePath(points, drift=X[-1, :2] - X[0, :2])
-    ds = 1.0 / _REPLAY_FF_STEPS
-    grid = ds / 2 + ds * np.arange(_REPLAY_FF_STEPS)
-    feedforward = Feedforward(np.interp(grid, s, u), ds / 2, ds)
+    reference = replay_reference(case, solution)
+    path = reference.path
     try:
-        lap = case.simulator.simulate_lap(solution.state[0], Reference(path, feedforward))
+        lap = case.simulator.simulate_lap(solution.state[0], reference)
     except PathLostError as error:
         return {"error": str(error)}
     p = case.params
@@ -424,7 +381,7 @@ def _figure(result: OptimumResult):
         for side, label in ((1, f"corridor +-{p.corridor_m:g} m"), (-1, None)):
             edge = centre + side * p.corridor_m * normal
             ax.plot(edge[:, 0], edge[:, 1], color="0.6", lw=0.8, ls="--", label=label)
-    t, X, _, _ = _dense_lap(case, sol)
+    t, X, _, _ = dense_lap(case, sol)
     ax.plot(X[:, 0], X[:, 1], color="C3", lw=1.5, label=f"optimal lap (EAR {result.ear:.2f})")
     for c in case.waypoint_centers:
         ax.add_patch(Rectangle((c[0] - p.tol_x_m, c[1] - p.tol_y_m), 2 * p.tol_x_m,

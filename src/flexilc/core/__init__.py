@@ -65,6 +65,7 @@ from .optimal_control import (
     OPTIMAL_OBJECTIVES,
     BoundaryBox,
     LapGuess,
+    NodeBand,
     NodeTube,
     NominalPath,
     OptimalLapProblem,
@@ -73,6 +74,7 @@ from .optimal_control import (
     OptimalRateConstraint,
     casadi_path,
     guess_from_trajectory,
+    phase_intervals,
     refine_solution,
     require_casadi,
     rk4_rollout,
@@ -109,6 +111,17 @@ from .step_rule import (
     improvement_ratio,
     proximal_reference_weight,
 )
+from .tube_update import (
+    TubeFailure,
+    TubeILC,
+    TubeMaps,
+    TubeSettings,
+    TubeStep,
+    closest_pass_times,
+    polyline_offset,
+    shifted_boxes,
+    trim_to_lap_end,
+)
 
 __all__ = [
     "FeedbackOnly", "FixedTimeILC", "FixedTimeSimulator", "NO_UPDATE", "TimeReference",
@@ -144,4 +157,6 @@ __all__ = [
     "refine_solution", "require_casadi", "rk4_rollout", "solve_optimal_lap",
     "STEP_RULES", "StepDecision", "TrustRegion", "improvement_ratio",
     "proximal_reference_weight", "InnerResult", "inner_iterations", "path_rollout",
+    "NodeBand", "phase_intervals", "TubeFailure", "TubeILC", "TubeMaps", "TubeSettings",
+    "TubeStep", "closest_pass_times", "polyline_offset", "shifted_boxes", "trim_to_lap_end",
 ]

@@ -28,7 +28,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -324,6 +324,9 @@ class ILCUpdate:
         accepted, solves, the step factor they ended with. With them ``lp`` is the last
         accepted solve with ``du`` the whole step, and ``predicted_objective`` the
         objective on the path-domain model's prediction of that step.
+    tube : TubeStep or None
+        What a :class:`~flexilc.core.TubeILC` did in this update (None without one, or
+        before its start lap).
     """
 
     reference: Reference
@@ -346,6 +349,7 @@ class ILCUpdate:
     end_weight: NDArray[np.float64] | None = None
     du_weight: NDArray[np.float64] | None = None
     inner: InnerResult | None = None
+    tube: Any = None
 
     @property
     def total_ms(self) -> float:

@@ -44,10 +44,11 @@ from .errors import ConfigurationError, FlexILCError
 from .paths import LissajousPath, Path
 
 __all__ = [
-    "BoundaryBox", "NodeTube", "OptimalNodeConstraint", "OptimalRateConstraint", "NominalPath",
+    "BoundaryBox", "NodeTube", "NodeBand", "OptimalNodeConstraint", "OptimalRateConstraint",
+    "NominalPath",
     "OptimalLapProblem", "OptimalLapResult",
     "LapGuess", "require_casadi", "casadi_path", "solve_optimal_lap", "guess_from_trajectory",
-    "rk4_rollout", "refine_solution", "OPTIMAL_OBJECTIVES",
+    "rk4_rollout", "refine_solution", "phase_intervals", "OPTIMAL_OBJECTIVES",
 ]
 
 OPTIMAL_OBJECTIVES = ("lap_time", "time_average", "path_average")
@@ -177,6 +178,58 @@ class NodeTube:
 
 
 @dataclass(frozen=True)
+class NodeBand:
+    """``|normal_k . (x_k[states] - point_k)| <= half_width_k`` at every node k: a band
+    about a line through each node's own point (e.g. a corridor about a nominal path,
+    linearised at the feet of a lap near it, so that no path position need be solved for).
+
+    Parameters
+    ----------
+    point : array_like, shape (K + 1, len(states))
+        The band's centre line at each node (e.g. the nominal path's foot point).
+    normal : array_like, shape (K + 1, len(states))
+        The unit direction across the band at each node.
+    half_width : array_like, shape (K + 1,) or float
+        The band's half-width at each node (unit of the states), positive and finite.
+    states : sequence of int
+        The state indices (e.g. the position).
+    name : str
+        Label.
+
+    Raises
+    ------
+    ConfigurationError
+        Shapes that do not match, a normal that is not of unit length, or a half-width that
+        is not positive and finite.
+    """
+
+    point: Any
+    normal: Any
+    half_width: Any
+    states: tuple[int, ...]
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        states = tuple(int(i) for i in self.states)
+        point = np.asarray(self.point, dtype=float)
+        normal = np.asarray(self.normal, dtype=float)
+        if point.ndim != 2 or point.shape[1] != len(states) or normal.shape != point.shape \
+                or not (np.all(np.isfinite(point)) and np.all(np.isfinite(normal))):
+            raise ConfigurationError(f"band {self.name!r}: its points and normals must be "
+                                     f"finite, one row of {len(states)} values per node; got "
+                                     f"shapes {point.shape} and {normal.shape}")
+        if not np.allclose(np.linalg.norm(normal, axis=1), 1.0, atol=1e-9):
+            raise ConfigurationError(f"band {self.name!r}: every normal must have unit length")
+        width = np.broadcast_to(np.asarray(self.half_width, dtype=float), (len(point),))
+        for w in np.unique(width):
+            _positive_finite(w, f"band {self.name!r}: the half-width")
+        object.__setattr__(self, "states", states)
+        object.__setattr__(self, "point", point)
+        object.__setattr__(self, "normal", normal)
+        object.__setattr__(self, "half_width", width.copy())
+
+
+@dataclass(frozen=True)
 class OptimalRateConstraint:
     """``|r(x_{k+1}, u_{k+1}) - r(x_k, u_k)| <= max_rate * h_k`` between interval starts.
 
@@ -289,6 +342,8 @@ class OptimalLapProblem:
     tubes : sequence of NodeTube
         Neighbourhoods: the selected states of every node within a radius of their centre
         at that node (none by default).
+    bands : sequence of NodeBand
+        Linear bands on the selected states of every node (none by default).
     """
 
     dynamics: Any
@@ -311,6 +366,7 @@ class OptimalLapProblem:
     control_weight: float = 0.0
     rate_constraints: Sequence[OptimalRateConstraint] = field(default_factory=tuple)
     tubes: Sequence[NodeTube] = field(default_factory=tuple)
+    bands: Sequence[NodeBand] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
         n_phases = len(self.boundaries)
@@ -594,6 +650,24 @@ def guess_from_trajectory(problem: OptimalLapProblem, time_s: ArrayLike, state: 
     return LapGuess(Xg, Ug, np.diff(bounds), sigma)
 
 
+def phase_intervals(solution: OptimalLapResult) -> NDArray[np.int64]:
+    """Intervals per phase of an optimal lap (from its node times and phase durations).
+
+    Parameters
+    ----------
+    solution : OptimalLapResult
+        The lap.
+
+    Returns
+    -------
+    ndarray of int, shape (n_phases,)
+        ``n_j``; their cumulative sums are the phase-end nodes (the boxes' nodes).
+    """
+    boundary_times = np.cumsum(solution.phase_durations)
+    nodes = np.searchsorted(solution.time, boundary_times - 1e-9 * solution.lap_time)
+    return np.diff(np.concatenate([[0], nodes]))
+
+
 def refine_solution(problem: OptimalLapProblem, solution: OptimalLapResult) -> LapGuess:
     """A coarse solution as a guess for ``problem``, a grid with an integer multiple of its
     intervals in every phase: each control repeated, the states integrated again with the
@@ -617,8 +691,7 @@ def refine_solution(problem: OptimalLapProblem, solution: OptimalLapResult) -> L
         A phase of ``problem`` does not have a multiple of the solution's intervals.
     """
     ca = require_casadi()
-    coarse = np.diff(np.concatenate([[0], np.searchsorted(
-        solution.time, np.cumsum(solution.phase_durations) - 1e-9 * solution.lap_time)]))
+    coarse = phase_intervals(solution)
     fine = np.asarray(problem.intervals, int)
     if len(coarse) != len(fine) or np.any(fine % coarse):
         raise ConfigurationError(f"cannot refine intervals {list(coarse)} onto "
@@ -732,6 +805,13 @@ def solve_optimal_lap(problem: OptimalLapProblem, guess: LapGuess, *,
                                      f"{tube.centre.shape[0]} nodes; the problem has {K + 1}")
         gap = ca.vertcat(*[X[i, :] for i in tube.states]) - tube.centre.T
         opti.subject_to(ca.sum1(gap ** 2) <= tube.radius ** 2)
+    for band in problem.bands:
+        if band.point.shape[0] != K + 1:
+            raise ConfigurationError(f"band {band.name!r} has points for "
+                                     f"{band.point.shape[0]} nodes; the problem has {K + 1}")
+        across = ca.sum1((ca.vertcat(*[X[i, :] for i in band.states]) - band.point.T)
+                         * band.normal.T)
+        opti.subject_to(opti.bounded(-band.half_width, across.T, band.half_width))
     sigma = None
     nominal = problem.nominal
     if nominal is not None:

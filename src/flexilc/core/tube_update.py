@@ -1,0 +1,452 @@
+"""An update that solves the best-lap problem in a tube about the last lap (issue 9).
+
+The LP's step (eq. 26) is first order: about a learned lap whose rows bind at a vertex it
+can be stuck although a better lap lies near (docs/robustness.md, "What the LP sees of the
+better lap"). :class:`TubeILC` replaces that step, from a chosen lap on, by a second-order
+one: the plug-in's best-lap problem (:class:`~flexilc.core.OptimalLapProblem`, solved by
+IPOPT) with every node within ``radius`` of the last lap at the same node
+(:class:`~flexilc.core.NodeTube`); its solution becomes the next reference. Two learned
+mechanisms make it hold up when the plant flown is not the model:
+
+* **correction** (``correct``): each phase-end box of the next problem moves by minus the
+  flown lap's offset from the planned box node (the point of the flown polyline nearest
+  it), so that a flight that lands d beside the plan is planned d the other way;
+* **a feasible centre** (``centre_on_miss``): when the flown lap misses a box, the next
+  tube is centred on the last plan (a lap inside its boxes), not on the flown lap, so that
+  the next tube problem stays feasible.
+
+**Fallback.** A tube solve that fails (IPOPT infeasible, its time limit, an exception, a lap
+it cannot make a guess of) leaves the LP's update of that lap in place: the LP is solved on
+every lap (milliseconds; its step rule and end value keep their state), and the tube's
+solution replaces its reference when it succeeds. :attr:`ILCUpdate.tube` records per lap
+what happened (:class:`TubeStep`); the solve time is in ``timings_ms['tube']`` and in the
+total. A lap the LP itself cannot update from raises as without the tube.
+
+The general part is here; the plug-in supplies the maps (:class:`TubeMaps`): its problem,
+a flown lap to a guess on the problem's nodes, a solution to its dense lap and to the next
+:class:`~flexilc.core.Reference`, and optionally bands (a corridor) about a centre.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ConfigurationError, FlexILCError
+from .optimal_control import (
+    BoundaryBox,
+    LapGuess,
+    NodeBand,
+    NodeTube,
+    OptimalLapProblem,
+    OptimalLapResult,
+    solve_optimal_lap,
+)
+from .reference import Reference
+
+__all__ = ["TubeSettings", "TubeMaps", "TubeStep", "TubeILC", "TubeFailure",
+           "trim_to_lap_end", "closest_pass_times", "polyline_offset", "shifted_boxes"]
+
+
+class TubeFailure(FlexILCError):
+    """A tube solve that gave no usable lap (the LP's update is kept)."""
+
+
+def trim_to_lap_end(t, X, u, s):
+    """A lap's rows with ``s < 1`` and one row at ``s = 1`` (interpolated between the last
+    two rows about it, or extrapolated linearly from the last two rows if the lap stops short).
+
+    Parameters
+    ----------
+    t : ndarray, shape (M,)
+        Sample times (s).
+    X : ndarray, shape (M, n)
+        States.
+    u : ndarray, shape (M,) or (M, m)
+        Inputs (held, not extrapolated, in the added row).
+    s : ndarray, shape (M,)
+        Path positions, increasing.
+
+    Returns
+    -------
+    tuple of ndarray
+        ``t, X, u, s`` ending exactly at ``s = 1``.
+    """
+    t, X, u, s = (np.asarray(a, float) for a in (t, X, u, s))
+    inside = np.flatnonzero(s < 1.0)
+    i = inside[-1]
+    j = i + 1 if i + 1 < len(s) else i - 1  # the row past s = 1, or the one before i
+    a = (1.0 - s[i]) / (s[j] - s[i])  # > 1 when extrapolating
+    keep = slice(0, i + 1)
+    u_end = u[i:i + 1] if u.ndim > 1 else u[i]
+    return (np.append(t[keep], t[i] + a * (t[j] - t[i])),
+            np.vstack([X[keep], X[i] + a * (X[j] - X[i])]),
+            (np.vstack([u[keep], u_end]) if u.ndim > 1 else np.append(u[keep], u_end)),
+            np.append(s[keep], 1.0))
+
+
+def closest_pass_times(t, X, s, waypoints, centres, tol, window: float = 1.0,
+                       positions: Sequence[int] = (0, 1)):
+    """Phase boundary times at a lap's closest pass to each box (the last boundary the lap's
+    end), and how far outside its box each pass lies (0 inside).
+
+    Parameters
+    ----------
+    t, X, s : ndarray
+        The lap's times, states and path positions, ending at s = 1.
+    waypoints : sequence of float
+        The boxes' path positions s_w (the last 1).
+    centres : ndarray, shape (n_w, len(positions))
+        The boxes' centres.
+    tol : array_like, shape (len(positions),) or (n_w, len(positions))
+        The boxes' half-widths (one for all, or one row a box).
+    window : float
+        Search the pass within this many seconds of the time the lap reaches s_w.
+    positions : sequence of int
+        The state indices of the position.
+
+    Returns
+    -------
+    times : ndarray, shape (n_w + 1,)
+        0, the pass times of boxes 1..n_w-1, the lap's end.
+    excess : list of float
+        Per box, the largest excess over its half-widths (unit of the states) at the pass
+        (the last box: at the end).
+    """
+    pos = list(positions)
+    centres = np.asarray(centres, float)
+    tol = np.broadcast_to(np.asarray(tol, float), centres.shape)
+    times, excess = [0.0], []
+    for s_w, centre, half in zip(waypoints[:-1], centres[:-1], tol[:-1], strict=True):
+        near = np.flatnonzero(np.abs(t - np.interp(s_w, s, t)) <= window)
+        out = np.max(np.abs(X[np.ix_(near, pos)] - centre) - half, axis=1)
+        k = near[np.argmin(out)]
+        times.append(float(t[k]))
+        excess.append(max(float(out.min()), 0.0))
+    times.append(float(t[-1]))
+    excess.append(max(float(np.max(np.abs(X[-1, pos] - centres[-1]) - tol[-1])), 0.0))
+    return np.asarray(times), excess
+
+
+def polyline_offset(points, target):
+    """The vector from ``target`` to the nearest point of the polyline ``points``.
+
+    Parameters
+    ----------
+    points : ndarray, shape (M, d)
+        The polyline's vertices.
+    target : ndarray, shape (d,)
+        The point.
+
+    Returns
+    -------
+    ndarray, shape (d,)
+        ``nearest - target``.
+    """
+    points, target = np.asarray(points, float), np.asarray(target, float)
+    a, b = points[:-1], points[1:]
+    d = b - a
+    lam = np.clip(np.einsum("ij,ij->i", target - a, d) / np.maximum(
+        np.einsum("ij,ij->i", d, d), 1e-300), 0.0, 1.0)
+    foot = a + lam[:, None] * d
+    k = int(np.argmin(np.linalg.norm(foot - target, axis=1)))
+    return foot[k] - target
+
+
+def shifted_boxes(problem: OptimalLapProblem, shifts) -> OptimalLapProblem:
+    """The problem with its phase-end boxes moved by ``shifts`` (one row a box).
+
+    Parameters
+    ----------
+    problem : OptimalLapProblem
+        The problem.
+    shifts : array_like, shape (n_phases, len(box.states))
+        The move of each box.
+
+    Returns
+    -------
+    OptimalLapProblem
+    """
+    return dataclasses.replace(problem, boundaries=tuple(
+        BoundaryBox(b.states, tuple(np.add(b.lower, d)), tuple(np.add(b.upper, d)), b.name)
+        for b, d in zip(problem.boundaries, np.asarray(shifts, float), strict=True)))
+
+
+@dataclass(frozen=True)
+class TubeSettings:
+    """How :class:`TubeILC` solves its tube problem (module docstring).
+
+    Parameters
+    ----------
+    radius : float
+        The tube's radius r about the centre at every node (unit of the positions, m),
+        positive and finite.
+    start_lap : int
+        The first lap whose update is the tube's (earlier ones are the LP's), at least 1.
+    max_solve_s : float
+        IPOPT's wall-time limit (s) of a solve, positive; a solve that reaches it falls back.
+    correct : bool
+        Move each box of the next problem by minus the flown lap's offset from the plan.
+    centre_on_miss : bool
+        After a flown lap that missed a box, centre the next tube on the last plan.
+    positions : sequence of int
+        The state indices of the position (the tube's, the boxes').
+
+    Raises
+    ------
+    ConfigurationError
+        A value out of its range (named).
+    """
+
+    radius: float
+    start_lap: int = 1
+    max_solve_s: float = 10.0
+    correct: bool = False
+    centre_on_miss: bool = True
+    positions: tuple[int, ...] = (0, 1)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.radius) and self.radius > 0):
+            raise ConfigurationError(f"the tube's radius must be positive and finite, got "
+                                     f"{self.radius!r}")
+        if int(self.start_lap) != self.start_lap or self.start_lap < 1:
+            raise ConfigurationError(f"the tube's start_lap must be an integer of at least 1, "
+                                     f"got {self.start_lap!r}")
+        if not (math.isfinite(self.max_solve_s) and self.max_solve_s > 0):
+            raise ConfigurationError(f"the tube's max_solve_s must be positive and finite, got "
+                                     f"{self.max_solve_s!r}")
+        object.__setattr__(self, "positions", tuple(int(i) for i in self.positions))
+
+
+@dataclass(frozen=True)
+class TubeMaps:
+    """What a plug-in gives :class:`TubeILC`: its problem and the maps to and from it.
+
+    Parameters
+    ----------
+    problem : OptimalLapProblem
+        The best-lap problem; its phase-end boxes are on the position states and are the
+        boxes the flown lap is judged by.
+    guess : callable
+        ``guess(problem, t, X, u, marks) -> LapGuess``: a lap (times from 0, states, logged
+        inputs, and the phase marks: path position ``S_j`` at the lap's pass of box j,
+        interpolated in time between passes) as a guess on ``problem``'s nodes.
+    plan : callable
+        ``plan(solution) -> (t, X, u, s)``: the solution's lap, densely sampled, with its
+        inputs and its path position on the reference of :attr:`reference` (0 to 1).
+    reference : callable
+        ``reference(solution, steps) -> Reference``: the next reference (its feedforward on
+        ``steps`` path steps, the LP's grid).
+    bands : callable, optional
+        ``bands(centre, radius) -> sequence of NodeBand`` about a tube centre (a corridor).
+    """
+
+    problem: OptimalLapProblem
+    guess: Callable[..., LapGuess]
+    plan: Callable[[OptimalLapResult], tuple]
+    reference: Callable[[OptimalLapResult, int], Reference]
+    bands: Callable[[NDArray, float], Sequence[NodeBand]] | None = None
+
+
+@dataclass(frozen=True)
+class TubeStep:
+    """What the tube did in one update (:attr:`ILCUpdate.tube`).
+
+    Attributes
+    ----------
+    used : bool
+        The next reference is the tube solution's (False: the LP's).
+    status : str
+        IPOPT's status, or why no solve ran or its lap was not used.
+    solve_s : float
+        Wall time of the tube's part of the update (s), NaN when not tried.
+    centre : str
+        'flown' (the flown lap) or 'plan' (the last plan, after a missed box); '' untried.
+    max_shift_m : float
+        The largest box move of the correction (0 without).
+    """
+
+    used: bool
+    status: str
+    solve_s: float = float("nan")
+    centre: str = ""
+    max_shift_m: float = 0.0
+
+
+class TubeILC:
+    """An updater whose step, from ``settings.start_lap`` on, is the tube solve.
+
+    Every attribute other than :meth:`update`, :meth:`checkpoint` and :meth:`restore` is
+    the wrapped updater's (``plant``, ``settings``, ``step``...), so it stands in for it in
+    :func:`~flexilc.core.run_laps`.
+
+    Parameters
+    ----------
+    ilc : FlexibleTimeILC or FilteredILC
+        The LP updater (the fallback, and the update before ``start_lap``).
+    maps : TubeMaps
+        The plug-in's problem and maps.
+    settings : TubeSettings
+        Radius, start lap, time limit, correction, centre.
+
+    Raises
+    ------
+    ConfigurationError
+        A phase-end box of the problem that is not on ``settings.positions``.
+    """
+
+    def __init__(self, ilc, maps: TubeMaps, settings: TubeSettings) -> None:
+        pos = settings.positions
+        for box in maps.problem.boundaries:
+            if tuple(box.states) != pos:
+                raise ConfigurationError(f"the tube update judges flown laps by their boxes "
+                                         f"on the positions {pos}; box {box.name!r} is on "
+                                         f"{tuple(box.states)}")
+        self.ilc, self.maps, self.tube = ilc, maps, settings
+        lower = np.array([b.lower for b in maps.problem.boundaries], float)
+        upper = np.array([b.upper for b in maps.problem.boundaries], float)
+        self._centres, self._half = (lower + upper) / 2, (upper - lower) / 2
+        self.laps_seen = 0  # updates asked for so far (the lap index of the last one)
+        self._plan: tuple | None = None  # the last tube solution's dense lap
+
+    def __getattr__(self, name: str):
+        if name in ("ilc", "maps", "tube"):
+            raise AttributeError(name)
+        return getattr(self.ilc, name)
+
+    # -- checkpoint ------------------------------------------------------------------------
+
+    def checkpoint(self) -> dict[str, NDArray]:
+        """What a resumed run needs: the laps updated and the last plan (empty without).
+
+        Returns
+        -------
+        dict of ndarray
+            ``tube_laps_seen`` and ``tube_plan`` (columns t, states, inputs, s).
+        """
+        plan = np.zeros((0, 0)) if self._plan is None else np.column_stack(
+            [self._plan[0], self._plan[1], np.asarray(self._plan[2]).reshape(
+                len(self._plan[0]), -1), self._plan[3]])
+        return {"tube_laps_seen": np.array(self.laps_seen), "tube_plan": plan}
+
+    def restore(self, laps_seen: int, plan: NDArray | None) -> None:
+        """Go on after ``laps_seen`` updates, with the last plan of :meth:`checkpoint`.
+
+        Parameters
+        ----------
+        laps_seen : int
+            Updates done (the laps checkpointed).
+        plan : ndarray or None
+            ``checkpoint()['tube_plan']`` (empty or None: no plan).
+        """
+        self.laps_seen = int(laps_seen)
+        self._plan = None
+        if plan is not None and np.size(plan):
+            n = self.maps.problem.n_states
+            plan = np.asarray(plan, float)
+            self._plan = (plan[:, 0], plan[:, 1:1 + n], plan[:, 1 + n:-1], plan[:, -1])
+
+    # -- the update ------------------------------------------------------------------------
+
+    def update(self, lap, reference: Reference, next_initial_state: NDArray | None = None,
+               end_starts_next: bool = False):
+        """The LP's update of ``lap``, its reference replaced by the tube's when it solves.
+
+        Parameters
+        ----------
+        lap : LapRecord
+            The lap as logged (with its path positions).
+        reference : Reference
+            The reference it was flown with.
+        next_initial_state : ndarray, optional
+            Where the next lap starts.
+        end_starts_next : bool
+            Continuous operation (:meth:`FlexibleTimeILC.update`).
+
+        Returns
+        -------
+        ILCUpdate
+            With :attr:`ILCUpdate.tube` set (None before ``start_lap``); when the tube was
+            used, ``reference`` is its solution's and ``state_predicted`` its lap on the
+            LP's grid.
+        """
+        self.laps_seen += 1
+        update = self.ilc.update(lap, reference, next_initial_state, end_starts_next)
+        if self.laps_seen < self.tube.start_lap:
+            return update
+        started = time.perf_counter()
+        try:
+            step, new_reference, plan = self._solve(lap)
+        except Exception as error:  # noqa: BLE001 - any failure keeps the LP's update
+            self._plan = None
+            step = TubeStep(False, f"{type(error).__name__}: {error}"[:200],
+                            time.perf_counter() - started)
+            return self._finish(update, step)
+        self._plan = plan
+        predicted = np.column_stack([np.interp(self.ilc.s_nodes, plan[3], c)
+                                     for c in plan[1].T])
+        update = dataclasses.replace(update, reference=new_reference,
+                                     state_predicted=predicted)
+        return self._finish(update, dataclasses.replace(
+            step, solve_s=time.perf_counter() - started))
+
+    @staticmethod
+    def _finish(update, step: TubeStep):
+        timings = dict(update.timings_ms)
+        timings["tube"] = step.solve_s * 1e3
+        timings["total"] = timings.get("total", 0.0) + timings["tube"]
+        return dataclasses.replace(update, timings_ms=timings, tube=step)
+
+    def _flown(self, lap) -> tuple:
+        """The logged lap without its lead-in row, times from 0, cut at s = 1."""
+        if lap.path_position is None:
+            raise TubeFailure("the lap has no path positions")
+        lead = int(getattr(lap, "n_lead_in", 0))
+        t, X = np.asarray(lap.time, float)[lead:], np.asarray(lap.state, float)[lead:]
+        u, s = np.asarray(lap.input, float)[lead:], np.asarray(lap.path_position, float)[lead:]
+        t, X, u, s = trim_to_lap_end(t - t[0], X, u, s)
+        return t, X, u, s
+
+    def _passes(self, t, X, s):
+        problem = self.maps.problem
+        return closest_pass_times(t, X, s, problem.boundary_positions, self._centres,
+                                  self._half, positions=self.tube.positions)
+
+    def _solve(self, lap) -> tuple[TubeStep, Reference, tuple]:
+        problem, pos = self.maps.problem, list(self.tube.positions)
+        t, X, u, s = self._flown(lap)
+        times, excess = self._passes(t, X, s)
+        shifts = np.zeros_like(self._centres)
+        if self.tube.correct and self._plan is not None:
+            # the flight's offset at each planned box node, planned the other way
+            plan_X, plan_s = self._plan[1], self._plan[3]
+            nodes = [int(np.argmin(np.abs(plan_s - sb))) for sb in problem.boundary_positions]
+            shifts = np.array([-polyline_offset(X[:, pos], plan_X[k, pos]) for k in nodes])
+        centre = "flown"
+        if self.tube.centre_on_miss and max(excess) > 0 and self._plan is not None:
+            t, X, u, s = self._plan  # inside its boxes: the next tube problem is feasible
+            times, _ = self._passes(t, X, s)
+            centre = "plan"
+        marks = np.concatenate([[0.0], np.asarray(problem.boundary_positions, float)])
+        guess = self.maps.guess(problem, t, X, u, np.interp(t, times, marks))
+        middle = guess.state[:, pos]
+        bands = tuple(self.maps.bands(middle, self.tube.radius)) if self.maps.bands else ()
+        held = dataclasses.replace(shifted_boxes(problem, shifts), bands=bands,
+                                   tubes=(NodeTube(middle, pos, self.tube.radius, "tube"),))
+        solution = solve_optimal_lap(held, guess,
+                                     ipopt_options={"max_wall_time": self.tube.max_solve_s})
+        if not solution.success:
+            raise TubeFailure(f"IPOPT: {solution.status}")
+        plan = self.maps.plan(solution)
+        steps = int(self.ilc.settings.n_steps * self.ilc.settings.feedforward_resolution)
+        new_reference = self.maps.reference(solution, steps)
+        return (TubeStep(True, solution.status, centre=centre,
+                         max_shift_m=float(np.abs(shifts).max(initial=0.0))),
+                new_reference, plan)
+
