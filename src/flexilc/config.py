@@ -34,6 +34,9 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
               through its saturation), model_saturation_tol (fraction of the saturation)
     [ilc] waypoint_rows ('node' | 'closest_pass'): where the LP holds a lap in a waypoint
               box (at the grid node s_w, or at the lap's closest pass between its neighbours)
+    [ilc] tube_radius_m (0 = off), tube_start_lap, tube_corridor_m (0 = off),
+              tube_max_solve_s, tube_correct, tube_centre_on_miss, tube_intervals: the
+              tube-OCP update from tube_start_lap on (flexilc.core.TubeILC; needs casadi)
 
 An unknown section or key, a key outside any section, a value of the wrong type or out of
 range (NaN and inf included), or a file that is not UTF-8 TOML raises
@@ -122,6 +125,14 @@ SCHEMA["ilc"]["logged_input"] = (_RUN, "logged_input", str)
 SCHEMA["ilc"]["model_saturation"] = (_ILC, "model_saturation", str)
 SCHEMA["ilc"]["model_saturation_tol"] = (_ILC, "model_saturation_tol", float)
 SCHEMA["ilc"]["waypoint_rows"] = (_ILC, "waypoint_rows", str)
+# the tube-OCP update (docs/robustness.md, "The tube update as an option"; needs casadi)
+SCHEMA["ilc"]["tube_radius_m"] = (_RUN, "tube_radius_m", float)
+SCHEMA["ilc"]["tube_start_lap"] = (_RUN, "tube_start_lap", int)
+SCHEMA["ilc"]["tube_corridor_m"] = (_RUN, "tube_corridor_m", float)
+SCHEMA["ilc"]["tube_max_solve_s"] = (_RUN, "tube_max_solve_s", float)
+SCHEMA["ilc"]["tube_correct"] = (_RUN, "tube_correct", bool)
+SCHEMA["ilc"]["tube_centre_on_miss"] = (_RUN, "tube_centre_on_miss", bool)
+SCHEMA["ilc"]["tube_intervals"] = (_RUN, "tube_intervals", int)
 
 
 @dataclass(frozen=True)
@@ -143,6 +154,13 @@ class RunConfig:
     disturbance: DisturbanceParameters = field(default_factory=DisturbanceParameters)
     lap_filter_hz: float = 0.0
     logged_input: str = "commanded"
+    tube_radius_m: float = 0.0
+    tube_start_lap: int = 1
+    tube_corridor_m: float = 0.0
+    tube_max_solve_s: float = 10.0
+    tube_correct: bool = True
+    tube_centre_on_miss: bool = True
+    tube_intervals: int = 200
 
     def to_toml(self) -> str:
         """The configuration with every key, as TOML (written to ``config.toml``)."""
@@ -152,7 +170,9 @@ class RunConfig:
                           "on_update_error": self.on_update_error, "seed": self.seed,
                           "method": self.method,
                           "lap_filter_hz": self.lap_filter_hz,
-                          "logged_input": self.logged_input},
+                          "logged_input": self.logged_input,
+                          **{f.name: getattr(self, f.name) for f in fields(self)
+                             if f.name.startswith("tube_")}},
                    _DIST: asdict(self.disturbance)}
         doc = {section: {key: (list(sources[target][name]) if typ is list
                                else sources[target][name])
@@ -174,6 +194,10 @@ _SHOW.maxstring, _SHOW.maxother, _SHOW.maxlist = 40, 40, 6
 
 
 def _coerce(key: str, value, typ: type):
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ConfigurationError(f"{key} must be true or false, got {_SHOW.repr(value)}")
+        return value
     if typ is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigurationError(f"{key} must be a number, got {_SHOW.repr(value)}")
@@ -413,6 +437,7 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
     if config.logged_input not in LOGGED_INPUTS:
         raise ConfigurationError(f"{key_of('logged_input')}: logged_input must be one of "
                                  f"{', '.join(LOGGED_INPUTS)}, got {config.logged_input!r}")
+    _check_tube(config, params, key_of)
     if config.on_update_error not in ("stop", "keep_feedforward"):
         raise ConfigurationError(f"run.on_update_error must be 'stop' or 'keep_feedforward', "
                                  f"got {config.on_update_error!r}")
@@ -445,6 +470,40 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
                      if relative_to is not None else "")
             raise ConfigurationError(f"{key_of('polar_csv')}: {error}{where}") from None
     return config
+
+
+def _check_tube(config: RunConfig, params: AWEParameters, key_of) -> None:
+    """The tube update's keys (off unless ``ilc.tube_radius_m`` > 0)."""
+    for name, low, what in (("tube_radius_m", 0.0, "0 (off) or a radius in m"),
+                            ("tube_corridor_m", 0.0, "0 (off) or a half-width in m")):
+        if not getattr(config, name) >= low:
+            raise ConfigurationError(f"{key_of(name)}: {name} must be {what}, got "
+                                     f"{getattr(config, name):g}")
+    if not config.tube_max_solve_s > 0:
+        raise ConfigurationError(f"{key_of('tube_max_solve_s')}: tube_max_solve_s must be a "
+                                 f"positive time limit in s, got {config.tube_max_solve_s:g}")
+    if config.tube_start_lap < 1:
+        raise ConfigurationError(f"{key_of('tube_start_lap')}: tube_start_lap must be at least "
+                                 f"1 (the first lap whose update is the tube's), got "
+                                 f"{config.tube_start_lap}")
+    if config.tube_intervals < 8:
+        raise ConfigurationError(f"{key_of('tube_intervals')}: tube_intervals must be at least "
+                                 f"8, got {config.tube_intervals}")
+    if config.tube_radius_m == 0:
+        return
+    radius = key_of("tube_radius_m")
+    if config.method != "flexible_time":
+        raise ConfigurationError(f"{radius}: the tube update replaces the flexible-time ILC's "
+                                 f"step; run.method = {config.method!r} has none")
+    if not math.isclose(params.waypoints[-1], 1.0):
+        raise ConfigurationError(f"{radius}: the tube's lap ends at the last waypoint, which "
+                                 f"must be s = 1; got ilc.waypoints = {list(params.waypoints)}")
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        raise ConfigurationError(f"{radius}: the tube update solves its lap with CasADi + "
+                                 f"IPOPT, an optional extra: pip install 'flexilc[optimal]'"
+                                 ) from None
 
 
 def _check_boxes(awe: dict[str, object], origin: dict[str, str]) -> None:

@@ -5,7 +5,7 @@ are fixed; columns are only ever added at the end).
   max_waypoint_miss_m, final_heading_error_deg, lp_status, update_ms, then waypoints_inside,
   predicted_performance_index, max_path_distance_m, prediction_error_m,
   prediction_error_waypoint_m, performance_index_prediction_error, final_heading_inside,
-  du_limit_deg, step_ratio, parameterization, fold_halvings, max_box_scale.
+  du_limit_deg, step_ratio, parameterization, fold_halvings, max_box_scale, tube_update.
 * ``trajectories.csv`` -- every integration step: lap, t_s, s, rx_m, ry_m, v_mps, psi_rad, u_rad.
 * ``iterations.csv`` -- the feedforward and reference path each lap used: lap, s, u_ff_rad,
   path_x_m, path_y_m.
@@ -54,7 +54,7 @@ LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear
                 "prediction_error_m", "prediction_error_waypoint_m",
                 "performance_index_prediction_error", "final_heading_inside", "box_slack_m",
                 "max_turn_rate_rad_s", "max_nominal_offset_m", "du_limit_deg", "step_ratio",
-                "parameterization", "fold_halvings", "max_box_scale")
+                "parameterization", "fold_halvings", "max_box_scale", "tube_update")
 TRAJECTORY_COLUMNS = ("lap", "t_s", "s", "rx_m", "ry_m", "v_mps", "psi_rad", "u_rad")
 ITERATION_COLUMNS = ("lap", "s", "u_ff_rad", "path_x_m", "path_y_m")
 _V = 2  # the speed v in the AWE state [r_x, r_y, v, psi]
@@ -334,6 +334,10 @@ class RunWriter:
             raise ValueError(f"mode must be 'new', 'overwrite' or 'resume', got {mode!r}")
         self.out, self.case, self.config = Path(out), case, config
         self.rows: list[LapRow] = []
+        # the updater, when it has state of its own to checkpoint (TubeILC.checkpoint), and
+        # that state as read back by resume (TubeILC.restore)
+        self.updater = None
+        self.resumed_state: dict[str, np.ndarray] = {}
         self._previous_predicted: tuple[np.ndarray, float] | None = None
         out = self.out
         if out.exists() and not out.is_dir():
@@ -424,7 +428,9 @@ class RunWriter:
         lead_state, lead_input = (start.lead_in if start.lead_in is not None
                                   else (np.zeros(0), np.zeros(0)))
         buffer = io.BytesIO()
-        np.savez(buffer, lap=lap.index, path_points=path.points, path_drift=path.drift,
+        own = getattr(self.updater, "checkpoint", None)
+        np.savez(buffer, **(own() if own is not None else {}), lap=lap.index,
+                 path_points=path.points, path_drift=path.drift,
                  ff_values=ref.feedforward.values, ff_s0=ref.feedforward.s0,
                  ff_ds=ref.feedforward.ds,
                  ff_interpolation=np.array(ref.feedforward.interpolation),
@@ -477,6 +483,7 @@ class RunWriter:
             raise ConfigurationError(f"--resume {self.out}: cannot read {CHECKPOINT} "
                                      f"({error})") from error
         done = int(state["lap"])
+        self.resumed_state = state
         for name in ("trajectories.csv", "iterations.csv"):
             _truncate_numeric(self.out / name, done)
         rows = [r for r in _read_lap_rows(self.out / "laps.csv") if r.lap <= done]

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .cases.awe import AWECase, build_awe_case, disturbed_simulator, flown_lap_metrics
+from .cases.awe.tube import awe_tube_maps
 from .config import RunConfig, load_config
 from .core import (
     ConfigurationError,
@@ -22,6 +23,8 @@ from .core import (
     FilteredILC,
     FixedTimeILC,
     RunResult,
+    TubeILC,
+    TubeSettings,
     run_fixed_time_laps,
     run_laps,
 )
@@ -83,7 +86,8 @@ def build_run(config: RunConfig) -> tuple[AWECase, object, object]:
     -------
     case : AWECase
     simulator : AWESimulator or DisturbedSimulator
-    ilc : FlexibleTimeILC or FilteredILC
+    ilc : FlexibleTimeILC, FilteredILC or TubeILC
+        A :class:`~flexilc.core.TubeILC` about the others when ``ilc.tube_radius_m`` > 0.
     """
     # an empty numba cache: the update's kernels compile in a second process while this one
     # compiles the case's plant, feedback and lap kernels (the first update waits for both)
@@ -97,6 +101,13 @@ def build_run(config: RunConfig) -> tuple[AWECase, object, object]:
     simulator = disturbed_simulator(case, config.disturbance, config.seed,
                                     logged_input=config.logged_input)
     ilc = FilteredILC(case.ilc, config.lap_filter_hz) if config.lap_filter_hz > 0 else case.ilc
+    if config.tube_radius_m > 0:
+        # from tube_start_lap on, the step is the tube solve (the LP's is its fallback)
+        maps = awe_tube_maps(case, config.mode, config.params.objective, config.tube_intervals,
+                             config.tube_corridor_m)
+        ilc = TubeILC(ilc, maps, TubeSettings(
+            config.tube_radius_m, config.tube_start_lap, config.tube_max_solve_s,
+            config.tube_correct, config.tube_centre_on_miss))
     return case, simulator, ilc
 
 
@@ -155,10 +166,13 @@ def run_to_folder(config: RunConfig | None, out: str | Path, *, how: str = "new"
     case, simulator, ilc = build_run(config)
     # the folder is checked (and config.toml written) before the first lap is flown
     writer = RunWriter(out, case, config, how)
+    writer.updater = ilc
     reference, start, done = case.initial_reference, None, 0
     if how == "resume":
         done, reference, start = writer.resume()
         case.ilc.nominal_path = case.path  # what 'nominal' re-grids on, as in the first run
+        if isinstance(ilc, TubeILC):  # its updates so far and its last plan
+            ilc.restore(done, writer.resumed_state)
     remaining = config.laps - done
     n_waypoints = len(case.params.waypoints)
     if before_laps is not None:

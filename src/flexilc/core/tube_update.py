@@ -8,9 +8,12 @@ IPOPT) with every node within ``radius`` of the last lap at the same node
 (:class:`~flexilc.core.NodeTube`); its solution becomes the next reference. Two learned
 mechanisms make it hold up when the plant flown is not the model:
 
-* **correction** (``correct``): each phase-end box of the next problem moves by minus the
-  flown lap's offset from the planned box node (the point of the flown polyline nearest
-  it), so that a flight that lands d beside the plan is planned d the other way;
+* **correction** (``correct``): an integral learning of the boxes. After a lap that flew
+  the last plan, each box the flight's closest pass missed by a vector e moves by -e, for
+  good (the shifts add up over the laps), so that a plan that the plant flies beside itself
+  is planned that much the other way; each solve takes the part of the shifts its tube can
+  reach (the shifted box within half the radius of the centre's box node), the rest
+  over the next updates;
 * **a feasible centre** (``centre_on_miss``): when the flown lap misses a box, the next
   tube is centred on the last plan (a lap inside its boxes), not on the flown lap, so that
   the next tube problem stays feasible.
@@ -192,7 +195,7 @@ class TubeSettings:
     max_solve_s : float
         IPOPT's wall-time limit (s) of a solve, positive; a solve that reaches it falls back.
     correct : bool
-        Move each box of the next problem by minus the flown lap's offset from the plan.
+        Learn a shift of each box from the flown laps' misses (module docstring).
     centre_on_miss : bool
         After a flown lap that missed a box, centre the next tube on the last plan.
     positions : sequence of int
@@ -207,7 +210,7 @@ class TubeSettings:
     radius: float
     start_lap: int = 1
     max_solve_s: float = 10.0
-    correct: bool = False
+    correct: bool = True
     centre_on_miss: bool = True
     positions: tuple[int, ...] = (0, 1)
 
@@ -314,6 +317,8 @@ class TubeILC:
         self._centres, self._half = (lower + upper) / 2, (upper - lower) / 2
         self.laps_seen = 0  # updates asked for so far (the lap index of the last one)
         self._plan: tuple | None = None  # the last tube solution's dense lap
+        self._shifts = np.zeros_like(self._centres)  # the learned box correction
+        self._flying_plan = False  # the lap being updated on flew the last plan
 
     def __getattr__(self, name: str):
         if name in ("ilc", "maps", "tube"):
@@ -333,20 +338,27 @@ class TubeILC:
         plan = np.zeros((0, 0)) if self._plan is None else np.column_stack(
             [self._plan[0], self._plan[1], np.asarray(self._plan[2]).reshape(
                 len(self._plan[0]), -1), self._plan[3]])
-        return {"tube_laps_seen": np.array(self.laps_seen), "tube_plan": plan}
+        return {"tube_laps_seen": np.array(self.laps_seen), "tube_plan": plan,
+                "tube_shifts": self._shifts.copy(),
+                "tube_flying_plan": np.array(int(self._flying_plan))}
 
-    def restore(self, laps_seen: int, plan: NDArray | None) -> None:
-        """Go on after ``laps_seen`` updates, with the last plan of :meth:`checkpoint`.
+    def restore(self, laps_seen: int, state: dict | None = None) -> None:
+        """Go on after ``laps_seen`` updates, with the state of :meth:`checkpoint`.
 
         Parameters
         ----------
         laps_seen : int
             Updates done (the laps checkpointed).
-        plan : ndarray or None
-            ``checkpoint()['tube_plan']`` (empty or None: no plan).
+        state : dict, optional
+            What :meth:`checkpoint` gave (its keys; missing ones: no plan, no correction).
         """
+        state = state or {}
         self.laps_seen = int(laps_seen)
         self._plan = None
+        self._shifts = np.array(state.get("tube_shifts", np.zeros_like(self._centres)),
+                                dtype=float).reshape(self._centres.shape)
+        self._flying_plan = bool(int(state.get("tube_flying_plan", 0)))
+        plan = state.get("tube_plan")
         if plan is not None and np.size(plan):
             n = self.maps.problem.n_states
             plan = np.asarray(plan, float)
@@ -384,11 +396,12 @@ class TubeILC:
         try:
             step, new_reference, plan = self._solve(lap)
         except Exception as error:  # noqa: BLE001 - any failure keeps the LP's update
-            self._plan = None
+            # (the last plan stays: a feasible centre after a miss)
+            self._flying_plan = False
             step = TubeStep(False, f"{type(error).__name__}: {error}"[:200],
                             time.perf_counter() - started)
             return self._finish(update, step)
-        self._plan = plan
+        self._plan, self._flying_plan = plan, True
         predicted = np.column_stack([np.interp(self.ilc.s_nodes, plan[3], c)
                                      for c in plan[1].T])
         update = dataclasses.replace(update, reference=new_reference,
@@ -418,16 +431,30 @@ class TubeILC:
         return closest_pass_times(t, X, s, problem.boundary_positions, self._centres,
                                   self._half, positions=self.tube.positions)
 
+    def _reachable(self, shifts: NDArray, nodes: NDArray) -> NDArray:
+        """The box shifts clipped so that each shifted box lies within half the tube's
+        radius of the centre's box node: a tube problem the correction cannot make
+        infeasible at the boxes (a shift larger than that is reached over several
+        updates)."""
+        reach = 0.5 * self.tube.radius / math.sqrt(len(self.tube.positions))
+        low = nodes - (self._centres + self._half) - reach
+        high = nodes - (self._centres - self._half) + reach
+        return np.clip(shifts, low, high)
+
     def _solve(self, lap) -> tuple[TubeStep, Reference, tuple]:
         problem, pos = self.maps.problem, list(self.tube.positions)
         t, X, u, s = self._flown(lap)
         times, excess = self._passes(t, X, s)
-        shifts = np.zeros_like(self._centres)
-        if self.tube.correct and self._plan is not None:
-            # the flight's offset at each planned box node, planned the other way
-            plan_X, plan_s = self._plan[1], self._plan[3]
-            nodes = [int(np.argmin(np.abs(plan_s - sb))) for sb in problem.boundary_positions]
-            shifts = np.array([-polyline_offset(X[:, pos], plan_X[k, pos]) for k in nodes])
+        if self.tube.correct and self._flying_plan:
+            # integral learning of the flight's miss: a plan flown lands beside itself where
+            # the plant is not the model, so each box it missed is planned that much the
+            # other way from now on (the miss: the closest pass's excess over its box)
+            passes = np.array([np.interp(tk, t, X[:, i]) for i in pos for tk in times[1:]])
+            passes = passes.reshape(len(pos), -1).T
+            passes[-1] = X[-1, pos]
+            low, high = self._centres - self._half, self._centres + self._half
+            self._shifts = self._shifts - (passes - np.clip(passes, low, high))
+        shifts = self._shifts
         centre = "flown"
         if self.tube.centre_on_miss and max(excess) > 0 and self._plan is not None:
             t, X, u, s = self._plan  # inside its boxes: the next tube problem is feasible
@@ -436,6 +463,8 @@ class TubeILC:
         marks = np.concatenate([[0.0], np.asarray(problem.boundary_positions, float)])
         guess = self.maps.guess(problem, t, X, u, np.interp(t, times, marks))
         middle = guess.state[:, pos]
+        if self.tube.correct:  # this solve's part of the correction
+            shifts = self._reachable(shifts, middle[np.cumsum(problem.intervals)])
         bands = tuple(self.maps.bands(middle, self.tube.radius)) if self.maps.bands else ()
         held = dataclasses.replace(shifted_boxes(problem, shifts), bands=bands,
                                    tubes=(NodeTube(middle, pos, self.tube.radius, "tube"),))

@@ -398,6 +398,10 @@ class LapMetrics:
         Largest :func:`~flexilc.cases.awe.box_scale` of the lap's waypoint passes: how many
         times its box (Table I: +-0.25 m, without the LP's margin) the worst pass needed
         (<= 1: every box entered; 2: the worst on the edge of the box twice as large).
+    tube_update : int
+        1 when the next lap's reference is the tube solve's (``ilc.tube_radius_m``,
+        :class:`~flexilc.core.TubeILC`), 0 when it is the LP's (before ``tube_start_lap``,
+        without the tube, or the tube's fallback).
     """
 
     lap: int
@@ -421,6 +425,7 @@ class LapMetrics:
     parameterization: str = ""
     fold_halvings: int = 0
     max_box_scale: float = math.nan
+    tube_update: int = 0
 
 
 def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
@@ -483,6 +488,7 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
         parameterization=upd.parameterization if upd else "",
         fold_halvings=upd.fold_halvings if upd else 0,
         max_box_scale=max(p.box_scale for p in passes),
+        tube_update=int(bool(upd is not None and upd.tube is not None and upd.tube.used)),
     )
 
 

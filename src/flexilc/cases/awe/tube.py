@@ -18,6 +18,7 @@ from dataclasses import replace
 import numpy as np
 
 from flexilc.core import (
+    BoundaryBox,
     Feedforward,
     NodeBand,
     OptimalLapResult,
@@ -170,7 +171,8 @@ def awe_tube_maps(case, mode: str = "continuous", objective: str = "ear",
     """The kite's :class:`~flexilc.core.TubeMaps` (module docstring).
 
     The problem is :func:`~flexilc.cases.awe.optimal_model.awe_optimal_problem` of the
-    case's own constraints, with the model's known heading actuator
+    case's own constraints, its boxes shrunk by ``waypoint_margin_m`` as the LP's are, with
+    the model's known heading actuator
     (``model_heading_saturation_deg``: the turn-rate cap ``|u - psi| / tau_psi``;
     ``model_heading_rate_max_deg_s``: the set-point rate row) where the case has one.
 
@@ -205,6 +207,10 @@ def awe_tube_maps(case, mode: str = "continuous", objective: str = "ear",
     with warnings.catch_warnings():  # the tube bounds the lap (and the corridor, if any)
         warnings.simplefilter("ignore", DegenerateOptimumWarning)
         problem = awe_optimal_problem(modelled, mode, objective, n_intervals)
+    margin = p.waypoint_margin_m  # the flight scatters about the plan, as the LP's lap does
+    problem = replace(problem, boundaries=tuple(
+        BoundaryBox(b.states, tuple(np.add(b.lower, margin)),
+                    tuple(np.subtract(b.upper, margin)), b.name) for b in problem.boundaries))
 
     def guess(problem, t, X, u, marks):
         return lap_guess(problem, case, t, X, u, marks)
