@@ -46,3 +46,19 @@ def test_replay_reference_is_the_old_construction(case, solution):
     np.testing.assert_allclose(reference.path.drift, OLD["drift"], atol=1e-12)
     np.testing.assert_allclose(reference.feedforward.values[:, 0], OLD["ff"], atol=1e-12)
     assert reference.feedforward.ds == pytest.approx(1 / 2000)
+
+
+def test_the_reference_starts_where_the_next_lap_does(case, solution):
+    """A periodic plan's own start need not be where the kite is: with ``start`` the path's
+    s = 0 moves along the lap to the start's projection, and the feedforward with it."""
+    plain = replay_reference(case, solution)
+    s_start = 0.013
+    start = np.append(plain.path.evaluate(s_start), [10.0, 0.0])  # on the lap, at s = 0.013
+    moved = replay_reference(case, solution, start=start)
+    # the spline's knots are 1e-3 apart: positions agree to its interpolation (1 mm)
+    np.testing.assert_allclose(moved.path.evaluate(0.0), start[:2], atol=1e-3)
+    s = np.linspace(0.0, 0.98, 50)
+    np.testing.assert_allclose(moved.path.evaluate(s), plain.path.evaluate(s + s_start),
+                               atol=2e-3)
+    np.testing.assert_allclose(moved.feedforward(s)[:, 0], plain.feedforward(s + s_start)[:, 0],
+                               atol=2e-3)

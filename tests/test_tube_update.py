@@ -96,15 +96,12 @@ def test_corridor_bands_are_the_normal_distance_to_the_path():
     tangent /= np.linalg.norm(tangent, axis=1)[:, None]
     normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
     centre = points + 3.0 * normal  # 3 m to the left of the path everywhere
-    (band,) = corridor_bands(case, centre, half_width=5.0, radius=0.5)
+    (band,) = corridor_bands(case, centre, half_width=5.0)
     # the feet are the path points the centre was built from (to the projection's 1e-6)
     np.testing.assert_allclose(band.point, points, atol=1e-5)
     np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", centre - band.point, band.normal)),
                                3.0, atol=1e-5)
     assert np.all(band.half_width == 5.0)
-    (narrow,) = corridor_bands(case, centre, half_width=2.0, radius=0.5)
-    # a centre 3 m out of a 2 m corridor is drawn in by half the radius, not all at once
-    np.testing.assert_allclose(narrow.half_width, 3.0 - 0.25, atol=1e-5)
 
 
 # -- the update in a run -----------------------------------------------------------------
@@ -120,6 +117,8 @@ def test_the_tube_updates_from_its_start_lap_and_is_recorded(tube_run):
     rows = _laps(tube_run)
     assert len(rows) == 5
     assert [r["tube_update"] for r in rows] == ["0", "0", "1", "1", "1"]
+    summary = __import__("json").loads((tube_run / "summary.json").read_text())
+    assert summary["tube_updates"] == 3
     # the tube's reference is the solution's: its feedforward on the LP's grid
     ff = np.loadtxt(tube_run / "iterations.csv", delimiter=",", skiprows=1)
     assert np.sum(ff[:, 0] == 5) == 200
@@ -211,3 +210,17 @@ def test_the_maps_use_the_known_actuator_and_the_margin():
     centre = case.waypoint_centers[0]
     np.testing.assert_allclose(box.upper, centre + 0.25 - 0.05)
     assert maps.bands is None
+
+
+def test_a_lap_outside_the_corridor_is_no_centre(tmp_path):
+    # the LP's laps fly 1-3 m off the path by lap 3: a 0.5 m corridor has them outside, so
+    # the first tube solve draws its centre in by half the radius, and the next ones are
+    # centred on that plan (inside the corridor's bands), not on the flown lap
+    config = load_config(None, _TUBE[:-1] + ["run.laps=5", "ilc.tube_corridor_m=0.5"])
+    case, simulator, ilc = build_run(config)
+    from flexilc.core import run_laps
+    result = run_laps(simulator, ilc, case.initial_reference, case.initial_state, 5,
+                      "continuous")
+    steps = [lap.update.tube for lap in result.laps[2:]]
+    assert all(step.used for step in steps)
+    assert steps[0].centre == "flown" and {s.centre for s in steps[1:]} == {"plan"}

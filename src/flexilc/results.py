@@ -163,6 +163,8 @@ def summarize(rows: list[LapRow], result: RunResult, config: RunConfig) -> dict:
         "stopped_early": None if result.error is None else str(result.error),
         "stopped_reason": result.stopped_reason,
         "updates_failed": sum(r.lp_status == "not solved" for r in rows),
+        # the tube-OCP update (ilc.tube_radius_m): laps whose next reference was its solve
+        "tube_updates": sum(r.tube_update for r in rows),
     }
 
 

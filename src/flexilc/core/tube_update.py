@@ -14,16 +14,19 @@ mechanisms make it hold up when the plant flown is not the model:
   is planned that much the other way; each solve takes the part of the shifts its tube can
   reach (the shifted box within half the radius of the centre's box node), the rest
   over the next updates;
-* **a feasible centre** (``centre_on_miss``): when the flown lap misses a box, the next
-  tube is centred on the last plan (a lap inside its boxes), not on the flown lap, so that
-  the next tube problem stays feasible.
+* **a feasible centre** (``centre_on_miss``): when the flown lap misses a box or leaves a
+  band (the corridor), the next tube is centred on the last plan (a lap inside both), not
+  on the flown lap, so that the next tube problem stays feasible and a flight that
+  overshoots its plan cannot ratchet the lap out of the corridor.
 
 **Fallback.** A tube solve that fails (IPOPT infeasible, its time limit, an exception, a lap
 it cannot make a guess of) leaves the LP's update of that lap in place: the LP is solved on
 every lap (milliseconds; its step rule and end value keep their state), and the tube's
 solution replaces its reference when it succeeds. :attr:`ILCUpdate.tube` records per lap
 what happened (:class:`TubeStep`); the solve time is in ``timings_ms['tube']`` and in the
-total. A lap the LP itself cannot update from raises as without the tube.
+total. A lap whose LP is infeasible is still updated by the tube when its solve succeeds
+(the update then carries the LP's unsolved outcome); any other failure of the LP update
+raises as without the tube.
 
 The general part is here; the plug-in supplies the maps (:class:`TubeMaps`): its problem,
 a flown lap to a guess on the problem's nodes, a solution to its dense lap and to the next
@@ -37,11 +40,14 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ConfigurationError, FlexILCError
+from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
+from .ilc import ILCUpdate
+from .lap import reparameterize
 from .optimal_control import (
     BoundaryBox,
     LapGuess,
@@ -55,6 +61,11 @@ from .reference import Reference
 
 __all__ = ["TubeSettings", "TubeMaps", "TubeStep", "TubeILC", "TubeFailure",
            "trim_to_lap_end", "closest_pass_times", "polyline_offset", "shifted_boxes"]
+
+
+def _across(band: NodeBand, points: NDArray) -> NDArray:
+    """How far each node's point lies from the band's centre line, across it."""
+    return np.abs(np.einsum("ij,ij->i", points - band.point, band.normal))
 
 
 class TubeFailure(FlexILCError):
@@ -241,20 +252,24 @@ class TubeMaps:
         inputs, and the phase marks: path position ``S_j`` at the lap's pass of box j,
         interpolated in time between passes) as a guess on ``problem``'s nodes.
     plan : callable
-        ``plan(solution) -> (t, X, u, s)``: the solution's lap, densely sampled, with its
-        inputs and its path position on the reference of :attr:`reference` (0 to 1).
+        ``plan(solution, start) -> (t, X, u, s)``: the solution's lap, densely sampled, with
+        its inputs and its path position on the reference :attr:`reference` makes for the
+        same ``start``.
     reference : callable
-        ``reference(solution, steps) -> Reference``: the next reference (its feedforward on
-        ``steps`` path steps, the LP's grid).
+        ``reference(solution, steps, start) -> Reference``: the next reference (its
+        feedforward on ``steps`` path steps, the LP's grid), its s = 0 at ``start`` (the
+        state the next lap starts in; None when unknown).
     bands : callable, optional
-        ``bands(centre, radius) -> sequence of NodeBand`` about a tube centre (a corridor).
+        ``bands(centre) -> sequence of NodeBand`` linearised at a tube centre (a corridor):
+        a flown lap outside one is a miss (``centre_on_miss``), and a centre outside one is
+        drawn in by half the radius an update.
     """
 
     problem: OptimalLapProblem
     guess: Callable[..., LapGuess]
-    plan: Callable[[OptimalLapResult], tuple]
-    reference: Callable[[OptimalLapResult, int], Reference]
-    bands: Callable[[NDArray, float], Sequence[NodeBand]] | None = None
+    plan: Callable[[OptimalLapResult, Any], tuple]
+    reference: Callable[[OptimalLapResult, int, Any], Reference]
+    bands: Callable[[NDArray], Sequence[NodeBand]] | None = None
 
 
 @dataclass(frozen=True)
@@ -389,25 +404,49 @@ class TubeILC:
             LP's grid.
         """
         self.laps_seen += 1
-        update = self.ilc.update(lap, reference, next_initial_state, end_starts_next)
+        lp_error = None
+        try:
+            update = self.ilc.update(lap, reference, next_initial_state, end_starts_next)
+        except InfeasibleUpdateError as error:  # the tube may still update from this lap
+            if self.laps_seen < self.tube.start_lap or error.result is None:
+                raise
+            lp_error, update = error, None
         if self.laps_seen < self.tube.start_lap:
             return update
         started = time.perf_counter()
         try:
-            step, new_reference, plan = self._solve(lap)
+            step, new_reference, plan = self._solve(lap, next_initial_state)
         except Exception as error:  # noqa: BLE001 - any failure keeps the LP's update
             # (the last plan stays: a feasible centre after a miss)
             self._flying_plan = False
+            if lp_error is not None:
+                raise lp_error from None
             step = TubeStep(False, f"{type(error).__name__}: {error}"[:200],
                             time.perf_counter() - started)
             return self._finish(update, step)
         self._plan, self._flying_plan = plan, True
         predicted = np.column_stack([np.interp(self.ilc.s_nodes, plan[3], c)
                                      for c in plan[1].T])
+        if update is None:  # the LP had no solution: the update is the tube's alone
+            update = self._without_lp(lap, lp_error.result)
         update = dataclasses.replace(update, reference=new_reference,
                                      state_predicted=predicted)
         return self._finish(update, dataclasses.replace(
             step, solve_s=time.perf_counter() - started))
+
+    def _without_lp(self, lap, result) -> ILCUpdate:
+        """An update for a lap the LP could not update from (``result``: its outcome): the
+        lap on the grid, no LP step (its prediction and objectives NaN)."""
+        s = np.maximum.accumulate(np.asarray(lap.path_position, float))
+        s = s + 1e-12 * np.arange(len(s))  # a logged lap may stand still along the path
+        m = np.asarray(lap.input).reshape(len(s), -1).shape[1]
+        nan = float("nan")
+        return ILCUpdate(reference=None, lp=result, s_nodes=self.ilc.s_nodes,
+                         state_nominal=reparameterize(s, lap.state, self.ilc.s_nodes),
+                         input_nominal=reparameterize(s, np.asarray(lap.input).reshape(
+                             len(s), m), self.ilc.s_steps),
+                         state_predicted=None, nominal_objective=nan, predicted_objective=nan,
+                         du_limit=np.full(m, nan))
 
     @staticmethod
     def _finish(update, step: TubeStep):
@@ -441,7 +480,7 @@ class TubeILC:
         high = nodes - (self._centres - self._half) + reach
         return np.clip(shifts, low, high)
 
-    def _solve(self, lap) -> tuple[TubeStep, Reference, tuple]:
+    def _solve(self, lap, start) -> tuple[TubeStep, Reference, tuple]:
         problem, pos = self.maps.problem, list(self.tube.positions)
         t, X, u, s = self._flown(lap)
         times, excess = self._passes(t, X, s)
@@ -455,26 +494,36 @@ class TubeILC:
             low, high = self._centres - self._half, self._centres + self._half
             self._shifts = self._shifts - (passes - np.clip(passes, low, high))
         shifts = self._shifts
-        centre = "flown"
-        if self.tube.centre_on_miss and max(excess) > 0 and self._plan is not None:
-            t, X, u, s = self._plan  # inside its boxes: the next tube problem is feasible
-            times, _ = self._passes(t, X, s)
-            centre = "plan"
         marks = np.concatenate([[0.0], np.asarray(problem.boundary_positions, float)])
         guess = self.maps.guess(problem, t, X, u, np.interp(t, times, marks))
+        bands = tuple(self.maps.bands(guess.state[:, pos])) if self.maps.bands else ()
+        centre = "flown"
+        outside = any(np.any(_across(b, guess.state[:, pos]) > b.half_width + 1e-9)
+                      for b in bands)
+        if (self.tube.centre_on_miss and (max(excess) > 0 or outside)
+                and self._plan is not None):
+            # a flown lap outside a box or a band is no feasible centre: the last plan is
+            # (inside both), so the next tube problem stays feasible and nothing ratchets out
+            t, X, u, s = self._plan
+            times, _ = self._passes(t, X, s)
+            guess = self.maps.guess(problem, t, X, u, np.interp(t, times, marks))
+            bands = tuple(self.maps.bands(guess.state[:, pos])) if self.maps.bands else ()
+            centre = "plan"
         middle = guess.state[:, pos]
         if self.tube.correct:  # this solve's part of the correction
             shifts = self._reachable(shifts, middle[np.cumsum(problem.intervals)])
-        bands = tuple(self.maps.bands(middle, self.tube.radius)) if self.maps.bands else ()
+        # a centre outside a band is drawn in by half the radius an update (feasible)
+        bands = tuple(dataclasses.replace(b, half_width=np.maximum(
+            b.half_width, _across(b, middle) - self.tube.radius / 2)) for b in bands)
         held = dataclasses.replace(shifted_boxes(problem, shifts), bands=bands,
                                    tubes=(NodeTube(middle, pos, self.tube.radius, "tube"),))
         solution = solve_optimal_lap(held, guess,
                                      ipopt_options={"max_wall_time": self.tube.max_solve_s})
         if not solution.success:
             raise TubeFailure(f"IPOPT: {solution.status}")
-        plan = self.maps.plan(solution)
+        plan = self.maps.plan(solution, start)
         steps = int(self.ilc.settings.n_steps * self.ilc.settings.feedforward_resolution)
-        new_reference = self.maps.reference(solution, steps)
+        new_reference = self.maps.reference(solution, steps, start)
         return (TubeStep(True, solution.status, centre=centre,
                          max_shift_m=float(np.abs(shifts).max(initial=0.0))),
                 new_reference, plan)

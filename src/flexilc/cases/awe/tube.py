@@ -25,6 +25,7 @@ from flexilc.core import (
     Reference,
     SplinePath,
     TubeMaps,
+    path_position,
     phase_intervals,
     rk4_rollout,
     track_path_positions,
@@ -37,7 +38,8 @@ from .optimal_model import (
     lap_guess,
 )
 
-__all__ = ["numpy_turn_rate_dynamics", "dense_lap", "replay_reference", "corridor_bands",
+__all__ = ["numpy_turn_rate_dynamics", "dense_lap", "replay_reference", "tube_plan",
+           "corridor_bands",
            "awe_tube_maps", "DENSE_STEPS", "REPLAY_KNOTS", "REPLAY_FF_STEPS"]
 
 DENSE_STEPS = 10  # RK4 steps per interval of the dense rollout (replay, figure, checks)
@@ -103,7 +105,7 @@ def dense_lap(case, solution: OptimalLapResult, steps: int = DENSE_STEPS):
 
 
 def replay_reference(case, solution: OptimalLapResult, ff_steps: int = REPLAY_FF_STEPS,
-                     knots: int = REPLAY_KNOTS) -> Reference:
+                     knots: int = REPLAY_KNOTS, start=None) -> Reference:
     """The reference that flies an optimal lap: a spline through its positions against
     their path position (:func:`dense_lap`), closed up to the lap's end-to-start gap
     (:class:`~flexilc.core.SplinePath` drift), and the heading set-point on ``ff_steps``
@@ -119,6 +121,11 @@ def replay_reference(case, solution: OptimalLapResult, ff_steps: int = REPLAY_FF
         Path steps of the feedforward (cell middles, linear interpolation).
     knots : int
         Knots of the path spline.
+    start : array_like, shape (4,), optional
+        Where the lap flown with it will start (continuous operation: where the last one
+        ended). The path's s = 0 is then moved, along the periodic lap, to that start's
+        projection, so that the lap flown covers s in [0, 1] (a periodic lap's own start
+        need not be where the kite is). None: s = 0 at the lap's start.
 
     Returns
     -------
@@ -126,21 +133,56 @@ def replay_reference(case, solution: OptimalLapResult, ff_steps: int = REPLAY_FF
     """
     t, X, u, s = dense_lap(case, solution)
     grid = np.arange(knots) / knots
-    points = np.column_stack([np.interp(grid, s, X[:, i]) for i in (0, 1)])
-    path = SplinePath(points, drift=X[-1, :2] - X[0, :2])
     ds = 1.0 / ff_steps
     middles = ds / 2 + ds * np.arange(ff_steps)
-    return Reference(path, Feedforward(np.interp(middles, s, u), ds / 2, ds))
+    offset = X[-1] - X[0]
+    shift = _start_shift(s, X, grid, start)
+    # one lap either side (a periodic lap continues by its offset: 2 pi in psi on an ellipse)
+    s_ext = np.concatenate([s[:-1] - 1.0, s, s[1:] + 1.0])
+    X_ext = np.vstack([X[:-1] - offset, X, X[1:] + offset])
+    u_ext = np.concatenate([u[:-1] - offset[3], u, u[1:] + offset[3]])
+    points = np.column_stack([np.interp(grid + shift, s_ext, X_ext[:, i]) for i in (0, 1)])
+    path = SplinePath(points, drift=offset[:2])
+    return Reference(path, Feedforward(np.interp(middles + shift, s_ext, u_ext), ds / 2, ds))
 
 
-def corridor_bands(case, centre, half_width: float, radius: float) -> tuple[NodeBand, ...]:
+def _start_shift(s, X, grid, start) -> float:
+    """Path position of ``start`` on the spline through a dense lap (0 without a start)."""
+    if start is None:
+        return 0.0
+    plain = SplinePath(np.column_stack([np.interp(grid, s, X[:, i]) for i in (0, 1)]),
+                       drift=X[-1, :2] - X[0, :2])
+    return float(path_position(plain, np.asarray(start, float)[:2], 0.0, window=0.05))
+
+
+def tube_plan(case, solution: OptimalLapResult, start=None):
+    """:func:`dense_lap` with its path position on the reference :func:`replay_reference`
+    makes for ``start`` (``s`` less that reference's shift of s = 0).
+
+    Parameters
+    ----------
+    case : AWECase
+        The case.
+    solution : OptimalLapResult
+        The lap.
+    start : array_like, optional
+        As for :func:`replay_reference`.
+
+    Returns
+    -------
+    t, X, u, s : ndarray
+    """
+    t, X, u, s = dense_lap(case, solution)
+    return t, X, u, s - _start_shift(s, X, np.arange(REPLAY_KNOTS) / REPLAY_KNOTS, start)
+
+
+def corridor_bands(case, centre, half_width: float) -> tuple[NodeBand, ...]:
     """The corridor about the nominal path, linearised at the feet of a tube's centre.
 
-    Node k stays within ``max(half_width, |o_k| - radius / 2)`` of the nominal path along
-    the path's normal n_k at the foot p_k of the centre's node (``o_k = n_k . (c_k -
-    p_k)``): the exact corridor to second order in the tube radius over the path's radius
-    of curvature, with no path position to solve for. A centre already outside the
-    corridor is drawn in by half the radius an update (the band stays feasible).
+    Node k stays within ``half_width`` of the nominal path along the path's normal n_k at
+    the foot p_k of the centre's node (tracked along the path from s = 0): the exact
+    corridor to second order in the tube radius over the path's radius of curvature, with
+    no path position to solve for.
 
     Parameters
     ----------
@@ -150,8 +192,6 @@ def corridor_bands(case, centre, half_width: float, radius: float) -> tuple[Node
         The tube's centre positions.
     half_width : float
         The corridor's half-width d (m), positive.
-    radius : float
-        The tube's radius (m).
 
     Returns
     -------
@@ -161,9 +201,7 @@ def corridor_bands(case, centre, half_width: float, radius: float) -> tuple[Node
     foot, tangent = case.path.evaluate(sigma), case.path.evaluate(sigma, 1)
     tangent = tangent / np.linalg.norm(tangent, axis=1)[:, None]
     normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
-    offset = np.abs(np.einsum("ij,ij->i", centre - foot, normal))
-    width = np.maximum(half_width, offset - radius / 2)
-    return (NodeBand(foot, normal, width, (0, 1), "corridor"),)
+    return (NodeBand(foot, normal, half_width, (0, 1), "corridor"),)
 
 
 def awe_tube_maps(case, mode: str = "continuous", objective: str = "ear",
@@ -215,9 +253,11 @@ def awe_tube_maps(case, mode: str = "continuous", objective: str = "ear",
     def guess(problem, t, X, u, marks):
         return lap_guess(problem, case, t, X, u, marks)
 
-    def bands(centre, radius):
-        return corridor_bands(case, centre, corridor_m, radius)
+    def bands(centre):
+        return corridor_bands(case, centre, corridor_m)
 
-    return TubeMaps(problem=problem, guess=guess, plan=lambda sol: dense_lap(case, sol),
-                    reference=lambda sol, steps: replay_reference(case, sol, steps),
+    return TubeMaps(problem=problem, guess=guess,
+                    plan=lambda sol, start: tube_plan(case, sol, start),
+                    reference=lambda sol, steps, start: replay_reference(case, sol, steps,
+                                                                         start=start),
                     bands=bands if corridor_m > 0 else None)
