@@ -157,7 +157,7 @@ def test_a_solve_past_its_time_limit_falls_back(tmp_path):
     config = load_config(None, _TUBE + ["run.laps=3", "ilc.tube_max_solve_s=0.001"])
     outcome = run_to_folder(config, tmp_path / "slow")
     step = outcome.result.laps[-1].update.tube
-    assert not step.used and "WallTime" in step.status
+    assert not step.used and "CpuTime" in step.status
     assert _laps(tmp_path / "slow")[-1]["tube_update"] == "0"
 
 

@@ -204,7 +204,8 @@ class TubeSettings:
     start_lap : int
         The first lap whose update is the tube's (earlier ones are the LP's), at least 1.
     max_solve_s : float
-        IPOPT's wall-time limit (s) of a solve, positive; a solve that reaches it falls back.
+        IPOPT's limit on a solve's CPU time (s; three times it in wall time), positive; a
+        solve that reaches it falls back.
     correct : bool
         Learn a shift of each box from the flown laps' misses (module docstring).
     centre_on_miss : bool
@@ -517,8 +518,12 @@ class TubeILC:
             b.half_width, _across(b, middle) - self.tube.radius / 2)) for b in bands)
         held = dataclasses.replace(shifted_boxes(problem, shifts), bands=bands,
                                    tubes=(NodeTube(middle, pos, self.tube.radius, "tube"),))
-        solution = solve_optimal_lap(held, guess,
-                                     ipopt_options={"max_wall_time": self.tube.max_solve_s})
+        # the limit on the solve's CPU time: the same solves stop on a busy machine as on an
+        # idle one (a wall-time limit alone made the numbers depend on the load); three times
+        # the limit in wall time is the backstop
+        limit = self.tube.max_solve_s
+        solution = solve_optimal_lap(held, guess, ipopt_options={
+            "max_cpu_time": limit, "max_wall_time": 3 * limit})
         if not solution.success:
             raise TubeFailure(f"IPOPT: {solution.status}")
         plan = self.maps.plan(solution, start)
