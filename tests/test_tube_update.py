@@ -224,3 +224,36 @@ def test_a_lap_outside_the_corridor_is_no_centre(tmp_path):
     steps = [lap.update.tube for lap in result.laps[2:]]
     assert all(step.used for step in steps)
     assert steps[0].centre == "flown" and {s.centre for s in steps[1:]} == {"plan"}
+
+
+def test_a_lap_the_lp_cannot_update_is_still_the_tubes(tmp_path):
+    """An infeasible LP (made so here: the LP's update raises on lap 4) no longer stops
+    the learning: the tube's solve is the update, with the LP's unsolved outcome recorded."""
+    from flexilc.core import InfeasibleUpdateError, run_laps
+
+    config = load_config(None, _TUBE + ["run.laps=5"])
+    case, simulator, ilc = build_run(config)
+    real, seen = ilc.ilc.update, {}
+
+    def failing(lap, reference, *args, **kwargs):
+        update = real(lap, reference, *args, **kwargs)
+        if ilc.laps_seen >= 4:
+            seen[ilc.laps_seen] = update.lp
+            raise InfeasibleUpdateError("made infeasible", result=update.lp)
+        return update
+
+    ilc.ilc.update = failing
+    result = run_laps(simulator, ilc, case.initial_reference, case.initial_state, 5,
+                      "continuous")
+    assert result.completed
+    assert 4 in seen and result.laps[3].update.lp is seen[4]
+    assert result.laps[4].update.lp.status != "Optimal"  # lap 5's own LP: infeasible
+    for lap in result.laps[3:]:
+        assert lap.update.tube.used
+        assert math.isnan(lap.update.nominal_objective)
+        np.testing.assert_allclose(lap.update.state_nominal[:, :2],
+                                   lap.update.state_predicted[:, :2], atol=1.5)
+    # before the tube's start an infeasible LP raises as without the tube
+    ilc.laps_seen = -10
+    with pytest.raises(InfeasibleUpdateError):
+        ilc.update(result.laps[-1].trajectory, result.laps[-1].reference)
