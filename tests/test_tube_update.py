@@ -257,3 +257,16 @@ def test_a_lap_the_lp_cannot_update_is_still_the_tubes(tmp_path):
     ilc.laps_seen = -10
     with pytest.raises(InfeasibleUpdateError):
         ilc.update(result.laps[-1].trajectory, result.laps[-1].reference)
+
+
+def test_the_tube_in_discrete_operation(tmp_path):
+    # from the fixed start state, the lap's end in the final-heading window (the discrete
+    # best-lap problem); its first solve, from lap 2, is infeasible and falls back
+    config = load_config(None, ['ilc.objective="ear"', "run.laps=4", "ilc.tube_radius_m=0.5",
+                                "ilc.tube_start_lap=2", "ilc.tube_intervals=40"])
+    outcome = run_to_folder(config, tmp_path / "discrete")
+    rows = _laps(tmp_path / "discrete")
+    assert outcome.result.completed
+    assert [r["tube_update"] for r in rows] == ["0", "0", "1", "1"]
+    assert all(r["waypoints_inside"] == "4" for r in rows)
+    assert float(rows[-1]["ear"]) > float(rows[1]["ear"])
