@@ -48,7 +48,7 @@ from flexilc.core import (  # noqa: E402
     solve_optimal_lap,
     track_path_positions,
 )
-from flexilc.optimum import best_lap  # noqa: E402
+from flexilc.optimum import best_lap, write_optimum  # noqa: E402
 
 
 def _fly(params: AWEParameters, solution, dense: int = 0):
@@ -436,3 +436,24 @@ def test_core_node_tube_bounds_every_node_about_its_own_centre():
             f, 2, 1, [BoundaryBox((0, 1), (1.0, 0.0), (1.0, 0.0))], [1.0], [10],
             objective="lap_time", start_state=np.zeros(2), input_bounds=(-1.0, 1.0),
             tubes=(moved,)), LapGuess(np.zeros((11, 2)), np.zeros((10, 1)), np.array([3.0])))
+
+
+def test_init_from_an_optimum_folder_continues_a_corridor(tmp_path):
+    # a corridor continuation: the 2 m corridor's best lap is feasible for a 5 m corridor, so
+    # started from it (``--init`` onto an optimum folder) the 5 m bound cannot end below it
+    # by more than the two EAR evaluations differ (optimal_lap_ear's replay: < 1e-3 here)
+    narrow = best_lap(AWEParameters(corridor_m=2.0), "continuous", n_intervals=40,
+                      refine=False)
+    write_optimum(tmp_path / "c2", narrow)
+    wide = best_lap(AWEParameters(corridor_m=5.0), "continuous", n_intervals=40,
+                    init=tmp_path / "c2", refine=False, replay=False)
+    assert wide.ear_from_run_init is not None
+    assert wide.ear_from_run_init >= narrow.ear - 1e-3
+    assert wide.ear >= narrow.ear - 1e-3
+
+
+def test_bad_optimum_folder_is_named(tmp_path):
+    (tmp_path / "optimum_lap.csv").write_text("t_s,rx_m\n0,1\n")
+    with pytest.raises(ConfigurationError, match="optimum_lap.csv"):
+        best_lap(AWEParameters(), "continuous", n_intervals=40, init=tmp_path,
+                 refine=False, replay=False)

@@ -228,8 +228,9 @@ def main(argv: list[str] | None = None) -> int:
                          help="override one configuration key (repeatable)")
     optimum.add_argument("--intervals", type=int, default=200,
                          help="intervals N of the lap (default 200; also solved at 2N)")
-    optimum.add_argument("--init", metavar="RUN_DIR",
-                         help="also start from the last learned lap of this run folder")
+    optimum.add_argument("--init", metavar="DIR",
+                         help="also start from the last learned lap of this run folder, or "
+                              "from the best lap of this optimum folder (a continuation)")
     optimum.add_argument("--out", required=True, help="output directory")
     compare = sub.add_parser("compare", help="every method in both modes against the "
                              "best-EAR bound (compare.csv, compare.png)")

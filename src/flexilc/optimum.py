@@ -274,12 +274,36 @@ def _box_excess(points, s, s_w, center, tol, window: float = 0.05) -> float:
     return float(max(outside.min(), 0.0))
 
 
+def _optimum_guess(problem, case: AWECase, name: Path):
+    """A guess from an optimum folder's optimum_lap.csv (a continuation: e.g. a narrower
+    corridor's best lap, feasible for a wider one, as the wider one's start)."""
+    columns = ("t_s", "rx_m", "ry_m", "v_mps", "psi_rad", "u_rad")
+    try:
+        with name.open() as handle:
+            header = handle.readline().strip().split(",")
+        data = np.loadtxt(name, delimiter=",", skiprows=1, ndmin=2)
+    except (OSError, ValueError) as error:
+        raise ConfigurationError(f"--init {name}: cannot be read: {error}") from None
+    if tuple(header[:6]) != columns or data.shape[0] < 3 or data.shape[1] < 6:
+        raise ConfigurationError(f"--init {name}: not an optimum_lap.csv of flexilc optimum "
+                                 f"(columns {', '.join(columns)}, ..., sigma; at least 3 rows)")
+    t, X, u = data[:, 0], data[:, 1:5], data[:, 5]
+    sigma = data[:, 7] if data.shape[1] > 7 else np.full(len(t), np.nan)
+    if not np.all(np.isfinite(sigma)):  # a lap solved without path positions
+        sigma = track_path_positions(case.path, X[:, :2], 0.0, window=0.05)
+    return lap_guess(problem, case, t, X, u, sigma)
+
+
 def _run_guess(problem, case: AWECase, run_dir: Path):
-    """A guess from the last lap of a run folder's trajectories.csv."""
+    """A guess from the last lap of a run folder's trajectories.csv, or from an optimum
+    folder's optimum_lap.csv."""
     name = run_dir / "trajectories.csv"
+    if not name.is_file() and (run_dir / "optimum_lap.csv").is_file():
+        return _optimum_guess(problem, case, run_dir / "optimum_lap.csv")
     if not name.is_file():
         raise ConfigurationError(f"--init {run_dir}: no trajectories.csv there (not a run "
-                                 f"folder of flexilc run)")
+                                 f"folder of flexilc run) and no optimum_lap.csv (not an "
+                                 f"optimum folder of flexilc optimum)")
     try:
         data = np.loadtxt(name, delimiter=",", skiprows=1, ndmin=2)
     except ValueError as error:
@@ -334,7 +358,10 @@ def best_lap(config: RunConfig | AWEParameters | None = None, mode: str = "discr
     n_intervals : int
         N, the intervals of the lap (at least 8).
     init : str or Path, optional
-        A run folder: also solve from its last learned lap and keep the better solution.
+        A run folder: also solve from its last learned lap and keep the better solution. Or
+        an optimum folder (``optimum_lap.csv``, from :func:`write_optimum`): also solve from
+        that best lap, a continuation (a narrower corridor's lap is feasible for a wider
+        corridor, so the wider bound started from it does not end below it).
     refine : bool
         Also solve at 2N from the N solution (``ear_at_2n``).
     replay : bool
