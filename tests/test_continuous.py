@@ -253,15 +253,7 @@ def test_a_resumed_run_goes_on_with_the_end_valued(tmp_path):
         with open(folder / "laps.csv", newline="") as f:
             return list(csv.DictReader(f))
 
-    # 1e-9 relative: the first resumed LP starts HiGHS without the previous basis, and with
-    # the cap's rows binding its optimum differs by rounding (measured 4e-15 relative)
+    # every number but update_ms, to the last digit: the checkpoint keeps HiGHS's basis too
     for resumed, never in zip(rows(part), rows(whole), strict=True):
-        for key, value in never.items():
-            try:
-                expected = float(value)
-            except ValueError:
-                assert resumed[key] == value, (never["lap"], key)
-                continue
-            if key != "update_ms":
-                assert float(resumed[key]) == pytest.approx(expected, rel=1e-9, abs=1e-12,
-                                                            nan_ok=True), (never["lap"], key)
+        assert {k: v for k, v in resumed.items() if k != "update_ms"} == {
+            k: v for k, v in never.items() if k != "update_ms"}, never["lap"]

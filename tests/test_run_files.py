@@ -30,25 +30,12 @@ def _without_update_ms(folder: Path) -> list[list[str]]:
 
 
 def _assert_same_run(folder: Path, reference: Path) -> None:
-    """The resumed run has the reference run's numbers. The checkpoint restores the next
-    reference, start and prediction exactly, but HiGHS starts the first resumed LP without
-    the previous basis: where a constraint binds (the final-heading window from lap ~30),
-    its optimum then differs by rounding (measured 5e-15 relative). 1e-9 relative is the
-    10 significant digits the CSVs are written with."""
-    got, want = _without_update_ms(folder), _without_update_ms(reference)
-    assert len(got) == len(want)
-    for row, expected in zip(got, want, strict=True):
-        for a, b in zip(row, expected, strict=True):
-            try:
-                x, y = float(a), float(b)
-            except ValueError:
-                assert a == b
-            else:
-                assert x == pytest.approx(y, rel=1e-9, abs=1e-12, nan_ok=True)
+    """The resumed run has the reference run's numbers, to the last digit: the checkpoint
+    restores the next reference, start and prediction exactly, and the basis HiGHS starts
+    the next LP from (tests/test_resume_bytes.py)."""
+    assert _without_update_ms(folder) == _without_update_ms(reference)
     for name in ("trajectories.csv", "iterations.csv"):
-        np.testing.assert_allclose(np.loadtxt(folder / name, delimiter=",", skiprows=1),
-                                   np.loadtxt(reference / name, delimiter=",", skiprows=1),
-                                   rtol=1e-9, atol=1e-12)
+        assert (folder / name).read_bytes() == (reference / name).read_bytes(), name
 
 
 @pytest.mark.parametrize("error", [FlexILCError("the predicted path folds back"),
@@ -126,8 +113,7 @@ def test_out_is_checked_before_the_first_lap(tmp_path, capsys):
 
 @pytest.mark.parametrize("mode", ["discrete", "continuous"])
 def test_resume_ends_with_the_numbers_of_a_run_that_never_stopped(tmp_path, mode):
-    # 7 laps, no constraint binds beyond the boxes: every number of laps.csv (but
-    # update_ms) and every byte of the other CSVs agree (see _assert_same_run otherwise)
+    # every number of laps.csv (but update_ms) and every byte of the other CSVs agree
     whole, part = tmp_path / "whole", tmp_path / "part"
     assert main(["run", "--laps", "7", "--mode", mode, "--out", str(whole), "--quiet"]) == 0
     assert main(["run", "--laps", "3", "--mode", mode, "--out", str(part), "--quiet"]) == 0

@@ -441,7 +441,9 @@ class RunWriter:
                  step_predicted_objective=(lap.update.predicted_objective
                                            + lap.update.end_value),
                  end_weight=(np.zeros(0) if lap.update.end_weight is None
-                             else lap.update.end_weight))
+                             else lap.update.end_weight),
+                 # the basis the next LP starts from: resumed, it solves the same bits
+                 **self.case.ilc.lp.warm_start())
         _atomic_write(self.out / CHECKPOINT, buffer.getvalue())
 
     # -- resume and finish -----------------------------------------------------------------
@@ -504,6 +506,8 @@ class RunWriter:
                         float(state["step_predicted_objective"]), state["predicted_state"])
         if "end_weight" in state and state["end_weight"].size:
             self.case.ilc.end_weight = np.array(state["end_weight"], dtype=float)
+        # without a basis (a checkpoint written before it was kept): the next LP starts cold
+        self.case.ilc.lp.restore_warm_start(state)
         return done, Reference(path, feedforward), start
 
     def finish(self, result: RunResult) -> dict:

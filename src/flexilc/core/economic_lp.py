@@ -64,6 +64,7 @@ _LISTED_ROWS = 8  # rows an infeasibility message names before "and k more"
 # HiGHS model statuses that say nothing about the LP (HiGHS stopped without a verdict)
 QP_ITERATION_LIMIT = 10_000  # far above a proximal step's (tens to hundreds)
 _NO_VERDICT = (highspy.HighsModelStatus.kNotset, highspy.HighsModelStatus.kUnknown)
+_BASIS_CODES = max(int(v) for v in highspy.HighsBasisStatus.__members__.values())  # kNonbasic
 
 
 def grid_index(s: float, n_steps: int, what: str = "path position") -> int:
@@ -534,11 +535,15 @@ class _QuietHighs(highspy.Highs):
 
 
 class EconomicLP:
-    """The economic LP for a fixed grid, kept alive in HiGHS between laps.
+    """The economic LP for a fixed grid, solved by one HiGHS instance warm-started between laps.
 
-    The first solve passes the whole model; later solves change only the costs, the column
-    and row bounds and the row coefficients (rows replaced in bulk), and HiGHS starts from the
-    previous basis.
+    Every solve loads its whole model into the instance (its options stay) and HiGHS starts
+    from the last optimal basis. A solve therefore depends on its model and that basis alone:
+    :meth:`warm_start` is all a resumed run needs to solve the LPs a run that never stopped
+    solves, to the last bit (a model changed in place did not: HiGHS keeps, among others,
+    the scale factors of the first model it was given, and a resumed run's fresh model then
+    solved to a different rounding). Loading costs what changing the model in place did
+    (measured: 0.19 ms against 0.19 ms a solve, the AWE case's LP).
 
     **Two formulations.** *Condensed* (``method='adjoint'`` or ``'full'``): the variables are
     ``du`` alone and each row is a functional of ``dx = G du + Phi dx_0`` (module docstring).
@@ -634,7 +639,6 @@ class EconomicLP:
         self._du_weight_now = None  # a solve's proximal weight (solve's du_weight)
         self._du_offset_now = None  # the step already taken (solve's du_offset), flat
         self._row_shift_now = None  # a solve's region rows between nodes (solve's row_shift)
-        self._hessian_on = False  # whether the HiGHS model holds that weight's Hessian
         self._du_hi = np.tile(lim, N)
         self._u_lower = (None if problem.input_lower is None else
                          _per_input(problem.input_lower, m, "input_lower"))
@@ -757,9 +761,6 @@ class EconomicLP:
         """CSR pattern of the condensed rows: each region row holds every du column (and,
         with soft boxes, its own two slack columns)."""
         N, m, R = self.n_steps, self.n_inputs, len(self._rows)
-        n_cols = N * m + self._n_slack
-        self._col_index = np.arange(n_cols, dtype=np.int32)
-        self._row_index = np.arange(R, dtype=np.int32)
         if self._n_slack == 0:
             # the rows are dense: row r holds every column
             self._row_starts = np.arange(0, R * N * m, N * m, dtype=np.int32)
@@ -814,9 +815,7 @@ class EconomicLP:
         region_values = (np.tile([1.0, -1.0, 1.0], R) if self._n_slack else np.ones(R))
         self._sparse_pattern = dict(starts=starts, index=np.concatenate(index).astype(np.int32),
                                     n_cols=n_cols, n_rows=n_rows, ycol=ycol,
-                                    region_values=region_values,
-                                    col_index=np.arange(n_cols, dtype=np.int32),
-                                    row_index=np.arange(n_rows, dtype=np.int32))
+                                    region_values=region_values)
         return self._sparse_pattern
 
     # ---- coefficients ---------------------------------------------------------------------
@@ -1308,8 +1307,7 @@ class EconomicLP:
         transient = (self._start_transient_bounds(row_lo, row_hi,
                                                   self._node_offset(free, np.zeros((N, m))))
                      if K else None)
-        model = (("sparse",), cost, lo, hi, row_lo, row_hi, P["starts"], P["index"], values,
-                 P["col_index"], P["row_index"])
+        model = (("sparse",), cost, lo, hi, row_lo, row_hi, P["starts"], P["index"], values)
         h, row_lo, row_hi, solve_ms, status, success = self._run(model, transient,
                                                                  pricing_retry=True)
         R = R0 + K
@@ -1594,82 +1592,133 @@ class EconomicLP:
         h.run()
         return h
 
-    def _load(self, structure, cost, col_lo, col_hi, row_lo, row_hi, starts, index, values,
-              col_index=None, row_index=None) -> highspy.Highs:
+    def _load(self, structure, cost, col_lo, col_hi, row_lo, row_hi, starts, index, values
+              ) -> highspy.Highs:
         # numpy's +-inf is HiGHS's infinity (highspy.kHighsInf == inf): bounds pass as they are
         n_cols, n_rows = cost.size, row_lo.size
-        if self._highs is not None and structure != self._structure:
-            self._highs, self._basis = None, None  # another formulation: a new model
-        if self._highs is None:
-            h = _QuietHighs()
-            h.setOptionValue("output_flag", False)
-            h.setOptionValue("presolve", "off")  # small LP, warm-started: presolve only costs
-            h.setOptionValue("solver", "simplex")
-            # HiGHS's QP solver can cycle on a proximal step (measured: a lap of the known-
-            # actuator run, docs/robustness.md, ran for minutes); a bound makes it a failed
-            # solve, which _solve_step takes as its box step
-            h.setOptionValue("qp_iteration_limit", QP_ITERATION_LIMIT)
-            if structure[0] == "sparse":
-                # Dantzig pricing: dual steepest-edge weights are recomputed after setBasis,
-                # one BTRAN per row, O(rows^2) for the ~6 N rows here (measured at N = 1600:
-                # 877 ms a solve for 7 pivots; 30 ms with Dantzig, 35 ms with Devex)
-                h.setOptionValue("simplex_dual_edge_weight_strategy", 0)
-            h.addCols(n_cols, cost, col_lo, col_hi, 0, np.zeros(0, np.int32),
-                      np.zeros(0, np.int32), np.zeros(0))
+        if structure != self._structure:
+            self._highs, self._basis = None, None  # another formulation: a new instance
+        for _attempt in range(2):
+            if self._highs is None:
+                self._highs, self._structure = self._new_highs(structure), structure
+            h = self._highs
+            h.clearModel()  # the whole model every solve (class docstring); options stay
+            statuses = [h.addCols(n_cols, cost, col_lo, col_hi, 0, np.zeros(0, np.int32),
+                                  np.zeros(0, np.int32), np.zeros(0))]
             if n_rows:
-                h.addRows(n_rows, row_lo, row_hi, values.size, starts, index, values)
-            self._highs, self._structure = h, structure
-            self._hessian_on = False
-            self._set_hessian(h, n_cols)
-            return h
-        h = self._highs
-        col_index = np.arange(n_cols, dtype=np.int32) if col_index is None else col_index
-        row_index = np.arange(n_rows, dtype=np.int32) if row_index is None else row_index
-        statuses = [h.changeColsCost(n_cols, col_index, cost),
-                    h.changeColsBounds(n_cols, col_index, col_lo, col_hi)]
-        if n_rows:
-            statuses += [h.deleteRows(n_rows, row_index),
-                         h.addRows(n_rows, row_lo, row_hi, values.size, starts, index, values)]
-        if highspy.HighsStatus.kError in statuses:
-            # a half-changed model would be solved with last lap's data: start afresh
-            self._highs, self._basis = None, None
-            return self._load(structure, cost, col_lo, col_hi, row_lo, row_hi, starts, index,
-                              values, col_index, row_index)
+                statuses.append(h.addRows(n_rows, row_lo, row_hi, values.size, starts, index,
+                                          values))
+            if highspy.HighsStatus.kError not in statuses:
+                break
+            self._highs = None  # a half-loaded model is never solved: once more afresh
+        else:
+            raise FlexILCError(f"economic LP: HiGHS refused the model ({n_cols} columns, "
+                               f"{n_rows} rows, {values.size} nonzeros)")
         self._set_hessian(h, n_cols)
         if self._basis is not None:
-            # re-added rows come back basic; the last optimal basis (which constraints were
-            # active) is usually a few pivots from the next one
+            # the last optimal basis (which constraints were active) is usually a few
+            # pivots from the next one
             if h.setBasis(self._basis) == highspy.HighsStatus.kError:
                 self._basis = None
         return h
 
+    @staticmethod
+    def _new_highs(structure) -> highspy.Highs:
+        """A HiGHS instance with the options of every solve of formulation ``structure``."""
+        h = _QuietHighs()
+        h.setOptionValue("output_flag", False)
+        h.setOptionValue("presolve", "off")  # small LP, warm-started: presolve only costs
+        h.setOptionValue("solver", "simplex")
+        # HiGHS's QP solver can cycle on a proximal step (measured: a lap of the known-
+        # actuator run, docs/robustness.md, ran for minutes); a bound makes it a failed
+        # solve, which _solve_step takes as its box step
+        h.setOptionValue("qp_iteration_limit", QP_ITERATION_LIMIT)
+        if structure[0] == "sparse":
+            # Dantzig pricing: dual steepest-edge weights are recomputed after setBasis,
+            # one BTRAN per row, O(rows^2) for the ~6 N rows here (measured at N = 1600:
+            # 877 ms a solve for 7 pivots; 30 ms with Dantzig, 35 ms with Devex)
+            h.setOptionValue("simplex_dual_edge_weight_strategy", 0)
+        return h
+
     def _set_hessian(self, h: highspy.Highs, n_cols: int) -> None:
         """The proximal term ``(du_weight / 2) |du|^2`` on the du columns (the first N m of
-        either formulation) as HiGHS's Hessian, or none: HiGHS then solves a convex QP."""
+        either formulation) as HiGHS's Hessian, or none (a model just loaded has none):
+        HiGHS then solves a convex QP."""
         weight = self._du_weight_now
-        if weight is None and not self._hessian_on:
-            return
-        nu = self.n_steps * self.n_inputs
-        if weight is None:  # back to the LP: an empty Hessian
-            start, index, value = np.zeros(n_cols + 1, np.int32), np.zeros(0, np.int32), \
-                np.zeros(0)
-        else:
+        if weight is not None:
+            nu = self.n_steps * self.n_inputs
             start = np.concatenate([np.arange(nu + 1, dtype=np.int32),
                                     np.full(n_cols - nu, nu, np.int32)])
             index, value = np.arange(nu, dtype=np.int32), np.tile(weight, self.n_steps)
-        status = h.passHessian(n_cols, value.size, highspy.HessianFormat.kTriangular, start,
-                               index, value)
-        if status == highspy.HighsStatus.kError:
-            raise FlexILCError(f"economic LP: HiGHS refused the proximal weight "
-                               f"du_weight={weight}")
-        self._hessian_on = weight is not None
+            status = h.passHessian(n_cols, value.size, highspy.HessianFormat.kTriangular,
+                                   start, index, value)
+            if status == highspy.HighsStatus.kError:
+                raise FlexILCError(f"economic LP: HiGHS refused the proximal weight "
+                                   f"du_weight={weight}")
         # HiGHS's QP solver checks its answer against the LP's primal tolerance (1e-7) and
         # calls it a 'Solve error' on the badly scaled sparse formulation with node rows
         # (measured: 1.5e-5 on the turn-rate cap and corridor); a QP row met to 1e-4 (m,
         # rad) is far inside the boxes' margins (waypoint_margin_m: 0.01 m)
         h.setOptionValue("primal_feasibility_tolerance",
-                         _QP_FEASIBILITY_TOLERANCE if self._hessian_on else
-                         _FEASIBILITY_TOLERANCE)
+                         _FEASIBILITY_TOLERANCE if weight is None else
+                         _QP_FEASIBILITY_TOLERANCE)
+
+    # ---- warm start, for a checkpoint ----------------------------------------------------
+
+    def warm_start(self) -> dict[str, NDArray]:
+        """What the next solve starts from, as arrays a checkpoint can store.
+
+        Returns
+        -------
+        dict
+            ``lp_structure`` (the formulation, a string), ``lp_basis_columns`` and
+            ``lp_basis_rows`` (HiGHS's basis status of each column and row, int8); empty
+            before the first optimal solve.
+        """
+        if self._basis is None or not self._basis.valid:
+            return {}
+        return {"lp_structure": np.array("/".join(map(str, self._structure))),
+                "lp_basis_columns": np.array([int(v) for v in self._basis.col_status],
+                                             dtype=np.int8),
+                "lp_basis_rows": np.array([int(v) for v in self._basis.row_status],
+                                          dtype=np.int8)}
+
+    def restore_warm_start(self, state) -> None:
+        """Start the next solve from a basis :meth:`warm_start` gave (a resumed run).
+
+        A basis of another formulation, or whose sizes do not match the model, is dropped
+        when the model is loaded: that solve starts cold.
+
+        Parameters
+        ----------
+        state : mapping of str to ndarray
+            :meth:`warm_start`'s arrays (other keys are ignored; without them nothing
+            changes: a cold start).
+
+        Raises
+        ------
+        ConfigurationError
+            An array is not a vector of HiGHS basis statuses (0..4), or the formulation is
+            not one of this class's.
+        """
+        if "lp_basis_columns" not in state:
+            return
+        basis = highspy.HighsBasis()
+        for key, name in (("lp_basis_columns", "col_status"), ("lp_basis_rows", "row_status")):
+            codes = np.asarray(state[key])
+            if (codes.ndim != 1 or codes.dtype.kind not in "iu"
+                    or (codes.size and not 0 <= codes.min() <= codes.max() <= _BASIS_CODES)):
+                raise ConfigurationError(f"{key}: must be a vector of HiGHS basis statuses "
+                                         f"(integers 0..{_BASIS_CODES}), got {codes.dtype} of "
+                                         f"shape {codes.shape}")
+            setattr(basis, name, [highspy.HighsBasisStatus(int(c)) for c in codes])
+        kind, *sizes = str(state["lp_structure"]).split("/")
+        if kind not in ("condensed", "sparse") or not all(v.isdigit() for v in sizes):
+            raise ConfigurationError(f"lp_structure: must be 'condensed/<node rows>' or "
+                                     f"'sparse', got {str(state['lp_structure'])!r}")
+        basis.valid = True
+        self._highs, self._basis = None, basis
+        self._structure = (kind, *map(int, sizes))
 
 
 def _per_input(value, m: int, name: str) -> NDArray[np.float64]:
