@@ -15,14 +15,24 @@ anywhere there recompiles every kernel on the next run, and nothing else does.
 
 **User kernels** (a plant's dynamics, a feedback law) are not linked into flexilc's kernels:
 they are passed at run time as first-class function pointers of a fixed signature
-(:data:`DYNAMICS_SIGNATURE`, :data:`FEEDBACK_SIGNATURE`), so their own ``cache=True`` is enough
-and an edit of them is always seen.
+(:data:`DYNAMICS_SIGNATURE`, :data:`FEEDBACK_SIGNATURE`), so an edit of them is always seen.
+
+**Keyed on the module's name too.** numba's cache entry of a function records the module it
+was compiled in, and loading the entry imports that module; numba's own key (file, name, line,
+bytecode) ignores it. One file imported under two names -- ``examples.unicycle.model`` by
+``python -m examples.unicycle.main``, ``model`` by ``python examples/unicycle/main.py``,
+``__main__`` when run itself -- then failed in the second form with ``No module named
+'examples'`` (or ``'model'``). :func:`kernel` names every entry's files after the module as
+well, so each import name has its own entry, compiled once and loaded after. Compile user
+kernels with :func:`typed_kernel` (or :func:`kernel`): a plain ``numba.njit(cache=True)``
+keeps numba's key and that failure.
 """
 
 from __future__ import annotations
 
 import functools
 import hashlib
+import re
 from pathlib import Path as FilePath
 
 from numba import njit, types
@@ -53,7 +63,8 @@ DYNAMICS_SIGNATURE = types.void(_vector, _vector, _vector, _vector)
 """``dynamics(x, u, params, out)``: write ``x_dot = f(x, u)`` (eq. 2) into ``out``.
 
 ``x`` (n,), ``u`` (m,), ``params`` (any length: the plant's constants) and ``out`` (n,) are
-contiguous float64 vectors. Compile it with ``numba.njit(DYNAMICS_SIGNATURE, cache=True)``.
+contiguous float64 vectors. Compile it with ``@typed_kernel(DYNAMICS_SIGNATURE)`` (cached on
+disk under its module's name: module docstring).
 """
 
 JACOBIANS_SIGNATURE = types.void(_vector, _vector, _vector, _matrix, _matrix)
@@ -97,14 +108,19 @@ def source_stamp() -> str:
 
 class _PackageStampedCache(FunctionCache):
     """numba's function cache, its index stamped with :func:`source_stamp` as well as the
-    kernel's own file: an index written before an edit anywhere in the kernel trees is
-    discarded, as numba discards one written before an edit of the kernel's own file."""
+    kernel's own file (an index written before an edit anywhere in the kernel trees is
+    discarded, as numba discards one written before an edit of the kernel's own file), and
+    its files named after the kernel's module too (module docstring)."""
 
     def __init__(self, py_func):
         super().__init__(py_func)
         stamp = (self._impl.locator.get_source_stamp(), source_stamp())
+        # numba's base is '<file stem>.<qualname>-<line>.py<version>'; the module's name,
+        # as filename characters (a notebook's '__main__', a package's dotted name)
+        module = re.sub(r"[^\w.]", "_", str(getattr(py_func, "__module__", None)))
         self._cache_file = IndexDataCacheFile(cache_path=self._cache_path,
-                                              filename_base=self._impl.filename_base,
+                                              filename_base=f"{self._impl.filename_base}"
+                                                            f"-{module}",
                                               source_stamp=stamp)
 
 

@@ -552,9 +552,9 @@ class Plant:
 
         Parameters
         ----------
-        dynamics : numba dispatcher
+        dynamics : typed_kernel or numba dispatcher
             ``dynamics(x, u, params, out)`` compiled with
-            ``numba.njit(flexilc.DYNAMICS_SIGNATURE, cache=True)``: writes ``f(x, u)``.
+            ``@flexilc.typed_kernel(flexilc.DYNAMICS_SIGNATURE)``: writes ``f(x, u)``.
         params : array_like
             The plant's constants, passed to every call as a float64 vector.
         n_states, n_inputs : int

@@ -77,9 +77,9 @@ class CompiledFeedback:
 
     Parameters
     ----------
-    function : numba dispatcher
+    function : typed_kernel or numba dispatcher
         ``feedback(x, s, path_kind, path_params, path_coef, params, work, out)``, compiled
-        with ``numba.njit(FEEDBACK_SIGNATURE, cache=True)``; writes ``u_fb`` (m,) into
+        with ``@typed_kernel(FEEDBACK_SIGNATURE)``; writes ``u_fb`` (m,) into
         ``out`` (``work``: scratch of ``FEEDBACK_WORK_SIZE`` floats) and must vanish on the
         path.
     params : array_like
