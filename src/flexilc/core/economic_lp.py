@@ -540,10 +540,13 @@ class EconomicLP:
     Every solve loads its whole model into the instance (its options stay) and HiGHS starts
     from the last optimal basis. A solve therefore depends on its model and that basis alone:
     :meth:`warm_start` is all a resumed run needs to solve the LPs a run that never stopped
-    solves, to the last bit (a model changed in place did not: HiGHS keeps, among others,
-    the scale factors of the first model it was given, and a resumed run's fresh model then
-    solved to a different rounding). Loading costs what changing the model in place did
-    (measured: 0.19 ms against 0.19 ms a solve, the AWE case's LP).
+    solves, to the last bit. A model changed in place did not: HiGHS keeps state of earlier
+    models there that neither ``setBasis`` nor ``clearSolver`` resets (its scaling, by our
+    reading), and the same model and basis solved to other bits in place than fresh, so a
+    resumed run drifted from lap ~2 on by 1e-11 relative. Loading costs little more than
+    changing the model in place did (measured 2026-12-15, load and solve of laps 2-25: 0.17
+    -> 0.19 ms for the AWE case's LP, 1.93 -> 2.0 ms for its sparse LP with the corridor and
+    turn-rate cap).
 
     **Two formulations.** *Condensed* (``method='adjoint'`` or ``'full'``): the variables are
     ``du`` alone and each row is a functional of ``dx = G du + Phi dx_0`` (module docstring).
