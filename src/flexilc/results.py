@@ -11,7 +11,9 @@ are fixed; columns are only ever added at the end).
   path_x_m, path_y_m.
 * ``config.toml`` and ``summary.json``.
 * ``checkpoint.npz`` -- what ``flexilc run --resume`` needs to go on after the last lap
-  (the next reference and start state, and the last update's prediction).
+  (the next reference and start state, the last update's prediction, and the LP basis the
+  next update starts from: without it, in a checkpoint of an older flexilc, that LP starts
+  cold).
 
 :class:`RunWriter` streams them lap by lap (see it for what a kill leaves behind).
 """
