@@ -166,14 +166,18 @@ def test_all_moderate_completes_when_learning_from_the_applied_set_point():
     """Issue 9 at the moderate level, every disturbance at once, seed 0, 100 laps (3 s a
     run): learning from the commanded set-point, the feedforward winds up past the
     actuator's saturation, the feedback (added to a command already saturated) has no
-    effect left, the lap walks 7.7 m off the nominal path and the path is lost at lap 84;
-    learning from the applied set-point (examples/robustness_actuator.toml) every lap is
-    flown and every update solves."""
+    effect left, the lap walks 7.7 m off the nominal path and from lap 83-84 on it is lost
+    or runs backwards along its path (its updates fail); learning from the applied set-point
+    (examples/robustness_actuator.toml) every lap is flown and every update solves. Which
+    of the two ends the commanded run is chaotic: the LP loaded whole every solve (a
+    rounding change, ~1e-15 at lap 5) turned the path lost at lap 84 into 18 failed
+    updates from lap 83."""
     commanded = load_config(EXAMPLES / "robustness.toml")
     applied = load_config(EXAMPLES / "robustness_actuator.toml")
     assert applied.logged_input == "applied" and commanded.logged_input == "commanded"
     lost = run_scenario(commanded, "all", "moderate", 0, 100).row
-    assert lost["laps_completed"] < 100 and lost["stopped_reason"].startswith("PathLost")
+    assert (lost["laps_completed"] < 100 and lost["stopped_reason"].startswith("PathLost")
+            or lost["stopped_reason"].endswith("updates failed)"))
     kept = run_scenario(applied, "all", "moderate", 0, 100).row
     assert kept["laps_completed"] == 100 and kept["stopped_reason"] == "completed"
     assert kept["feedforward_drift"] < 0.5  # deg/lap; measured 0.09 (commanded: 0.71)
