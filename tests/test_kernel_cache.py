@@ -53,6 +53,8 @@ FORMS = {
     "package": (["-m", "userpkg.main"], "userpkg.plant"),
     "script": (["userpkg/main.py"], "plant"),
     "main": (["userpkg/plant.py"], "__main__"),
+    # no source file (as typed at a prompt): numba cannot cache it, it compiles every run
+    "inline": (["-c", PLANT.replace('if __name__ == "__main__":', "if True:")], "__main__"),
 }
 
 
@@ -82,3 +84,4 @@ def test_a_user_kernel_runs_in_every_form_in_any_order_and_stays_cached(tmp_path
     # the reverse order, in a cache of its own
     for form in ("script", "package"):
         assert "data saved" in _run(tmp_path, "reverse", form)
+    assert "[cache]" not in _run(tmp_path, "reverse", "inline")
