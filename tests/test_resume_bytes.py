@@ -158,6 +158,9 @@ def test_a_malformed_warm_start_is_named(key, value, match):
              "lp_basis_rows": np.ones(2, dtype=np.int8), key: value}
     with pytest.raises(ConfigurationError, match=match):
         build_awe_case().ilc.lp.restore_warm_start(state)
+    del state[key]
+    with pytest.raises(ConfigurationError, match=f"{key} missing"):
+        build_awe_case().ilc.lp.restore_warm_start(state)
 
 
 def test_highs_status_codes_are_the_ones_the_checkpoint_stores():

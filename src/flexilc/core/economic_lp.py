@@ -1701,11 +1701,16 @@ class EconomicLP:
         Raises
         ------
         ConfigurationError
-            An array is not a vector of HiGHS basis statuses (0..4), or the formulation is
-            not one of this class's.
+            One of the three arrays is missing, an array is not a vector of HiGHS basis
+            statuses (0..4), or the formulation is not one of this class's.
         """
-        if "lp_basis_columns" not in state:
+        keys = ("lp_structure", "lp_basis_columns", "lp_basis_rows")
+        if not any(key in state for key in keys):
             return
+        missing = [key for key in keys if key not in state]
+        if missing:
+            raise ConfigurationError(f"a warm start needs {', '.join(keys)}; "
+                                     f"{', '.join(missing)} missing")
         basis = highspy.HighsBasis()
         for key, name in (("lp_basis_columns", "col_status"), ("lp_basis_rows", "row_status")):
             codes = np.asarray(state[key])
