@@ -12,8 +12,8 @@ smallest turn radius ``v / |psi'|``, the largest distance from the nominal path,
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
 
 import numpy as np
 
@@ -68,5 +68,17 @@ def study(name: str, laps: int = 50) -> None:
         print(json.dumps(line), flush=True)
 
 
+def main(argv: list[str] | None = None) -> None:
+    """Parse the command line (``--help`` lists the studies) and run one study."""
+    parser = argparse.ArgumentParser(
+        description="The measured tables of docs/constraints.md: one JSON line per setting "
+                    "(50 discrete laps each).")
+    parser.add_argument("study", nargs="?", default="turn_rate", choices=list(STUDIES),
+                        help="which table (default turn_rate)")
+    parser.add_argument("--laps", type=int, default=50, help="laps a setting (default 50)")
+    args = parser.parse_args(argv)
+    study(args.study, laps=args.laps)
+
+
 if __name__ == "__main__":
-    study(sys.argv[1] if len(sys.argv) > 1 else "turn_rate")
+    main()

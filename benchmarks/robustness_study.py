@@ -16,6 +16,7 @@ update, the 5 Hz lap filter, soft boxes at 100) with the changes named in its ro
 
 from __future__ import annotations
 
+import argparse
 import math
 import re
 import sys
@@ -172,7 +173,14 @@ def memory_run(out: str = "runs/noise500", laps: int = 500) -> None:
 
 
 def main(argv: list[str]) -> None:
-    study = argv[1] if len(argv) > 1 else "filter"
+    """``argv`` as ``sys.argv``: the study to run (``--help`` lists them)."""
+    parser = argparse.ArgumentParser(
+        prog=Path(argv[0]).name if argv else None,
+        description="The controller studies of docs/robustness.md (one markdown row a run).")
+    parser.add_argument("study", nargs="?", default="filter",
+                        choices=[*STUDIES, "long", "memory", "windup"],
+                        help="which study (default filter)")
+    study = parser.parse_args(argv[1:]).study
     if study == "long":
         long_run()
         return

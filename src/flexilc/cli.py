@@ -87,6 +87,11 @@ def _cmd_run(args) -> int:
           f"{summary['worst_waypoint_miss_m']:.3f} m, all waypoints inside their boxes: "
           f"{summary['all_waypoints_inside']}, converged: {summary['converged']}")
     print(f"results and figures written to {out}")
+    failed = summary.get("updates_failed", 0)
+    if failed and result.error is None:  # the run went on (keep_feedforward, ds/dt <= 0)
+        print(f"flexilc: warning: {failed} of {summary['laps']} updates failed (the next lap "
+              f"flew the same reference; each reason is in laps.csv's update_error)",
+              file=sys.stderr)
     if result.interrupted:
         return 130
     if result.error is not None:
@@ -106,7 +111,10 @@ def _cmd_plot(args) -> int:
 
 def _cmd_bench(args) -> int:
     from .bench import run_benchmarks
+    from .outputs import prepare_out
 
+    if args.out:  # checked before the benchmarks run (minutes); bench.csv is replaced
+        prepare_out(args.out, "bench", replaceable=False)
     run_benchmarks(out=Path(args.out) if args.out else None, quick=args.quick)
     return 0
 
@@ -128,7 +136,7 @@ def _cmd_robustness(args) -> int:
 
     run_robustness(config, args.out, laps=args.laps, seeds=args.seeds,
                    scenarios=args.scenarios.split(",") if args.scenarios else None,
-                   workers=args.workers, on_row=on_row)
+                   workers=args.workers, on_row=on_row, overwrite=args.overwrite)
     print(f"robustness.csv, robustness.json and robustness.png written to {args.out}")
     return 0
 
@@ -136,8 +144,10 @@ def _cmd_robustness(args) -> int:
 def _cmd_optimum(args) -> int:
     from .config import load_config
     from .optimum import best_lap, write_optimum
+    from .outputs import prepare_out
 
     config = load_config(args.config, args.set, None, args.mode)
+    prepare_out(args.out, "optimum", overwrite=args.overwrite)  # before the solves
     objective = config.params.objective
     print(f"flexilc: best lap, {config.mode} operation, objective {objective}, "
           f"N = {args.intervals} (and 2N) -> {args.out}")
@@ -232,6 +242,8 @@ def main(argv: list[str] | None = None) -> int:
                          help="also start from the last learned lap of this run folder, or "
                               "from the best lap of this optimum folder (a continuation)")
     optimum.add_argument("--out", required=True, help="output directory")
+    optimum.add_argument("--overwrite", action="store_true",
+                         help="replace the best lap already in --out")
     compare = sub.add_parser("compare", help="every method in both modes against the "
                              "best-EAR bound (compare.csv, compare.png)")
     compare.add_argument("config", nargs="?", help="configuration TOML (every key optional)")
@@ -254,6 +266,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="override one configuration key (repeatable)")
     robust.add_argument("--scenarios", help="comma-separated subset (nominal always runs)")
     robust.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    robust.add_argument("--overwrite", action="store_true",
+                        help="replace the robustness table already in --out")
     sweep = sub.add_parser("sweep", help="run a study (grid / random cases) on Dask")
     sweep.add_argument("study", nargs="?", help="study TOML (docs/sweeps.md)")
     sweep.add_argument("--scheduler", metavar="ADDRESS",

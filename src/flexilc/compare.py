@@ -27,7 +27,6 @@ the bound by more than its grid error) and the per-lap EAR of every run.
 from __future__ import annotations
 
 import csv
-import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -37,6 +36,7 @@ import numpy as np
 
 from .config import SCHEMA, RunConfig, load_config
 from .core import MODES, ConfigurationError, FlexILCError
+from .outputs import json_text, prepare_out
 from .runner import run_to_folder
 
 __all__ = ["COLUMNS", "Bound", "CompareRow", "best_ear_bound", "compare_methods",
@@ -312,6 +312,7 @@ def compare_methods(config_path: str | Path | None, out: str | Path, *,
     if (out / "compare.csv").exists() and not overwrite:
         raise ConfigurationError(f"--out {out} already holds a comparison (compare.csv); "
                                  f"replace it with --overwrite")
+    prepare_out(out, "compare", overwrite=True)  # a file, unwritable, another output
     base = load_config(config_path, list(overrides), laps)
     if "fixed_time" in chosen and base.params.objective != "speed_sum":
         chosen.remove("fixed_time")
@@ -413,7 +414,7 @@ def _write(out: Path, rows, bounds, configs) -> None:
                   "largest_ear_drop_percent": r.largest_ear_drop_percent,
                   "ear": r.ears} for r in rows],
     }
-    (out / "compare.json").write_text(json.dumps(document, indent=2) + "\n")
+    (out / "compare.json").write_text(json_text(document))
 
 
 def plot_compare(rows: Sequence[CompareRow], bounds: dict[str, Bound], configs: dict,

@@ -381,6 +381,7 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
             raise ConfigurationError(f"{key_of(name)}: {message}") from None
 
     _check_boxes(values[_AWE], origin)
+    _check_input_limit(values[_AWE], origin)
     params = build(AWEParameters, values[_AWE])
     ilc_values = dict(values[_ILC])
     ilc_values.setdefault("ds", params.ds)
@@ -444,6 +445,13 @@ def config_from_dict(document: dict, *, base_dir: str | Path | None = None,
             where = (f" (a relative path is read from {relative_to})"
                      if relative_to is not None else "")
             raise ConfigurationError(f"{key_of('polar_csv')}: {error}{where}") from None
+    if params.speed_min_mps > 0:  # a floor above the kite's top speed: every LP infeasible
+        from .cases.awe import check_speed_floor
+
+        try:
+            check_speed_floor(params)
+        except ConfigurationError as error:
+            raise ConfigurationError(f"{key_of('speed_min_mps')}: {error}") from None
     return config
 
 
@@ -454,19 +462,29 @@ def _check_boxes(awe: dict[str, object], origin: dict[str, str]) -> None:
     defaults = AWEParameters()
     margin = awe.get("waypoint_margin_m", defaults.waypoint_margin_m)
     tols = {name: awe.get(name, getattr(defaults, name)) for name in ("tol_x_m", "tol_y_m")}
-    if not margin >= 0 or min(tols.values()) < 0:
+    if not margin >= 0:
         return
     for name, tol in tols.items():
-        if tol <= margin:
+        if not (math.isfinite(tol) and tol > margin):
             if name not in origin and "waypoint_margin_m" in origin:
                 raise ConfigurationError(
                     f"{origin['waypoint_margin_m']}: waypoint_margin_m ({margin:g} m) must be "
                     f"smaller than the box half-widths ilc.tol_x_m ({tols['tol_x_m']:g} m) and "
                     f"ilc.tol_y_m ({tols['tol_y_m']:g} m): the LP shrinks each box by it")
             raise ConfigurationError(
-                f"{origin.get(name, _KEY_OF[name])}: {name} must be positive and larger than "
-                f"ilc.waypoint_margin_m ({margin:g} m: the LP shrinks each box by it), "
-                f"got {tol:g}")
+                f"{origin.get(name, _KEY_OF[name])}: {name} must be finite, positive and "
+                f"larger than ilc.waypoint_margin_m ({margin:g} m: the LP shrinks each box by "
+                f"it), got {tol:g}")
+
+
+def _check_input_limit(awe: dict[str, object], origin: dict[str, str]) -> None:
+    """``ilc.du_lim_deg`` must be positive and finite, said before :class:`AWEParameters`
+    (whose own range, non-negative, lets a library caller fix the input with 0)."""
+    value = awe.get("du_lim_deg")
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise ConfigurationError(f"{origin['du_lim_deg']}: du_lim_deg must be a finite "
+                                 f"positive number (0 allows no change of the input: nothing "
+                                 f"can be learned), got {value:g}")
 
 
 def field_names() -> list[str]:

@@ -12,7 +12,6 @@ formulation and the measured numbers.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import warnings
@@ -49,6 +48,7 @@ from .core import (
     solve_optimal_lap,
     track_path_positions,
 )
+from .outputs import json_text
 
 __all__ = ["OptimumResult", "best_lap", "write_optimum", "replay_optimal_lap",
            "optimal_lap_ear", "OPTIMUM_FILES"]
@@ -493,7 +493,7 @@ def write_optimum(out: str | Path, result: OptimumResult) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    text = json.dumps(result.to_json(), indent=2, allow_nan=True) + "\n"
+    text = json_text(result.to_json())
     (out / "optimum.json").write_text(text)
     written.append(out / "optimum.json")
     sol = result.solution

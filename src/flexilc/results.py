@@ -5,7 +5,7 @@ are fixed; columns are only ever added at the end).
   max_waypoint_miss_m, final_heading_error_deg, lp_status, update_ms, then waypoints_inside,
   predicted_performance_index, max_path_distance_m, prediction_error_m,
   prediction_error_waypoint_m, performance_index_prediction_error, final_heading_inside,
-  du_limit_deg, step_ratio, parameterization, fold_halvings, max_box_scale.
+  du_limit_deg, step_ratio, parameterization, fold_halvings, max_box_scale, update_error.
 * ``trajectories.csv`` -- every integration step: lap, t_s, s, rx_m, ry_m, v_mps, psi_rad, u_rad.
 * ``iterations.csv`` -- the feedforward and reference path each lap used: lap, s, u_ff_rad,
   path_x_m, path_y_m.
@@ -21,11 +21,11 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
-import json
 import math
 import os
 import signal
 import threading
+import zipfile
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -44,8 +44,10 @@ from .core import (
     SplinePath,
     grid_index,
 )
+from .outputs import json_text
 
 __all__ = ["LapRow", "lap_rows", "write_results", "summarize", "RunWriter", "LAPS_COLUMNS",
+           "update_error_text",
            "TRAJECTORY_COLUMNS", "ITERATION_COLUMNS", "CHECKPOINT", "RUN_FILES"]
 
 LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear",
@@ -54,12 +56,15 @@ LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear
                 "prediction_error_m", "prediction_error_waypoint_m",
                 "performance_index_prediction_error", "final_heading_inside", "box_slack_m",
                 "max_turn_rate_rad_s", "max_nominal_offset_m", "du_limit_deg", "step_ratio",
-                "parameterization", "fold_halvings", "max_box_scale")
+                "parameterization", "fold_halvings", "max_box_scale", "update_error")
 TRAJECTORY_COLUMNS = ("lap", "t_s", "s", "rx_m", "ry_m", "v_mps", "psi_rad", "u_rad")
 ITERATION_COLUMNS = ("lap", "s", "u_ff_rad", "path_x_m", "path_y_m")
 _V = 2  # the speed v in the AWE state [r_x, r_y, v, psi]
 _CHUNK_ROWS = 20_000  # rows formatted at once by _format_rows (bounds its memory)
 CHECKPOINT = "checkpoint.npz"
+_CHECKPOINT_KEYS = ("lap", "path_points", "path_drift", "ff_values", "ff_s0", "ff_ds",
+                    "ff_interpolation", "start_state", "start_s_guess", "lead_state",
+                    "lead_input", "predicted_state", "predicted_objective")
 
 
 @dataclass(frozen=True)
@@ -70,11 +75,35 @@ class LapRow(LapMetrics):
     and the position the previous update predicted; ``prediction_error_waypoint_m``: the same
     at the waypoints only; ``performance_index_prediction_error``: this lap's performance
     index minus the predicted one. NaN for lap 1.
+
+    ``update_error``: why the update from this lap failed, ``'ClassName: message'`` on one
+    line without commas or double quotes (``;`` and ``'`` instead, so that a reader that
+    splits rows at commas still finds every column); empty when it succeeded.
     """
 
     prediction_error_m: float = math.nan
     prediction_error_waypoint_m: float = math.nan
     performance_index_prediction_error: float = math.nan
+    update_error: str = ""
+
+
+def update_error_text(error: BaseException | None) -> str:
+    """laps.csv's ``update_error`` of an update that raised ``error`` ('' for None): the
+    class name and message on one line, commas as ``;`` and double quotes as ``'``.
+
+    Parameters
+    ----------
+    error : BaseException or None
+        :attr:`~flexilc.core.LapResult.update_error`.
+
+    Returns
+    -------
+    str
+    """
+    if error is None:
+        return ""
+    text = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
+    return " ".join(text.split()).replace(",", ";").replace('"', "'")
 
 
 def lap_rows(case: AWECase, result: RunResult,
@@ -122,13 +151,13 @@ def _lap_row(case: AWECase, lap: LapResult, metrics: LapMetrics | None,
     """The laps.csv row of ``lap``: its metrics and how well ``previous`` (the predicted
     states and objective of the update before it, :func:`_prediction`) predicted it."""
     metrics_row = asdict(metrics if metrics is not None else lap_metrics(case, lap))
-    extra = {}
+    extra = {"update_error": update_error_text(lap.update_error)}
     if previous is not None and lap.update is not None:
         predicted, objective = previous
         n_steps = case.ilc.settings.n_steps
         wp_index = [grid_index(s, n_steps) for s in case.params.waypoints]
         error = np.linalg.norm(lap.update.state_nominal[:, :2] - predicted[:, :2], axis=1)
-        extra = dict(prediction_error_m=float(error.max()),
+        extra |= dict(prediction_error_m=float(error.max()),
                      prediction_error_waypoint_m=float(error[wp_index].max()),
                      performance_index_prediction_error=metrics_row["performance_index"]
                      - objective / n_steps)
@@ -158,7 +187,9 @@ def summarize(rows: list[LapRow], result: RunResult, config: RunConfig) -> dict:
         "all_final_headings_inside": all(r.final_heading_inside for r in rows),
         "final_heading_outside_laps": [r.lap for r in rows if not r.final_heading_inside],
         "max_prediction_error_m_after_lap_2": max(errors) if errors else None,
-        "median_update_ms": float(np.nanmedian([r.update_ms for r in rows])),
+        # None when no update succeeded (summary.json holds no NaN: json_text)
+        "median_update_ms": (float(np.median(timed)) if (timed := [
+            r.update_ms for r in rows if math.isfinite(r.update_ms)]) else None),
         "convergence_rule": f"|EAR_last - EAR_previous| / EAR_last < {config.convergence_tol}",
         "stopped_early": None if result.error is None else str(result.error),
         "stopped_reason": result.stopped_reason,
@@ -271,6 +302,8 @@ def _read_lap_rows(path: Path) -> list[LapRow]:
     rows = []
     with open(path, newline="") as handle:
         for record in csv.DictReader(handle):
+            if None in record.values():  # a row cut short (a kill): not a whole lap
+                continue
             values = {}
             for name in LAPS_COLUMNS:
                 kind = types[name]
@@ -462,9 +495,24 @@ class RunWriter:
         Raises
         ------
         ConfigurationError
-            The checkpoint cannot be read or does not match laps.csv.
+            A file of the run is missing or cannot be read, the checkpoint does not match
+            laps.csv, or ``config.laps`` is below the laps already in laps.csv (all before
+            any file is changed).
         """
         file = self.out / CHECKPOINT
+        where = f"--resume {self.out}"
+        for name in ("laps.csv", "trajectories.csv", "iterations.csv"):
+            if not (self.out / name).is_file():
+                raise ConfigurationError(f"{where}: no {name} there (not a complete run "
+                                         f"folder)")
+        try:
+            flown = _read_lap_rows(self.out / "laps.csv")
+        except (ValueError, TypeError, UnicodeDecodeError) as error:
+            raise ConfigurationError(f"{where}: laps.csv cannot be read ({error}) (not a "
+                                     f"complete run folder)") from error
+        if self.config.laps < len(flown):  # a resumed run never drops laps flown
+            raise ConfigurationError(f"--laps {self.config.laps} is below the {len(flown)} "
+                                     f"laps already in {self.out}")
         if not file.exists():  # stopped before a lap was checkpointed: start again
             for name in ("trajectories.csv", "iterations.csv"):
                 _truncate_numeric(self.out / name, 0)
@@ -473,16 +521,20 @@ class RunWriter:
         try:
             with np.load(file, allow_pickle=False) as data:
                 state = {key: data[key] for key in data.files}
-        except (OSError, ValueError) as error:
-            raise ConfigurationError(f"--resume {self.out}: cannot read {CHECKPOINT} "
-                                     f"({error})") from error
-        done = int(state["lap"])
+            missing = [key for key in _CHECKPOINT_KEYS if key not in state]
+            if missing:
+                raise KeyError(f"no {', '.join(missing)}")
+            done = int(state["lap"])
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as error:
+            reason = str(error) or type(error).__name__
+            raise ConfigurationError(f"{where}: cannot read {CHECKPOINT} ({reason}) (not a "
+                                     f"complete run folder)") from error
+        rows = [r for r in flown if r.lap <= done]
+        if len(rows) != done:
+            raise ConfigurationError(f"{where}: laps.csv holds {len(rows)} whole laps, the "
+                                     f"checkpoint {done} (not a complete run folder)")
         for name in ("trajectories.csv", "iterations.csv"):
             _truncate_numeric(self.out / name, done)
-        rows = [r for r in _read_lap_rows(self.out / "laps.csv") if r.lap <= done]
-        if len(rows) != done:
-            raise ConfigurationError(f"--resume {self.out}: laps.csv holds {len(rows)} whole "
-                                     f"laps, the checkpoint {done}")
         _atomic_write(self.out / "laps.csv", ",".join(LAPS_COLUMNS) + "\n" + "".join(
             ",".join(_format(getattr(r, c)) for c in LAPS_COLUMNS) + "\n" for r in rows))
         self.rows = rows
@@ -521,5 +573,5 @@ class RunWriter:
         """
         summary = summarize(self.rows, result, self.config) if self.rows else {
             "laps": 0, "stopped_reason": result.stopped_reason}
-        _atomic_write(self.out / "summary.json", json.dumps(summary, indent=2) + "\n")
+        _atomic_write(self.out / "summary.json", json_text(summary))
         return summary

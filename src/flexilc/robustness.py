@@ -36,7 +36,6 @@ Columns of ``robustness.csv`` (:data:`COLUMNS`):
 from __future__ import annotations
 
 import csv
-import json
 import math
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -46,6 +45,7 @@ import numpy as np
 from .cases.awe import DisturbanceParameters, flown_lap_metrics
 from .config import RunConfig
 from .core import ConfigurationError, DisturbedLap, reparameterize, run_laps
+from .outputs import json_text, prepare_out
 from .runner import build_run
 
 __all__ = ["COLUMNS", "SCENARIOS", "LEVELS", "ScenarioRun", "scenario_disturbance",
@@ -234,7 +234,7 @@ def _task(args):
 
 def run_robustness(config: RunConfig, out: str | Path, laps: int = 100, seeds: int = 3,
                    scenarios: list[str] | None = None, workers: int = 1,
-                   on_row=None) -> list[ScenarioRun]:
+                   on_row=None, overwrite: bool = False) -> list[ScenarioRun]:
     """Run the scenario table and write robustness.csv, robustness.json and robustness.png.
 
     Parameters
@@ -254,11 +254,20 @@ def run_robustness(config: RunConfig, out: str | Path, laps: int = 100, seeds: i
         Processes to run the scenarios in (1: this one).
     on_row : callable, optional
         Called with each finished row (progress).
+    overwrite : bool
+        Replace a robustness table already in ``out`` (``--overwrite``).
 
     Returns
     -------
     list of ScenarioRun
         In table order.
+
+    Raises
+    ------
+    ConfigurationError
+        Bad numbers or scenarios, or an ``out`` that is a file, cannot be written, holds
+        another command's output, or a robustness table without ``overwrite`` (all before
+        any scenario runs: :func:`~flexilc.outputs.prepare_out`).
     """
     if laps < 2:
         raise ConfigurationError(f"--laps must be at least 2, got {laps}")
@@ -272,8 +281,7 @@ def run_robustness(config: RunConfig, out: str | Path, laps: int = 100, seeds: i
         if name not in scenario_names():
             raise ConfigurationError(f"unknown scenario {name!r}; known: "
                                      f"{', '.join(scenario_names())}")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out(out, "robustness", overwrite=overwrite)
     tasks = [(config, name, level, seed, laps) for name in names
              for level in (("-",) if name == NOMINAL else LEVELS) for seed in range(seeds)]
     tasks = [(c, n, "moderate" if lv == "-" else lv, s, k) for c, n, lv, s, k in tasks]
@@ -301,7 +309,7 @@ def run_robustness(config: RunConfig, out: str | Path, laps: int = 100, seeds: i
         for r in runs:
             writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v)
                              for k, v in r.row.items()})
-    (out / "robustness.json").write_text(json.dumps({
+    (out / "robustness.json").write_text(json_text({
         "laps": laps, "seeds": seeds, "mode": "continuous",
         "controller": config.to_toml(),
         "scenarios": [dict(scenario=r.row["scenario"], level=r.row["level"],

@@ -118,7 +118,8 @@ def run_to_folder(config: RunConfig | None, out: str | Path, *, how: str = "new"
     laps : int, optional
         With ``how='resume'``: the new total number of laps (default: the folder's).
     on_line : callable, optional
-        Called with the header and then one printable line per lap.
+        Called with the header and then one printable line per lap (and, after a lap whose
+        update failed, a line ``update failed: <ClassName>: <message>``).
     on_lap_done : callable, optional
         Called after each lap is written (progress bars).
     before_laps : callable, optional
@@ -168,11 +169,13 @@ def run_to_folder(config: RunConfig | None, out: str | Path, *, how: str = "new"
 
     def on_lap(lap):
         m = flown_lap_metrics(case, lap)  # lap_metrics unless disturbed: the lap as flown
-        writer.write_lap(lap, m)
+        row = writer.write_lap(lap, m)
         if on_line is not None:
             on_line(f"{m.lap:>4} {m.lap_time_s:8.3f} {m.ear:8.4f} {m.performance_index:9.4f} "
                     f"{m.max_waypoint_miss_m:7.3f} {m.waypoints_inside:>3}/{n_waypoints} "
                     f"{m.final_heading_error_deg:8.2f} {m.lp_status:>8} {m.update_ms:7.2f}")
+            if row.update_error:  # why, as laps.csv's update_error records it
+                on_line(f"{'':>4} update failed: {row.update_error}")
         if on_lap_done is not None:
             on_lap_done()
 

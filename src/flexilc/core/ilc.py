@@ -69,6 +69,11 @@ _FOLD_HALVINGS = 4
 END_STATE_VALUES = ("none", "next_lap")
 MODEL_SATURATIONS = ("two_sided", "one_sided")
 WAYPOINT_ROWS = ("node", "closest_pass")
+# N x feedforward_resolution: the points of a fine feedforward. Each is sampled from the
+# lap's log, so more points than the lap has samples add nothing (the AWE case logs at most
+# 1,000,000 a lap, its MAX_LAP_STEPS), and the update's arrays over them cost ~100 B a point
+# (100 MB at the bound; 1e8 a step at N = 200 asked for 149 GiB)
+MAX_FEEDFORWARD_POINTS = 1_000_000
 
 
 def _limit_deg(limit) -> str:
@@ -222,6 +227,13 @@ class ILCSettings:
                 self.feedforward_resolution, int) or self.feedforward_resolution < 1:
             raise ConfigurationError(f"feedforward_resolution must be an integer >= 1, got "
                                      f"{self.feedforward_resolution!r}")
+        if self.feedforward_resolution * n > MAX_FEEDFORWARD_POINTS:
+            raise ConfigurationError(
+                f"feedforward_resolution = {self.feedforward_resolution:,} gives N x "
+                f"feedforward_resolution = {n * self.feedforward_resolution:,} feedforward "
+                f"points; at most {MAX_FEEDFORWARD_POINTS:,} (feedforward_resolution <= "
+                f"{MAX_FEEDFORWARD_POINTS // n:,} at N = {n}): each is sampled from the lap's "
+                f"log, which holds fewer samples, and costs ~100 B in the update")
         if self.feedforward_resolution > 1 and self.path_parameterization != "predicted":
             raise ConfigurationError(f"feedforward_resolution={self.feedforward_resolution} "
                                      f"needs path_parameterization='predicted' (the fine "
@@ -391,6 +403,23 @@ def _seam_tangent(nodes: NDArray, pos: list[int]) -> NDArray:
     translation ``nodes[N] - nodes[0]`` (as :func:`path_through_prediction` fits it): a
     central difference across the seam, not the one-sided ``nodes[1] - nodes[0]``."""
     return nodes[1, pos] - nodes[-2, pos] + nodes[-1, pos] - nodes[0, pos]
+
+
+def _start_state(value, n_states: int) -> NDArray[np.float64]:
+    """``next_initial_state`` as a float vector of ``n_states``; a FlexILCError naming it
+    otherwise (a wrong shape was a bare numpy broadcast error deep in the update)."""
+    try:
+        state = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        state = None
+    if state is None or state.shape != (n_states,):
+        shape = f"{type(value).__name__} {value!r:.40}" if state is None else \
+            f"shape {state.shape}"
+        raise FlexILCError(f"next_initial_state must have shape ({n_states},) (one value a "
+                           f"state of the plant), got {shape}")
+    if not np.isfinite(state).all():
+        raise FlexILCError(f"next_initial_state must be finite, got {state.tolist()}")
+    return state
 
 
 class FlexibleTimeILC:
@@ -612,6 +641,8 @@ class FlexibleTimeILC:
         if lap.path_position is None:
             lap = lap.with_path_positions(reference.path, plant.position_indices)
         lap.validate(plant.n_states, plant.n_inputs, settings.n_steps)  # each defect named
+        if next_initial_state is not None:
+            next_initial_state = _start_state(next_initial_state, plant.n_states)
         # one search for the grid nodes (states) and the step points (states and inputs)
         i, w = interpolation_weights(lap.path_position, self._s_query)
         N1 = len(self.s_nodes)

@@ -29,6 +29,7 @@ from pathlib import Path
 
 from ..config import RunConfig
 from ..core import ConfigurationError, FlexILCError
+from ..outputs import json_text
 from .spec import Study, StudyCase
 from .table import CASE_INFO, result_columns, result_row, write_results
 
@@ -205,7 +206,7 @@ def _worker_address() -> str:
 
 def _write_json(path: Path, data: dict) -> None:
     temporary = path.with_name(f".{path.name}.{os.getpid()}")
-    temporary.write_text(json.dumps(data) + "\n")
+    temporary.write_text(json_text(data, indent=None))
     os.replace(temporary, path)
 
 

@@ -5,9 +5,11 @@ from .case import (
     LapMetrics,
     awe_objective,
     build_awe_case,
+    check_speed_floor,
     ellipse_path,
     figure_eight_path,
     lap_metrics,
+    path_mean,
     physical_constraints,
     run_awe,
     trust_region,
@@ -45,5 +47,5 @@ __all__ = [
     "energy_augmentation_ratio", "figure_eight_path", "lap_metrics", "passes_through_box",
     "box_scale",
     "power_augmentation_ratio", "run_awe", "time_average", "waypoint_passes",
-    "trust_region",
+    "trust_region", "check_speed_floor", "path_mean",
 ]

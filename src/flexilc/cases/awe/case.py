@@ -40,7 +40,8 @@ from .polar import ParametricPolar, TabulatedPolar
 from .pursuit import PurePursuit
 
 __all__ = ["AWECase", "build_awe_case", "figure_eight_path", "ellipse_path", "lap_metrics",
-           "LapMetrics", "run_awe", "awe_objective", "physical_constraints", "trust_region"]
+           "LapMetrics", "run_awe", "awe_objective", "physical_constraints", "trust_region",
+           "path_mean", "check_speed_floor"]
 
 V_INDEX, PSI_INDEX = 2, 3
 
@@ -228,13 +229,15 @@ def build_awe_case(params: AWEParameters | None = None, *, compiled: bool = True
     Raises
     ------
     ConfigurationError
-        ``params.polar_csv`` cannot be read or is not a valid polar table.
+        ``params.polar_csv`` cannot be read or is not a valid polar table, or the speed
+        floor cannot be reached (:func:`check_speed_floor`).
     """
     params = params or AWEParameters()
     if params.polar_csv:
         polar = TabulatedPolar.from_csv(params.polar_csv)
     else:
         polar = ParametricPolar(params.vmax_mps, params.polar_a, params.polar_k)
+    check_speed_floor(params, polar)
     plant = awe_plant(polar, params.tau_v_s, params.tau_psi_s)
     make_path = figure_eight_path if params.path_kind == "figure8" else ellipse_path
     path = make_path(params.width_m, params.height_m)
@@ -339,8 +342,9 @@ def trust_region(params: AWEParameters) -> TrustRegion | None:
 class LapMetrics:
     """The per-lap numbers of ``laps.csv`` (see the README's output schema).
 
-    The performance-index fields are NaN, ``lp_status`` is 'not solved' and ``update_ms``
-    is NaN when the lap's update failed.
+    The predicted performance index is NaN, ``lp_status`` is 'not solved' and ``update_ms``
+    is NaN when the lap's update failed (``performance_index`` is then the lap's own,
+    :func:`path_mean`).
 
     Attributes
     ----------
@@ -423,6 +427,79 @@ class LapMetrics:
     max_box_scale: float = math.nan
 
 
+def check_speed_floor(params: AWEParameters,
+                      polar: ParametricPolar | TabulatedPolar | None = None) -> None:
+    """Refuse a speed floor the kite cannot reach: ``speed_min_mps`` at or above the polar's
+    top speed.
+
+    The speed v follows the polar's steady-state speed V_ss(psi) with a first-order lag
+    (eq. 27), so it never rises above ``max_psi V_ss`` (from a start on the polar, as every
+    lap of the case starts): a floor ``v_q >= speed_min_mps`` at or above it leaves every
+    update's LP infeasible (found only after lap 1 otherwise).
+
+    Parameters
+    ----------
+    params : AWEParameters
+        Its ``speed_min_mps`` (0: no floor) and polar.
+    polar : ParametricPolar or TabulatedPolar, optional
+        The polar of ``params`` if already built (default: built from ``params``; a table
+        is read from ``params.polar_csv``).
+
+    Raises
+    ------
+    ConfigurationError
+        ``speed_min_mps must be below the polar's top speed ...``, naming both speeds.
+    """
+    if not params.speed_min_mps > 0:
+        return
+    if polar is None:
+        polar = (TabulatedPolar.from_csv(params.polar_csv) if params.polar_csv else
+                 ParametricPolar(params.vmax_mps, params.polar_a, params.polar_k))
+    top = polar.top_speed()
+    if params.speed_min_mps >= top:
+        which = (f"the table {params.polar_csv}" if params.polar_csv else
+                 f"vmax_mps = {params.vmax_mps:g}, polar_a = {params.polar_a:g}, polar_k = "
+                 f"{params.polar_k:g}")
+        raise ConfigurationError(
+            f"speed_min_mps = {params.speed_min_mps:g} m/s must be below the polar's top "
+            f"speed, {top:.4g} m/s (the largest steady-state speed V_ss over all headings, "
+            f"{which}): the kite never flies faster, so no lap can keep the floor")
+
+
+def path_mean(path_position: NDArray[np.float64], values: NDArray[np.float64],
+              n_steps: int) -> float:
+    """Mean of a lap's ``values`` at the path nodes s_q = q / N, q = 1..N (eq. 29's sum / N).
+
+    Each node is read where the lap first reaches it, linearly between the two samples
+    about that crossing: for a lap that moves forward along the path this is the ILC
+    update's re-parameterisation (:func:`~flexilc.core.reparameterize`) exactly; a lap that
+    steps back somewhere (ds/dt <= 0, whose update fails) still has one value a node.
+    Nodes beyond the lap's last sample take its last value.
+
+    Parameters
+    ----------
+    path_position : ndarray, shape (M,)
+        Path position s of each sample (any order the lap flew them in).
+    values : ndarray, shape (M,)
+        The samples, e.g. the speed v.
+    n_steps : int
+        Path steps N.
+
+    Returns
+    -------
+    float
+    """
+    s = np.asarray(path_position, dtype=float)
+    v = np.asarray(values, dtype=float)
+    nodes = np.arange(1, n_steps + 1) / n_steps
+    reached = np.maximum.accumulate(s)
+    j = np.clip(np.searchsorted(reached, nodes, side="left"), 1, len(s) - 1)
+    s0, s1 = s[j - 1], s[j]
+    # (s0 < node <= s1 at a first crossing; past the last sample w > 1 is held at 1)
+    w = np.clip((nodes - s0) / np.where(s1 > s0, s1 - s0, 1.0), 0.0, 1.0)
+    return float(np.mean((1.0 - w) * v[j - 1] + w * v[j]))
+
+
 def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
     """Metrics of one lap of the AWE case.
 
@@ -455,9 +532,10 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
         lap=lap.index,
         lap_time_s=tr.lap_time,
         mean_speed_mps=time_average(t, v),
-        # the mean of v over the path steps whatever the LP optimises (eq. 29's sum / N)
+        # the mean of v over the path steps whatever the LP optimises (eq. 29's sum / N),
+        # from the lap flown when its update failed
         performance_index=(float(np.mean(upd.state_nominal[1:, V_INDEX])) if upd
-                           else float("nan")),
+                           else path_mean(s, tr.state[:, V_INDEX], case.ilc.settings.n_steps)),
         ear=energy_augmentation_ratio(t, v, case.params.wind_mps),
         max_waypoint_miss_m=max(p.miss_m for p in passes),
         final_heading_error_deg=heading_error_deg,

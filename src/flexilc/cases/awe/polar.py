@@ -161,6 +161,26 @@ class ParametricPolar:
         """
         return np.array([POLAR_KIND_PARAMETRIC, self.vmax, self.a, self.k, 0.0])
 
+    def top_speed(self) -> float:
+        """The largest steady-state speed over all headings, ``max_psi V_ss(psi)`` (m/s).
+
+        Exact: with ``x = sin psi``, ``V_ss = vmax (1 - a x^2)(1 - k (1 + x) / 2)`` is a
+        cubic in x on [-1, 1]; its maximum lies at an end or where the derivative,
+        ``(3 a k / 2) x^2 + (a k - 2 a) x - k / 2``, is zero.
+
+        Returns
+        -------
+        float
+        """
+        a, k = self.a, self.k
+        candidates = [-1.0, 1.0, 0.0]
+        roots = np.roots([1.5 * a * k, a * k - 2.0 * a, -0.5 * k]) if a * k else (
+            [-k / (2.0 * (a * k - 2.0 * a))] if a else [])
+        candidates += [float(r.real) for r in np.atleast_1d(roots)
+                       if abs(complex(r).imag) < 1e-12 and -1.0 <= r.real <= 1.0]
+        x = np.array(candidates)
+        return float(np.max(self.vmax * (1.0 - a * x * x) * (1.0 - k * (1.0 + x) / 2.0)))
+
     def kernel_spec(self) -> tuple[int, NDArray, NDArray]:
         """``(POLAR_KIND_PARAMETRIC, [vmax, a, k], zeros (1, 4, 1))`` (kept for compatibility;
         the kernels read :meth:`packed`).
@@ -392,6 +412,18 @@ class TabulatedPolar:
             Slope of the polar (m/s per rad), the shape of ``psi``.
         """
         return _evaluate(self._packed, psi, True)
+
+    def top_speed(self) -> float:
+        """The largest steady-state speed over all headings (m/s): the resampled spline's
+        maximum, evaluated 16 times a grid cell (its cubic pieces vary by far less between
+        those points than the resampling's own 1e-6 m/s).
+
+        Returns
+        -------
+        float
+        """
+        n = 16 * int(self._packed[4])
+        return float(np.max(self.speed(2.0 * np.pi * np.arange(n) / n)))
 
     def kernel_spec(self) -> tuple[int, NDArray, NDArray]:
         """``(POLAR_KIND_TABLE, zeros (3,), coefficients (resolution, 4, 1))`` (kept for
