@@ -121,9 +121,11 @@ def _cmd_bench(args) -> int:
 
 def _cmd_robustness(args) -> int:
     from .config import load_config
+    from .outputs import prepare_out
     from .robustness import COLUMNS, run_robustness
 
     config = load_config(args.config, args.set)
+    prepare_out(args.out, "robustness", overwrite=args.overwrite)  # before the table's header
     print(f"flexilc: robustness table, {args.laps} laps x {args.seeds} seeds a scenario, "
           f"continuous operation -> {args.out}")
     # gain_vs_nominal is known once nominal ran; the reason, free text, goes last

@@ -71,8 +71,8 @@ MODEL_SATURATIONS = ("two_sided", "one_sided")
 WAYPOINT_ROWS = ("node", "closest_pass")
 # N x feedforward_resolution: the points of a fine feedforward. Each is sampled from the
 # lap's log, so more points than the lap has samples add nothing (the AWE case logs at most
-# 1,000,000 a lap, its MAX_LAP_STEPS), and the update's arrays over them cost ~100 B a point
-# (100 MB at the bound; 1e8 a step at N = 200 asked for 149 GiB)
+# 1,000,000 a lap, its MAX_LAP_STEPS), and the update's arrays over them cost ~50 B a point
+# (peak 48 MB at the bound, N = 200 x 5,000, tracemalloc; 1e8 a step asked for 149 GiB)
 MAX_FEEDFORWARD_POINTS = 1_000_000
 
 
@@ -133,7 +133,9 @@ class ILCSettings:
         learned from; where that input jumps within a step (the AWE lobe-tip turns) the lap
         loses speed every lap (docs/learning.md). Values above 1 need
         ``path_parameterization='predicted'``: re-gridding on normals moves the path
-        position of the prediction's points, and the fine samples are not re-gridded.
+        position of the prediction's points, and the fine samples are not re-gridded. At
+        most ``MAX_FEEDFORWARD_POINTS`` = 1,000,000 points a lap (N x resolution: 5,000 at
+        N = 200), more than any lap's log holds.
     end_state_value : {'none', 'next_lap'}
         What the LP makes of the lap's end state when it is the next lap's start (an update
         called with ``end_starts_next=True``, as :func:`~flexilc.core.run_laps` does in
@@ -233,7 +235,7 @@ class ILCSettings:
                 f"feedforward_resolution = {n * self.feedforward_resolution:,} feedforward "
                 f"points; at most {MAX_FEEDFORWARD_POINTS:,} (feedforward_resolution <= "
                 f"{MAX_FEEDFORWARD_POINTS // n:,} at N = {n}): each is sampled from the lap's "
-                f"log, which holds fewer samples, and costs ~100 B in the update")
+                f"log, which holds fewer samples, and costs ~50 B in the update")
         if self.feedforward_resolution > 1 and self.path_parameterization != "predicted":
             raise ConfigurationError(f"feedforward_resolution={self.feedforward_resolution} "
                                      f"needs path_parameterization='predicted' (the fine "
