@@ -86,7 +86,7 @@ def test_1_each_failed_update_says_why_and_laps_csv_records_it(noisy_run):
     assert "2 of 2 updates failed" in done.stderr, done.stderr
     rows = _laps(out / "laps.csv")
     header = next(csv.reader(open(out / "laps.csv")))
-    assert tuple(header) == LAPS_COLUMNS and header[-1] == "update_error"
+    assert tuple(header) == LAPS_COLUMNS and "update_error" in header  # (tube_update after it)
     for row, line in zip(rows, lines, strict=True):
         assert row["update_error"].startswith("PathSpeedError: ")
         assert "ds/dt = " in row["update_error"]
