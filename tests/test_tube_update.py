@@ -270,3 +270,31 @@ def test_the_tube_in_discrete_operation(tmp_path):
     assert [r["tube_update"] for r in rows] == ["0", "0", "1", "1"]
     assert all(r["waypoints_inside"] == "4" for r in rows)
     assert float(rows[-1]["ear"]) > float(rows[1]["ear"])
+
+
+def test_when_both_updates_fail_the_error_names_both(tmp_path):
+    """An infeasible LP and a failed tube solve on the same lap: the run's error carries the
+    LP's reason and the tube's (made to fail here by a tube of 0.1 mm, which no lap of the
+    model's grid meets)."""
+    from flexilc.core import InfeasibleUpdateError, run_laps
+
+    config = load_config(None, _TUBE + ["run.laps=3", "ilc.tube_radius_m=0.0001",
+                                        "ilc.tube_start_lap=2"])
+    case, simulator, ilc = build_run(config)
+    real = ilc.ilc.update
+
+    def failing(lap, reference, *args, **kwargs):
+        update = real(lap, reference, *args, **kwargs)
+        if ilc.laps_seen < 2:  # lap 1's update is the LP's alone
+            return update
+        raise InfeasibleUpdateError("made infeasible", result=update.lp)
+
+    ilc.ilc.update = failing
+    result = run_laps(simulator, ilc, case.initial_reference, case.initial_state, 3,
+                      "continuous")
+    assert isinstance(result.error, InfeasibleUpdateError)
+    message = str(result.error)
+    assert message.startswith("made infeasible; the tube update failed too: ")
+    assert "TubeFailure: IPOPT" in message
+    assert result.error.result is not None
+    assert len(result.laps) == 2  # lap 2's update failed both ways: the run stopped there

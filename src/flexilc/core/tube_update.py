@@ -420,8 +420,10 @@ class TubeILC:
         except Exception as error:  # noqa: BLE001 - any failure keeps the LP's update
             # (the last plan stays: a feasible centre after a miss)
             self._flying_plan = False
-            if lp_error is not None:
-                raise lp_error from None
+            if lp_error is not None:  # neither update: say why for both
+                raise InfeasibleUpdateError(
+                    f"{lp_error}; the tube update failed too: "
+                    f"{type(error).__name__}: {error}"[:2000], lp_error.result) from None
             step = TubeStep(False, f"{type(error).__name__}: {error}"[:200],
                             time.perf_counter() - started)
             return self._finish(update, step)
