@@ -109,6 +109,24 @@ def prepare_out(out: str | Path, kind: str, *, overwrite: bool = False,
         if found and replaceable and not overwrite:
             raise ConfigurationError(f"--out {out} already holds {what} ({', '.join(found)}); "
                                      f"replace it with --overwrite")
+    make_writable(out)
+    return out
+
+
+def make_writable(out: Path) -> None:
+    """Create the folder ``out`` and write (and remove) a probe file in it: a folder that
+    cannot be written is named before any work, not after it.
+
+    Parameters
+    ----------
+    out : Path
+        The folder.
+
+    Raises
+    ------
+    ConfigurationError
+        The folder cannot be made or written (``--out OUT: cannot write there (...)``).
+    """
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".flexilc-write-test"
@@ -117,7 +135,6 @@ def prepare_out(out: str | Path, kind: str, *, overwrite: bool = False,
     except OSError as error:
         reason = error.strerror or type(error).__name__
         raise ConfigurationError(f"--out {out}: cannot write there ({reason})") from error
-    return out
 
 
 def _present(out: Path, files: Sequence[str]) -> list[str]:

@@ -47,7 +47,7 @@ from .core import (
     SplinePath,
     grid_index,
 )
-from .outputs import json_text
+from .outputs import json_text, make_writable
 
 __all__ = ["LapRow", "lap_rows", "write_results", "summarize", "RunWriter", "LAPS_COLUMNS",
            "update_error_text",
@@ -386,14 +386,7 @@ class RunWriter:
             raise ConfigurationError(
                 f"--out {out} already holds a run; continue it with `flexilc run --resume "
                 f"{out}` or replace it with --overwrite")
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            probe = out / ".flexilc-write-test"
-            probe.write_text("")
-            probe.unlink()
-        except OSError as error:
-            reason = error.strerror or type(error).__name__
-            raise ConfigurationError(f"--out {out}: cannot write there ({reason})") from error
+        make_writable(out)
         if mode == "resume":
             return
         for name in RUN_FILES:
