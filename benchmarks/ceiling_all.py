@@ -8,6 +8,10 @@ docs/robustness.md, "The ceiling with every moderate disturbance":
     python benchmarks/ceiling_all.py --chain 0,10,1,1.02,1.04,1.0651
         # seed 0, 10 m: a wind continuation through the winds given, each solve started
         # from lap 1 and from the lap before ('all' moderate)
+    python benchmarks/ceiling_all.py --tube 1,2 --out DIR
+        # "Is it a bound?": the tube controller (examples/robustness_tube.toml) flown in
+        # the 'all' moderate world, its last laps flown again in the ceiling's calm world,
+        # and the ceiling solved again from its learned lap (8 m and 10 m)
 
 For each seed of the 'all' and the 'mismatch' moderate scenarios, ``flexilc optimum --mode
 continuous`` (``best_lap``, objective EAR) on the plant the scenario flies: ``plant.tau_v_s``
@@ -32,18 +36,26 @@ import argparse
 import csv
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
-from flexilc.cases.awe import DisturbanceParameters, disturbed_simulator
+from flexilc.cases.awe import (
+    DisturbanceParameters,
+    disturbed_simulator,
+    energy_augmentation_ratio,
+    flown_lap_metrics,
+)
 from flexilc.cases.awe.optimal_model import awe_optimal_problem
 from flexilc.config import load_config
-from flexilc.core import run_laps, solve_optimal_lap, track_path_positions
+from flexilc.core import LapResult, LapStart, run_laps, solve_optimal_lap, track_path_positions
 from flexilc.optimum import best_lap, optimal_lap_ear, replay_optimal_lap
 from flexilc.robustness import scenario_disturbance
 from flexilc.runner import build_run
 
 CONTROLLER = "examples/robustness_actuator.toml"
+TUBE_CONTROLLER = "examples/robustness_tube.toml"
+TUBE_CORRIDORS = (8.0, 10.0)
 CORRIDORS = {"all": (5.0, 7.5, 10.0), "mismatch": (0.0, 5.0, 7.5, 10.0)}
 BASE = ["ilc.objective=\"ear\""]
 
@@ -233,6 +245,201 @@ def wind_continuation(d: DisturbanceParameters, corridor_m: float, result, facto
     return last
 
 
+def calm_world(d: DisturbanceParameters, wind_factor: float) -> DisturbanceParameters:
+    """The ceiling's world: ``d``'s mismatch and actuator in a steady wind ``wind_factor w_0``.
+
+    No gusts, walk, noise or logging. A steady wind ``f w_0`` is the flown polar scaled by
+    ``(1 + mismatch_polar) f`` (:class:`~flexilc.cases.awe.disturbance.WindSchedule`), so it
+    is given as that polar mismatch; a lap's EAR is then taken with the wind ``f w_0``
+    (:func:`calm_lap_ear`).
+
+    Parameters
+    ----------
+    d : DisturbanceParameters
+        The scenario's world.
+    wind_factor : float
+        The steady wind as a multiple of ``w_0``.
+
+    Returns
+    -------
+    DisturbanceParameters
+    """
+    return DisturbanceParameters(mismatch_tau_v=d.mismatch_tau_v,
+                                 mismatch_tau_psi=d.mismatch_tau_psi,
+                                 mismatch_polar=(1 + d.mismatch_polar) * wind_factor - 1,
+                                 heading_rate_max_deg_s=d.heading_rate_max_deg_s,
+                                 heading_saturation_deg=d.heading_saturation_deg)
+
+
+def calm_lap_ear(case, simulator, reference, start: LapStart, wind_factor: float,
+                 laps: int = 1) -> tuple[float, float]:
+    """Fly a reference in a calm world ``laps`` times, each lap from the last one's end.
+
+    Parameters
+    ----------
+    case : AWECase
+        The controller's case (its path and ``w_0``).
+    simulator : DisturbedSimulator
+        ``disturbed_simulator(case, calm_world(d, wind_factor))``.
+    reference : Reference
+        The feedforward and path flown.
+    start : LapStart
+        Where the first lap starts.
+    wind_factor : float
+        The calm world's wind as a multiple of ``w_0`` (the EAR's wind).
+    laps : int
+        Laps flown with the same reference.
+
+    Returns
+    -------
+    ear, offset : float
+        The last lap's EAR (eq. 34, wind ``wind_factor w_0``) and its largest distance from
+        the nominal path (m, laps.csv's ``max_nominal_offset_m``).
+    """
+    here = start
+    for _ in range(laps):
+        tr = simulator.simulate_lap(here.state, reference, here.s_guess, here.lead_in)
+        here = LapStart(tr.state[-1], float(tr.path_position[-1]) - 1.0,
+                        (tr.state[-2], tr.input[-2]))
+    flown = tr.flown if getattr(tr, "flown", None) is not None else tr
+    rows = slice(flown.n_lead_in, None)
+    ear = energy_augmentation_ratio(flown.time[rows], flown.state[rows, 2],
+                                    case.params.wind_mps * wind_factor)
+    offset = flown_lap_metrics(case, LapResult(0, tr, reference, None)).max_nominal_offset_m
+    return float(ear), float(offset)
+
+
+def fly_tube(seed: int, out: Path, laps: int = 100, tail: int = 10) -> dict:
+    """The tube controller in the 'all' moderate world, as ``flexilc robustness`` flies it.
+
+    Writes ``out/trajectories.csv`` (the last lap as flown, true states: a start for
+    ``best_lap(init=out)``) and ``out/laps.csv`` (lap, EAR, lap mean wind, wind level,
+    max_nominal_offset_m, tube_update). Each of the last ``tail`` laps' references is flown
+    again from the same start in the calm world at that lap's wind level and at the tail's
+    mean wind (:func:`calm_world`), and lap 1's at ``w_0``.
+
+    Parameters
+    ----------
+    seed : int
+        Seed of the world.
+    out : Path
+        Folder written.
+    laps, tail : int
+        Laps flown; laps of the tail (``ear_last``'s).
+
+    Returns
+    -------
+    dict
+        Per-lap arrays and the calm numbers (keys as printed by :func:`main`).
+    """
+    config = load_config(TUBE_CONTROLLER)
+    d = scenario_disturbance("all", "moderate", seed)
+    config = replace(config, laps=laps, mode="continuous", seed=seed, disturbance=d)
+    case, simulator, ilc = build_run(config)
+    rows, kept = [], []
+    start = {"here": LapStart(case.initial_state)}
+
+    def on_lap(lap):
+        m = flown_lap_metrics(case, lap)
+        info = getattr(lap.trajectory, "info", {}) or {}
+        tube = getattr(lap.update, "tube", None)
+        rows.append((lap.index, m.ear, info.get("wind_mps", case.params.wind_mps),
+                     info.get("wind_level_mps", case.params.wind_mps),
+                     m.max_nominal_offset_m, int(bool(getattr(tube, "used", False)))))
+        if lap.index == 1 or lap.index > laps - tail:
+            kept.append((lap, start["here"]))
+        if lap.next_start is not None:
+            start["here"] = lap.next_start
+
+    result = run_laps(simulator, ilc, case.initial_reference, case.initial_state, laps,
+                      "continuous", on_lap, keep_laps=1,
+                      on_update_error=config.on_update_error)
+    out.mkdir(parents=True, exist_ok=True)
+    table = np.array(rows)
+    np.savetxt(out / "laps.csv", table, delimiter=",", comments="",
+               header="lap,ear,wind_mps,wind_level_mps,max_nominal_offset_m,tube_update",
+               fmt=["%d", "%.6f", "%.6f", "%.6f", "%.4f", "%d"])
+    last = result.laps[-1].trajectory
+    flown = last.flown if getattr(last, "flown", None) is not None else last
+    sel = flown.in_lap
+    block = np.column_stack([np.full(sel.stop - sel.start, laps), flown.time[sel],
+                             flown.path_position[sel], flown.state[sel], flown.input[sel, 0]])
+    np.savetxt(out / "trajectories.csv", block, delimiter=",", comments="",
+               header="lap,t_s,s,rx_m,ry_m,v_mps,psi_rad,u_rad", fmt="%.10g")
+    w0 = case.params.wind_mps
+    mean_factor = float(table[-tail:, 2].mean() / w0)
+    calm_mean = disturbed_simulator(case, calm_world(d, mean_factor), seed)
+    lap1, lap1_start = kept[0]
+    calm_first = calm_lap_ear(case, disturbed_simulator(case, calm_world(d, 1.0), seed),
+                              lap1.reference, lap1_start, 1.0)[0]
+    at_level, at_mean, offsets = [], [], []
+    for lap, here in kept[1:]:
+        level = lap.trajectory.info["wind_level_mps"] / w0
+        at_level.append(calm_lap_ear(case, disturbed_simulator(case, calm_world(d, level),
+                                                               seed),
+                                     lap.reference, here, level)[0])
+        ear, offset = calm_lap_ear(case, calm_mean, lap.reference, here, mean_factor)
+        at_mean.append(ear)
+        offsets.append(offset)
+    last_lap, last_start = kept[-1]
+    periodic, periodic_offset = calm_lap_ear(case, calm_mean, last_lap.reference, last_start,
+                                             mean_factor, laps=5)
+    return dict(table=table, laps_flown=result.n_laps, mean_factor=mean_factor,
+                ear_first=float(table[0, 1]), ear_last=float(table[-tail:, 1].mean()),
+                calm_first=calm_first, calm_at_level=float(np.mean(at_level)),
+                calm_at_mean=float(np.mean(at_mean)), calm_offset=float(max(offsets)),
+                periodic=periodic, periodic_offset=periodic_offset, d=d)
+
+
+def tube_check(seed: int, out: Path, corridors=TUBE_CORRIDORS) -> None:
+    """Print the "Is it a bound?" numbers of one seed (docs/robustness.md).
+
+    Parameters
+    ----------
+    seed : int
+        Seed of the world.
+    out : Path
+        The run's folder (``out/seed<seed>``).
+    corridors : tuple of float
+        Corridors of the ceiling solved again from the learned lap.
+    """
+    run_dir = out / f"seed{seed}"
+    r = fly_tube(seed, run_dir)
+    t, w0 = r["table"], load_config(None).params.wind_mps
+    f = r["mean_factor"]
+    print(f"seed {seed}: {r['laps_flown']} laps; ear_first {r['ear_first']:.3f} (lap 1 wind "
+          f"{t[0, 2] / w0:.4f} w_0; calm at w_0 {r['calm_first']:.3f}); ear_last "
+          f"{r['ear_last']:.3f} (gain {100 * (r['ear_last'] / r['ear_first'] - 1):.2f} %), "
+          f"last 10 laps' wind {f:.4f} w_0", flush=True)
+    print(f"  max_nominal_offset_m: last 10 laps {t[-10:, 4].min():.2f}-{t[-10:, 4].max():.2f}, "
+          f"laps 50-100 max {t[49:, 4].max():.2f}; tube updates {int(t[:, 5].sum())}")
+    print(f"  the last 10 laps' references in the calm world: at each lap's wind level "
+          f"{r['calm_at_level']:.3f}, at the mean wind {r['calm_at_mean']:.3f} (max offset "
+          f"{r['calm_offset']:.2f} m); lap 100's 5 laps periodic {r['periodic']:.3f} "
+          f"(offset {r['periodic_offset']:.2f} m)", flush=True)
+    solved: list = []
+    for corridor in sorted(corridors):
+        config = load_config(None, flown_overrides(r["d"], corridor, f))
+        result = best_lap(config, "continuous", "ear", init=run_dir, refine=False,
+                          replay=False)
+        # also from the narrower corridors' laps (feasible here: the problem is not convex)
+        # and from best_lap's (the learned lap's when it won): the best of every start
+        chained, start = solve_cell(config, [x.solution for x in solved] + [result.solution],
+                                    replay=True)
+        if start == str(len(solved)):
+            start = "the learned lap" if result.init == "run" else "lap 1"
+        elif start != "lap 1":
+            start = f"the {sorted(corridors)[int(start)]:g} m lap"
+        solved.append(chained)
+        print(f"  ceiling {corridor:g} m at {f:.4f} w_0: from lap 1 "
+              f"{result.ear_from_nominal_init:.3f} ({result.status_from_nominal_init}), from "
+              f"the learned lap {result.ear_from_run_init:.3f} ({result.status_from_run_init}), "
+              f"best of these and the narrower corridors' laps {chained.ear:.3f} (from "
+              f"{start}, lap time {chained.lap_time_s:.2f} s); replayed "
+              f"{_replayed(chained.replay)}, through the actuator "
+              f"{_replayed(actuator_replay(chained, r['d']))}", flush=True)
+
+
 def _replayed(r: dict) -> str:
     if "error" in r:
         return "lost"
@@ -245,9 +452,21 @@ def main() -> None:
                         help="robustness.csv with the scenarios' ear_first")
     parser.add_argument("--chain", help="SEED,CORRIDOR,F1,F2,...: a wind continuation of "
                         "the 'all' moderate world instead of the table")
+    parser.add_argument("--tube", help="SEEDS: the tube controller's check instead of the "
+                        "table (needs --out)")
+    parser.add_argument("--out", help="folder of --tube's runs")
+    parser.add_argument("--corridors", default="8,10",
+                        help="--tube: corridors (m) of the ceiling solved again")
     parser.add_argument("--scenarios", default="all,mismatch")
     parser.add_argument("--seeds", default="0,1,2")
     args = parser.parse_args()
+    if args.tube:
+        if not args.out:
+            parser.error("--tube needs --out DIR")
+        corridors = tuple(float(c) for c in args.corridors.split(","))
+        for seed in args.tube.split(","):
+            tube_check(int(seed), Path(args.out), corridors)
+        return
     if args.chain:
         seed, corridor, *factors = args.chain.split(",")
         d = scenario_disturbance("all", "moderate", int(seed))

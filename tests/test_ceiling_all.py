@@ -53,3 +53,36 @@ def test_actuator_rows_use_the_flown_tau_psi():
     p = load_config(None, ceiling_all.flown_overrides(
         scenario_disturbance("mismatch", "moderate", 0), 0.0)).params
     assert p.turn_rate_max_rad_s == 0.0 and p.heading_rate_max_deg_s == 0.0
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_calm_world_is_a_steady_wind(seed):
+    # the ceiling's calm world at f w_0 against the scenario's own wind schedule with a ramp
+    # that puts lap 2 at f w_0 (no walk, no gusts): the same plant and the same EAR wind, so
+    # the same EAR to rounding (1e-9: the schedule passes the scale per step, the calm world
+    # as a constant); the calm world at w_0 instead differs by 0.16-0.22 (the wind's 5 %
+    # moves the lap's EAR), so a lost factor would be caught
+    from flexilc.cases.awe import disturbed_simulator, flown_lap_metrics
+    from flexilc.core import LapResult, LapStart
+    from flexilc.runner import build_run
+
+    d = scenario_disturbance("all", "moderate", seed)
+    case = build_run(load_config(None))[0]
+    world = DisturbanceParameters(
+        mismatch_tau_v=d.mismatch_tau_v, mismatch_tau_psi=d.mismatch_tau_psi,
+        mismatch_polar=d.mismatch_polar, heading_rate_max_deg_s=d.heading_rate_max_deg_s,
+        heading_saturation_deg=d.heading_saturation_deg, wind_ramp_frac_per_lap=0.05)
+    ramp = disturbed_simulator(case, world, seed)
+    ref = case.initial_reference
+    lap1 = ramp.simulate_lap(case.initial_state, ref)
+    start = LapStart(lap1.state[-1], float(lap1.path_position[-1]) - 1.0,
+                     (lap1.state[-2], lap1.input[-2]))
+    lap2 = ramp.simulate_lap(start.state, ref, start.s_guess, start.lead_in)
+    assert lap2.info["wind_mps"] == pytest.approx(1.05 * case.params.wind_mps, rel=1e-12)
+    flown = flown_lap_metrics(case, LapResult(2, lap2, ref, None)).ear
+    calm = disturbed_simulator(case, ceiling_all.calm_world(d, 1.05), seed)
+    ear, offset = ceiling_all.calm_lap_ear(case, calm, ref, start, 1.05)
+    assert ear == pytest.approx(flown, abs=1e-9)
+    assert offset > 0
+    at_w0 = disturbed_simulator(case, ceiling_all.calm_world(d, 1.0), seed)
+    assert abs(ceiling_all.calm_lap_ear(case, at_w0, ref, start, 1.0)[0] - flown) > 0.1
