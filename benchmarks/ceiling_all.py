@@ -427,7 +427,7 @@ def tube_check(seed: int, out: Path, corridors=TUBE_CORRIDORS) -> None:
         chained, start = solve_cell(config, [x.solution for x in solved] + [result.solution],
                                     replay=True)
         if start == str(len(solved)):
-            start = "the learned lap" if result.init == "run" else "lap 1"
+            start = "the learned lap" if result.init == "run" else "lap 1, solved again"
         elif start != "lap 1":
             start = f"the {sorted(corridors)[int(start)]:g} m lap"
         solved.append(chained)
