@@ -117,6 +117,9 @@ def test_the_tube_updates_from_its_start_lap_and_is_recorded(tube_run):
     rows = _laps(tube_run)
     assert len(rows) == 5
     assert [r["tube_update"] for r in rows] == ["0", "0", "1", "1", "1"]
+    # laps.csv's tube_status: empty before the tube's start, IPOPT's status when it solved
+    assert [r["tube_status"] for r in rows[:2]] == ["", ""]
+    assert {r["tube_status"] for r in rows[2:]} == {"Solve_Succeeded"}
     summary = __import__("json").loads((tube_run / "summary.json").read_text())
     assert summary["tube_updates"] == 3
     # the tube's reference is the solution's: its feedforward on the LP's grid
@@ -159,6 +162,9 @@ def test_a_solve_past_its_time_limit_falls_back(tmp_path):
     step = outcome.result.laps[-1].update.tube
     assert not step.used and "CpuTime" in step.status
     assert _laps(tmp_path / "slow")[-1]["tube_update"] == "0"
+    # the reason is in laps.csv, as the update recorded it (one line, no commas)
+    assert _laps(tmp_path / "slow")[-1]["tube_status"] == step.status.replace(",", ";")
+    assert "CpuTime" in _laps(tmp_path / "slow")[-1]["tube_status"]
 
 
 def test_the_tube_solution_meets_its_constraints(monkeypatch):

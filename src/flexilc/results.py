@@ -6,7 +6,7 @@ are fixed; columns are only ever added at the end).
   predicted_performance_index, max_path_distance_m, prediction_error_m,
   prediction_error_waypoint_m, performance_index_prediction_error, final_heading_inside,
   du_limit_deg, step_ratio, parameterization, fold_halvings, max_box_scale, update_error,
-  tube_update.
+  tube_update, tube_status.
 * ``trajectories.csv`` -- every integration step: lap, t_s, s, rx_m, ry_m, v_mps, psi_rad, u_rad.
 * ``iterations.csv`` -- the feedforward and reference path each lap used: lap, s, u_ff_rad,
   path_x_m, path_y_m.
@@ -60,7 +60,7 @@ LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear
                 "performance_index_prediction_error", "final_heading_inside", "box_slack_m",
                 "max_turn_rate_rad_s", "max_nominal_offset_m", "du_limit_deg", "step_ratio",
                 "parameterization", "fold_halvings", "max_box_scale", "update_error",
-                "tube_update")
+                "tube_update", "tube_status")
 TRAJECTORY_COLUMNS = ("lap", "t_s", "s", "rx_m", "ry_m", "v_mps", "psi_rad", "u_rad")
 ITERATION_COLUMNS = ("lap", "s", "u_ff_rad", "path_x_m", "path_y_m")
 _V = 2  # the speed v in the AWE state [r_x, r_y, v, psi]
@@ -83,12 +83,17 @@ class LapRow(LapMetrics):
     ``update_error``: why the update from this lap failed, ``'ClassName: message'`` on one
     line without commas or double quotes (``;`` and ``'`` instead, so that a reader that
     splits rows at commas still finds every column); empty when it succeeded.
+
+    ``tube_status``: with the tube update, what its solve of this lap's update ended in
+    (IPOPT's status, or why its lap was not used, e.g. ``TubeFailure: IPOPT:
+    Maximum_CpuTime_Exceeded``), in the same one-line form; empty without a tube try.
     """
 
     prediction_error_m: float = math.nan
     prediction_error_waypoint_m: float = math.nan
     performance_index_prediction_error: float = math.nan
     update_error: str = ""
+    tube_status: str = ""
 
 
 def update_error_text(error: BaseException | None) -> str:
@@ -107,6 +112,11 @@ def update_error_text(error: BaseException | None) -> str:
     if error is None:
         return ""
     text = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
+    return _one_line(text)
+
+
+def _one_line(text: str) -> str:
+    """A laps.csv text cell: one line, commas as ``;`` and double quotes as ``'``."""
     return " ".join(text.split()).replace(",", ";").replace('"', "'")
 
 
@@ -156,6 +166,9 @@ def _lap_row(case: AWECase, lap: LapResult, metrics: LapMetrics | None,
     states and objective of the update before it, :func:`_prediction`) predicted it."""
     metrics_row = asdict(metrics if metrics is not None else lap_metrics(case, lap))
     extra = {"update_error": update_error_text(lap.update_error)}
+    tube = getattr(lap.update, "tube", None)
+    if tube is not None:  # why the tube's lap was (not) the next reference
+        extra["tube_status"] = _one_line(tube.status)
     if previous is not None and lap.update is not None:
         predicted, objective = previous
         n_steps = case.ilc.settings.n_steps
