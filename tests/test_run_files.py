@@ -176,7 +176,8 @@ def test_ctrl_c_stops_after_a_one_line_message_keeps_the_laps_and_exits_130(tmp_
     _wait_for_laps(out, 5, process)
     process.send_signal(signal.SIGINT)
     _, err = process.communicate(timeout=60)
-    assert process.returncode == 130
+    # (seen once in a fresh .ci/run: exit 2, not reproduced since; the message says why)
+    assert process.returncode == 130, err[-3000:]
     assert "Traceback" not in err
     assert [line for line in err.splitlines() if line.startswith("flexilc:")] == [
         line for line in err.splitlines() if "interrupted after lap" in line]
