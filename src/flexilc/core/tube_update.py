@@ -55,6 +55,7 @@ from .optimal_control import (
     NodeTube,
     OptimalLapProblem,
     OptimalLapResult,
+    _positive_finite,
     solve_optimal_lap,
 )
 from .reference import Reference
@@ -227,15 +228,11 @@ class TubeSettings:
     positions: tuple[int, ...] = (0, 1)
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.radius) and self.radius > 0):
-            raise ConfigurationError(f"the tube's radius must be positive and finite, got "
-                                     f"{self.radius!r}")
+        _positive_finite(self.radius, "the tube's radius")
         if int(self.start_lap) != self.start_lap or self.start_lap < 1:
             raise ConfigurationError(f"the tube's start_lap must be an integer of at least 1, "
                                      f"got {self.start_lap!r}")
-        if not (math.isfinite(self.max_solve_s) and self.max_solve_s > 0):
-            raise ConfigurationError(f"the tube's max_solve_s must be positive and finite, got "
-                                     f"{self.max_solve_s!r}")
+        _positive_finite(self.max_solve_s, "the tube's max_solve_s")
         object.__setattr__(self, "positions", tuple(int(i) for i in self.positions))
 
 
