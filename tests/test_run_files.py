@@ -134,10 +134,17 @@ def test_resume_refuses_what_it_cannot_continue(tmp_path, capsys):
     assert "--resume DIR goes on with DIR's own config.toml" in capsys.readouterr().err
 
 
-def _start(out: Path, laps: int) -> subprocess.Popen:
+def _sigint(disposition):
+    """preexec_fn: the child starts with SIGINT as given, whatever this process inherited
+    (a test runner started as a background job has it ignored, and so would its children:
+    the Ctrl-C test once failed so in .ci/run, the run flying on to lap 1533's error)."""
+    return lambda: signal.signal(signal.SIGINT, disposition)
+
+
+def _start(out: Path, laps: int, sigint=signal.SIG_DFL) -> subprocess.Popen:
     return subprocess.Popen(FLEXILC + ["run", "--laps", str(laps), "--out", str(out),
                                        "--quiet"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_sigint(sigint))
 
 
 def _wait_for_laps(out: Path, count: int, process: subprocess.Popen) -> None:
@@ -176,7 +183,6 @@ def test_ctrl_c_stops_after_a_one_line_message_keeps_the_laps_and_exits_130(tmp_
     _wait_for_laps(out, 5, process)
     process.send_signal(signal.SIGINT)
     _, err = process.communicate(timeout=60)
-    # (seen once in a fresh .ci/run: exit 2, not reproduced since; the message says why)
     assert process.returncode == 130, err[-3000:]
     assert "Traceback" not in err
     assert [line for line in err.splitlines() if line.startswith("flexilc:")] == [
@@ -186,6 +192,46 @@ def test_ctrl_c_stops_after_a_one_line_message_keeps_the_laps_and_exits_130(tmp_
     summary = json.loads((out / "summary.json").read_text())
     assert summary["stopped_reason"] == "interrupted" and summary["laps"] == done
     assert np.isfinite(summary["ear_last"])
+
+
+@pytest.mark.skipif(os.name != "posix", reason="SIGINT to a child process")
+def test_a_run_started_with_ctrl_c_ignored_ignores_it_while_writing_laps_too(tmp_path):
+    # nohup or a background job: SIGINT ignored from the start. It used to be caught while
+    # a lap was written (20-50 % of a lap), so a Ctrl-C stopped such a run or not by chance
+    out = tmp_path / "run"
+    process = _start(out, 3000, sigint=signal.SIG_IGN)
+    _wait_for_laps(out, 3, process)
+    for _ in range(40):  # over about two laps: most land while a lap is being written
+        process.send_signal(signal.SIGINT)
+        time.sleep(0.002)
+    seen = len(_laps(out))
+    _wait_for_laps(out, seen + 3, process)  # still flying (fails if it stopped)
+    process.kill()
+    process.communicate(timeout=60)
+    assert process.returncode == -signal.SIGKILL
+
+
+def test_ctrl_c_while_a_lap_is_written_is_held_until_it_is_whole_and_ignored_if_ignored():
+    from flexilc.results import _interrupt_deferred
+
+    before = signal.getsignal(signal.SIGINT)
+    try:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        reached = []
+        with pytest.raises(KeyboardInterrupt):
+            with _interrupt_deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.01)
+                reached.append(True)  # the block runs to its end before the interrupt
+        assert reached == [True]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        with _interrupt_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # and nothing raised
+    finally:
+        signal.signal(signal.SIGINT, before)
 
 
 def test_the_final_heading_window_is_kept_with_its_margin_and_reported(tmp_path, capsys):

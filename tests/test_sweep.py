@@ -559,7 +559,9 @@ def test_ctrl_c_stops_the_study_and_the_next_run_finishes_it(tmp_path, local_cli
     # its own process group, which gets the SIGINT as a terminal's Ctrl-C sends it: to the
     # command and to its worker processes
     process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, text=True, start_new_session=True)
+                               stderr=subprocess.PIPE, text=True, start_new_session=True,
+                               # Ctrl-C live in the child even if this runner ignores it
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 60
     while not list((out / "cases").glob("*/summary.json")):
         assert time.monotonic() < deadline and process.poll() is None

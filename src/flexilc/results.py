@@ -262,8 +262,14 @@ RUN_FILES = ("config.toml", "laps.csv", "trajectories.csv", "iterations.csv", "s
 @contextlib.contextmanager
 def _interrupt_deferred():
     """Ctrl-C held back until the block is done (on the main thread), so that a lap is
-    written whole: its CSV rows, its row in memory and its checkpoint."""
-    if threading.current_thread() is not threading.main_thread():
+    written whole: its CSV rows, its row in memory and its checkpoint.
+
+    A process started with SIGINT ignored (``nohup``, a background job of a
+    non-interactive shell) keeps ignoring it here too: catching it only while a lap is
+    written made a Ctrl-C stop such a run or not by chance (the write is ~20-50 % of a
+    lap)."""
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN):
         yield
         return
     caught = []

@@ -498,7 +498,9 @@ def _ctrl_c_as_flag():
     import threading
 
     stop: list[bool] = []
-    if threading.current_thread() is not threading.main_thread():
+    # a process started with SIGINT ignored (nohup, a background job) keeps ignoring it
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN):
         yield stop
         return
 
