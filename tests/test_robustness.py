@@ -181,3 +181,40 @@ def test_all_moderate_completes_when_learning_from_the_applied_set_point():
     kept = run_scenario(applied, "all", "moderate", 0, 100).row
     assert kept["laps_completed"] == 100 and kept["stopped_reason"] == "completed"
     assert kept["feedforward_drift"] < 0.5  # deg/lap; measured 0.09 (commanded: 0.71)
+
+
+def test_the_table_flies_the_feedback_only_baseline_when_the_config_says_so(tmp_path):
+    """run.method = 'feedback_only': the same worlds without learning (the feedforward never
+    moves: drift exactly 0), its noisy laps read through the lap filter (no failed update);
+    the learning in the same world moves it. It used to fly the learning whatever the
+    method said."""
+    baseline = run_robustness(load_config(None, CONTROLLER + ['run.method="feedback_only"']),
+                              tmp_path / "b", laps=3, seeds=1, scenarios=["noise"])
+    assert [r.row["stopped_reason"] for r in baseline] == ["completed"] * 3
+    assert all(r.row["feedforward_drift"] == 0.0 for r in baseline)
+    learning = run_scenario(load_config(None, CONTROLLER), "noise", "moderate", 0, 3)
+    assert learning.row["feedforward_drift"] > 0.1  # deg/lap (measured 0.8)
+    # the baseline's gain is the world's (here: continuous laps from lap 1's end), not learned
+    assert baseline[1].row["ear_gain_pct"] < 0.5 * learning.row["ear_gain_pct"]
+
+
+def test_the_table_refuses_fixed_time_before_any_work(tmp_path):
+    config = load_config(None, ['run.method="fixed_time"'])
+    with pytest.raises(ConfigurationError, match=r"fixed_time.*no \[disturbance\]"):
+        run_robustness(config, tmp_path / "out", laps=2, seeds=1)
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(ConfigurationError, match="fixed_time"):
+        run_scenario(config, "nominal", "moderate", 0, 2)  # not the learning, silently
+
+
+def test_flexilc_run_flies_the_baseline_in_a_noisy_world_through_the_lap_filter(tmp_path):
+    # FeedbackOnly read the noisy logged lap unfiltered: "path position is not increasing",
+    # the update failed and the run stopped after lap 1
+    out = tmp_path / "run"
+    assert main(["run", "--laps", "3", "--mode", "continuous", "--quiet", "--out", str(out),
+                 "--set", 'run.method="feedback_only"', "--set",
+                 "disturbance.noise_position_m=0.02", "--set", "disturbance.noise_speed_mps=0.05",
+                 "--set", "disturbance.noise_heading_deg=0.5", "--set",
+                 "ilc.lap_filter_hz=5"]) == 0
+    _, laps = _read(out / "laps.csv")
+    assert len(laps) == 3 and all(r["update_error"] == "" for r in laps)

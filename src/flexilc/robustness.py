@@ -152,6 +152,15 @@ def _feedforward_drift(feedforwards: list[np.ndarray]) -> float:
     return float(math.degrees(np.sqrt(np.mean(change**2))) / M)
 
 
+def _check_method(config: RunConfig) -> None:
+    """The table flies the learning or the feedback-only baseline, not fixed time."""
+    if config.method == "fixed_time":
+        raise ConfigurationError(
+            "flexilc robustness: run.method = 'fixed_time' flies its own time-domain lap loop, "
+            "which has no [disturbance]; use 'flexible_time' (the learning) or "
+            "'feedback_only' (the baseline: the same worlds without learning)")
+
+
 def run_scenario(config: RunConfig, scenario: str, level: str, seed: int,
                  laps: int) -> ScenarioRun:
     """Fly one scenario for ``laps`` laps in continuous operation.
@@ -171,6 +180,7 @@ def run_scenario(config: RunConfig, scenario: str, level: str, seed: int,
     -------
     ScenarioRun
     """
+    _check_method(config)
     disturbance = scenario_disturbance(scenario, level, seed)
     run_config = replace(config, laps=laps, mode="continuous", seed=seed,
                          disturbance=disturbance)
@@ -269,6 +279,7 @@ def run_robustness(config: RunConfig, out: str | Path, laps: int = 100, seeds: i
         another command's output, or a robustness table without ``overwrite`` (all before
         any scenario runs: :func:`~flexilc.outputs.prepare_out`).
     """
+    _check_method(config)
     if laps < 2:
         raise ConfigurationError(f"--laps must be at least 2, got {laps}")
     if seeds < 1:

@@ -86,8 +86,11 @@ def build_run(config: RunConfig) -> tuple[AWECase, object, object]:
     -------
     case : AWECase
     simulator : AWESimulator or DisturbedSimulator
-    ilc : FlexibleTimeILC, FilteredILC or TubeILC
-        A :class:`~flexilc.core.TubeILC` about the others when ``ilc.tube_radius_m`` > 0.
+    ilc : FlexibleTimeILC, FeedbackOnly, FilteredILC or TubeILC
+        :class:`~flexilc.core.FeedbackOnly` for ``run.method = 'feedback_only'``; a
+        :class:`~flexilc.core.FilteredILC` about it or the learning when
+        ``ilc.lap_filter_hz`` > 0; a :class:`~flexilc.core.TubeILC` about the learning when
+        ``ilc.tube_radius_m`` > 0.
     """
     # an empty numba cache: the update's kernels compile in a second process while this one
     # compiles the case's plant, feedback and lap kernels (the first update waits for both)
@@ -100,8 +103,12 @@ def build_run(config: RunConfig) -> tuple[AWECase, object, object]:
             "'feedback_only'")
     simulator = disturbed_simulator(case, config.disturbance, config.seed,
                                     logged_input=config.logged_input)
-    ilc = FilteredILC(case.ilc, config.lap_filter_hz) if config.lap_filter_hz > 0 else case.ilc
-    if config.tube_radius_m > 0:
+    # the baseline flies lap 1's reference: none of the learning's keys (the tube's among
+    # them) apply, but it reads its laps as the learning would, filtered first (a noisy
+    # logged lap cannot be put on the path grid unfiltered)
+    base = FeedbackOnly(case.ilc) if config.method == "feedback_only" else case.ilc
+    ilc = FilteredILC(base, config.lap_filter_hz) if config.lap_filter_hz > 0 else base
+    if config.tube_radius_m > 0:  # (load_config refuses it with the other methods)
         # from tube_start_lap on, the step is the tube solve (the LP's is its fallback)
         maps = awe_tube_maps(case, config.mode, config.params.objective, config.tube_intervals,
                              config.tube_corridor_m)
@@ -234,7 +241,8 @@ def fly_laps(case: AWECase, config: RunConfig, laps: int, on_lap=None, *, refere
         Laps kept in the result (default the last one; None keeps all).
     simulator, ilc : optional
         The closed loop flown and the updater, as :func:`build_run` gives them (default the
-        case's own: no disturbance, no lap filter). Not used by 'fixed_time'.
+        case's own: no disturbance, no lap filter, and for 'feedback_only' a
+        :class:`~flexilc.core.FeedbackOnly` about the case's ILC). Not used by 'fixed_time'.
 
     Returns
     -------
@@ -251,8 +259,8 @@ def fly_laps(case: AWECase, config: RunConfig, laps: int, on_lap=None, *, refere
                                    config.mode, on_lap, keep_laps=keep_laps,
                                    on_update_error=config.on_update_error)
     simulator = case.simulator if simulator is None else simulator
-    ilc = case.ilc if ilc is None else ilc
-    updater = FeedbackOnly(ilc) if config.method == "feedback_only" else ilc
-    return run_laps(simulator, updater, reference, case.initial_state, laps,
+    if ilc is None:
+        ilc = FeedbackOnly(case.ilc) if config.method == "feedback_only" else case.ilc
+    return run_laps(simulator, ilc, reference, case.initial_state, laps,
                     config.mode, on_lap, first_lap=first_lap, start=start, keep_laps=keep_laps,
                     on_update_error=config.on_update_error)
