@@ -50,7 +50,7 @@ from .core import (
 from .outputs import json_text, make_writable
 
 __all__ = ["LapRow", "lap_rows", "write_results", "summarize", "RunWriter", "LAPS_COLUMNS",
-           "update_error_text",
+           "update_error_text", "restore_checkpoint",
            "TRAJECTORY_COLUMNS", "ITERATION_COLUMNS", "CHECKPOINT", "RUN_FILES"]
 
 LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear",
@@ -357,6 +357,44 @@ def _truncate_numeric(path: Path, last_lap: int) -> None:
     _atomic_write(path, "\n".join([header, *kept]) + "\n")
 
 
+def restore_checkpoint(case: AWECase, state: dict) -> tuple[Reference, LapStart]:
+    """The next lap's reference and start from a checkpoint's arrays, with the step rule,
+    the end weight and the LP's basis of ``case.ilc`` set as they were (what
+    :meth:`RunWriter.resume` does after reading ``checkpoint.npz``).
+
+    Parameters
+    ----------
+    case : AWECase
+        The case built from the run's configuration.
+    state : dict of str to ndarray
+        The arrays of ``checkpoint.npz``.
+
+    Returns
+    -------
+    reference : Reference
+    start : LapStart
+    """
+    path = SplinePath(state["path_points"], drift=state["path_drift"])
+    feedforward = Feedforward(state["ff_values"], float(state["ff_s0"]),
+                              float(state["ff_ds"]), str(state["ff_interpolation"]))
+    lead = ((state["lead_state"], state["lead_input"]) if state["lead_state"].size
+            else None)
+    start = LapStart(state["start_state"], float(state["start_s_guess"]), lead)
+    if "step_scale" in state:  # the step rule goes on where it was (docs/learning.md)
+        step = case.ilc.step
+        step.scale = float(state["step_scale"])
+        if "step_reference_weight" in state:  # a proximal region's h_ref
+            h_ref = float(state["step_reference_weight"])
+            step.reference_weight = None if math.isnan(h_ref) else h_ref
+        step.record(float(state["step_nominal_objective"]),
+                    float(state["step_predicted_objective"]), state["predicted_state"])
+    if "end_weight" in state and state["end_weight"].size:
+        case.ilc.end_weight = np.array(state["end_weight"], dtype=float)
+    # without a basis (a checkpoint written before it was kept): the next LP starts cold
+    case.ilc.lp.restore_warm_start(state)
+    return Reference(path, feedforward), start
+
+
 class RunWriter:
     """Streams a run to its folder: each lap is written as soon as it is flown.
 
@@ -567,25 +605,8 @@ class RunWriter:
         self.rows = rows
         self._previous_predicted = (state["predicted_state"],
                                     float(state["predicted_objective"]))
-        path = SplinePath(state["path_points"], drift=state["path_drift"])
-        feedforward = Feedforward(state["ff_values"], float(state["ff_s0"]),
-                                  float(state["ff_ds"]), str(state["ff_interpolation"]))
-        lead = ((state["lead_state"], state["lead_input"]) if state["lead_state"].size
-                else None)
-        start = LapStart(state["start_state"], float(state["start_s_guess"]), lead)
-        if "step_scale" in state:  # the step rule goes on where it was (docs/learning.md)
-            step = self.case.ilc.step
-            step.scale = float(state["step_scale"])
-            if "step_reference_weight" in state:  # a proximal region's h_ref
-                h_ref = float(state["step_reference_weight"])
-                step.reference_weight = None if math.isnan(h_ref) else h_ref
-            step.record(float(state["step_nominal_objective"]),
-                        float(state["step_predicted_objective"]), state["predicted_state"])
-        if "end_weight" in state and state["end_weight"].size:
-            self.case.ilc.end_weight = np.array(state["end_weight"], dtype=float)
-        # without a basis (a checkpoint written before it was kept): the next LP starts cold
-        self.case.ilc.lp.restore_warm_start(state)
-        return done, Reference(path, feedforward), start
+        reference, start = restore_checkpoint(self.case, state)
+        return done, reference, start
 
     def finish(self, result: RunResult) -> dict:
         """Write ``summary.json`` (atomically) from every row written or resumed.

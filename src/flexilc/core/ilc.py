@@ -44,13 +44,14 @@ from .inner_iteration import (
     received_input,
     stage_points,
 )
-from .kernels import regrid_on_normals
+from .kernels import interpolate_rows, interpolation_indices, regrid_on_normals
 from .lap import LapRecord, interpolate, interpolation_weights
 from .lifting import adjoint_functionals, propagate
 from .objectives import LapObjective
 from .paths import Path
 from .plant import Plant
 from .reference import FEEDFORWARD_INTERPOLATIONS, Feedforward, Reference, path_through_prediction
+from .respacing import respaced_nodes, respacing_anchors
 from .simulate import FeedbackLaw, feedback_jacobians
 from .step_rule import StepController, TrustRegion
 from .warmup import UpdateWarmUp
@@ -183,6 +184,16 @@ class ILCSettings:
         where the node row binds along the track although the lap passes through the box
         (docs/robustness.md, "What the LP sees of the better lap"). Only the condensed LP
         (no node rows, ``lp_method`` not 'sparse').
+    path_respacing_ratio : float
+        How unevenly the next reference's grid may be spread before its nodes are moved
+        along the path (:mod:`flexilc.core.respacing`): when a path step's share of its
+        segment (between s = 0, s = 1 and the constraints' nodes, which stay) is more than
+        this factor off the nominal path's share, the nodes are moved so that every step is
+        within its square root, and the states and inputs interpolated to them
+        (:attr:`ILCUpdate.respaced`). Default 3: re-gridding on normals lets the grid creep
+        along the path over many laps, and the default AWE run folded at lap 1533 (a step
+        7x too short; first above 3 at lap 1169, docs/long_runs.md). 0: never (the grid
+        as the re-gridding leaves it). Not used with ``path_parameterization='predicted'``.
     """
 
     ds: float = 0.005
@@ -199,6 +210,7 @@ class ILCSettings:
     model_saturation: str = "two_sided"
     model_saturation_tol: float = 0.05
     waypoint_rows: str = "node"
+    path_respacing_ratio: float = 3.0
 
     def __post_init__(self) -> None:
         if not self.ds > 0:
@@ -261,6 +273,11 @@ class ILCSettings:
         if self.waypoint_rows not in WAYPOINT_ROWS:
             raise ConfigurationError(f"waypoint_rows must be one of {WAYPOINT_ROWS}, got "
                                      f"{self.waypoint_rows!r}")
+        ratio = self.path_respacing_ratio
+        if isinstance(ratio, bool) or not isinstance(ratio, (int, float)) or not (
+                ratio == 0 or (math.isfinite(ratio) and ratio > 1)):
+            raise ConfigurationError(f"path_respacing_ratio must be 0 (off) or a finite "
+                                     f"factor > 1, got {ratio!r}")
         if self.waypoint_rows == "closest_pass" and self.lp_method == "sparse":
             raise ConfigurationError("waypoint_rows='closest_pass' needs the condensed LP: "
                                      "lp_method 'adjoint' or 'full', got 'sparse'")
@@ -341,6 +358,10 @@ class ILCUpdate:
     tube : TubeStep or None
         What a :class:`~flexilc.core.TubeILC` did in this update (None without one, or
         before its start lap).
+    respaced : bool
+        True when the next reference's nodes were moved along the path because its grid
+        had become uneven (``settings.path_respacing_ratio``); ``state_predicted`` and the
+        next feedforward are then on the moved nodes.
     """
 
     reference: Reference
@@ -364,6 +385,7 @@ class ILCUpdate:
     du_weight: NDArray[np.float64] | None = None
     inner: InnerResult | None = None
     tube: Any = None
+    respaced: bool = False
 
     @property
     def total_ms(self) -> float:
@@ -548,6 +570,10 @@ class FlexibleTimeILC:
                 f"(this problem has {self.lp.n_node_rows}: a corridor, node constraints or an "
                 "input rate)")
         self._row_shift: NDArray[np.float64] | None = None  # this update's row_shift
+        # the nodes respacing keeps (s = 0, 1, the constraints'), and the nominal path's step
+        # lengths it measures the grid against (for the nominal path they were taken from)
+        self._anchors = respacing_anchors(problem.constraints, N)
+        self._nominal_lengths: tuple[Path, NDArray[np.float64]] | None = None
         self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
         self.end_weight: NDArray[np.float64] | None = None
         self.qp_fallbacks = 0  # proximal solves HiGHS failed, taken as box steps instead
@@ -853,6 +879,13 @@ class FlexibleTimeILC:
         lap_time("lp_total")
         timings["lp_total"] -= regrid_s * 1e3
         timings["lp_build"] = timings["lp_total"] - lp.solve_ms
+        respaced = False
+        if settings.path_respacing_ratio and parameterization != "predicted":
+            phi = respaced_nodes(predicted[:, pos], self._nominal_step_lengths(),
+                                 self._anchors, settings.path_respacing_ratio)
+            if phi is not None:
+                predicted, u_next, free = self._respace(phi, predicted, u_next, free)
+                respaced = True
         path_next = path_through_prediction(predicted[:, list(plant.position_indices)])
         if free is not None:
             predicted = predicted + free
@@ -883,7 +916,7 @@ class FlexibleTimeILC:
             du_limit=du_limit if limit is None else np.asarray(limit, dtype=float),
             start_effect=start_effect,
             end_value=0.0 if end_weight is None else float(end_weight @ lp.dx[-1]),
-            end_weight=end_weight, du_weight=weight, inner=inner,
+            end_weight=end_weight, du_weight=weight, inner=inner, respaced=respaced,
         )
 
     def _inner(self, lap, path, x_nodes, x_steps, u_steps, first, dx0, objective,
@@ -955,6 +988,27 @@ class FlexibleTimeILC:
                                 distance, tolerance, self.problem.objective.sense, start,
                                 settings.linearization, flown_inputs, lap_inputs,
                                 self.actuator, self._one_sided_tolerance(self.actuator))
+
+    def _nominal_step_lengths(self) -> NDArray[np.float64]:
+        """The nominal path's step lengths between the grid nodes (cached per path)."""
+        path = self.nominal_path
+        if self._nominal_lengths is None or self._nominal_lengths[0] is not path:
+            points = path.evaluate(self.s_nodes)
+            self._nominal_lengths = (path, np.linalg.norm(np.diff(points, axis=0), axis=1))
+        return self._nominal_lengths[1]
+
+    def _respace(self, phi: NDArray, predicted: NDArray, u_next: NDArray,
+                 free: NDArray | None) -> tuple[NDArray, NDArray, NDArray | None]:
+        """The prediction moved to the nodes ``phi`` (:func:`respaced_nodes`): states
+        interpolated linearly between the nodes (as the re-gridding on normals does), the
+        inputs between the step middles, and the start's free response (closed loop) with
+        the states."""
+        i, w = interpolation_indices(self.s_nodes, phi)[1:]
+        on_nodes = interpolate_rows(np.ascontiguousarray(predicted), i, w)
+        moved_free = None if free is None else interpolate_rows(np.ascontiguousarray(free),
+                                                                i, w)
+        i, w = interpolation_indices(self.s_steps, 0.5 * (phi[1:] + phi[:-1]))[1:]
+        return on_nodes, interpolate_rows(np.ascontiguousarray(u_next), i, w), moved_free
 
     def _one_sided_tolerance(self, actuator: ActuatorLimits | None) -> float | None:
         """``model_saturation_tol`` when the update models ``actuator``'s saturation

@@ -1,0 +1,133 @@
+"""A default run goes on lap after lap: the path grid is respaced before it folds.
+
+The default discrete AWE run used to stop at lap 1533 (every prediction folded on the
+reference path's normals): re-gridding on normals let the grid creep along the path until a
+path step at s = 0.925 was 0.11 m between steps of 0.6-0.8 m, and the spline through those
+points bent into a 0.37 m hook (docs/long_runs.md). ``tests/data/awe_lap1500_checkpoint.npz``
+is that run's checkpoint after lap 1500 (written by ``flexilc run --laps 1500``, before the
+fix), so these tests fly 40 laps from there instead of 1533 from the start.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flexilc.cases.awe import AWEParameters, build_awe_case, lap_metrics
+from flexilc.config import load_config
+from flexilc.core import ConfigurationError, ILCSettings, run_laps, waypoint_box
+from flexilc.core.respacing import respaced_nodes, respacing_anchors, spacing_ratios
+from flexilc.results import restore_checkpoint
+
+CHECKPOINT = Path(__file__).parent / "data" / "awe_lap1500_checkpoint.npz"
+
+
+def _resumed(settings: ILCSettings):
+    """The default case with the lap-1500 checkpoint restored, as ``--resume`` does."""
+    case = build_awe_case(AWEParameters(), settings=settings)
+    with np.load(CHECKPOINT) as data:
+        state = {key: data[key] for key in data.files}
+    assert int(state["lap"]) == 1500
+    reference, start = restore_checkpoint(case, state)
+    case.ilc.nominal_path = case.path
+    return case, reference, start
+
+
+def _fly(case, reference, start, laps):
+    return run_laps(case.simulator, case.ilc, reference, case.initial_state, laps,
+                    first_lap=1501, start=start)
+
+
+def _nominal_lengths(case, n):
+    p = case.path.evaluate(np.arange(n + 1) / n)
+    return np.linalg.norm(np.diff(p, axis=0), axis=1)
+
+
+def test_without_respacing_the_run_stops_at_lap_1533():
+    """The defect as the 3000-lap run met it: resumed at lap 1500, lap 1533's update folds at
+    every input-change limit (so the test below can fail)."""
+    case, reference, start = _resumed(ILCSettings(path_respacing_ratio=0.0))
+    result = _fly(case, reference, start, 40)
+    assert result.n_laps == 33
+    assert "folds back" in str(result.error)
+
+
+def test_respacing_flies_on_past_lap_1533():
+    """With the default respacing the same laps fly on: every update succeeds, the first one
+    respaces (the grid at s = 0.925 is already 4x too fine at lap 1500), every next
+    reference's steps stay within the trigger of the nominal's spacing, and the EAR is the
+    run's (18.48 at lap 1500; within 0.5 %: the respaced laps re-fly a relabelled feedforward)."""
+    settings = ILCSettings()
+    assert settings.path_respacing_ratio == 3.0
+    case, reference, start = _resumed(settings)
+    n = settings.n_steps
+    nominal = _nominal_lengths(case, n)
+    anchors = respacing_anchors(case.ilc.problem.constraints, n)
+    before = spacing_ratios(reference.path.evaluate(np.arange(n + 1) / n), nominal, anchors)
+    assert before.min() < 1 / 4  # the creep the checkpoint holds
+    laps = []
+    result = run_laps(case.simulator, case.ilc, reference, case.initial_state, 40,
+                      first_lap=1501, start=start, on_lap=laps.append)
+    assert result.completed and result.n_laps == 40
+    assert all(lap.update is not None for lap in laps)
+    assert laps[0].update.respaced
+    for lap in laps:
+        ratios = spacing_ratios(lap.update.state_predicted[:, :2], nominal, anchors)
+        assert np.all(np.abs(np.log(ratios)) <= math.log(3.0) + 1e-9)
+        # the waypoint nodes keep their boxes (0.25 m, the LP's 0.01 m margin)
+        path = lap.update.reference.path
+        for s, centre in zip(case.params.waypoints, case.waypoint_centers, strict=True):
+            assert np.all(np.abs(path.evaluate(s) - centre) <= 0.25)
+    ears = np.array([lap_metrics(case, lap).ear for lap in laps])
+    assert np.all(np.abs(ears / 18.4761 - 1) < 0.005), ears
+
+
+def test_respaced_nodes_against_an_independent_polyline():
+    """A straight segment whose third step is 5x too short: the nodes move along the line so
+    that every step is within sqrt(3) of the nominal share, the anchors stay, the
+    segment keeps its length; a grid within the trigger is left alone (None)."""
+    n = 8
+    nominal = np.ones(n)
+    x = np.concatenate([[0.0], np.cumsum([1, 1, 0.2, 1, 1, 1, 1, 1.0])])
+    positions = np.stack([x, np.zeros(n + 1)], axis=1)
+    anchors = np.array([0, 4, 8])
+    phi = respaced_nodes(positions, nominal, anchors, 3.0)
+    assert phi is not None
+    assert phi[0] == 0 and phi[4] == pytest.approx(0.5, abs=1e-15) and phi[8] == 1.0
+    assert np.all(np.diff(phi) > 0)
+    # the new nodes on the polyline, by np.interp of the old grid (independent of the code)
+    new_x = np.interp(phi * n, np.arange(n + 1), x)
+    steps = np.diff(new_x)
+    first = steps[:4] / steps[:4].sum() / 0.25
+    assert first.min() == pytest.approx(1 / math.sqrt(3), rel=1e-9)
+    assert steps[:4].sum() == pytest.approx(3.2) and steps[4:].sum() == pytest.approx(4.0)
+    np.testing.assert_allclose(steps[4:], 1.0)  # the second segment was already even
+    assert respaced_nodes(positions, nominal, anchors, 6.0) is None  # 0.2/0.8 vs 1/4: 3.25
+
+
+def test_respacing_anchors_are_the_constraints_nodes():
+    boxes = [waypoint_box(s, [0.0, 0.0], 0.25, [0, 1]) for s in (0.25, 0.5, 0.755)]
+
+    class Ranged:
+        s_range = (0.1, 0.9)
+
+    anchors = respacing_anchors([*boxes, Ranged()], 200)
+    assert anchors.tolist() == [0, 20, 50, 100, 151, 180, 200]
+
+
+@pytest.mark.parametrize("value", [1.0, 0.5, -1.0, math.inf, math.nan, "3"])
+def test_bad_respacing_ratio_is_refused(value):
+    with pytest.raises(ConfigurationError, match="path_respacing_ratio"):
+        ILCSettings(path_respacing_ratio=value)
+
+
+def test_respacing_ratio_config_key(tmp_path):
+    config = tmp_path / "c.toml"
+    config.write_text("[ilc]\npath_respacing_ratio = 0\n")
+    assert load_config(config).ilc.path_respacing_ratio == 0.0
+    assert load_config(None).ilc.path_respacing_ratio == 3.0
+    assert dataclasses.fields(ILCSettings)[-1].name == "path_respacing_ratio"
