@@ -19,8 +19,15 @@ import pytest
 
 from flexilc.cases.awe import AWEParameters, build_awe_case, lap_metrics
 from flexilc.config import load_config
-from flexilc.core import ConfigurationError, ILCSettings, run_laps, waypoint_box
-from flexilc.core.respacing import respaced_nodes, respacing_anchors, spacing_ratios
+from flexilc.core import (
+    ConfigurationError,
+    ILCSettings,
+    respaced_nodes,
+    respacing_anchors,
+    run_laps,
+    spacing_ratios,
+    waypoint_box,
+)
 from flexilc.results import restore_checkpoint
 
 CHECKPOINT = Path(__file__).parent / "data" / "awe_lap1500_checkpoint.npz"
@@ -82,7 +89,11 @@ def test_respacing_flies_on_past_lap_1533():
         path = lap.update.reference.path
         for s, centre in zip(case.params.waypoints, case.waypoint_centers, strict=True):
             assert np.all(np.abs(path.evaluate(s) - centre) <= 0.25)
-    ears = np.array([lap_metrics(case, lap).ear for lap in laps])
+    metrics = [lap_metrics(case, lap) for lap in laps]
+    # laps.csv's path_respaced: the first update respaced, and not every one does
+    assert metrics[0].path_respaced == 1
+    assert {m.path_respaced for m in metrics} == {0, 1}
+    ears = np.array([m.ear for m in metrics])
     assert np.all(np.abs(ears / 18.4761 - 1) < 0.005), ears
 
 

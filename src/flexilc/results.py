@@ -6,7 +6,7 @@ are fixed; columns are only ever added at the end).
   predicted_performance_index, max_path_distance_m, prediction_error_m,
   prediction_error_waypoint_m, performance_index_prediction_error, final_heading_inside,
   du_limit_deg, step_ratio, parameterization, fold_halvings, max_box_scale, update_error,
-  tube_update, tube_status.
+  tube_update, tube_status, path_respaced.
 * ``trajectories.csv`` -- every integration step: lap, t_s, s, rx_m, ry_m, v_mps, psi_rad, u_rad.
 * ``iterations.csv`` -- the feedforward and reference path each lap used: lap, s, u_ff_rad,
   path_x_m, path_y_m.
@@ -60,7 +60,7 @@ LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear
                 "performance_index_prediction_error", "final_heading_inside", "box_slack_m",
                 "max_turn_rate_rad_s", "max_nominal_offset_m", "du_limit_deg", "step_ratio",
                 "parameterization", "fold_halvings", "max_box_scale", "update_error",
-                "tube_update", "tube_status")
+                "tube_update", "tube_status", "path_respaced")
 TRAJECTORY_COLUMNS = ("lap", "t_s", "s", "rx_m", "ry_m", "v_mps", "psi_rad", "u_rad")
 ITERATION_COLUMNS = ("lap", "s", "u_ff_rad", "path_x_m", "path_y_m")
 _V = 2  # the speed v in the AWE state [r_x, r_y, v, psi]
@@ -213,6 +213,8 @@ def summarize(rows: list[LapRow], result: RunResult, config: RunConfig) -> dict:
         "updates_failed": sum(r.lp_status == "not solved" for r in rows),
         # the tube-OCP update (ilc.tube_radius_m): laps whose next reference was its solve
         "tube_updates": sum(r.tube_update for r in rows),
+        # laps whose update respaced the next reference's grid (ilc.path_respacing_ratio)
+        "path_respacings": sum(r.path_respaced for r in rows),
     }
 
 

@@ -93,6 +93,7 @@ from .projection import (
     track_path_positions,
 )
 from .reference import Feedforward, Reference, path_through_prediction
+from .respacing import respaced_nodes, respacing_anchors, spacing_ratios
 from .simulate import (
     ClosedLoopSimulator,
     CompiledFeedback,
@@ -159,4 +160,5 @@ __all__ = [
     "proximal_reference_weight", "InnerResult", "inner_iterations", "path_rollout",
     "NodeBand", "phase_intervals", "TubeFailure", "TubeILC", "TubeMaps", "TubeSettings",
     "TubeStep", "closest_pass_times", "polyline_offset", "shifted_boxes", "trim_to_lap_end",
+    "respaced_nodes", "respacing_anchors", "spacing_ratios",
 ]

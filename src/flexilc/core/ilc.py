@@ -192,7 +192,7 @@ class ILCSettings:
         within its square root, and the states and inputs interpolated to them
         (:attr:`ILCUpdate.respaced`). Default 3: re-gridding on normals lets the grid creep
         along the path over many laps, and the default AWE run folded at lap 1533 (a step
-        7x too short; first above 3 at lap 1169, docs/long_runs.md). 0: never (the grid
+        7x too short; first above 3 at lap 1079, docs/long_runs.md). 0: never (the grid
         as the re-gridding leaves it). Not used with ``path_parameterization='predicted'``.
     """
 

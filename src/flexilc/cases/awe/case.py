@@ -406,6 +406,9 @@ class LapMetrics:
         1 when the next lap's reference is the tube solve's (``ilc.tube_radius_m``,
         :class:`~flexilc.core.TubeILC`), 0 when it is the LP's (before ``tube_start_lap``,
         without the tube, or the tube's fallback).
+    path_respaced : int
+        1 when the update moved the next reference's nodes along the path because its grid
+        had become uneven (``ilc.path_respacing_ratio``, :attr:`ILCUpdate.respaced`), else 0.
     """
 
     lap: int
@@ -430,6 +433,7 @@ class LapMetrics:
     fold_halvings: int = 0
     max_box_scale: float = math.nan
     tube_update: int = 0
+    path_respaced: int = 0
 
 
 def check_speed_floor(params: AWEParameters,
@@ -567,6 +571,7 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
         fold_halvings=upd.fold_halvings if upd else 0,
         max_box_scale=max(p.box_scale for p in passes),
         tube_update=int(bool(upd is not None and upd.tube is not None and upd.tube.used)),
+        path_respaced=int(bool(upd is not None and upd.respaced)),
     )
 
 
