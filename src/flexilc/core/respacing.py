@@ -8,9 +8,9 @@ moved path are not the old ones), and the linear LP moves the path by its full i
 limit every lap, also once the learning has converged. Over a long run the grid therefore
 creeps along the path. Measured on the default AWE case (discrete, 2026-12-15,
 docs/long_runs.md): the path step at s = 0.925 shrank from 0.77 m at lap 1 to 0.30 m at
-lap 1000 and 0.11 m at lap 1533, between steps of 0.6-0.8 m; the uniform-parameter cubic
-spline through those points then bent into a 0.37 m hook on a path that is straight there
-(radius 50-500 m), and every prediction folded on its normals.
+lap 1000 and 0.11 m at lap 1533, with steps of 0.6-0.8 m five nodes either side; the
+uniform-parameter cubic spline through those points then bent into a 0.37 m hook on a path
+that is straight there (radius 50-500 m), and every prediction folded on its normals.
 
 :func:`respaced_nodes` measures each path step against the nominal path's own spacing,
 segment by segment between fixed nodes (:func:`respacing_anchors`: s = 0, s = 1 and the
