@@ -142,3 +142,39 @@ def test_respacing_ratio_config_key(tmp_path):
     assert load_config(config).ilc.path_respacing_ratio == 0.0
     assert load_config(None).ilc.path_respacing_ratio == 3.0
     assert dataclasses.fields(ILCSettings)[-1].name == "path_respacing_ratio"
+
+
+def test_respaced_update_is_the_prediction_moved_along_the_path():
+    """One update from the checkpoint's lap, respaced and not: the same LP step; the respaced
+    states are the unrespaced ones interpolated (np.interp, per column) at the moved nodes, its
+    feedforward the unrespaced one at the moved step middles, and the anchors (s = 0, the
+    waypoints, s = 1) have not moved."""
+    updates, phis = [], []
+    for ratio in (0.0, 3.0):
+        case, reference, start = _resumed(ILCSettings(path_respacing_ratio=ratio))
+        lap = case.simulator.simulate_lap(start.state, reference, start.s_guess, start.lead_in)
+        updates.append(case.ilc.update(lap, reference, case.initial_state))
+        n = case.ilc.settings.n_steps
+        phis.append(respaced_nodes(updates[-1].state_predicted[:, :2], _nominal_lengths(case, n),
+                                   respacing_anchors(case.ilc.problem.constraints, n), 3.0))
+    plain, respaced = updates
+    assert not plain.respaced and respaced.respaced
+    np.testing.assert_array_equal(plain.lp.du, respaced.lp.du)
+    phi = phis[0]  # where the plain prediction's nodes should move
+    assert phis[1] is None  # the respaced prediction is within the trigger
+    s = np.arange(n + 1) / n
+    for a in (0, 50, 100, 150, 200):
+        assert phi[a] == pytest.approx(s[a], abs=1e-12)
+    moved = np.column_stack([np.interp(phi, s, col) for col in plain.state_predicted.T])
+    np.testing.assert_allclose(respaced.state_predicted, moved, rtol=0, atol=1e-12)
+    middles = (np.arange(n) + 0.5) / n
+    u_plain = plain.reference.feedforward.values[:, 0]
+    query = 0.5 * (phi[1:] + phi[:-1])
+    u_moved = np.interp(query, middles, u_plain)
+    # past the end middles the end segments are extended, as the re-gridding on normals does
+    for end, (i, j) in ((query < middles[0], (0, 1)), (query > middles[-1], (-2, -1))):
+        slope = (u_plain[j] - u_plain[i]) / (middles[j] - middles[i])
+        u_moved[end] = u_plain[i] + slope * (query[end] - middles[i])
+    np.testing.assert_allclose(respaced.reference.feedforward.values[:, 0], u_moved, rtol=0,
+                               atol=1e-12)
+    assert np.max(np.abs(phi - s)) * n > 1  # some node moved by more than a grid step

@@ -1000,9 +1000,9 @@ class FlexibleTimeILC:
     def _respace(self, phi: NDArray, predicted: NDArray, u_next: NDArray,
                  free: NDArray | None) -> tuple[NDArray, NDArray, NDArray | None]:
         """The prediction moved to the nodes ``phi`` (:func:`respaced_nodes`): states
-        interpolated linearly between the nodes (as the re-gridding on normals does), the
-        inputs between the step middles, and the start's free response (closed loop) with
-        the states."""
+        interpolated linearly between the nodes, the inputs between the step middles (the
+        end segments extended past the first and last middle), as the re-gridding on normals
+        does, and the start's free response (closed loop) with the states."""
         i, w = interpolation_indices(self.s_nodes, phi)[1:]
         on_nodes = interpolate_rows(np.ascontiguousarray(predicted), i, w)
         moved_free = None if free is None else interpolate_rows(np.ascontiguousarray(free),
