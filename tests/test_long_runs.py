@@ -10,7 +10,9 @@ fix), so these tests fly 40 laps from there instead of 1533 from the start.
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import json
 import math
 from pathlib import Path
 
@@ -28,7 +30,8 @@ from flexilc.core import (
     spacing_ratios,
     waypoint_box,
 )
-from flexilc.results import restore_checkpoint
+from flexilc.results import LAPS_COLUMNS, restore_checkpoint
+from flexilc.runner import run_to_folder
 
 CHECKPOINT = Path(__file__).parent / "data" / "awe_lap1500_checkpoint.npz"
 
@@ -178,3 +181,15 @@ def test_respaced_update_is_the_prediction_moved_along_the_path():
     np.testing.assert_allclose(respaced.reference.feedforward.values[:, 0], u_moved, rtol=0,
                                atol=1e-12)
     assert np.max(np.abs(phi - s)) * n > 1  # some node moved by more than a grid step
+
+
+def test_laps_csv_and_summary_record_the_respacing(tmp_path):
+    """laps.csv's path_respaced is the last column (appended) and summary.json counts it; a
+    short default run respaces nothing (the first respacing is at lap 1079)."""
+    assert LAPS_COLUMNS[-1] == "path_respaced"
+    config = load_config(None, laps=3)
+    run_to_folder(config, tmp_path / "run")
+    with open(tmp_path / "run" / "laps.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert [r["path_respaced"] for r in rows] == ["0", "0", "0"]
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["path_respacings"] == 0

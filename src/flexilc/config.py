@@ -34,6 +34,8 @@ Sections and keys (defaults: Table I of the paper and docs/model.md)::
               through its saturation), model_saturation_tol (fraction of the saturation)
     [ilc] waypoint_rows ('node' | 'closest_pass'): where the LP holds a lap in a waypoint
               box (at the grid node s_w, or at the lap's closest pass between its neighbours)
+    [ilc] path_respacing_ratio (default 3; 0 = off): how unevenly the learned path's grid
+              may be spread before its nodes are moved along the path (docs/long_runs.md)
     [ilc] tube_radius_m (0 = off), tube_start_lap, tube_corridor_m (0 = off),
               tube_max_solve_s, tube_correct, tube_centre_on_miss, tube_intervals: the
               tube-OCP update from tube_start_lap on (flexilc.core.TubeILC; needs casadi)
