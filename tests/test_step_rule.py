@@ -266,9 +266,12 @@ def test_a_fold_halves_the_step_and_an_unrecoverable_fold_fails_the_update(monke
 
 def test_a_forced_fold_no_longer_ends_a_run(tmp_path):
     # du 4 deg over 70 laps folded at lap 59 and ended the run (issue 10); measured now:
-    # lap 59's update halves its step once (du 2 deg), and all 70 laps are flown, each box kept
+    # lap 59's update halves its step once (du 2 deg), and all 70 laps are flown, each box kept.
+    # Without the grid's respacing: with it (from lap 53) lap 59 no longer folds
+    # (docs/long_runs.md), and the fold is what this test needs
     out = tmp_path / "run"
-    done = subprocess.run(FLEXILC + ["run", "--set", "ilc.du_lim_deg=4", "--laps", "70",
+    done = subprocess.run(FLEXILC + ["run", "--set", "ilc.du_lim_deg=4", "--set",
+                                     "ilc.path_respacing_ratio=0", "--laps", "70",
                                      "--out", str(out), "--quiet"], capture_output=True,
                           text=True)
     assert done.returncode == 0, done.stderr
