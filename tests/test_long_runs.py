@@ -69,8 +69,8 @@ def test_without_respacing_the_run_stops_at_lap_1533():
 def test_respacing_flies_on_past_lap_1533():
     """With the default respacing the same laps fly on: every update succeeds, the first one
     respaces (the grid at s = 0.925 is already 4x too fine at lap 1500), every next
-    reference's steps stay within the trigger of the nominal's spacing, and the EAR is the
-    run's (18.48 at lap 1500; within 0.5 %: the respaced laps re-fly a relabelled feedforward)."""
+    reference's steps stay within the trigger of the nominal's spacing, every waypoint node
+    stays in its box, and the EAR holds the run's 18.48 of lap 1500."""
     settings = ILCSettings()
     assert settings.path_respacing_ratio == 3.0
     case, reference, start = _resumed(settings)
@@ -97,7 +97,9 @@ def test_respacing_flies_on_past_lap_1533():
     assert metrics[0].path_respaced == 1
     assert {m.path_respaced for m in metrics} == {0, 1}
     ears = np.array([m.ear for m in metrics])
-    assert np.all(np.abs(ears / 18.4761 - 1) < 0.005), ears
+    # lap 1500 flew 18.4761; the respaced laps keep it (measured 18.474-18.514): none loses
+    # more than 0.1 % (the lap-to-lap wobble of the converged run is ~0.01 %)
+    assert np.all(ears >= 0.999 * 18.4761) and np.all(ears <= 1.005 * 18.4761), ears
 
 
 def test_respaced_nodes_against_an_independent_polyline():
