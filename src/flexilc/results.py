@@ -6,7 +6,7 @@ are fixed; columns are only ever added at the end).
   predicted_performance_index, max_path_distance_m, prediction_error_m,
   prediction_error_waypoint_m, performance_index_prediction_error, final_heading_inside,
   du_limit_deg, step_ratio, parameterization, fold_halvings, max_box_scale, update_error,
-  tube_update, tube_status.
+  tube_update, tube_status, path_respaced.
 * ``trajectories.csv`` -- every integration step: lap, t_s, s, rx_m, ry_m, v_mps, psi_rad, u_rad.
 * ``iterations.csv`` -- the feedforward and reference path each lap used: lap, s, u_ff_rad,
   path_x_m, path_y_m.
@@ -50,7 +50,7 @@ from .core import (
 from .outputs import json_text, make_writable
 
 __all__ = ["LapRow", "lap_rows", "write_results", "summarize", "RunWriter", "LAPS_COLUMNS",
-           "update_error_text",
+           "update_error_text", "restore_checkpoint",
            "TRAJECTORY_COLUMNS", "ITERATION_COLUMNS", "CHECKPOINT", "RUN_FILES"]
 
 LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear",
@@ -60,7 +60,7 @@ LAPS_COLUMNS = ("lap", "lap_time_s", "mean_speed_mps", "performance_index", "ear
                 "performance_index_prediction_error", "final_heading_inside", "box_slack_m",
                 "max_turn_rate_rad_s", "max_nominal_offset_m", "du_limit_deg", "step_ratio",
                 "parameterization", "fold_halvings", "max_box_scale", "update_error",
-                "tube_update", "tube_status")
+                "tube_update", "tube_status", "path_respaced")
 TRAJECTORY_COLUMNS = ("lap", "t_s", "s", "rx_m", "ry_m", "v_mps", "psi_rad", "u_rad")
 ITERATION_COLUMNS = ("lap", "s", "u_ff_rad", "path_x_m", "path_y_m")
 _V = 2  # the speed v in the AWE state [r_x, r_y, v, psi]
@@ -213,6 +213,8 @@ def summarize(rows: list[LapRow], result: RunResult, config: RunConfig) -> dict:
         "updates_failed": sum(r.lp_status == "not solved" for r in rows),
         # the tube-OCP update (ilc.tube_radius_m): laps whose next reference was its solve
         "tube_updates": sum(r.tube_update for r in rows),
+        # laps whose update respaced the next reference's grid (ilc.path_respacing_ratio)
+        "path_respacings": sum(r.path_respaced for r in rows),
     }
 
 
@@ -355,6 +357,44 @@ def _truncate_numeric(path: Path, last_lap: int) -> None:
             break
         kept.append(line)
     _atomic_write(path, "\n".join([header, *kept]) + "\n")
+
+
+def restore_checkpoint(case: AWECase, state: dict) -> tuple[Reference, LapStart]:
+    """The next lap's reference and start from a checkpoint's arrays, with the step rule,
+    the end weight and the LP's basis of ``case.ilc`` set as they were (what
+    :meth:`RunWriter.resume` does after reading ``checkpoint.npz``).
+
+    Parameters
+    ----------
+    case : AWECase
+        The case built from the run's configuration.
+    state : dict of str to ndarray
+        The arrays of ``checkpoint.npz``.
+
+    Returns
+    -------
+    reference : Reference
+    start : LapStart
+    """
+    path = SplinePath(state["path_points"], drift=state["path_drift"])
+    feedforward = Feedforward(state["ff_values"], float(state["ff_s0"]),
+                              float(state["ff_ds"]), str(state["ff_interpolation"]))
+    lead = ((state["lead_state"], state["lead_input"]) if state["lead_state"].size
+            else None)
+    start = LapStart(state["start_state"], float(state["start_s_guess"]), lead)
+    if "step_scale" in state:  # the step rule goes on where it was (docs/learning.md)
+        step = case.ilc.step
+        step.scale = float(state["step_scale"])
+        if "step_reference_weight" in state:  # a proximal region's h_ref
+            h_ref = float(state["step_reference_weight"])
+            step.reference_weight = None if math.isnan(h_ref) else h_ref
+        step.record(float(state["step_nominal_objective"]),
+                    float(state["step_predicted_objective"]), state["predicted_state"])
+    if "end_weight" in state and state["end_weight"].size:
+        case.ilc.end_weight = np.array(state["end_weight"], dtype=float)
+    # without a basis (a checkpoint written before it was kept): the next LP starts cold
+    case.ilc.lp.restore_warm_start(state)
+    return Reference(path, feedforward), start
 
 
 class RunWriter:
@@ -567,25 +607,8 @@ class RunWriter:
         self.rows = rows
         self._previous_predicted = (state["predicted_state"],
                                     float(state["predicted_objective"]))
-        path = SplinePath(state["path_points"], drift=state["path_drift"])
-        feedforward = Feedforward(state["ff_values"], float(state["ff_s0"]),
-                                  float(state["ff_ds"]), str(state["ff_interpolation"]))
-        lead = ((state["lead_state"], state["lead_input"]) if state["lead_state"].size
-                else None)
-        start = LapStart(state["start_state"], float(state["start_s_guess"]), lead)
-        if "step_scale" in state:  # the step rule goes on where it was (docs/learning.md)
-            step = self.case.ilc.step
-            step.scale = float(state["step_scale"])
-            if "step_reference_weight" in state:  # a proximal region's h_ref
-                h_ref = float(state["step_reference_weight"])
-                step.reference_weight = None if math.isnan(h_ref) else h_ref
-            step.record(float(state["step_nominal_objective"]),
-                        float(state["step_predicted_objective"]), state["predicted_state"])
-        if "end_weight" in state and state["end_weight"].size:
-            self.case.ilc.end_weight = np.array(state["end_weight"], dtype=float)
-        # without a basis (a checkpoint written before it was kept): the next LP starts cold
-        self.case.ilc.lp.restore_warm_start(state)
-        return done, Reference(path, feedforward), start
+        reference, start = restore_checkpoint(self.case, state)
+        return done, reference, start
 
     def finish(self, result: RunResult) -> dict:
         """Write ``summary.json`` (atomically) from every row written or resumed.
