@@ -40,6 +40,7 @@ from .cases.awe import (
 )
 from .config import read_toml
 from .core import ConfigurationError
+from .trajectory_file import TrajectoryIndex, index_trajectories, utf8
 
 __all__ = ["plot_run", "draw_run", "shown_laps", "FIGURES", "RunFilesWarning"]
 
@@ -100,15 +101,6 @@ def _check_run_dir(run_dir: Path) -> None:
                                  f"directory?")
 
 
-def _utf8(path: Path, data: bytes) -> str:
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as error:
-        raise ConfigurationError(f"{path} is not UTF-8 text (byte 0x{data[error.start]:02x} at "
-                                 f"offset {error.start}): it is not a file flexilc wrote, or it "
-                                 f"is damaged") from None
-
-
 def _count_lines(path: Path) -> int:
     """Newlines in a file, read a MiB at a time (trajectories.csv can be hundreds of MB)."""
     count = 0
@@ -126,7 +118,7 @@ def _read_laps(path: Path) -> tuple[dict[str, np.ndarray], int, int | None]:
     if not data.strip():
         raise ConfigurationError(f"{path} is empty: it should hold a header and a row for "
                                  f"each lap")
-    lines = _utf8(path, data).replace("\r\n", "\n").split("\n")
+    lines = utf8(path, data).replace("\r\n", "\n").split("\n")
     tail = lines.pop()  # "" when the file ends with a newline
     header = next(csv.reader([lines[0] if lines else tail]))
     missing = [name for name in _LAPS_FIELDS if name not in header]
@@ -167,43 +159,6 @@ def _read_laps(path: Path) -> tuple[dict[str, np.ndarray], int, int | None]:
                                  f"{rows[bad[0]][header.index('lap')]!r} is not a lap number")
     columns["lap"] = lap.astype(int)
     return columns, numbers[-1], cut
-
-
-def _read_trajectories(path: Path) -> tuple[dict[str, np.ndarray], int | None]:
-    """The columns the figures use, and the line number of a row cut short at the end of the
-    file (None if it ends whole; the rows before it are read). np.loadtxt parses the file in
-    C from the handle (genfromtxt took 0.2 s; the file is not read into memory first)."""
-    size = path.stat().st_size
-    if size == 0:
-        raise ConfigurationError(f"{path} is empty: it should hold a header and a row for each "
-                                 f"integration step")
-    with open(path, "rb") as handle:
-        head = handle.readline()
-        handle.seek(size - 1)
-        ends_whole = handle.read(1) == b"\n"
-    header = _utf8(path, head).strip().split(",")
-    missing = [name for name in _TRAJECTORY_FIELDS if name not in header]
-    if missing:
-        raise ConfigurationError(f"{path} lacks the column(s) {', '.join(missing)}")
-    columns = [header.index(name) for name in _TRAJECTORY_FIELDS]
-    cut, max_rows = None, None
-    if not ends_whole:
-        newlines = _count_lines(path)
-        cut, max_rows = newlines + 1, newlines - 1  # the cut line, and the whole rows before
-    if size == len(head) or max_rows == 0:
-        short = f" (line {cut} is cut short)" if cut else ""
-        raise ConfigurationError(f"{path} has a header but no rows{short}: no lap was written")
-    try:
-        with open(path, encoding="utf-8", newline="") as handle:
-            data = np.loadtxt(handle, delimiter=",", skiprows=1, usecols=columns, ndmin=2,
-                              max_rows=max_rows)
-    except UnicodeDecodeError as error:
-        raise ConfigurationError(f"{path} is not UTF-8 text (byte 0x"
-                                 f"{error.object[error.start]:02x}): it is not a file flexilc "
-                                 f"wrote, or it is damaged") from None
-    except ValueError as error:  # numpy counts "row"s from 0 at the line after the header
-        raise ConfigurationError(f"{path}: {error} (row 0 is line 2)") from None
-    return {name: data[:, i] for i, name in enumerate(_TRAJECTORY_FIELDS)}, cut
 
 
 def _iterations_note(path: Path) -> str | None:
@@ -261,8 +216,9 @@ def _read_config(run_dir: Path) -> tuple[AWEParameters, float | None]:
     return params, float(dt) if usable else None
 
 
-def _whole_laps(run_dir: Path, laps, laps_line, laps_cut, traj, traj_cut, dt):
-    """The trajectories of whole laps only, and what to warn about (see :func:`draw_run`)."""
+def _whole_laps(run_dir: Path, laps, laps_line, laps_cut, index: TrajectoryIndex, dt):
+    """The laps of trajectories.csv that are whole, and what to warn about (see
+    :func:`draw_run`). Only the last lap's rows (and the last row) are read for it."""
     laps_path, traj_path = run_dir / "laps.csv", run_dir / "trajectories.csv"
     notes = []
     listed = laps["lap"]
@@ -271,13 +227,12 @@ def _whole_laps(run_dir: Path, laps, laps_line, laps_cut, traj, traj_cut, dt):
         notes.append(f"{laps_path} is cut off mid-row: line {laps_cut} is incomplete; the "
                      f"figures use its rows up to line {laps_line} (lap {last_listed}, its last "
                      f"whole row)")
-    if traj_cut is not None:
-        notes.append(f"{traj_path} is cut off mid-row: line {traj_cut} is incomplete; its "
-                     f"last whole row is line {traj_cut - 1} (lap {int(traj['lap'][-1])}, "
-                     f"t = {traj['t_s'][-1]:g} s)")
-    present = np.unique(traj["lap"]).astype(int)
-    if present.size == 0:
-        return traj, notes
+    if index.cut is not None:
+        row = index.last(("lap", "t_s"))
+        notes.append(f"{traj_path} is cut off mid-row: line {index.cut} is incomplete; its "
+                     f"last whole row is line {index.cut - 1} (lap {int(row['lap'])}, "
+                     f"t = {row['t_s']:g} s)")
+    present = index.present()
     last = int(present[-1])
     # a lap followed by another is whole (the rows are written in order); the last one is
     # whole only if laps.csv, written after it, lists it and its rows reach the lap's time
@@ -285,13 +240,11 @@ def _whole_laps(run_dir: Path, laps, laps_line, laps_cut, traj, traj_cut, dt):
     if last not in listed:
         reason = f"which {laps_path.name} (written after each lap's rows) does not list"
     elif "lap_time_s" in laps and dt is not None:
-        t_end = float(traj["t_s"][traj["lap"] == last].max())
+        t_end = float(index.rows([last], ("t_s",))["t_s"].max())
         lap_time = float(laps["lap_time_s"][listed == last][0])
         if t_end < lap_time - 1.5 * dt:  # the last row is one step before the lap's end
             reason = f"whose rows stop at t = {t_end:g} s of its {lap_time:g} s"
     if reason is not None:
-        keep = traj["lap"] != last
-        traj = {name: values[keep] for name, values in traj.items()}
         notes.append(f"{traj_path} ends in lap {last}, {reason}: paths.png and par.png leave "
                      f"lap {last} out")
         present = present[:-1]
@@ -304,7 +257,7 @@ def _whole_laps(run_dir: Path, laps, laps_line, laps_cut, traj, traj_cut, dt):
         notes.append(f"{traj_path} ends in lap {int(present[-1])} but {laps_path} lists laps "
                      f"up to {last_listed}: trajectories.csv looks cut off; paths.png and "
                      f"par.png show laps up to {int(present[-1])}")
-    return traj, notes
+    return present, notes
 
 
 def _margins(fig, left: float, right: float, bottom: float, top: float, **kwargs) -> None:
@@ -375,13 +328,16 @@ def draw_run(run_dir: str | Path) -> dict[str, object]:
     _check_run_dir(run_dir)
     params, dt = _read_config(run_dir)
     laps, laps_line, laps_cut = _read_laps(run_dir / "laps.csv")
-    traj, traj_cut = _read_trajectories(run_dir / "trajectories.csv")
-    traj, notes = _whole_laps(run_dir, laps, laps_line, laps_cut, traj, traj_cut, dt)
+    # trajectories.csv is indexed by lap in one pass, and only the shown laps' rows are
+    # parsed: a long run's file (0.55 GB at 3000 laps) is never held in memory
+    index = index_trajectories(run_dir / "trajectories.csv", _TRAJECTORY_FIELDS)
+    whole, notes = _whole_laps(run_dir, laps, laps_line, laps_cut, index, dt)
     note = _iterations_note(run_dir / "iterations.csv")
     for message in notes + ([note] if note else []):
         warnings.warn(message, RunFilesWarning, stacklevel=2)
     lap_no = laps["lap"]
-    shown = shown_laps(traj["lap"])
+    shown = shown_laps(whole)
+    traj = index.rows(shown, _TRAJECTORY_FIELDS)
     figures = {}
 
     # Fig. 5: velocity polar (every 0.5 deg: smooth at this size)
