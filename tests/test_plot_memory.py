@@ -72,10 +72,10 @@ def runs(tmp_path_factory):
 
 
 def test_the_peak_memory_of_the_figures_does_not_grow_with_the_rows_of_the_run(runs):
-    # 600 more laps are 600 * 200 rows, 8.4 MB more file: 4.8 MB more parsed values (5
+    # 600 more laps are 600 * 200 rows, 6.9 MB more file: 4.8 MB more parsed values (5
     # columns of 8 bytes), which reading the whole file must hold at once. The bound: 2 KB
     # a lap, for what does grow with the laps (laps.csv's rows and the points a lap of
-    # performance.png and ear.png, about 0.5 KB measured; the lap index, 32 bytes), a
+    # performance.png and ear.png, about 0.2 KB measured; the lap index, 32 bytes), a
     # quarter of the 8 KB of parsed values the lap's rows would be.
     draw_run(runs[5])  # matplotlib's import and caches: not part of either peak
     small, large = _peak(runs[200]), _peak(runs[800])
@@ -84,7 +84,7 @@ def test_the_peak_memory_of_the_figures_does_not_grow_with_the_rows_of_the_run(r
     assert per_lap < 2048, f"{per_lap:.0f} bytes more a lap (file {size / 1e6:.1f} MB)"
     # and the whole peak stays well below the file's size: one chunk of the file
     # (trajectory_file.CHUNK_BYTES, 256 KiB, and its arrays: ~1 MB) and the figures
-    # (~2 MB), not the 3.7 MB of its rows' values or the 9 MB of its text
+    # (~2 MB), not the 6.4 MB of its rows' values or the 9.2 MB of its text
     assert large < size / 2, f"peak {large / 1e6:.1f} MB for a {size / 1e6:.1f} MB file"
 
 
@@ -124,6 +124,41 @@ def test_rows_split_across_chunks_are_read_whole(runs, monkeypatch, chunk):
     for lap, rows in drawn.items():
         mine = data[data[:, 0] == lap]
         np.testing.assert_array_equal(rows[:, :3], mine[:, [1, 3, 4]])
+
+
+def _copy(source: Path, target: Path) -> Path:
+    target.mkdir()
+    for name in ("config.toml", "laps.csv", "trajectories.csv"):
+        (target / name).write_bytes((source / name).read_bytes())
+    return target
+
+
+@pytest.mark.parametrize("chunk", [7, trajectory_file.CHUNK_BYTES])
+def test_a_file_cut_mid_row_warns_the_same_whatever_the_chunk(runs, tmp_path, monkeypatch,
+                                                              chunk):
+    folder = _copy(runs[5], tmp_path / "run")
+    traj = folder / "trajectories.csv"
+    text = traj.read_bytes()
+    traj.write_bytes(text[:-30])  # the last row (line 1001) cut short
+    monkeypatch.setattr(trajectory_file, "CHUNK_BYTES", chunk)
+    with pytest.warns(UserWarning) as record:
+        figures = draw_run(folder)
+    messages = " | ".join(str(w.message) for w in record)
+    assert (f"{traj} is cut off mid-row: line 1001 is incomplete; its last whole row is "
+            f"line 1000 (lap 5, t = 0.99 s)") in messages
+    assert "leave lap 5 out" in messages  # its rows stop one step short of the lap's time
+    assert [line.get_label() for line in figures["par.png"].axes[0].lines] == \
+        ["lap 1", "lap 3", "lap 4"]
+
+
+def test_windows_line_ends_are_read_as_before(runs, tmp_path):
+    folder = _copy(runs[5], tmp_path / "run")
+    traj = folder / "trajectories.csv"
+    traj.write_bytes(traj.read_bytes().replace(b"\n", b"\r\n"))
+    drawn, reference = _shown_rows(folder), _shown_rows(runs[5])
+    assert sorted(drawn) == sorted(reference) == [1, 3, 5]
+    for lap in drawn:
+        np.testing.assert_array_equal(drawn[lap], reference[lap])
 
 
 def _damage(runs, tmp_path, line: int, text: str) -> Path:
