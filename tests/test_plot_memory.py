@@ -196,6 +196,22 @@ def test_a_value_that_is_not_a_number_in_a_shown_lap_names_its_line(runs, tmp_pa
         draw_run(folder)
 
 
+def test_a_lap_number_written_as_a_float_is_read(runs, tmp_path):
+    # "26.0": not plain digits, so read by float() (np.loadtxt read every lap that way)
+    folder = _damage(runs, tmp_path, 5002, "26.0,0,0,1,2,3,0,0")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        draw_run(folder)
+
+
+def test_a_line_longer_than_any_row_is_refused_not_held(runs, tmp_path):
+    folder = _copy(runs[5], tmp_path / "run")
+    with open(folder / "trajectories.csv", "ab") as handle:
+        handle.write(b"6" * (trajectory_file._LONGEST_LINE + 1))  # no newline: one "line"
+    with pytest.raises(ConfigurationError, match=r"line 1002: longer than 1048576 bytes"):
+        draw_run(folder)
+
+
 def test_blank_lines_are_skipped_as_before(runs, tmp_path):
     folder = _damage(runs, tmp_path, 5002, "")  # a blank line instead of a row of lap 26
     with warnings.catch_warnings():

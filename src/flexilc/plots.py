@@ -9,6 +9,10 @@ lap, is a :class:`~flexilc.core.ConfigurationError` naming the file; a file cut 
 killed while writing it) is drawn as far as it is whole, with a :class:`RunFilesWarning`
 naming the file and its last whole row.
 
+trajectories.csv (0.55 GB for 3000 laps) is not read into memory: one streaming pass indexes
+its laps (:mod:`flexilc.trajectory_file`) and only the rows of the laps drawn are parsed, so
+drawing a long run's figures takes as much memory as drawing a short one's.
+
 matplotlib is imported by :func:`draw_run` when it is called, not with this module, so that
 importing flexilc (or running ``flexilc`` for anything but figures) does not pay for it. The
 figures are drawn on :class:`matplotlib.figure.Figure` objects, not through pyplot: no global
@@ -308,7 +312,9 @@ def draw_run(run_dir: str | Path) -> dict[str, object]:
     ConfigurationError
         Naming the file and what is wrong: the directory does not exist or is a file,
         config.toml, laps.csv or trajectories.csv is missing, empty, not UTF-8 text, lacks a
-        key or column, holds a non-number, or has no lap rows.
+        key or column, holds a non-number, or has no lap rows. Of trajectories.csv every
+        row's lap number and number of values are checked, its other values only in the laps
+        drawn (the only ones parsed).
 
     Warns
     -----

@@ -3,10 +3,11 @@
 A run writes a row to ``trajectories.csv`` per integration step: 0.55 GB at 3000 laps. The
 figures draw three of its laps. :func:`index_trajectories` streams the file in chunks of
 :data:`CHUNK_BYTES` (split on newlines) and keeps, per run of consecutive rows of one lap,
-its lap number and byte range; every row is checked on the way (its lap number, that it has
-the columns used, that the text is UTF-8), as parsing the whole file did. Then
+its lap number and byte range. Every row is checked on the way: its lap number (a whole
+number >= 0), that it has the columns used, that the text is UTF-8. Then
 :meth:`TrajectoryIndex.rows` parses only the rows of the laps asked for, with ``np.loadtxt``
-as before, so the values, and the figures drawn from them, are the same to the bit.
+as before, so the values, and the figures drawn from them, are the same to the bit; the
+other values of other laps are not parsed, so not checked either.
 
 Memory: one chunk and its arrays (about 4 times :data:`CHUNK_BYTES`, 1.1 MB measured), 32
 bytes a lap for the index, and the parsed rows of the laps asked for.
@@ -217,12 +218,12 @@ def index_trajectories(path: Path, fields: tuple[str, ...]) -> TrajectoryIndex:
                 data = carry + block if carry else block
                 whole = data.rfind(b"\n") + 1
                 carry = data[whole:]
-                if len(carry) > _LONGEST_LINE:
-                    raise ConfigurationError(f"{path}, line {line}: longer than "
-                                             f"{_LONGEST_LINE} bytes: not a file flexilc wrote")
                 if whole:
                     line = scan.chunk(data, whole, offset, line)
                     offset += whole
+                if len(carry) > _LONGEST_LINE:  # line: the number of the carried line
+                    raise ConfigurationError(f"{path}, line {line}: longer than "
+                                             f"{_LONGEST_LINE} bytes: not a file flexilc wrote")
         else:
             line, carry = 1, head  # the header itself is cut short
     cut = line if carry else None
@@ -236,7 +237,9 @@ class _Scan:
 
     def __init__(self, path: Path, fields: tuple[str, ...]):
         self.path, self.fields = path, fields
-        self.runs: list[tuple[np.ndarray, ...]] = []
+        # per run of rows of one lap: lap, first byte, byte past the end, first line; grown
+        # by doubling (32 bytes a run: the index's only memory that grows with the file)
+        self.runs, self.count = np.empty((256, 4), dtype=np.int64), 0
         self.last_row: tuple[int, int, int] | None = None
 
     def header(self, head: bytes) -> None:
@@ -275,11 +278,22 @@ class _Scan:
         # runs of consecutive rows of one lap
         begin = np.flatnonzero(np.concatenate(([True], laps[1:] != laps[:-1])))
         last = np.concatenate((begin[1:], [len(laps)])) - 1
-        self.runs.append((laps[begin], offset + starts[begin], offset + ends[rows[last]] + 1,
-                          line + rows[begin]))
+        self._add(np.column_stack((laps[begin], offset + starts[begin],
+                                   offset + ends[rows[last]] + 1, line + rows[begin])))
         self.last_row = (offset + int(starts[-1]), offset + int(ends[rows[-1]]) + 1,
                          line + int(rows[-1]))
         return next_line
+
+    def _add(self, runs: np.ndarray) -> None:
+        if self.count and self.runs[self.count - 1, 0] == runs[0, 0]:
+            self.runs[self.count - 1, 2] = runs[0, 2]  # the lap goes on from the last chunk
+            runs = runs[1:]
+        if self.count + len(runs) > len(self.runs):
+            grown = np.empty((2 * (self.count + len(runs)), 4), dtype=np.int64)
+            grown[:self.count] = self.runs[:self.count]
+            self.runs = grown
+        self.runs[self.count:self.count + len(runs)] = runs
+        self.count += len(runs)
 
     def _laps(self, data, a, commas, first, starts, stops, values, lines) -> np.ndarray:
         """The lap field of each row as an int64: its digits, vectorised; a row whose field
@@ -301,7 +315,7 @@ class _Scan:
                 value = float(text)
             except ValueError:
                 value = -1.0
-            if not (np.isfinite(value) and value == round(value) and value >= 0):
+            if not (0 <= value < 2.0 ** 62 and value == round(value)):  # False for nan
                 raise ConfigurationError(f"{self.path}, line {lines[i]}: lap {text!r} is not "
                                          f"a lap number")
             laps[i] = int(value)
@@ -312,10 +326,6 @@ class _Scan:
             short = f" (line {cut} is cut short)" if cut else ""
             raise ConfigurationError(f"{self.path} has a header but no rows{short}: no lap "
                                      f"was written")
-        laps, starts, ends, lines = (np.concatenate(parts)
-                                     for parts in zip(*self.runs, strict=True))
-        # a lap's rows continued from one chunk into the next: one run
-        begin = np.flatnonzero(np.concatenate(([True], laps[1:] != laps[:-1])))
-        last = np.concatenate((begin[1:], [len(laps)])) - 1
-        return TrajectoryIndex(self.path, self.names, laps[begin], starts[begin], ends[last],
-                               lines[begin], cut, self.last_row)
+        laps, starts, ends, lines = self.runs[:self.count].T.copy()
+        return TrajectoryIndex(self.path, self.names, laps, starts, ends, lines, cut,
+                               self.last_row)
