@@ -23,7 +23,7 @@ import numpy as np
 
 from .core import ConfigurationError
 
-__all__ = ["CHUNK_BYTES", "TrajectoryIndex", "index_trajectories"]
+__all__ = ["CHUNK_BYTES", "TrajectoryIndex", "index_trajectories", "utf8"]
 
 # 256 KiB, ~3000 rows: indexing a 0.55 GB file takes 1.3 s at 256 KiB or 1 MiB (10.6 and
 # 13.5 ms for a 25-lap run), and a chunk's arrays peak at about 4 times its size
