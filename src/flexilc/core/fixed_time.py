@@ -46,7 +46,7 @@ from .discretization import zoh_discretize
 from .economic_lp import EconomicLP, EconomicProblem, RegionConstraint, grid_index
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathLostError
 from .ilc import ILCUpdate
-from .kernels import locate_on_path
+from .kernels import locate_on_path, rk4_advance
 from .lap import LapRecord, interpolate, interpolation_weights, reparameterize
 from .loop import LapResult, LapStart, RunResult, _check_run_arguments, _interrupt
 from .objectives import LapObjective
@@ -300,18 +300,7 @@ def fixed_time_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, s
         if k == K:
             break
         h = times[k + 1] - times[k]
-        dynamics(x, u, plant_params, k1)
-        for i in range(n):
-            xt[i] = x[i] + 0.5 * h * k1[i]
-        dynamics(xt, u, plant_params, k2)
-        for i in range(n):
-            xt[i] = x[i] + 0.5 * h * k2[i]
-        dynamics(xt, u, plant_params, k3)
-        for i in range(n):
-            xt[i] = x[i] + h * k3[i]
-        dynamics(xt, u, plant_params, k4)
-        for i in range(n):
-            x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        rk4_advance(dynamics, x, u, plant_params, h, xt, k1, k2, k3, k4)
     return X, U, S, row, status
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba.extending import register_jitable
 
 from .compiled import kernel
 
@@ -36,6 +37,7 @@ __all__ = [
     "wrap_angles",
     "INTERP_LINEAR",
     "INTERP_ZOH",
+    "rk4_advance",
 ]
 
 INTERP_LINEAR = 0
@@ -273,6 +275,49 @@ def feedforward_eval(values, s0, ds, mode, s, out):  # pragma: no cover - compil
     w = pos - k
     for j in range(values.shape[1]):
         out[j] = values[k, j] * (1.0 - w) + values[k + 1, j] * w
+
+
+@register_jitable
+def rk4_advance(dynamics, x, u, params, h, xt, k1, k2, k3, k4):
+    """One classical Runge-Kutta step of ``x' = f(x, u)``, ``u`` held: the one RK4 of flexilc.
+
+    ``x <- x + h/6 (k1 + 2 k2 + 2 k3 + k4)``, the stages ``k1 = f(x)``, ``k2 = f(x + h/2
+    k1)``, ``k3 = f(x + h/2 k2)``, ``k4 = f(x + h k3)``. Compiled inside the lap kernels
+    (:func:`~flexilc.core.closed_loop_lap`, :func:`~flexilc.core.fixed_time.fixed_time_lap`)
+    with a kernel ``dynamics``, and plain Python wherever it is called from Python: their
+    ``py_func`` with Python plants, :func:`~flexilc.core.rk4_step` and
+    :func:`~flexilc.core.rk4_rollout` on numpy, the optimal lap's CasADi interval on lists of
+    symbols (indexing and ``+ *`` are all it needs of ``x`` and the stages).
+
+    Parameters
+    ----------
+    dynamics : function
+        ``dynamics(x, u, params, out)`` writes ``f(x, u)`` (eq. 2) into ``out``
+        (:data:`~flexilc.core.compiled.DYNAMICS_SIGNATURE`).
+    x : ndarray, shape (n,)
+        The state, advanced in place.
+    u : ndarray, shape (m,)
+        The input, held over the step.
+    params : ndarray
+        The plant's constants, passed to ``dynamics``.
+    h : float
+        Step length (s, or path variable for a path-domain model).
+    xt, k1, k2, k3, k4 : ndarray, shape (n,)
+        Scratch: the stage point and the four stages (overwritten).
+    """
+    n = len(x)
+    dynamics(x, u, params, k1)
+    for i in range(n):
+        xt[i] = x[i] + 0.5 * h * k1[i]
+    dynamics(xt, u, params, k2)
+    for i in range(n):
+        xt[i] = x[i] + 0.5 * h * k2[i]
+    dynamics(xt, u, params, k3)
+    for i in range(n):
+        xt[i] = x[i] + h * k3[i]
+    dynamics(xt, u, params, k4)
+    for i in range(n):
+        x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
 @kernel(inline="always")

@@ -33,7 +33,7 @@ from .compiled import (
     typed_kernel,
 )
 from .errors import ConfigurationError, PathLostError
-from .kernels import feedforward_eval, locate_on_path, wrap_angles
+from .kernels import feedforward_eval, locate_on_path, rk4_advance, wrap_angles
 from .lap import LapRecord
 from .paths import Path
 from .plant import Plant
@@ -549,19 +549,7 @@ def _lap_loop(disturbed: bool):
                 k = min(step, param_values.shape[0] - 1)
                 for j in range(param_index.shape[0]):
                     pp[param_index[j]] = param_values[k, j]
-            # RK4, the input held over the step
-            dynamics(x, ua, pp, k1)
-            for i in range(n):
-                xt[i] = x[i] + 0.5 * dt * k1[i]
-            dynamics(xt, ua, pp, k2)
-            for i in range(n):
-                xt[i] = x[i] + 0.5 * dt * k2[i]
-            dynamics(xt, ua, pp, k3)
-            for i in range(n):
-                xt[i] = x[i] + dt * k3[i]
-            dynamics(xt, ua, pp, k4)
-            for i in range(n):
-                x[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            rk4_advance(dynamics, x, ua, pp, dt, xt, k1, k2, k3, k4)  # the input held
             step += 1
         return T, X, U, S, row, status, Y, ST, UA
 
