@@ -286,8 +286,11 @@ def rk4_advance(dynamics, x, u, params, h, xt, k1, k2, k3, k4):
     (:func:`~flexilc.core.closed_loop_lap`, :func:`~flexilc.core.fixed_time.fixed_time_lap`)
     with a kernel ``dynamics``, and plain Python wherever it is called from Python: their
     ``py_func`` with Python plants, :func:`~flexilc.core.rk4_step` and
-    :func:`~flexilc.core.rk4_rollout` on numpy, the optimal lap's CasADi interval on lists of
-    symbols (indexing and ``+ *`` are all it needs of ``x`` and the stages).
+    :func:`~flexilc.core.rk4_rollout` on numpy, the optimal lap's CasADi interval on
+    symbols. Indexing, ``len`` and ``+ *`` are all it needs of ``x`` and the stages: the
+    numpy and CasADi callers pass one-slot lists holding the whole state vector (and a
+    second slot for a quadrature state), so that the arithmetic is their vector arithmetic,
+    element for element the same as the loop's.
 
     Parameters
     ----------
@@ -308,10 +311,10 @@ def rk4_advance(dynamics, x, u, params, h, xt, k1, k2, k3, k4):
     n = len(x)
     dynamics(x, u, params, k1)
     for i in range(n):
-        xt[i] = x[i] + 0.5 * h * k1[i]
+        xt[i] = x[i] + h / 2 * k1[i]
     dynamics(xt, u, params, k2)
     for i in range(n):
-        xt[i] = x[i] + 0.5 * h * k2[i]
+        xt[i] = x[i] + h / 2 * k2[i]
     dynamics(xt, u, params, k3)
     for i in range(n):
         xt[i] = x[i] + h * k3[i]

@@ -41,6 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .economic_lp import check_state_box
 from .errors import ConfigurationError, FlexILCError
+from .kernels import rk4_advance
 from .paths import LissajousPath, Path
 
 __all__ = [
@@ -525,25 +526,41 @@ def casadi_path(path: Path, samples: int = 2048):
 
 
 def _rk4_function(ca, problem: OptimalLapProblem):
-    """One interval: ``(x, u, h) -> (x_next, int L dt)`` by ``substeps`` RK4 steps."""
+    """One interval: ``(x, u, h) -> (x_next, int L dt)`` by ``substeps`` RK4 steps.
+
+    Both by :func:`~flexilc.core.kernels.rk4_advance` on one-slot lists holding the state's
+    symbol (so that its arithmetic is casadi's vector arithmetic): the state by the dynamics,
+    then the integral as the quadrature state ``q' = L(x, u)`` of the same step (``replay``
+    hands back the stages the state's step found). L's stage points are nodes of their own:
+    one augmented step ``[x; q]`` sharing them with f gives the same values but sums the
+    derivatives in another order, an ulp off, and IPOPT's path amplifies that (measured on
+    the README's 5 m corridor bound, N = 40: EAR 17.745 -> 17.753, at 2N 18.269 -> 17.583).
+    """
     n, m = problem.n_states, problem.n_inputs
     x, u, h = ca.MX.sym("x", n), ca.MX.sym("u", m), ca.MX.sym("h")
     f = problem.dynamics
     L = problem.integrand if problem.objective == "time_average" else None
     steps = int(problem.substeps)
-    dt = h / steps
-    xk, q = x, 0
+    dt = h / steps  # one node for all steps (a node each moves the derivatives by an ulp)
+
+    def dynamics(z, v, _params, out):
+        out[0] = f(z[0], v)
+
+    z, q = [x], 0
+    stages = [[None], [None], [None], [None], [None]]  # xt, k1..k4
     for _ in range(steps):
-        k1 = f(xk, u)
-        k2 = f(xk + dt / 2 * k1, u)
-        k3 = f(xk + dt / 2 * k2, u)
-        k4 = f(xk + dt * k3, u)
-        if L is not None:  # the quadrature state of the same RK4 step
-            l1, l2 = L(xk, u), L(xk + dt / 2 * k1, u)
-            l3, l4 = L(xk + dt / 2 * k2, u), L(xk + dt * k3, u)
-            q = q + dt / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
-        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("interval", [x, u, h], [xk, q])
+        start = z[0]
+        rk4_advance(dynamics, z, u, None, dt, *stages)
+        if L is not None:
+            found = iter(k[0] for k in stages[1:])
+
+            def replay(w, v, _params, out, found=found):
+                out[0], out[1] = next(found), L(w[0], v)
+
+            w = [start, q]
+            rk4_advance(replay, w, u, None, dt, *[[None, None] for _ in range(5)])
+            q = w[1]
+    return ca.Function("interval", [x, u, h], [z[0], q])
 
 
 def rk4_rollout(dynamics: Callable, x0: ArrayLike, inputs: ArrayLike, durations: ArrayLike,
@@ -573,27 +590,24 @@ def rk4_rollout(dynamics: Callable, x0: ArrayLike, inputs: ArrayLike, durations:
     integral : float
         ``int L dt`` (0 without an integrand).
     """
-    x = np.asarray(x0, dtype=float)
+    x0 = np.asarray(x0, dtype=float)
     U, H = np.asarray(inputs, float), np.asarray(durations, float)
-    times, states, total, t = [0.0], [x], 0.0, 0.0
+
+    def augmented(z, v, _params, out):  # the integral a quadrature state, q' = L(x, u)
+        out[0] = np.asarray(dynamics(z[0], v), float).reshape(-1)
+        out[1] = integrand(z[0], v) if integrand is not None else 0.0
+
+    z = [x0, 0.0]  # one slot for the state: numpy's vector arithmetic on it
+    work = [[None, None] for _ in range(5)]
+    times, states, t = [0.0], [x0], 0.0
     for u, h in zip(U, H, strict=True):
         dt = h / substeps
         for _ in range(substeps):
-            def rhs(z, u=u):
-                return np.asarray(dynamics(z, u), float).reshape(-1)
-            k1 = rhs(x)
-            k2 = rhs(x + dt / 2 * k1)
-            k3 = rhs(x + dt / 2 * k2)
-            k4 = rhs(x + dt * k3)
-            if integrand is not None:
-                total += dt / 6 * (integrand(x, u) + 2 * integrand(x + dt / 2 * k1, u)
-                                   + 2 * integrand(x + dt / 2 * k2, u)
-                                   + integrand(x + dt * k3, u))
-            x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            rk4_advance(augmented, z, u, None, dt, *work)
             t += dt
             times.append(t)
-            states.append(x)
-    return np.asarray(times), np.asarray(states), float(total)
+            states.append(z[0])
+    return np.asarray(times), np.asarray(states), float(z[1])
 
 
 def guess_from_trajectory(problem: OptimalLapProblem, time_s: ArrayLike, state: ArrayLike,

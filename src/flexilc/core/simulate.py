@@ -148,6 +148,8 @@ def wrap_angle(angle):
 def rk4_step(dynamics, x: NDArray, u: NDArray, dt: float) -> NDArray:
     """One classical Runge-Kutta step of ``x_dot = f(x, u)`` with ``u`` held.
 
+    The numpy face of :func:`~flexilc.core.kernels.rk4_advance`, the one RK4 of flexilc.
+
     Parameters
     ----------
     dynamics : callable
@@ -164,11 +166,12 @@ def rk4_step(dynamics, x: NDArray, u: NDArray, dt: float) -> NDArray:
     ndarray, shape (n,)
         State after ``dt``.
     """
-    k1 = dynamics(x, u)
-    k2 = dynamics(x + 0.5 * dt * k1, u)
-    k3 = dynamics(x + 0.5 * dt * k2, u)
-    k4 = dynamics(x + dt * k3, u)
-    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    def f(z, v, _params, out):
+        out[0] = np.asarray(dynamics(z[0], v), float).reshape(-1)
+
+    z = [np.asarray(x, dtype=float)]  # one slot for the state: numpy's vector arithmetic
+    rk4_advance(f, z, u, None, dt, *[[None] for _ in range(5)])
+    return z[0]
 
 
 STATUS_OK, STATUS_DISTANCE, STATUS_TIME, STATUS_NONFINITE = 0, 1, 2, 3
