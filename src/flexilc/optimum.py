@@ -41,6 +41,7 @@ from .cases.awe.tube import (
 from .config import RunConfig
 from .core import (
     ConfigurationError,
+    FlexILCError,
     LapGuess,
     OptimalLapResult,
     PathLostError,
@@ -49,6 +50,7 @@ from .core import (
     rk4_rollout,
     solve_optimal_lap,
     track_path_positions,
+    trim_to_lap_end,
 )
 from .outputs import json_text
 
@@ -56,6 +58,7 @@ __all__ = ["OptimumResult", "best_lap", "write_optimum", "replay_optimal_lap",
            "optimal_lap_ear", "OPTIMUM_FILES"]
 
 OPTIMUM_FILES = ("optimum.json", "optimum.png", "optimum_lap.csv")
+_EXTEND_STEPS = 3  # --init extends a lap to s = 1 over at most this many of its last steps
 
 
 @dataclass
@@ -272,15 +275,20 @@ def _run_guess(problem, case: AWECase, run_dir: Path):
     last = data[data[:, 0] == data[-1, 0]]
     t, X, u = last[:, 1] - last[0, 1], last[:, 3:7], last[:, 7]
     sigma = track_path_positions(case.path, X[:, :2], float(last[0, 2]))
+    lap = f"its last lap (lap {last[0, 0]:g})"
     if len(t) < 3:
-        raise ConfigurationError(f"--init {run_dir}: its last lap has {len(t)} rows")
-    # the rows stop one step before s = 1: extend the lap linearly to it
-    rate = (sigma[-1] - sigma[-2]) / (t[-1] - t[-2])
-    if sigma[-1] < 1.0 and rate > 0:
-        extra = (1.0 - sigma[-1]) / rate
-        slope = (X[-1] - X[-2]) / (t[-1] - t[-2])
-        t, sigma = np.append(t, t[-1] + extra), np.append(sigma, 1.0)
-        X, u = np.vstack([X, X[-1] + slope * extra]), np.append(u, u[-1])
+        raise ConfigurationError(f"--init {run_dir}: {lap} has {len(t)} rows")
+    # a whole lap's rows stop within a step of s = 1 (the row at s >= 1 starts the next
+    # lap): a lap ending farther short stopped early (lost, cut), no lap to start from
+    step, gap = sigma[-1] - sigma[-2], 1.0 - sigma[-1]
+    if step > 0 and gap > _EXTEND_STEPS * step:
+        raise ConfigurationError(f"--init {run_dir}: {lap} ends at s = {sigma[-1]:.4g}, "
+                                 f"{gap:.3g} short of s = 1 (more than {_EXTEND_STEPS} of "
+                                 f"its last steps of {step:.3g}): not a whole lap")
+    try:  # the tube update's cut: rows past s = 1 cut, a lap one step short extended
+        t, X, u, sigma = trim_to_lap_end(t, X, u, sigma)
+    except FlexILCError as error:
+        raise ConfigurationError(f"--init {run_dir}: {lap} {error}") from None
     return lap_guess(problem, case, t, X, u, sigma)
 
 

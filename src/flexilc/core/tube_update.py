@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError
+from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathSpeedError
 from .ilc import ILCUpdate
 from .lap import reparameterize
 from .optimal_control import (
@@ -92,10 +92,28 @@ def trim_to_lap_end(t, X, u, s):
     -------
     tuple of ndarray
         ``t, X, u, s`` ending exactly at ``s = 1``.
+
+    Raises
+    ------
+    FlexILCError
+        No row lies before s = 1.
+    PathSpeedError
+        The lap stops short of s = 1 without moving forward along the path at its end
+        (``ds/dt <= 0`` between its last two rows): the line through them never reaches 1.
     """
     t, X, u, s = (np.asarray(a, float) for a in (t, X, u, s))
     inside = np.flatnonzero(s < 1.0)
+    if not len(inside):
+        raise FlexILCError(f"the lap has no row before s = 1 (its {len(s)} rows start at "
+                           f"s = {s[0]:.6g})" if len(s) else "the lap has no rows")
     i = inside[-1]
+    if i + 1 == len(s):  # short of s = 1: extrapolated from the rows i - 1, i
+        rate = (s[i] - s[i - 1]) / (t[i] - t[i - 1]) if i > 0 else float("nan")
+        if not rate > 0:
+            raise PathSpeedError(f"ends at s = {s[i]:.6g}, short of s = 1, and does not move "
+                                 f"forward along the path at its end (ds/dt = {rate:.3g} "
+                                 f"between its last two rows): it cannot be extended to "
+                                 f"s = 1", s=float(s[i]), sigma=float(rate))
     j = i + 1 if i + 1 < len(s) else i - 1  # the row past s = 1, or the one before i
     a = (1.0 - s[i]) / (s[j] - s[i])  # > 1 when extrapolating
     keep = slice(0, i + 1)
