@@ -62,36 +62,21 @@ from flexilc.core import (
     OptimalNodeConstraint,
     Reference,
     SplinePath,
+    closest_pass_times,
     require_casadi,
     rk4_rollout,
     solve_optimal_lap,
 )
-from flexilc.optimum import _run_guess, optimal_lap_ear, replay_optimal_lap
+from flexilc.optimum import _run_guess, last_run_lap, optimal_lap_ear, replay_optimal_lap
 
 
-def _closest_pass_guess(run: Path, problem, case, nominal_guess):
+def _closest_pass_guess(run: Path, problem, case):
     """A guess from the run's last lap with phase boundary j at the lap's closest pass to
     box j (j < last; the last boundary stays the lap's end), and its box excess there."""
-    data = np.loadtxt(run / "trajectories.csv", delimiter=",", skiprows=1, ndmin=2)
-    last = data[data[:, 0] == data[-1, 0]]
-    t, X, u = last[:, 1] - last[0, 1], last[:, 3:7], last[:, 7]
-    end = float(np.sum(nominal_guess.phase_durations))
-    if t[-1] < end:  # the rows stop one step before s = 1: extend linearly (as --init)
-        slope = (X[-1] - X[-2]) / (t[-1] - t[-2])
-        X = np.vstack([X, X[-1] + slope * (end - t[-1])])
-        t, u = np.append(t, end), np.append(u, u[-1])
+    t, X, u, s = last_run_lap(case, run)  # as --init reads it: cut at s = 1
     p = case.params
-    tol = np.array([p.tol_x_m, p.tol_y_m])
-    nominal_bounds = np.cumsum(nominal_guess.phase_durations)
-    times, excess = [0.0], []
-    for j, centre in enumerate(case.waypoint_centers[:-1]):
-        near = np.flatnonzero(np.abs(t - nominal_bounds[j]) <= 1.0)  # within 1 s of it
-        out = np.max(np.abs(X[near, :2] - centre) - tol, axis=1)
-        k = near[np.argmin(out)]
-        times.append(float(t[k]))
-        excess.append(max(float(out.min()), 0.0))
-    times.append(end)
-    excess.append(max(float(np.max(np.abs(X[-1, :2] - case.waypoint_centers[-1]) - tol)), 0.0))
+    times, excess = closest_pass_times(t, X, s, p.waypoints, case.waypoint_centers,
+                                       (p.tol_x_m, p.tol_y_m), window=1.0)
     marks = np.concatenate([[0.0], np.asarray(problem.boundary_positions, float)])
     s = np.interp(t, times, marks)  # only places the phase boundaries
     return lap_guess(problem, case, t, X, u, s), excess
@@ -184,7 +169,7 @@ def main() -> None:
         problem = awe_optimal_problem(case, "continuous", "ear", args.intervals)
     guess = _run_guess(problem, case, Path(args.run))
     if args.align == "closest":
-        guess, excess = _closest_pass_guess(Path(args.run), problem, case, guess)
+        guess, excess = _closest_pass_guess(Path(args.run), problem, case)
         print("box excess of the lap at its closest passes (m): "
               + ", ".join(f"{e:.4f}" for e in excess))
     gap = guess.state[-1] - guess.state[0] - np.asarray(problem.periodic_offset)

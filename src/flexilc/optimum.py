@@ -55,7 +55,7 @@ from .core import (
 from .outputs import json_text
 
 __all__ = ["OptimumResult", "best_lap", "write_optimum", "replay_optimal_lap",
-           "optimal_lap_ear", "OPTIMUM_FILES"]
+           "optimal_lap_ear", "last_run_lap", "OPTIMUM_FILES"]
 
 OPTIMUM_FILES = ("optimum.json", "optimum.png", "optimum_lap.csv")
 _EXTEND_STEPS = 3  # --init extends a lap to s = 1 over at most this many of its last steps
@@ -264,6 +264,35 @@ def _run_guess(problem, case: AWECase, run_dir: Path):
         raise ConfigurationError(f"--init {run_dir}: no trajectories.csv there (not a run "
                                  f"folder of flexilc run) and no optimum_lap.csv (not an "
                                  f"optimum folder of flexilc optimum)")
+    return lap_guess(problem, case, *last_run_lap(case, run_dir))
+
+
+def last_run_lap(case: AWECase, run_dir: Path) -> tuple[np.ndarray, ...]:
+    """The last lap of a run folder's trajectories.csv, cut at s = 1.
+
+    Parameters
+    ----------
+    case : AWECase
+        The case the run flew (its nominal path gives the path positions).
+    run_dir : Path
+        A run folder of ``flexilc run``.
+
+    Returns
+    -------
+    t, X, u, sigma : ndarray
+        Times from 0 (s), states ``[r_x, r_y, v, psi]``, set-points (rad) and path
+        positions tracked on the nominal path, ending at s = 1
+        (:func:`~flexilc.core.trim_to_lap_end`: rows past s = 1 cut, a lap that stops
+        within ``_EXTEND_STEPS`` steps short of it extended linearly).
+
+    Raises
+    ------
+    ConfigurationError
+        No readable lap rows, fewer than 3 rows, or a last lap that ends farther short of
+        s = 1 or does not move forward along the path at its end; the message names the
+        folder, the lap and the cause (``--init``).
+    """
+    name = run_dir / "trajectories.csv"
     try:
         data = np.loadtxt(name, delimiter=",", skiprows=1, ndmin=2)
     except ValueError as error:
@@ -289,7 +318,7 @@ def _run_guess(problem, case: AWECase, run_dir: Path):
         t, X, u, sigma = trim_to_lap_end(t, X, u, sigma)
     except FlexILCError as error:
         raise ConfigurationError(f"--init {run_dir}: {lap} {error}") from None
-    return lap_guess(problem, case, t, X, u, sigma)
+    return t, X, u, sigma
 
 
 def _constraints(params: AWEParameters, mode: str) -> dict:
