@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -48,7 +47,7 @@ from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, Pat
 from .ilc import ILCUpdate
 from .kernels import locate_on_path, rk4_advance
 from .lap import LapRecord, interpolate, interpolation_weights, reparameterize
-from .loop import LapResult, LapStart, RunResult, _check_run_arguments, _interrupt
+from .loop import LapResult, LapStart, RunResult, _check_run_arguments, _iterate_laps
 from .objectives import LapObjective
 from .paths import Path
 from .plant import Plant
@@ -646,53 +645,23 @@ def run_fixed_time_laps(
     """
     _check_run_arguments(mode, n_laps, on_update_error, keep_laps)
     x_init = np.asarray(initial_state, dtype=float)
-    result = RunResult(mode=mode)
-    kept: deque[LapResult] = deque(maxlen=keep_laps)
     timed = FixedTimeSimulator(simulator)
-    start = x_init
-    try:
-        for index in range(1, n_laps + 1):
-            try:
-                if index == 1:
-                    trajectory = simulator.simulate_lap(start, reference)
-                    if ilc.schedule is None:
-                        ilc.fix_schedule(trajectory, trajectory.lap_time)
-                else:
-                    trajectory = timed.simulate_lap(start, reference)
-            except Exception as error:  # noqa: BLE001 - any failure of a lap ends the run
-                if _interrupt(error):
-                    raise KeyboardInterrupt from error
-                result.error = error
-                break
-            following = trajectory.state[-1] if mode == "continuous" else x_init
-            try:
-                update = ilc.update(trajectory, reference, following)
-            except Exception as error:  # noqa: BLE001 - the lap flown is kept
-                if _interrupt(error):
-                    raise KeyboardInterrupt from error
-                keep = on_update_error == "keep_feedforward"
-                lap = LapResult(index, trajectory, reference, None,
-                                LapStart(following) if keep else None, update_error=error)
-                kept.append(lap)
-                result.n_laps += 1
-                if on_lap is not None:
-                    on_lap(lap)
-                if not keep or index == 1:  # lap 1's reference is not a time reference
-                    result.error = error
-                    break
-                start = following
-                continue
-            lap = LapResult(index, trajectory, reference, update, LapStart(following))
-            kept.append(lap)
-            result.n_laps += 1
-            if on_lap is not None:
-                on_lap(lap)
-            reference, start = update.reference, following
-    except KeyboardInterrupt as error:
-        result.error = error
-    except Exception as error:
-        if not _interrupt(error):
-            raise
-        result.error = KeyboardInterrupt()
-    result.laps = list(kept)
-    return result
+
+    def fly(index, here, reference):
+        if index > 1:
+            return timed.simulate_lap(here.state, reference)
+        trajectory = simulator.simulate_lap(here.state, reference)
+        if ilc.schedule is None:
+            ilc.fix_schedule(trajectory, trajectory.lap_time)
+        return trajectory
+
+    def starts(trajectory):
+        following = trajectory.state[-1] if mode == "continuous" else x_init
+        return following, LapStart(following)
+
+    def failed(error, index):
+        keep = on_update_error == "keep_feedforward"
+        return keep, keep and index > 1  # lap 1's reference is not a time reference
+
+    return _iterate_laps(RunResult(mode=mode), range(1, n_laps + 1), LapStart(x_init),
+                        reference, fly, starts, ilc.update, failed, on_lap, keep_laps)

@@ -200,61 +200,115 @@ def run_laps(
     """
     _check_run_arguments(mode, n_laps, on_update_error, keep_laps)
     x_init = np.asarray(initial_state, dtype=float)
-    result = RunResult(mode=mode)
-    kept: deque[LapResult] = deque(maxlen=keep_laps)
-    here = start or LapStart(x_init)
     # continuous operation: the update is told that the lap's end starts the next lap
     # (FlexibleTimeILC.update's end_starts_next); an updater of discrete runs need not take it
     continuous = {"end_starts_next": True} if mode == "continuous" else {}
+
+    def fly(index, here, reference):
+        return simulator.simulate_lap(here.state, reference, here.s_guess, here.lead_in)
+
+    def starts(trajectory):
+        if mode == "continuous":
+            # the next lap's state at s = 0 is this lap's state at s = 1 (the boundary
+            # sample lies a step past it; using it would bias dx_0 by up to a step)
+            # (between the last two samples, which bracket s = 1: a noisy log's path
+            # position may step back elsewhere)
+            next_start = reparameterize(trajectory.path_position[-2:],
+                                        trajectory.state[-2:], [1.0])[0]
+            return next_start, LapStart(trajectory.state[-1],
+                                        float(trajectory.path_position[-1]) - 1.0,
+                                        (trajectory.state[-2], trajectory.input[-2]))
+        return x_init, LapStart(x_init)
+
+    def update(trajectory, reference, next_start):
+        return ilc.update(trajectory, reference, next_start, **continuous)
+
+    def failed(error, index):
+        # a lap the path-domain model does not exist about (ds/dt <= 0) is not learned
+        # from; the next lap flies the same reference (the run goes on)
+        keep = on_update_error == "keep_feedforward" or isinstance(error, PathSpeedError)
+        return keep, keep
+
+    return _iterate_laps(RunResult(mode=mode), range(first_lap, first_lap + n_laps),
+                        start or LapStart(x_init), reference, fly, starts, update, failed,
+                        on_lap, keep_laps)
+
+
+def _iterate_laps(result: RunResult, laps: range, here: LapStart, reference: object,
+                 fly: Callable, starts: Callable, update: Callable, failed: Callable,
+                 on_lap: Callable[[LapResult], None] | None,
+                 keep_laps: int | None) -> RunResult:
+    """The lap loop of :func:`run_laps` and :func:`~flexilc.core.run_fixed_time_laps`:
+    fly, update, fly the next; its errors end the run without losing the laps flown.
+
+    A lap that fails to fly ends the run (not recorded); an update that fails records the
+    lap (``update=None``) and, as ``failed`` says, the run goes on with the same reference
+    or stops; Ctrl-C (also as numba re-raises it) stops it with ``KeyboardInterrupt``.
+
+    Parameters
+    ----------
+    result : RunResult
+        Filled in and returned (laps, error, n_laps).
+    laps : range
+        The lap numbers to fly.
+    here : LapStart
+        Where the first lap starts.
+    reference : Reference or TimeReference
+        The first lap's reference.
+    fly : callable
+        ``fly(index, here, reference) -> LapTrajectory``.
+    starts : callable
+        ``starts(trajectory) -> (next_start, following)``: the state the update is told the
+        next lap starts in, and the :class:`LapStart` it is flown from.
+    update : callable
+        ``update(trajectory, reference, next_start) -> ILCUpdate``.
+    failed : callable
+        ``failed(error, index) -> (keep_start, go_on)`` after an update's error: whether the
+        lap records ``following`` as its next start, and whether the run goes on.
+    on_lap : callable or None
+        Called with each :class:`LapResult` as soon as it is complete.
+    keep_laps : int or None
+        Keep only the last ``keep_laps`` laps in ``result.laps``.
+
+    Returns
+    -------
+    RunResult
+        ``result``.
+    """
+    kept: deque[LapResult] = deque(maxlen=keep_laps)
     try:
-        for index in range(first_lap, first_lap + n_laps):
+        for index in laps:
             try:
-                trajectory = simulator.simulate_lap(here.state, reference, here.s_guess,
-                                                    here.lead_in)
+                trajectory = fly(index, here, reference)
             except Exception as error:  # noqa: BLE001 - any failure of a lap ends the run
                 if _interrupt(error):
                     raise KeyboardInterrupt from error
                 result.error = error
                 break
-            if mode == "continuous":
-                # the next lap's state at s = 0 is this lap's state at s = 1 (the boundary
-                # sample lies a step past it; using it would bias dx_0 by up to a step)
-                # (between the last two samples, which bracket s = 1: a noisy log's path
-                # position may step back elsewhere)
-                next_start = reparameterize(trajectory.path_position[-2:],
-                                            trajectory.state[-2:], [1.0])[0]
-                following = LapStart(trajectory.state[-1],
-                                     float(trajectory.path_position[-1]) - 1.0,
-                                     (trajectory.state[-2], trajectory.input[-2]))
-            else:
-                next_start = x_init
-                following = LapStart(x_init)
+            next_start, following = starts(trajectory)
             try:
-                update = ilc.update(trajectory, reference, next_start, **continuous)
+                step = update(trajectory, reference, next_start)
             except Exception as error:  # noqa: BLE001 - the lap flown is kept
                 if _interrupt(error):
                     raise KeyboardInterrupt from error
-                # a lap the path-domain model does not exist about (ds/dt <= 0) is not
-                # learned from; the next lap flies the same reference (the run goes on)
-                keep = (on_update_error == "keep_feedforward"
-                        or isinstance(error, PathSpeedError))
+                keep, go_on = failed(error, index)
                 lap = LapResult(index, trajectory, reference, None,
                                 following if keep else None, update_error=error)
                 kept.append(lap)
                 result.n_laps += 1
                 if on_lap is not None:
                     on_lap(lap)
-                if not keep:
+                if not go_on:
                     result.error = error
                     break
                 here = following  # the same reference again
                 continue
-            lap = LapResult(index, trajectory, reference, update, following)
+            lap = LapResult(index, trajectory, reference, step, following)
             kept.append(lap)
             result.n_laps += 1
             if on_lap is not None:
                 on_lap(lap)
-            reference, here = update.reference, following
+            reference, here = step.reference, following
     except KeyboardInterrupt as error:
         result.error = error
     except Exception as error:
