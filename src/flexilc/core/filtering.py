@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from .errors import ConfigurationError, FlexILCError
 from .lap import LapRecord
+from .simulate import wrap_angle
 
 __all__ = ["filter_lap", "FilteredILC", "zero_phase_lowpass"]
 
@@ -160,7 +161,7 @@ def filter_lap(lap: LapRecord, cutoff_hz: float, *, sample_time: float | None = 
     n, m = state.shape[1], lap.input.shape[1]
     x, u = smooth[:, :n], smooth[:, n:n + m]
     if angles:
-        x[:, angles] = (x[:, angles] + math.pi) % (2 * math.pi) - math.pi
+        x[:, angles] = wrap_angle(x[:, angles])
     s = None
     if lap.path_position is not None:
         s = smooth[:, -1]
