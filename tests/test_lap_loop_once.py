@@ -120,3 +120,4 @@ def test_ctrl_c_while_flying_keeps_the_laps_flown(fixed_time_flies_the_stand_in)
         sim = _Simulator(interrupt_at=3)
         result = run(sim, _ILC({}), "ref1", X0, 5)
         assert result.interrupted and result.n_laps == 2 and len(result.laps) == 2
+

@@ -44,7 +44,7 @@ import numpy as np
 
 from .cases.awe import DisturbanceParameters, flown_lap_metrics
 from .config import RunConfig
-from .core import ConfigurationError, DisturbedLap, reparameterize, run_laps
+from .core import ConfigurationError, DisturbedLap, moving_forward, reparameterize, run_laps
 from .outputs import json_text, prepare_out
 from .runner import build_run
 
@@ -205,7 +205,7 @@ def run_scenario(config: RunConfig, scenario: str, level: str, seed: int,
             # a lap flown through a hairpin can stand still along the path: the samples that
             # do not move forwards are left out of the comparison
             s_flown = flown.path_position
-            ahead = np.r_[True, s_flown[1:] > np.maximum.accumulate(s_flown)[:-1]]
+            ahead = moving_forward(s_flown)
             actual = reparameterize(s_flown[ahead], flown.state[ahead, :2], s_nodes)
             error = np.linalg.norm(actual - predicted[:, :2], axis=1).max()
             state["prediction"] = float(np.fmax(state["prediction"], error))

@@ -52,7 +52,7 @@ from .fixed_time import (
 )
 from .ilc import FlexibleTimeILC, ILCSettings, ILCUpdate
 from .inner_iteration import InnerResult, inner_iterations, path_rollout
-from .lap import LapRecord, SparseLapWarning, reparameterize
+from .lap import LapRecord, SparseLapWarning, moving_forward, reparameterize
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
 from .loop import MODES, LapResult, LapStart, RunResult, run_laps
 from .objectives import (
@@ -149,7 +149,7 @@ __all__ = [
     "grid_index", "lifted_matrix", "newton_position", "path_dynamics", "path_jacobians",
     "path_position", "path_rate", "periodic_spline_coefficients", "propagate", "reparameterize",
     "rk4_step", "run_laps", "terminal_window", "track_path_positions", "waypoint_box",
-    "waypoint_selector", "wrap_angle", "zoh_discretize",
+    "waypoint_selector", "wrap_angle", "zoh_discretize", "moving_forward",
     "BoundaryBox", "LapGuess", "NodeTube", "OptimalNodeConstraint", "OptimalRateConstraint",
     "NominalPath",
     "OPTIMAL_OBJECTIVES",

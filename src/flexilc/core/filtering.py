@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import ConfigurationError, FlexILCError
-from .lap import LapRecord
+from .lap import LapRecord, moving_forward
 from .simulate import wrap_angle
 
 __all__ = ["filter_lap", "FilteredILC", "zero_phase_lowpass"]
@@ -166,8 +166,7 @@ def filter_lap(lap: LapRecord, cutoff_hz: float, *, sample_time: float | None = 
     if lap.path_position is not None:
         s = smooth[:, -1]
         # a sample that does not move forwards along the path cannot be re-parameterised
-        keep = np.ones(len(s), dtype=bool)
-        keep[1:] = s[1:] > np.maximum.accumulate(s)[:-1]
+        keep = moving_forward(s)
         grid, x, u, s = grid[keep], x[keep], u[keep], s[keep]
     return LapRecord(grid, np.ascontiguousarray(x), np.ascontiguousarray(u),
                      None if s is None else np.ascontiguousarray(s))

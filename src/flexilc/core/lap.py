@@ -15,7 +15,7 @@ from .paths import Path
 from .plant import real_numbers
 from .projection import track_path_positions
 
-__all__ = ["LapRecord", "SparseLapWarning", "reparameterize"]
+__all__ = ["LapRecord", "SparseLapWarning", "reparameterize", "moving_forward"]
 
 
 class SparseLapWarning(UserWarning):
@@ -242,6 +242,26 @@ def interpolation_weights(
                 f"beyond the samples, where they would be extrapolated: record the lap from "
                 f"before its start to past its end")
     return i, w
+
+
+def moving_forward(s: ArrayLike) -> NDArray[np.bool_]:
+    """Which samples of a lap move forward along the path: the first, and each beyond all
+    before it (a lap flown through a hairpin, or a noisy one, can stand still or step back;
+    such samples cannot be re-parameterised by s).
+
+    Parameters
+    ----------
+    s : array_like, shape (M,)
+        Path positions of the samples, in time order.
+
+    Returns
+    -------
+    ndarray of bool, shape (M,)
+    """
+    s = np.asarray(s, dtype=float)
+    keep = np.ones(len(s), dtype=bool)
+    keep[1:] = s[1:] > np.maximum.accumulate(s)[:-1]
+    return keep
 
 
 def reparameterize(
