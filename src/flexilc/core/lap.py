@@ -15,7 +15,8 @@ from .paths import Path
 from .plant import real_numbers
 from .projection import track_path_positions
 
-__all__ = ["LapRecord", "SparseLapWarning", "reparameterize", "moving_forward"]
+__all__ = ["LapRecord", "SparseLapWarning", "reparameterize", "moving_forward",
+           "increasing_positions"]
 
 
 class SparseLapWarning(UserWarning):
@@ -262,6 +263,23 @@ def moving_forward(s: ArrayLike) -> NDArray[np.bool_]:
     keep = np.ones(len(s), dtype=bool)
     keep[1:] = s[1:] > np.maximum.accumulate(s)[:-1]
     return keep
+
+
+def increasing_positions(s: ArrayLike) -> NDArray[np.float64]:
+    """A lap's path positions made strictly increasing, to interpolate by: their running
+    maximum plus ``1e-12 k`` at sample k (a logged lap may stand still along the path).
+
+    Parameters
+    ----------
+    s : array_like, shape (M,)
+        Path positions of the samples, in time order.
+
+    Returns
+    -------
+    ndarray, shape (M,)
+    """
+    s = np.asarray(s, dtype=float)
+    return np.maximum.accumulate(s) + 1e-12 * np.arange(len(s))
 
 
 def reparameterize(

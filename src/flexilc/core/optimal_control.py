@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 from .economic_lp import check_state_box
 from .errors import ConfigurationError, FlexILCError
 from .kernels import rk4_advance
+from .lap import increasing_positions
 from .paths import LissajousPath, Path
 
 __all__ = [
@@ -650,7 +651,7 @@ def guess_from_trajectory(problem: OptimalLapProblem, time_s: ArrayLike, state: 
         if s_mono[-1] < sb - 1e-9:
             raise ConfigurationError(f"the guess's lap reaches path position {s_mono[-1]:.4f}, "
                                      f"not the boundary at {sb:g}")
-        bounds.append(float(np.interp(sb, s_mono + 1e-12 * np.arange(len(s)), t)))
+        bounds.append(float(np.interp(sb, increasing_positions(s), t)))
     times, mids = [], []
     for j, n_j in enumerate(problem.intervals):
         edges = np.linspace(bounds[j], bounds[j + 1], int(n_j) + 1)

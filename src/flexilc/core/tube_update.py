@@ -47,7 +47,7 @@ from numpy.typing import NDArray
 
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathSpeedError
 from .ilc import ILCUpdate
-from .lap import reparameterize
+from .lap import increasing_positions, reparameterize
 from .optimal_control import (
     BoundaryBox,
     LapGuess,
@@ -455,8 +455,7 @@ class TubeILC:
     def _without_lp(self, lap, result) -> ILCUpdate:
         """An update for a lap the LP could not update from (``result``: its outcome): the
         lap on the grid, no LP step (its prediction and objectives NaN)."""
-        s = np.maximum.accumulate(np.asarray(lap.path_position, float))
-        s = s + 1e-12 * np.arange(len(s))  # a logged lap may stand still along the path
+        s = increasing_positions(lap.path_position)
         m = np.asarray(lap.input).reshape(len(s), -1).shape[1]
         nan = float("nan")
         return ILCUpdate(reference=None, lp=result, s_nodes=self.ilc.s_nodes,
