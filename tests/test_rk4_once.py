@@ -1,6 +1,7 @@
-"""One definition of RK4: every integrator of flexilc (the compiled lap loops, their
-uncompiled ``py_func``, the numpy step and rollout, the CasADi interval of the optimal lap)
-advances by the one kernel :func:`flexilc.core.kernels.rk4_advance`.
+"""One definition of RK4: every integrator of flexilc advances by the stage points and weights
+of flexilc.core.kernels (rk4_midpoint, rk4_endpoint, rk4_update): the compiled lap loops
+call them between their plant's evaluations, and rk4_advance (their uncompiled ``py_func``,
+the numpy step and rollout, the CasADi interval of the optimal lap) is that same sequence.
 
 On a linear system ``x' = A x + b`` with a constant input, one classical RK4 step of length h
 is exactly the Taylor polynomial of degree 4 of the flow, ``x + sum_{k=1..4} h^k/k! A^{k-1}
@@ -125,7 +126,7 @@ _RK4_WEIGHTS = re.compile(r"\+\s*2(?:\.0)?\s*\*\s*[\w\[\]]+\s*\+\s*2(?:\.0)?\s*\
 
 def test_the_rk4_weights_are_written_once():
     """A guard against a new twin: the classical weights (1, 2, 2, 1) / 6 appear once in the
-    sources, in kernels.rk4_advance (and in the path-domain rollout of inner_iteration,
+    sources, in kernels.rk4_update (and in the path-domain rollout of inner_iteration,
     whose stages take three different, rate-limited inputs: not the held-input step)."""
     found = {str(p.relative_to(SRC)): len(_RK4_WEIGHTS.findall(p.read_text()))
              for p in SRC.rglob("*.py")}

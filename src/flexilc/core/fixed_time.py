@@ -45,7 +45,7 @@ from .discretization import zoh_discretize
 from .economic_lp import EconomicLP, EconomicProblem, RegionConstraint, grid_index
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathLostError
 from .ilc import ILCUpdate
-from .kernels import locate_on_path, rk4_advance
+from .kernels import locate_on_path, rk4_endpoint, rk4_midpoint, rk4_update
 from .lap import LapRecord, interpolate, interpolation_weights, reparameterize
 from .loop import LapResult, LapStart, RunResult, _check_run_arguments, _iterate_laps
 from .objectives import LapObjective
@@ -299,7 +299,15 @@ def fixed_time_lap(dynamics, plant_params, feedback, feedback_params, pos, x0, s
         if k == K:
             break
         h = times[k + 1] - times[k]
-        rk4_advance(dynamics, x, u, plant_params, h, xt, k1, k2, k3, k4)
+        # kernels.rk4_advance's step (spelled out: its docstring says why)
+        dynamics(x, u, plant_params, k1)
+        rk4_midpoint(x, h, k1, xt)
+        dynamics(xt, u, plant_params, k2)
+        rk4_midpoint(x, h, k2, xt)
+        dynamics(xt, u, plant_params, k3)
+        rk4_endpoint(x, h, k3, xt)
+        dynamics(xt, u, plant_params, k4)
+        rk4_update(x, h, k1, k2, k3, k4)
     return X, U, S, row, status
 
 

@@ -38,6 +38,9 @@ __all__ = [
     "INTERP_LINEAR",
     "INTERP_ZOH",
     "rk4_advance",
+    "rk4_midpoint",
+    "rk4_endpoint",
+    "rk4_update",
 ]
 
 INTERP_LINEAR = 0
@@ -277,20 +280,80 @@ def feedforward_eval(values, s0, ds, mode, s, out):  # pragma: no cover - compil
         out[j] = values[k, j] * (1.0 - w) + values[k + 1, j] * w
 
 
-@register_jitable
+@register_jitable(inline="always")
+def rk4_midpoint(x, h, k, out):
+    """``out = x + h/2 k``: the point of RK4's second and third evaluations.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        The state at the start of the step.
+    h : float
+        Step length.
+    k : ndarray, shape (n,)
+        The stage before (k1 or k2).
+    out : ndarray, shape (n,)
+        Written: the point.
+    """
+    for i in range(len(x)):
+        out[i] = x[i] + h / 2 * k[i]
+
+
+@register_jitable(inline="always")
+def rk4_endpoint(x, h, k, out):
+    """``out = x + h k``: the point of RK4's fourth evaluation.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        The state at the start of the step.
+    h : float
+        Step length.
+    k : ndarray, shape (n,)
+        The third stage k3.
+    out : ndarray, shape (n,)
+        Written: the point.
+    """
+    for i in range(len(x)):
+        out[i] = x[i] + h * k[i]
+
+
+@register_jitable(inline="always")
+def rk4_update(x, h, k1, k2, k3, k4):
+    """``x <- x + h/6 (k1 + 2 k2 + 2 k3 + k4)``: the classical weights, written once.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        The state, advanced in place.
+    h : float
+        Step length.
+    k1, k2, k3, k4 : ndarray, shape (n,)
+        The four stages of :func:`rk4_advance`.
+    """
+    for i in range(len(x)):
+        x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@register_jitable(inline="always")
 def rk4_advance(dynamics, x, u, params, h, xt, k1, k2, k3, k4):
     """One classical Runge-Kutta step of ``x' = f(x, u)``, ``u`` held: the one RK4 of flexilc.
 
     ``x <- x + h/6 (k1 + 2 k2 + 2 k3 + k4)``, the stages ``k1 = f(x)``, ``k2 = f(x + h/2
-    k1)``, ``k3 = f(x + h/2 k2)``, ``k4 = f(x + h k3)``. Compiled inside the lap kernels
-    (:func:`~flexilc.core.closed_loop_lap`, :func:`~flexilc.core.fixed_time.fixed_time_lap`)
-    with a kernel ``dynamics``, and plain Python wherever it is called from Python: their
-    ``py_func`` with Python plants, :func:`~flexilc.core.rk4_step` and
-    :func:`~flexilc.core.rk4_rollout` on numpy, the optimal lap's CasADi interval on
-    symbols. Indexing, ``len`` and ``+ *`` are all it needs of ``x`` and the stages: the
-    numpy and CasADi callers pass one-slot lists holding the whole state vector (and a
-    second slot for a quadrature state), so that the arithmetic is their vector arithmetic,
-    element for element the same as the loop's.
+    k1)``, ``k3 = f(x + h/2 k2)``, ``k4 = f(x + h k3)``; the stage points are
+    :func:`rk4_midpoint`'s and :func:`rk4_endpoint`'s, the weights :func:`rk4_update`'s.
+    Plain Python wherever it is called from Python: the lap kernels' ``py_func`` with
+    Python plants, :func:`~flexilc.core.rk4_step` and :func:`~flexilc.core.rk4_rollout` on
+    numpy, the optimal lap's CasADi interval on symbols. Indexing, ``len`` and ``+ *`` are
+    all it needs of ``x`` and the stages: the numpy and CasADi callers pass one-slot lists
+    holding the whole state vector (and a second slot for a quadrature state), so that the
+    arithmetic is their vector arithmetic, element for element the same as the loop's.
+
+    The compiled lap kernels (:func:`~flexilc.core.closed_loop_lap`,
+    :func:`~flexilc.core.fixed_time.fixed_time_lap`) spell out its eight calls
+    instead of calling it: numba calls a plant's function pointer handed on to another
+    function about 5 times slower, inlined or not (measured 124 against 24 ns a step of a
+    4-state plant; 3.5 against 3.2 ms the AWE lap), while the helpers inline for free.
 
     Parameters
     ----------
@@ -308,19 +371,14 @@ def rk4_advance(dynamics, x, u, params, h, xt, k1, k2, k3, k4):
     xt, k1, k2, k3, k4 : ndarray, shape (n,)
         Scratch: the stage point and the four stages (overwritten).
     """
-    n = len(x)
     dynamics(x, u, params, k1)
-    for i in range(n):
-        xt[i] = x[i] + h / 2 * k1[i]
+    rk4_midpoint(x, h, k1, xt)
     dynamics(xt, u, params, k2)
-    for i in range(n):
-        xt[i] = x[i] + h / 2 * k2[i]
+    rk4_midpoint(x, h, k2, xt)
     dynamics(xt, u, params, k3)
-    for i in range(n):
-        xt[i] = x[i] + h * k3[i]
+    rk4_endpoint(x, h, k3, xt)
     dynamics(xt, u, params, k4)
-    for i in range(n):
-        x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    rk4_update(x, h, k1, k2, k3, k4)
 
 
 @kernel(inline="always")

@@ -33,7 +33,15 @@ from .compiled import (
     typed_kernel,
 )
 from .errors import ConfigurationError, PathLostError
-from .kernels import feedforward_eval, locate_on_path, rk4_advance, wrap_angles
+from .kernels import (
+    feedforward_eval,
+    locate_on_path,
+    rk4_advance,
+    rk4_endpoint,
+    rk4_midpoint,
+    rk4_update,
+    wrap_angles,
+)
 from .lap import LapRecord
 from .paths import Path
 from .plant import Plant
@@ -552,7 +560,15 @@ def _lap_loop(disturbed: bool):
                 k = min(step, param_values.shape[0] - 1)
                 for j in range(param_index.shape[0]):
                     pp[param_index[j]] = param_values[k, j]
-            rk4_advance(dynamics, x, ua, pp, dt, xt, k1, k2, k3, k4)  # the input held
+            # kernels.rk4_advance's step, the input held (spelled out: its docstring says why)
+            dynamics(x, ua, pp, k1)
+            rk4_midpoint(x, dt, k1, xt)
+            dynamics(xt, ua, pp, k2)
+            rk4_midpoint(x, dt, k2, xt)
+            dynamics(xt, ua, pp, k3)
+            rk4_endpoint(x, dt, k3, xt)
+            dynamics(xt, ua, pp, k4)
+            rk4_update(x, dt, k1, k2, k3, k4)
             step += 1
         return T, X, U, S, row, status, Y, ST, UA
 
