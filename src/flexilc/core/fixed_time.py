@@ -672,4 +672,4 @@ def run_fixed_time_laps(
         return keep, keep and index > 1  # lap 1's reference is not a time reference
 
     return _iterate_laps(RunResult(mode=mode), range(1, n_laps + 1), LapStart(x_init),
-                        reference, fly, starts, ilc.update, failed, on_lap, keep_laps)
+                         reference, fly, starts, ilc.update, failed, on_lap, keep_laps)

@@ -230,14 +230,14 @@ def run_laps(
         return keep, keep
 
     return _iterate_laps(RunResult(mode=mode), range(first_lap, first_lap + n_laps),
-                        start or LapStart(x_init), reference, fly, starts, update, failed,
-                        on_lap, keep_laps)
+                         start or LapStart(x_init), reference, fly, starts, update, failed,
+                         on_lap, keep_laps)
 
 
 def _iterate_laps(result: RunResult, laps: range, here: LapStart, reference: object,
-                 fly: Callable, starts: Callable, update: Callable, failed: Callable,
-                 on_lap: Callable[[LapResult], None] | None,
-                 keep_laps: int | None) -> RunResult:
+                  fly: Callable, starts: Callable, update: Callable, failed: Callable,
+                  on_lap: Callable[[LapResult], None] | None,
+                  keep_laps: int | None) -> RunResult:
     """The lap loop of :func:`run_laps` and :func:`~flexilc.core.run_fixed_time_laps`:
     fly, update, fly the next; its errors end the run without losing the laps flown.
 
