@@ -33,6 +33,7 @@ from flexilc import (
     Reference,
     RegionConstraint,
     RunResult,
+    forward_samples,
     reparameterize,
     run_laps,
     waypoint_box,
@@ -148,9 +149,16 @@ def run(laps: int = 6, mode: str = "discrete", settings: CircuitSettings | None 
 
 
 def waypoint_positions(lap, waypoints) -> NDArray[np.float64]:
-    """Where the lap was at each waypoint's path position, shape (n_w, 2)."""
+    """Where the lap first reached each waypoint's path position, shape (n_w, 2).
+
+    A lap that steps back along its path somewhere (its update then fails with
+    :class:`flexilc.PathSpeedError` and the run goes on) is read on its samples that move
+    forward.
+    """
     tr = lap.trajectory
-    return reparameterize(tr.path_position, tr.state[:, :2], np.asarray(waypoints, dtype=float))
+    ahead = forward_samples(tr.path_position)
+    return reparameterize(tr.path_position[ahead], tr.state[ahead, :2],
+                          np.asarray(waypoints, dtype=float))
 
 
 def lap_table(result: RunResult, setup: UnicycleSetup) -> list[dict[str, float | int | str]]:
@@ -185,9 +193,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{row['lap']:>3} {row['lap_time_s']:>8.3f} {row['mean_speed_mps']:>8.4f} "
               f"{row['objective_per_step']:>9.4f} {row['predicted_next']:>9.4f} "
               f"{row['max_waypoint_offset_m']:>9.4f}  {row['lp_status']}")
+    for lap in result.laps:  # a lap not learned from (the next flew the same reference)
+        if lap.update_error is not None and (lap is not result.laps[-1]
+                                             or result.error is None):
+            print(f"update of lap {lap.index} failed: {type(lap.update_error).__name__}: "
+                  f"{lap.update_error}")
     if result.error is not None:
         print(f"stopped early: {result.error}")
         return 1
+    failed = sum(lap.update_error is not None for lap in result.laps)
+    if failed:
+        print(f"{failed} of {result.n_laps} updates failed (the next lap flew the same "
+              f"reference)")
     return 0
 
 

@@ -122,10 +122,15 @@ def _cmd_bench(args) -> int:
 def _cmd_robustness(args) -> int:
     from .config import load_config
     from .outputs import prepare_out
-    from .robustness import COLUMNS, run_robustness
+    from .robustness import COLUMNS, check_table, ignored_keys, parse_scenarios, run_robustness
 
+    # every argument checked before the folder is made and the header printed
     config = load_config(args.config, args.set)
+    scenarios = parse_scenarios(args.scenarios) if args.scenarios is not None else None
+    check_table(config, args.laps, args.seeds, scenarios, args.workers)
     prepare_out(args.out, "robustness", overwrite=args.overwrite)  # before the table's header
+    for message in ignored_keys(args.config, args.set):  # a config file may hold them
+        print(f"flexilc: warning: {message}", file=sys.stderr)
     print(f"flexilc: robustness table, {args.laps} laps x {args.seeds} seeds a scenario, "
           f"continuous operation -> {args.out}")
     # gain_vs_nominal is known once nominal ran; the reason, free text, goes last
@@ -137,18 +142,37 @@ def _cmd_robustness(args) -> int:
                        for c in shown), row["stopped_reason"])
 
     run_robustness(config, args.out, laps=args.laps, seeds=args.seeds,
-                   scenarios=args.scenarios.split(",") if args.scenarios else None,
+                   scenarios=scenarios,
                    workers=args.workers, on_row=on_row, overwrite=args.overwrite)
     print(f"robustness.csv, robustness.json and robustness.png written to {args.out}")
     return 0
 
 
+def _check_init(folder: Path) -> None:
+    """``optimum --init``: a run folder (trajectories.csv) or an optimum folder
+    (optimum_lap.csv); what is in the file is read, and checked, by the solve."""
+    from .core import ConfigurationError
+
+    if not ((folder / "trajectories.csv").is_file() or (folder / "optimum_lap.csv").is_file()):
+        raise ConfigurationError(f"--init {folder}: no trajectories.csv there (not a run "
+                                 f"folder of flexilc run) and no optimum_lap.csv (not an "
+                                 f"optimum folder of flexilc optimum)")
+
+
 def _cmd_optimum(args) -> int:
+    from .cases.awe.optimal_model import MIN_INTERVALS
     from .config import load_config
+    from .core import ConfigurationError
     from .optimum import best_lap, write_optimum
     from .outputs import prepare_out
 
     config = load_config(args.config, args.set, None, args.mode)
+    # every argument checked before the folder is made and the header printed
+    if args.intervals < MIN_INTERVALS:
+        raise ConfigurationError(f"--intervals must be at least {MIN_INTERVALS}, got "
+                                 f"{args.intervals}")
+    if args.init is not None:
+        _check_init(Path(args.init))
     prepare_out(args.out, "optimum", overwrite=args.overwrite)  # before the solves
     objective = config.params.objective
     print(f"flexilc: best lap, {config.mode} operation, objective {objective}, "

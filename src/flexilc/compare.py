@@ -4,8 +4,9 @@ Each method and mode is one run folder under ``DIR/runs/<method>-<mode>/``, flow
 :func:`flexilc.runner.run_to_folder` exactly as ``flexilc run`` would (the run's own
 ``laps.csv``, ``summary.json`` ...). The methods:
 
-* ``flexible_time`` -- the paper's flexible-time economic ILC with its fixed step
-  (``|du| <= ilc.du_lim_deg`` every lap);
+* ``flexible_time`` -- the configuration's controller: flexible-time economic ILC with the
+  configuration's ``ilc.step_rule`` (by default the paper's fixed step, ``|du| <=
+  ilc.du_lim_deg`` every lap); compare.csv's ``step_rule`` column says which it flew;
 * ``flexible_time_trust_region`` -- the same with ``ilc.step_rule = 'trust_region'``, when
   this build has that key;
 * ``flexible_time_proximal`` -- the same with ``ilc.step_rule = 'proximal'`` and
@@ -17,7 +18,9 @@ Each method and mode is one run folder under ``DIR/runs/<method>-<mode>/``, flow
 
 The bound is the best EAR any lap can have in the same mode and constraints, whatever a
 method optimises (:func:`best_ear_bound`). ``compare.csv`` has one row per method and mode
-(:data:`COLUMNS`); ``bound_fraction = (EAR - EAR of lap 1) / (bound - EAR of lap 1)``. A bound
+(:data:`COLUMNS`, ``step_rule`` appended last: :func:`step_rule_label`); ``bound_fraction =
+(EAR - EAR of lap 1) / (bound - EAR of lap 1)``. Compare flies every method itself, so a
+``run.method`` in the configuration or ``--set`` is refused. A bound
 that cannot be computed is written as missing (empty cells), with the reason in
 ``compare.json`` and on the terminal: never a made-up number. ``compare.json`` also holds the
 checks of the orders that must hold (learning never ends below feedback only; no lap beats
@@ -34,18 +37,19 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import SCHEMA, RunConfig, load_config
+from .cases.awe.optimal_model import MIN_INTERVALS
+from .config import SCHEMA, RunConfig, given_keys, load_config
 from .core import MODES, ConfigurationError, FlexILCError
 from .outputs import json_text, prepare_out
 from .runner import run_to_folder
 
 __all__ = ["COLUMNS", "Bound", "CompareRow", "best_ear_bound", "compare_methods",
-           "method_overrides", "plot_compare", "read_laps"]
+           "method_overrides", "plot_compare", "read_laps", "step_rule_label"]
 
 COLUMNS = ("method", "mode", "constraints", "laps", "ear_first", "ear_last",
            "lap_time_first_s", "lap_time_last_s", "bound_ear", "bound_fraction_at_10",
            "bound_fraction_at_20", "bound_fraction_last", "laps_to_90pct_bound",
-           "boxes_kept_all_laps", "worst_waypoint_miss_m", "median_update_ms")
+           "boxes_kept_all_laps", "worst_waypoint_miss_m", "median_update_ms", "step_rule")
 _CONSTRAINT_KEYS = ("corridor_m", "corridor_s", "turn_rate_max_rad_s", "speed_min_mps")
 LEARNING = ("flexible_time", "flexible_time_trust_region", "flexible_time_proximal",
             "fixed_time")
@@ -246,7 +250,32 @@ def _row(method: str, mode: str, config: RunConfig, laps: dict, bound: Bound) ->
         "boxes_kept_all_laps": all(int(w) == n_w for w in laps["waypoints_inside"]),
         "worst_waypoint_miss_m": max(laps["max_waypoint_miss_m"]),
         "median_update_ms": float(np.median(updates)) if updates else math.nan,
+        "step_rule": step_rule_label(method, config),
     }
+
+
+def step_rule_label(method: str, config: RunConfig) -> str:
+    """The step rule a row flies: the configuration's for the flexible-time rows (the
+    ``flexible_time`` row is the user's controller), 'fixed' for fixed-time ILC (a fixed
+    ``du_lim_deg`` step), 'none' for feedback only.
+
+    Parameters
+    ----------
+    method : str
+        A key of :func:`method_overrides`.
+    config : RunConfig
+        The row's configuration (its overrides applied).
+
+    Returns
+    -------
+    str
+        'fixed', 'trust_region' or 'proximal' (``ilc.step_rule``), or 'none'.
+    """
+    if method == "feedback_only":
+        return "none"
+    if method == "fixed_time":
+        return "fixed"
+    return str(getattr(config.params, "step_rule", "fixed"))
 
 
 def _cell(value) -> str:
@@ -295,8 +324,9 @@ def compare_methods(config_path: str | Path | None, out: str | Path, *,
     Raises
     ------
     ConfigurationError
-        A bad configuration, an unknown method or mode, or ``out`` holding a comparison
-        (without ``overwrite``).
+        A bad configuration, ``run.method`` given (compare flies every method), a
+        ``bound_grid`` below the optimum's minimum, an unknown method or mode, or ``out``
+        holding a comparison (without ``overwrite``); all before ``out`` is made.
     """
     out = Path(out)
     say = on_line or (lambda line: None)
@@ -309,11 +339,22 @@ def compare_methods(config_path: str | Path | None, out: str | Path, *,
     bad_modes = [m for m in modes if m not in MODES]
     if bad_modes or not modes:
         raise ConfigurationError(f"compare: modes must be among {MODES}, got {list(modes)}")
+    if bound_grid is not None and bound_grid < MIN_INTERVALS:
+        raise ConfigurationError(f"--bound-grid must be at least {MIN_INTERVALS}, got "
+                                 f"{bound_grid} (the intervals of the bound's optimal lap)")
+    # every argument checked before the folder is made
+    base = load_config(config_path, list(overrides), laps)
+    given = given_keys(config_path, list(overrides))
+    if "run.method" in given:
+        where = ("--set" if any(item.split("=", 1)[0].strip() == "run.method"
+                                for item in overrides) else str(config_path))
+        raise ConfigurationError(
+            f"compare: run.method = {given['run.method']!r} ({where}): compare flies every "
+            f"method itself ({', '.join(available)}); leave run.method out")
     if (out / "compare.csv").exists() and not overwrite:
         raise ConfigurationError(f"--out {out} already holds a comparison (compare.csv); "
                                  f"replace it with --overwrite")
     prepare_out(out, "compare", overwrite=True)  # a file, unwritable, another output
-    base = load_config(config_path, list(overrides), laps)
     if "fixed_time" in chosen and base.params.objective != "speed_sum":
         chosen.remove("fixed_time")
         say(f"compare: fixed-time ILC optimises eq. (29) in time only; with ilc.objective = "

@@ -61,7 +61,8 @@ import tomli_w
 from .cases.awe import AWEParameters, DisturbanceParameters
 from .core import LOGGED_INPUTS, MODES, ConfigurationError, ILCSettings
 
-__all__ = ["RunConfig", "load_config", "config_from_dict", "read_toml", "SCHEMA", "METHODS"]
+__all__ = ["RunConfig", "load_config", "config_from_dict", "read_toml", "SCHEMA", "METHODS",
+           "given_keys"]
 
 METHODS = ("flexible_time", "feedback_only", "fixed_time")
 """What ``run.method`` may be: the paper's flexible-time ILC (default), or a baseline on the
@@ -550,3 +551,39 @@ def field_names() -> list[str]:
     """All ``section.key`` names, for documentation."""
     return [f"{s}.{k}" for s, keys in SCHEMA.items() for k in keys]
 
+
+
+def given_keys(path: str | Path | None = None, overrides: list[str] | None = None
+               ) -> dict[str, object]:
+    """The keys a configuration file and ``--set`` items give explicitly, with their values.
+
+    A command that sets some keys itself (``flexilc robustness``: the mode, the laps, the
+    world; ``flexilc compare``: the method) names those it ignores or refuses with this;
+    a default value is not "given".
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        The TOML file (None: none).
+    overrides : list of str, optional
+        ``section.key=value`` items, applied after the file (a later value wins).
+
+    Returns
+    -------
+    dict
+        ``'section.key'`` -> value, in the order the keys first appear (file, then --set).
+
+    Raises
+    ------
+    ConfigurationError
+        The file cannot be read or parsed, or an item is not ``section.key=value``.
+    """
+    given: dict[str, object] = {}
+    document = read_toml(path) if path is not None else {}
+    for section, keys in document.items():
+        if isinstance(keys, dict):
+            given.update((f"{section}.{key}", value) for key, value in keys.items())
+    for item in overrides or ():
+        section, key, value = _parse_override(item)
+        given[f"{section}.{key}"] = value
+    return given

@@ -43,13 +43,20 @@ from pathlib import Path
 import numpy as np
 
 from .cases.awe import DisturbanceParameters, flown_lap_metrics
-from .config import RunConfig
-from .core import ConfigurationError, DisturbedLap, reparameterize, run_laps
+from .config import RunConfig, given_keys
+from .core import (
+    ConfigurationError,
+    DisturbedLap,
+    forward_samples,
+    reparameterize,
+    run_laps,
+)
 from .outputs import json_text, prepare_out
 from .runner import build_run
 
 __all__ = ["COLUMNS", "SCENARIOS", "LEVELS", "ScenarioRun", "scenario_disturbance",
-           "run_scenario", "run_robustness", "plot_robustness"]
+           "run_scenario", "run_robustness", "plot_robustness", "parse_scenarios",
+           "check_table", "ignored_keys"]
 
 COLUMNS = ("scenario", "level", "seed", "laps_completed", "box_violations", "worst_box_miss_m",
            "ear_first", "ear_last", "ear_gain_pct", "gain_vs_nominal", "feedforward_drift",
@@ -118,6 +125,75 @@ def scenario_disturbance(scenario: str, level: str, seed: int) -> DisturbancePar
                       mismatch_tau_psi=float(size * signs[1]),
                       mismatch_polar=float(size * signs[2]))
     return DisturbanceParameters(**values)
+
+
+def parse_scenarios(text: str) -> list[str]:
+    """The scenarios of ``--scenarios``: comma-separated names, spaces about them and empty
+    items (a trailing comma) ignored.
+
+    Parameters
+    ----------
+    text : str
+        E.g. ``"noise, gusts"``.
+
+    Returns
+    -------
+    list of str
+        The names, in the order given.
+
+    Raises
+    ------
+    ConfigurationError
+        A name that is not a scenario, or no name at all.
+    """
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    if not names:
+        raise ConfigurationError(f"--scenarios {text!r} names no scenario; known: "
+                                 f"{', '.join(scenario_names())}")
+    for name in names:
+        if name not in scenario_names():
+            raise ConfigurationError(f"unknown scenario {name!r}; known: "
+                                     f"{', '.join(scenario_names())}")
+    return names
+
+
+# the keys the table sets itself, and what it sets them to ('disturbance.': every key of it)
+_OVERRIDDEN = {"run.mode": "always continuous",
+               "run.laps": "--laps sets the laps of every run",
+               "disturbance.seed": "each scenario's world is seeded with 0 .. --seeds - 1",
+               "disturbance.": "each scenario brings its own [disturbance]"}
+
+
+def ignored_keys(config_path: str | Path | None, overrides: list[str] | None) -> list[str]:
+    """One message per key of the configuration that the table overrides.
+
+    The table flies every scenario in continuous operation for ``--laps`` laps, in the
+    scenario's own world seeded with the run's seed: ``run.mode``, ``run.laps`` and every
+    ``[disturbance]`` key of the configuration are replaced. A configuration file may hold
+    them for ``flexilc run``, so they are named, not refused.
+
+    Parameters
+    ----------
+    config_path : str or Path, optional
+        The controller's TOML file.
+    overrides : list of str, optional
+        The ``--set`` items.
+
+    Returns
+    -------
+    list of str
+        E.g. ``robustness ignores run.mode = "discrete" (always continuous)``, in the order
+        the keys first appear (the value as last given).
+    """
+    messages = []
+    for key, value in given_keys(config_path, overrides).items():
+        why = _OVERRIDDEN.get(key) or (_OVERRIDDEN["disturbance."]
+                                       if key.startswith("disturbance.") else None)
+        if why:
+            shown = f'"{value}"' if isinstance(value, str) else (
+                str(value).lower() if isinstance(value, bool) else f"{value}")
+            messages.append(f"robustness ignores {key} = {shown} ({why})")
+    return messages
 
 
 @dataclass
@@ -204,9 +280,9 @@ def run_scenario(config: RunConfig, scenario: str, level: str, seed: int,
             s_nodes = np.linspace(0.0, 1.0, predicted.shape[0])
             # a lap flown through a hairpin can stand still along the path: the samples that
             # do not move forwards are left out of the comparison
-            s_flown = flown.path_position
-            ahead = np.r_[True, s_flown[1:] > np.maximum.accumulate(s_flown)[:-1]]
-            actual = reparameterize(s_flown[ahead], flown.state[ahead, :2], s_nodes)
+            ahead = forward_samples(flown.path_position)
+            actual = reparameterize(flown.path_position[ahead], flown.state[ahead, :2],
+                                    s_nodes)
             error = np.linalg.norm(actual - predicted[:, :2], axis=1).max()
             state["prediction"] = float(np.fmax(state["prediction"], error))
         if lap.update is not None:
@@ -240,6 +316,45 @@ def run_scenario(config: RunConfig, scenario: str, level: str, seed: int,
 
 def _task(args):
     return run_scenario(*args)
+
+
+def check_table(config: RunConfig, laps: int, seeds: int, scenarios: list[str] | None,
+                workers: int = 1) -> list[str]:
+    """Check the table's arguments (before any folder is made or line printed).
+
+    Parameters
+    ----------
+    config : RunConfig
+        The controller (``run.method`` 'fixed_time' is refused).
+    laps, seeds, workers : int
+        As :func:`run_robustness`: at least 2, 1 and 1.
+    scenarios : list of str, optional
+        A subset of :func:`scenario_names` (None: all).
+
+    Returns
+    -------
+    list of str
+        The scenarios to run, nominal first.
+
+    Raises
+    ------
+    ConfigurationError
+        Naming the argument and the value.
+    """
+    _check_method(config)
+    if laps < 2:
+        raise ConfigurationError(f"--laps must be at least 2, got {laps}")
+    if seeds < 1:
+        raise ConfigurationError(f"--seeds must be at least 1, got {seeds}")
+    if workers < 1:
+        raise ConfigurationError(f"--workers must be at least 1, got {workers}")
+    names = scenario_names() if not scenarios else [NOMINAL] + [
+        s for s in dict.fromkeys(scenarios) if s != NOMINAL]
+    for name in names:
+        if name not in scenario_names():
+            raise ConfigurationError(f"unknown scenario {name!r}; known: "
+                                     f"{', '.join(scenario_names())}")
+    return names
 
 
 def run_robustness(config: RunConfig, out: str | Path, laps: int = 100, seeds: int = 3,
@@ -279,19 +394,7 @@ def run_robustness(config: RunConfig, out: str | Path, laps: int = 100, seeds: i
         another command's output, or a robustness table without ``overwrite`` (all before
         any scenario runs: :func:`~flexilc.outputs.prepare_out`).
     """
-    _check_method(config)
-    if laps < 2:
-        raise ConfigurationError(f"--laps must be at least 2, got {laps}")
-    if seeds < 1:
-        raise ConfigurationError(f"--seeds must be at least 1, got {seeds}")
-    if workers < 1:
-        raise ConfigurationError(f"--workers must be at least 1, got {workers}")
-    names = scenario_names() if not scenarios else [NOMINAL] + [
-        s for s in dict.fromkeys(scenarios) if s != NOMINAL]
-    for name in names:
-        if name not in scenario_names():
-            raise ConfigurationError(f"unknown scenario {name!r}; known: "
-                                     f"{', '.join(scenario_names())}")
+    names = check_table(config, laps, seeds, scenarios, workers)
     out = prepare_out(out, "robustness", overwrite=overwrite)
     tasks = [(config, name, level, seed, laps) for name in names
              for level in (("-",) if name == NOMINAL else LEVELS) for seed in range(seeds)]

@@ -52,7 +52,7 @@ from .fixed_time import (
 )
 from .ilc import FlexibleTimeILC, ILCSettings, ILCUpdate
 from .inner_iteration import InnerResult, inner_iterations, path_rollout
-from .lap import LapRecord, SparseLapWarning, reparameterize
+from .lap import LapRecord, SparseLapWarning, forward_samples, reparameterize
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
 from .loop import MODES, LapResult, LapStart, RunResult, run_laps
 from .objectives import (
@@ -148,6 +148,7 @@ __all__ = [
     "complex_step_jacobians", "expm_batch", "free_response_matrix", "golden_section_position",
     "grid_index", "lifted_matrix", "newton_position", "path_dynamics", "path_jacobians",
     "path_position", "path_rate", "periodic_spline_coefficients", "propagate", "reparameterize",
+    "forward_samples",
     "rk4_step", "run_laps", "terminal_window", "track_path_positions", "waypoint_box",
     "waypoint_selector", "wrap_angle", "zoh_discretize",
     "BoundaryBox", "LapGuess", "NodeTube", "OptimalNodeConstraint", "OptimalRateConstraint",

@@ -3,8 +3,10 @@
 :class:`FeedbackOnly` has the updater interface of :class:`~flexilc.core.FlexibleTimeILC`
 (``update(lap, reference, next_initial_state)``), so :func:`~flexilc.core.run_laps` flies
 it like any updater; its update returns the reference it was given, unchanged, and records
-the lap on the path grid (its objective, for the same lap metrics as a learning run). The
-fixed-time baseline is in :mod:`.fixed_time`.
+the lap on the path grid (its objective, for the same lap metrics as a learning run). It
+learns nothing from a lap, so it never fails on one: a lap whose measured path position steps
+back (a noisy log read without a lap filter) is read on the samples that move forward
+(:func:`~flexilc.core.forward_samples`). The fixed-time baseline is in :mod:`.fixed_time`.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from numpy.typing import NDArray
 
 from .economic_lp import LPResult
 from .ilc import FlexibleTimeILC, ILCUpdate
-from .lap import LapRecord, reparameterize
+from .lap import LapRecord, forward_samples, reparameterize
 from .reference import Reference
 
 __all__ = ["FeedbackOnly", "NO_UPDATE"]
@@ -47,7 +49,8 @@ class FeedbackOnly:
         Parameters
         ----------
         lap : LapRecord
-            The lap flown (path positions computed by projection if missing).
+            The lap flown (path positions computed by projection if missing); where its
+            path position steps back, only the samples that move forward are read.
         reference : Reference
             The reference it was flown with; returned as the next one.
         next_initial_state : ndarray, optional
@@ -67,8 +70,12 @@ class FeedbackOnly:
         if lap.path_position is None:
             lap = lap.with_path_positions(reference.path, plant.position_indices)
         N, n, m = ilc.settings.n_steps, plant.n_states, plant.n_inputs
-        x_nodes = reparameterize(lap.path_position, lap.state, ilc.s_nodes)
-        u_steps = reparameterize(lap.path_position, lap.input, ilc.s_steps)
+        # each path position where the lap first reached it: the same lap as the learning
+        # reads, for a lap that moves forward; deterministic for one that steps back
+        ahead = forward_samples(lap.path_position)
+        s = np.asarray(lap.path_position, dtype=float)[ahead]
+        x_nodes = reparameterize(s, np.asarray(lap.state)[ahead], ilc.s_nodes)
+        u_steps = reparameterize(s, np.asarray(lap.input)[ahead], ilc.s_steps)
         lp = LPResult(status=NO_UPDATE, success=True, objective=0.0, du=np.zeros((N, m)),
                       dx=np.zeros((N + 1, n)), row_names=[], row_values=np.zeros(0),
                       row_lower=np.zeros(0), row_upper=np.zeros(0))

@@ -9,13 +9,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import FlexILCError
+from .errors import FlexILCError, PathSpeedError
 from .kernels import interpolate_rows, interpolation_indices
 from .paths import Path
 from .plant import real_numbers
 from .projection import track_path_positions
 
-__all__ = ["LapRecord", "SparseLapWarning", "reparameterize"]
+__all__ = ["LapRecord", "SparseLapWarning", "forward_samples", "reparameterize"]
 
 
 class SparseLapWarning(UserWarning):
@@ -212,9 +212,13 @@ def interpolation_weights(
 
     Raises
     ------
+    PathSpeedError
+        If ``path_position`` is not strictly increasing: the lap moved backwards along its
+        path there (ds/dt <= 0), so no path-domain model exists about it (a
+        :class:`FlexILCError`; :func:`~flexilc.core.run_laps` flies the next lap with the
+        same reference).
     FlexILCError
-        If ``path_position`` is not strictly increasing, a query is not finite, or a query
-        lies more than ``max_extrapolation`` beyond the samples.
+        If a query is not finite, or lies more than ``max_extrapolation`` beyond the samples.
     """
     s = np.ascontiguousarray(path_position, dtype=float)
     sq = np.ascontiguousarray(s_query, dtype=float).reshape(-1)
@@ -222,11 +226,10 @@ def interpolation_weights(
         raise FlexILCError(f"need at least 2 path positions to interpolate, got shape {s.shape}")
     bad, i, w = interpolation_indices(s, sq)
     if bad >= 0:
-        raise FlexILCError(
+        raise PathSpeedError(
             f"path position is not increasing at sample {bad} (s={s[bad]:.6f} -> "
             f"{s[bad + 1]:.6f}): the system moved backwards along the path, so the lap "
-            f"cannot be re-parameterised by s"
-        )
+            f"cannot be re-parameterised by s", s=float(s[bad]), sigma=math.nan)
     if sq.size:
         lo, hi = float(sq.min()), float(sq.max())
         if not (math.isfinite(lo) and math.isfinite(hi)):
@@ -242,6 +245,40 @@ def interpolation_weights(
                 f"beyond the samples, where they would be extrapolated: record the lap from "
                 f"before its start to past its end")
     return i, w
+
+
+def forward_samples(path_position: ArrayLike) -> NDArray[np.bool_]:
+    """The samples at which a lap reaches a path position it had not reached before.
+
+    A lap whose measured path position steps back somewhere (noise on a logged position, a
+    hairpin flown standing still along the path) cannot be re-parameterised by s as it is;
+    its samples at ``path_position[mask]`` are strictly increasing and keep the first
+    sample, so :func:`reparameterize` reads the lap on them, each path position where the
+    lap first reached it.
+
+    Parameters
+    ----------
+    path_position : array_like, shape (M,)
+        Path position of each sample, in time order.
+
+    Returns
+    -------
+    ndarray of bool, shape (M,)
+        True for the first sample and for every sample beyond all the samples before it.
+
+    Raises
+    ------
+    FlexILCError
+        Fewer than 2 samples would be kept (nothing to interpolate between).
+    """
+    s = np.asarray(path_position, dtype=float).reshape(-1)
+    mask = np.ones(s.shape, dtype=bool)
+    if s.size > 1:
+        mask[1:] = s[1:] > np.maximum.accumulate(s)[:-1]
+    if mask.sum() < 2:
+        raise FlexILCError(f"a lap of {s.size} samples moves forward along its path at fewer "
+                           f"than 2 of them: need at least 2 to read it by path position")
+    return mask
 
 
 def reparameterize(

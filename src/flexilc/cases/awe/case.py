@@ -25,10 +25,12 @@ from flexilc.core import (
     Path,
     Reference,
     RunResult,
+    TimeReference,
     TrustRegion,
     max_distance_from_path,
     run_laps,
     terminal_window,
+    track_path_positions,
     waypoint_box,
 )
 
@@ -41,7 +43,7 @@ from .pursuit import PurePursuit
 
 __all__ = ["AWECase", "build_awe_case", "figure_eight_path", "ellipse_path", "lap_metrics",
            "LapMetrics", "run_awe", "awe_objective", "physical_constraints", "trust_region",
-           "path_mean", "check_speed_floor"]
+           "path_mean", "check_speed_floor", "performance_index"]
 
 V_INDEX, PSI_INDEX = 2, 3
 
@@ -356,7 +358,8 @@ class LapMetrics:
         Time average of the speed v over the lap (m/s).
     performance_index : float
         Mean of v over the N path steps (m/s): the LP's objective Psi_v x (eq. (29),
-        Fig. 6) divided by N.
+        Fig. 6) divided by N, the same measure for every method (:func:`performance_index`;
+        for fixed-time ILC not its time-grid LP objective).
     ear : float
         Energy augmentation ratio of the lap (eq. (34), Fig. 7), dimensionless.
     max_waypoint_miss_m : float
@@ -505,6 +508,37 @@ def path_mean(path_position: NDArray[np.float64], values: NDArray[np.float64],
     return float(np.mean((1.0 - w) * v[j - 1] + w * v[j]))
 
 
+def performance_index(case: AWECase, lap: LapResult) -> float:
+    """Mean of v over the N path steps (m/s; eq. 29's sum / N), the same measure for every
+    method, whatever its LP optimises.
+
+    From the update's lap on the path grid when the update put the lap there (flexible
+    time, feedback only: ``state_nominal`` at s_1 .. s_N); otherwise from the lap flown,
+    :func:`path_mean`: for a failed update, and for fixed-time ILC, whose update holds the
+    lap on its *time* grid (the mean of v at N equal times, 8.4416 on lap 1 against this
+    8.3890). A fixed-time lap after lap 1 flies a path parameterised by time, so its samples
+    are tracked along the nominal path first (:func:`~flexilc.core.track_path_positions`).
+
+    Parameters
+    ----------
+    case : AWECase
+        The case (its nominal path and its N).
+    lap : LapResult
+        The lap and its update (None if it failed).
+
+    Returns
+    -------
+    float
+    """
+    upd, tr = lap.update, lap.trajectory
+    if upd is not None and upd.parameterization != "time":
+        return float(np.mean(upd.state_nominal[1:, V_INDEX]))
+    s = tr.path_position
+    if isinstance(lap.reference, TimeReference):
+        s = track_path_positions(case.path, tr.state[:, :2], float(s[0]))
+    return path_mean(s, tr.state[:, V_INDEX], case.ilc.settings.n_steps)
+
+
 def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
     """Metrics of one lap of the AWE case.
 
@@ -537,10 +571,7 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
         lap=lap.index,
         lap_time_s=tr.lap_time,
         mean_speed_mps=time_average(t, v),
-        # the mean of v over the path steps whatever the LP optimises (eq. 29's sum / N),
-        # from the lap flown when its update failed
-        performance_index=(float(np.mean(upd.state_nominal[1:, V_INDEX])) if upd
-                           else path_mean(s, tr.state[:, V_INDEX], case.ilc.settings.n_steps)),
+        performance_index=performance_index(case, lap),
         ear=energy_augmentation_ratio(t, v, case.params.wind_mps),
         max_waypoint_miss_m=max(p.miss_m for p in passes),
         final_heading_error_deg=heading_error_deg,

@@ -33,9 +33,12 @@ from .polar import ParametricPolar, TabulatedPolar
 
 __all__ = ["casadi_polar", "awe_casadi_dynamics", "awe_turn_rate_dynamics",
            "heading_setpoints", "lap_guess", "par_integrand", "awe_optimal_problem",
-           "DegenerateOptimumWarning"]
+           "DegenerateOptimumWarning", "MIN_INTERVALS"]
 
 V_INDEX, PSI_INDEX = 2, 3
+MIN_INTERVALS = 8
+"""The fewest intervals an optimal lap is solved on (``flexilc optimum --intervals``,
+``flexilc compare --bound-grid``): at least one per waypoint leg, with room to turn."""
 # Weight of the turn-rate regulariser (OptimalLapProblem.control_weight): without a cap the
 # best lap turns within an interval at up to ~100 rad/s, and the NLP with a corridor became
 # ill-conditioned (IPOPT failed after 150 s at N = 400 with a 5 m corridor); 1e-5 times the
@@ -217,8 +220,8 @@ def awe_optimal_problem(case, mode: str = "discrete", objective: str = "ear",
     if objective not in ("ear", "lap_time", "speed_sum"):
         raise ConfigurationError(f"objective must be 'ear', 'lap_time' or 'speed_sum', got "
                                  f"{objective!r}")
-    if not (isinstance(n_intervals, int | np.integer) and n_intervals >= 8):
-        raise ConfigurationError(f"the optimal lap needs at least 8 intervals "
+    if not (isinstance(n_intervals, int | np.integer) and n_intervals >= MIN_INTERVALS):
+        raise ConfigurationError(f"the optimal lap needs at least {MIN_INTERVALS} intervals "
                                  f"(--intervals), got {n_intervals!r}")
     p = case.params
     waypoints = np.asarray(p.waypoints, float)
