@@ -40,7 +40,7 @@ import numpy as np
 from .cases.awe.optimal_model import MIN_INTERVALS
 from .config import SCHEMA, RunConfig, given_keys, load_config
 from .core import MODES, ConfigurationError, FlexILCError
-from .outputs import json_text, prepare_out
+from .outputs import check_out, json_text, prepare_out
 from .runner import run_to_folder
 
 __all__ = ["COLUMNS", "Bound", "CompareRow", "best_ear_bound", "compare_methods",
@@ -342,6 +342,10 @@ def compare_methods(config_path: str | Path | None, out: str | Path, *,
     if bound_grid is not None and bound_grid < MIN_INTERVALS:
         raise ConfigurationError(f"--bound-grid must be at least {MIN_INTERVALS}, got "
                                  f"{bound_grid} (the intervals of the bound's optimal lap)")
+    check_out(out, "compare", overwrite=True)  # a file, unwritable, another output
+    if (out / "compare.csv").exists() and not overwrite:
+        raise ConfigurationError(f"--out {out} already holds a comparison (compare.csv); "
+                                 f"replace it with --overwrite")
     # every argument checked before the folder is made
     base = load_config(config_path, list(overrides), laps)
     given = given_keys(config_path, list(overrides))
@@ -351,10 +355,6 @@ def compare_methods(config_path: str | Path | None, out: str | Path, *,
         raise ConfigurationError(
             f"compare: run.method = {given['run.method']!r} ({where}): compare flies every "
             f"method itself ({', '.join(available)}); leave run.method out")
-    if (out / "compare.csv").exists() and not overwrite:
-        raise ConfigurationError(f"--out {out} already holds a comparison (compare.csv); "
-                                 f"replace it with --overwrite")
-    prepare_out(out, "compare", overwrite=True)  # a file, unwritable, another output
     if "fixed_time" in chosen and base.params.objective != "speed_sum":
         chosen.remove("fixed_time")
         say(f"compare: fixed-time ILC optimises eq. (29) in time only; with ilc.objective = "
@@ -362,6 +362,7 @@ def compare_methods(config_path: str | Path | None, out: str | Path, *,
     configs = {(method, mode): load_config(config_path, [*overrides, *available[method]],
                                            laps, mode)
                for method in chosen for mode in modes}
+    prepare_out(out, "compare", overwrite=True)
     if "flexible_time_trust_region" not in available:
         say("compare: no ilc.step_rule in this build: the trust-region row is left out")
     bounds: dict[str, Bound] = {}

@@ -6,19 +6,22 @@ any work.
 * :func:`prepare_out` -- the ``--out`` folder of ``flexilc optimum``, ``robustness``,
   ``bench`` and ``compare``, checked (and made) before the work, with the messages
   ``flexilc run`` gives: a file, a folder that cannot be written, an output of another
-  command, or one of the same command without ``--overwrite``.
+  command, or one of the same command without ``--overwrite``. Each command checks its
+  other arguments before the folder is made (a refused command leaves none behind);
+  :func:`check_out` checks without making it, for a command that checks the folder first.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
 from .core import ConfigurationError
 
-__all__ = ["json_text", "prepare_out", "OUTPUT_KINDS"]
+__all__ = ["json_text", "check_out", "prepare_out", "OUTPUT_KINDS"]
 
 # the files that mark a folder as one command's output (its own are replaced with
 # --overwrite; another command's are never written over)
@@ -66,6 +69,59 @@ def json_text(data, indent: int | None = 2) -> str:
     return json.dumps(_finite(data), indent=indent, allow_nan=False) + "\n"
 
 
+def check_out(out: str | Path, kind: str, *, overwrite: bool = False,
+              replaceable: bool = True) -> Path:
+    """Check the ``--out`` folder of a command as :func:`prepare_out` does, making nothing.
+
+    For a command that checks its other arguments after the folder and before making it
+    (a refused command leaves no empty folder behind). A folder that does not exist yet is
+    judged by its nearest existing parent: that must be a folder this process may write.
+
+    Parameters
+    ----------
+    out : str or Path
+        The folder.
+    kind : str
+        As :func:`prepare_out`.
+    overwrite, replaceable : bool
+        As :func:`prepare_out`.
+
+    Returns
+    -------
+    Path
+        The folder (not made).
+
+    Raises
+    ------
+    ConfigurationError
+        As :func:`prepare_out`.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigurationError(f"--out {out}: is a file, not a folder")
+    what, own = OUTPUT_KINDS[kind]
+    if out.is_dir():
+        for other, (name, files) in OUTPUT_KINDS.items():
+            found = _present(out, files)
+            if other != kind and found:
+                raise ConfigurationError(
+                    f"--out {out} holds {name} ({', '.join(found)}); flexilc {kind} writes "
+                    f"{', '.join(own)}: give it another folder")
+        found = _present(out, own)
+        if found and replaceable and not overwrite:
+            raise ConfigurationError(f"--out {out} already holds {what} ({', '.join(found)}); "
+                                     f"replace it with --overwrite")
+    parent = out.absolute()
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ConfigurationError(f"--out {out}: cannot write there (not a folder: {parent})")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigurationError(f"--out {out}: cannot write there (permission denied: "
+                                 f"{parent})")
+    return out
+
+
 def prepare_out(out: str | Path, kind: str, *, overwrite: bool = False,
                 replaceable: bool = True) -> Path:
     """Check the ``--out`` folder of a command before its work, and make it.
@@ -94,21 +150,7 @@ def prepare_out(out: str | Path, kind: str, *, overwrite: bool = False,
         ``out`` is a file, cannot be made or written, holds another command's output (even
         with ``overwrite``), or this command's without ``overwrite``.
     """
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ConfigurationError(f"--out {out}: is a file, not a folder")
-    what, own = OUTPUT_KINDS[kind]
-    if out.is_dir():
-        for other, (name, files) in OUTPUT_KINDS.items():
-            found = _present(out, files)
-            if other != kind and found:
-                raise ConfigurationError(
-                    f"--out {out} holds {name} ({', '.join(found)}); flexilc {kind} writes "
-                    f"{', '.join(own)}: give it another folder")
-        found = _present(out, own)
-        if found and replaceable and not overwrite:
-            raise ConfigurationError(f"--out {out} already holds {what} ({', '.join(found)}); "
-                                     f"replace it with --overwrite")
+    out = check_out(out, kind, overwrite=overwrite, replaceable=replaceable)
     make_writable(out)
     return out
 
