@@ -154,16 +154,21 @@ def test_compare_records_the_step_rule_of_every_row(tmp_path):
     out = tmp_path / "cmp"
     compare_methods(None, out, overrides=['ilc.step_rule="proximal"'], laps=2,
                     modes=["discrete"], bound=_no_bound,
-                    methods=["flexible_time", "flexible_time_trust_region", "feedback_only",
-                             "fixed_time"])
+                    methods=["flexible_time", "flexible_time_trust_region",
+                             "flexible_time_proximal", "feedback_only", "fixed_time"])
     with open(out / "compare.csv", newline="") as handle:
-        assert handle.readline().strip().split(",")[-1] == "step_rule" == COLUMNS[-1]
+        assert handle.readline().strip().split(",")[-2:] == ["step_rule", "inner_iterations"]
+        assert COLUMNS[-2:] == ("step_rule", "inner_iterations")
         handle.seek(0)
         table = {r["method"]: r for r in csv.DictReader(handle)}
     assert table["flexible_time"]["step_rule"] == "proximal"  # the config's controller
     assert table["flexible_time_trust_region"]["step_rule"] == "trust_region"
     assert table["feedback_only"]["step_rule"] == "none"
     assert table["fixed_time"]["step_rule"] == "fixed"
+    assert table["flexible_time_proximal"]["step_rule"] == "proximal"
+    assert {m: table[m]["inner_iterations"] for m in table} == {
+        "flexible_time": "0", "flexible_time_trust_region": "0", "flexible_time_proximal": "6",
+        "feedback_only": "0", "fixed_time": "0"}
     # the row flew the proximal rule: its update is a QP (laps.csv's du_limit is its cap)
     assert table["flexible_time"]["ear_last"] != table["flexible_time_trust_region"]["ear_last"]
 
@@ -301,3 +306,18 @@ def test_fixed_time_performance_index_is_the_path_mean_of_the_lap_flown(tmp_path
 def test_reparameterize_still_names_a_lap_that_steps_back():
     with pytest.raises(PathSpeedError, match="moved backwards"):
         reparameterize(np.array([0.0, 0.2, 0.1]), np.zeros((3, 1)), [0.1])
+
+
+def test_fixed_time_laps_csv_predicts_the_same_measure_it_reports(tmp_path):
+    out = tmp_path / "ft"
+    assert main(["run", "--laps", "3", "--quiet", "--set", 'run.method="fixed_time"',
+                 "--out", str(out)]) == 0
+    laps = _laps_csv(out / "laps.csv")
+    assert float(laps[0]["performance_index"]) == pytest.approx(8.3890, abs=5e-5)
+    # the prediction is read in path position too: it misses the lap flown by ~1e-4 m/s
+    # (measured 1.0-1.9e-4); mixing the time-grid prediction with the path mean gave 0.04
+    errors = [float(r["performance_index_prediction_error"]) for r in laps[1:]]
+    assert all(abs(e) < 1e-3 for e in errors), errors
+    for before, after in zip(laps, laps[1:], strict=False):
+        assert float(after["performance_index"]) - float(before["predicted_performance_index"]) \
+            == pytest.approx(float(after["performance_index_prediction_error"]), abs=1e-9)

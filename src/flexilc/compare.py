@@ -18,7 +18,8 @@ Each method and mode is one run folder under ``DIR/runs/<method>-<mode>/``, flow
 
 The bound is the best EAR any lap can have in the same mode and constraints, whatever a
 method optimises (:func:`best_ear_bound`). ``compare.csv`` has one row per method and mode
-(:data:`COLUMNS`, ``step_rule`` appended last: :func:`step_rule_label`); ``bound_fraction =
+(:data:`COLUMNS`; ``step_rule`` and ``inner_iterations`` appended last: what the row's
+update did, :func:`step_rule_label`); ``bound_fraction =
 (EAR - EAR of lap 1) / (bound - EAR of lap 1)``. Compare flies every method itself, so a
 ``run.method`` in the configuration or ``--set`` is refused. A bound
 that cannot be computed is written as missing (empty cells), with the reason in
@@ -49,7 +50,8 @@ __all__ = ["COLUMNS", "Bound", "CompareRow", "best_ear_bound", "compare_methods"
 COLUMNS = ("method", "mode", "constraints", "laps", "ear_first", "ear_last",
            "lap_time_first_s", "lap_time_last_s", "bound_ear", "bound_fraction_at_10",
            "bound_fraction_at_20", "bound_fraction_last", "laps_to_90pct_bound",
-           "boxes_kept_all_laps", "worst_waypoint_miss_m", "median_update_ms", "step_rule")
+           "boxes_kept_all_laps", "worst_waypoint_miss_m", "median_update_ms", "step_rule",
+           "inner_iterations")
 _CONSTRAINT_KEYS = ("corridor_m", "corridor_s", "turn_rate_max_rad_s", "speed_min_mps")
 LEARNING = ("flexible_time", "flexible_time_trust_region", "flexible_time_proximal",
             "fixed_time")
@@ -251,6 +253,9 @@ def _row(method: str, mode: str, config: RunConfig, laps: dict, bound: Bound) ->
         "worst_waypoint_miss_m": max(laps["max_waypoint_miss_m"]),
         "median_update_ms": float(np.median(updates)) if updates else math.nan,
         "step_rule": step_rule_label(method, config),
+        # the learning's checks on the nonlinear model (0 for the baselines, which have none)
+        "inner_iterations": (int(getattr(config.ilc, "inner_iterations", 0))
+                             if method not in ("feedback_only", "fixed_time") else 0),
     }
 
 

@@ -142,15 +142,19 @@ def lap_rows(case: AWECase, result: RunResult,
     for i, lap in enumerate(result.laps):
         rows.append(_lap_row(case, lap, metrics[i] if metrics is not None
                              and len(metrics) == len(result.laps) else None, previous))
-        previous = _prediction(lap)
+        previous = _prediction(lap, rows[-1], case.ilc.settings.n_steps)
     return rows
 
 
-def _prediction(lap: LapResult) -> tuple[np.ndarray, float] | None:
+def _prediction(lap: LapResult, row: LapRow, n_steps: int) -> tuple[np.ndarray, float] | None:
     """What the update from ``lap`` predicted the next lap to be: its states on the grid and
-    its objective (None when the update failed)."""
+    its objective (None when the update failed). A fixed-time update's prediction is on its
+    time grid: its objective is read in path position as its row's (N times the predicted
+    performance index), so that the next row's prediction error compares one measure."""
     if lap.update is None:
         return None
+    if lap.update.parameterization == "time":
+        return lap.update.state_predicted, row.predicted_performance_index * n_steps
     return lap.update.state_predicted, _predicted_speed_sum(lap.update)
 
 
@@ -434,7 +438,7 @@ class RunWriter:
         LapRow
         """
         row = _lap_row(self.case, lap, metrics, self._previous_predicted)
-        self._previous_predicted = _prediction(lap)
+        self._previous_predicted = _prediction(lap, row, self.case.ilc.settings.n_steps)
         return row
 
     def write_lap(self, lap: LapResult, metrics: LapMetrics | None = None) -> LapRow:

@@ -43,7 +43,8 @@ from .pursuit import PurePursuit
 
 __all__ = ["AWECase", "build_awe_case", "figure_eight_path", "ellipse_path", "lap_metrics",
            "LapMetrics", "run_awe", "awe_objective", "physical_constraints", "trust_region",
-           "path_mean", "check_speed_floor", "performance_index"]
+           "path_mean", "check_speed_floor", "performance_index",
+           "predicted_performance_index"]
 
 V_INDEX, PSI_INDEX = 2, 3
 
@@ -539,6 +540,37 @@ def performance_index(case: AWECase, lap: LapResult) -> float:
     return path_mean(s, tr.state[:, V_INDEX], case.ilc.settings.n_steps)
 
 
+def predicted_performance_index(case: AWECase, lap: LapResult) -> float:
+    """The update's prediction of the next lap's :func:`performance_index` (m/s; NaN when
+    the update failed).
+
+    The mean of the predicted v over the path grid; for fixed-time ILC, whose prediction
+    is on its time grid, the predicted states are tracked along the nominal path and read
+    at its nodes as :func:`path_mean` reads a lap (linear between time nodes 1/N of the lap
+    apart: on the default case the same reading of the lap flown differs from its
+    :func:`performance_index` by under 1e-3 m/s).
+
+    Parameters
+    ----------
+    case : AWECase
+        The case (its nominal path and its N).
+    lap : LapResult
+        The lap and its update.
+
+    Returns
+    -------
+    float
+    """
+    upd = lap.update
+    if upd is None:
+        return float("nan")
+    predicted = upd.state_nominal + upd.lp.dx
+    if upd.parameterization != "time":
+        return float(np.mean(predicted[1:, V_INDEX]))
+    s = track_path_positions(case.path, predicted[:, :2], float(lap.trajectory.path_position[0]))
+    return path_mean(s, predicted[:, V_INDEX], case.ilc.settings.n_steps)
+
+
 def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
     """Metrics of one lap of the AWE case.
 
@@ -578,9 +610,7 @@ def lap_metrics(case: AWECase, lap: LapResult) -> LapMetrics:
         lp_status=upd.lp.status if upd else "not solved",
         update_ms=upd.total_ms if upd else float("nan"),
         waypoints_inside=sum(p.inside_box for p in passes),
-        predicted_performance_index=(float(np.mean(upd.state_nominal[1:, V_INDEX]
-                                               + upd.lp.dx[1:, V_INDEX])) if upd
-                                     else float("nan")),
+        predicted_performance_index=predicted_performance_index(case, lap),
         max_path_distance_m=float(np.max(np.linalg.norm(tr.state[rows, :2] - path_points,
                                                         axis=1))),
         final_heading_inside=bool(abs(heading_error_deg) <= case.params.final_heading_tol_deg),
