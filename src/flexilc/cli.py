@@ -263,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
     optimum.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                          help="override one configuration key (repeatable)")
     optimum.add_argument("--intervals", type=int, default=200,
-                         help="intervals N of the lap (default 200; also solved at 2N)")
+                         help="intervals N of the lap (default 200, at least 8; also solved "
+                              "at 2N)")
     optimum.add_argument("--init", metavar="DIR",
                          help="also start from the last learned lap of this run folder, or "
                               "from the best lap of this optimum folder (a continuation)")
@@ -280,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
     compare.add_argument("--mode", action="append", choices=("discrete", "continuous"),
                          help="only this mode (repeatable; default both)")
     compare.add_argument("--bound-grid", type=int, metavar="N",
-                         help="intervals of the bound's optimal-control grid")
+                         help="intervals of the bound's optimal-control grid (at least 8)")
     compare.add_argument("--overwrite", action="store_true",
                          help="replace the comparison already in --out")
     robust = sub.add_parser("robustness", help="scenario table: learning under disturbances")
@@ -290,7 +291,8 @@ def main(argv: list[str] | None = None) -> int:
     robust.add_argument("--out", required=True, help="output directory")
     robust.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="override one configuration key (repeatable)")
-    robust.add_argument("--scenarios", help="comma-separated subset (nominal always runs)")
+    robust.add_argument("--scenarios", help="comma-separated subset, e.g. 'noise, gusts' "
+                        "(nominal always runs)")
     robust.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     robust.add_argument("--overwrite", action="store_true",
                         help="replace the robustness table already in --out")
