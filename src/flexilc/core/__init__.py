@@ -52,7 +52,7 @@ from .fixed_time import (
 )
 from .ilc import FlexibleTimeILC, ILCSettings, ILCUpdate
 from .inner_iteration import InnerResult, inner_iterations, path_rollout
-from .lap import LapRecord, SparseLapWarning, moving_forward, reparameterize
+from .lap import LapRecord, SparseLapWarning, forward_samples, reparameterize
 from .lifting import adjoint_functionals, free_response_matrix, lifted_matrix, propagate
 from .loop import MODES, LapResult, LapStart, RunResult, run_laps
 from .objectives import (
@@ -93,6 +93,7 @@ from .projection import (
     track_path_positions,
 )
 from .reference import Feedforward, Reference, path_through_prediction
+from .respacing import respaced_nodes, respacing_anchors, spacing_ratios
 from .simulate import (
     ClosedLoopSimulator,
     CompiledFeedback,
@@ -148,8 +149,9 @@ __all__ = [
     "complex_step_jacobians", "expm_batch", "free_response_matrix", "golden_section_position",
     "grid_index", "lifted_matrix", "newton_position", "path_dynamics", "path_jacobians",
     "path_position", "path_rate", "periodic_spline_coefficients", "propagate", "reparameterize",
+    "forward_samples",
     "rk4_step", "run_laps", "terminal_window", "track_path_positions", "waypoint_box",
-    "waypoint_selector", "wrap_angle", "zoh_discretize", "moving_forward",
+    "waypoint_selector", "wrap_angle", "zoh_discretize",
     "BoundaryBox", "LapGuess", "NodeTube", "OptimalNodeConstraint", "OptimalRateConstraint",
     "NominalPath",
     "OPTIMAL_OBJECTIVES",
@@ -159,4 +161,5 @@ __all__ = [
     "proximal_reference_weight", "InnerResult", "inner_iterations", "path_rollout",
     "NodeBand", "phase_intervals", "TubeFailure", "TubeILC", "TubeMaps", "TubeSettings",
     "TubeStep", "closest_pass_times", "polyline_offset", "shifted_boxes", "trim_to_lap_end",
+    "respaced_nodes", "respacing_anchors", "spacing_ratios",
 ]
