@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba.extending import register_jitable
 
 from .compiled import kernel
 
@@ -36,6 +37,10 @@ __all__ = [
     "wrap_angles",
     "INTERP_LINEAR",
     "INTERP_ZOH",
+    "rk4_advance",
+    "rk4_midpoint",
+    "rk4_endpoint",
+    "rk4_update",
 ]
 
 INTERP_LINEAR = 0
@@ -273,6 +278,107 @@ def feedforward_eval(values, s0, ds, mode, s, out):  # pragma: no cover - compil
     w = pos - k
     for j in range(values.shape[1]):
         out[j] = values[k, j] * (1.0 - w) + values[k + 1, j] * w
+
+
+@register_jitable(inline="always")
+def rk4_midpoint(x, h, k, out):
+    """``out = x + h/2 k``: the point of RK4's second and third evaluations.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        The state at the start of the step.
+    h : float
+        Step length.
+    k : ndarray, shape (n,)
+        The stage before (k1 or k2).
+    out : ndarray, shape (n,)
+        Written: the point.
+    """
+    for i in range(len(x)):
+        out[i] = x[i] + h / 2 * k[i]
+
+
+@register_jitable(inline="always")
+def rk4_endpoint(x, h, k, out):
+    """``out = x + h k``: the point of RK4's fourth evaluation.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        The state at the start of the step.
+    h : float
+        Step length.
+    k : ndarray, shape (n,)
+        The third stage k3.
+    out : ndarray, shape (n,)
+        Written: the point.
+    """
+    for i in range(len(x)):
+        out[i] = x[i] + h * k[i]
+
+
+@register_jitable(inline="always")
+def rk4_update(x, h, k1, k2, k3, k4):
+    """``x <- x + h/6 (k1 + 2 k2 + 2 k3 + k4)``: the classical weights, written once.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        The state, advanced in place.
+    h : float
+        Step length.
+    k1, k2, k3, k4 : ndarray, shape (n,)
+        The four stages of :func:`rk4_advance`.
+    """
+    for i in range(len(x)):
+        x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@register_jitable(inline="always")
+def rk4_advance(dynamics, x, u, params, h, xt, k1, k2, k3, k4):
+    """One classical Runge-Kutta step of ``x' = f(x, u)``, ``u`` held: the one RK4 of flexilc.
+
+    ``x <- x + h/6 (k1 + 2 k2 + 2 k3 + k4)``, the stages ``k1 = f(x)``, ``k2 = f(x + h/2
+    k1)``, ``k3 = f(x + h/2 k2)``, ``k4 = f(x + h k3)``; the stage points are
+    :func:`rk4_midpoint`'s and :func:`rk4_endpoint`'s, the weights :func:`rk4_update`'s.
+    Plain Python wherever it is called from Python: the lap kernels' ``py_func`` with
+    Python plants, :func:`~flexilc.core.rk4_step` and :func:`~flexilc.core.rk4_rollout` on
+    numpy, the optimal lap's CasADi interval on symbols. Indexing, ``len`` and ``+ *`` are
+    all it needs of ``x`` and the stages: the numpy and CasADi callers pass one-slot lists
+    holding the whole state vector (and a second slot for a quadrature state), so that the
+    arithmetic is their vector arithmetic, element for element the same as the loop's.
+
+    The compiled lap kernels (:func:`~flexilc.core.closed_loop_lap`,
+    :func:`~flexilc.core.fixed_time.fixed_time_lap`) spell out its eight calls
+    instead of calling it: numba calls a plant's function pointer handed on to another
+    function about 5 times slower, inlined or not (measured 124 against 24 ns a step of a
+    4-state plant; 3.5 against 3.2 ms the AWE lap), while the helpers inline for free.
+
+    Parameters
+    ----------
+    dynamics : function
+        ``dynamics(x, u, params, out)`` writes ``f(x, u)`` (eq. 2) into ``out``
+        (:data:`~flexilc.core.compiled.DYNAMICS_SIGNATURE`).
+    x : ndarray, shape (n,)
+        The state, advanced in place.
+    u : ndarray, shape (m,)
+        The input, held over the step.
+    params : ndarray
+        The plant's constants, passed to ``dynamics``.
+    h : float
+        Step length (s, or path variable for a path-domain model).
+    xt, k1, k2, k3, k4 : ndarray, shape (n,)
+        Scratch: the stage point and the four stages (overwritten).
+    """
+    dynamics(x, u, params, k1)
+    rk4_midpoint(x, h, k1, xt)
+    dynamics(xt, u, params, k2)
+    rk4_midpoint(x, h, k2, xt)
+    dynamics(xt, u, params, k3)
+    rk4_endpoint(x, h, k3, xt)
+    dynamics(xt, u, params, k4)
+    rk4_update(x, h, k1, k2, k3, k4)
 
 
 @kernel(inline="always")

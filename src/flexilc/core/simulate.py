@@ -33,7 +33,15 @@ from .compiled import (
     typed_kernel,
 )
 from .errors import ConfigurationError, PathLostError
-from .kernels import feedforward_eval, locate_on_path, wrap_angles
+from .kernels import (
+    feedforward_eval,
+    locate_on_path,
+    rk4_advance,
+    rk4_endpoint,
+    rk4_midpoint,
+    rk4_update,
+    wrap_angles,
+)
 from .lap import LapRecord
 from .paths import Path
 from .plant import Plant
@@ -148,6 +156,8 @@ def wrap_angle(angle):
 def rk4_step(dynamics, x: NDArray, u: NDArray, dt: float) -> NDArray:
     """One classical Runge-Kutta step of ``x_dot = f(x, u)`` with ``u`` held.
 
+    The numpy face of :func:`~flexilc.core.kernels.rk4_advance`, the one RK4 of flexilc.
+
     Parameters
     ----------
     dynamics : callable
@@ -164,11 +174,12 @@ def rk4_step(dynamics, x: NDArray, u: NDArray, dt: float) -> NDArray:
     ndarray, shape (n,)
         State after ``dt``.
     """
-    k1 = dynamics(x, u)
-    k2 = dynamics(x + 0.5 * dt * k1, u)
-    k3 = dynamics(x + 0.5 * dt * k2, u)
-    k4 = dynamics(x + dt * k3, u)
-    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    def f(z, v, _params, out):
+        out[0] = np.asarray(dynamics(z[0], v), float).reshape(-1)
+
+    z = [np.asarray(x, dtype=float)]  # one slot for the state: numpy's vector arithmetic
+    rk4_advance(f, z, u, None, dt, *[[None] for _ in range(5)])
+    return z[0]
 
 
 STATUS_OK, STATUS_DISTANCE, STATUS_TIME, STATUS_NONFINITE = 0, 1, 2, 3
@@ -549,19 +560,15 @@ def _lap_loop(disturbed: bool):
                 k = min(step, param_values.shape[0] - 1)
                 for j in range(param_index.shape[0]):
                     pp[param_index[j]] = param_values[k, j]
-            # RK4, the input held over the step
+            # kernels.rk4_advance's step, the input held (spelled out: its docstring says why)
             dynamics(x, ua, pp, k1)
-            for i in range(n):
-                xt[i] = x[i] + 0.5 * dt * k1[i]
+            rk4_midpoint(x, dt, k1, xt)
             dynamics(xt, ua, pp, k2)
-            for i in range(n):
-                xt[i] = x[i] + 0.5 * dt * k2[i]
+            rk4_midpoint(x, dt, k2, xt)
             dynamics(xt, ua, pp, k3)
-            for i in range(n):
-                xt[i] = x[i] + dt * k3[i]
+            rk4_endpoint(x, dt, k3, xt)
             dynamics(xt, ua, pp, k4)
-            for i in range(n):
-                x[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            rk4_update(x, dt, k1, k2, k3, k4)
             step += 1
         return T, X, U, S, row, status, Y, ST, UA
 
