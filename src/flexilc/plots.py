@@ -244,7 +244,8 @@ def _whole_laps(run_dir: Path, laps, laps_line, laps_cut, index: TrajectoryIndex
     if last not in listed:
         reason = f"which {laps_path.name} (written after each lap's rows) does not list"
     elif "lap_time_s" in laps and dt is not None:
-        t_end = float(index.rows([last], ("t_s",))["t_s"].max())
+        # all the fields: the lap is parsed once, for this and to be drawn (index caches it)
+        t_end = float(index.rows([last], _TRAJECTORY_FIELDS)["t_s"].max())
         lap_time = float(laps["lap_time_s"][listed == last][0])
         if t_end < lap_time - 1.5 * dt:  # the last row is one step before the lap's end
             reason = f"whose rows stop at t = {t_end:g} s of its {lap_time:g} s"
