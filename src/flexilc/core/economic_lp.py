@@ -295,8 +295,11 @@ class EconomicProblem:
         Bound on the change of the feedforward actually flown:
         ``|(u^k + du) - u_ff^k| <= feedforward_change_limit`` at every step. ``du_limit``
         bounds the change of the *applied* input ``u^k`` (feedforward plus feedback); the
-        next feedforward is ``u^k + du``, so without this bound it moves by ``du`` plus
-        this lap's feedback. None (default): no such bound.
+        next feedforward is ``u^k + du`` (with ``path_parameterization`` 'previous' or
+        'nominal', ``u^k`` plus ``du`` interpolated between neighbouring steps onto the
+        re-gridded path, so it too keeps ``du_limit`` and the input bounds), so without
+        this bound it moves by ``du`` plus this lap's feedback. None (default): no such
+        bound.
     region_slack_penalty : float
         0 (default): region constraints (waypoint boxes, terminal windows) are hard. A
         positive value makes them soft: the LP may miss a row by a slack, at this cost per

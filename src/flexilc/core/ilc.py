@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .discretization import zoh_discretize
-from .economic_lp import EconomicLP, EconomicProblem, LPResult
+from .economic_lp import EconomicLP, EconomicProblem, LPResult, RegionConstraint
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathSpeedError
 from .inner_iteration import (
     InnerResult,
@@ -288,7 +288,11 @@ class ILCUpdate:
     input_nominal : ndarray, shape (N, m)
         The applied input on the path steps, ``u^k``.
     state_predicted : ndarray, shape (N+1, n)
-        ``x^k + dx``: the linear model's prediction of the next lap on the grid.
+        The linear model's prediction of the next lap on the grid: ``x^k + dx`` with
+        ``parameterization`` 'predicted'; re-gridded onto the normals of the path
+        otherwise, ``x^k + dx`` moved by a fraction of a path step (the LP's ``dx``
+        interpolated between neighbouring nodes, ``dx_0`` and ``dx_N`` kept), its
+        positions then on the normals.
     nominal_objective, predicted_objective : float
         ``Psi_x x + Psi_u u`` of this lap and predicted for the next; for a
         :class:`LapObjective`, its value on this lap and that value plus the LP's
@@ -310,7 +314,8 @@ class ILCUpdate:
     parameterization : str
         How the next reference path was parameterised: ``settings.path_parameterization``
         (a prediction that still folds after every halving of the step, see
-        ``fold_halvings``, fails the update instead).
+        ``fold_halvings``, fails the update instead), or 'predicted' when the re-gridded
+        reference broke a row the LP kept (``regrid_fallback``).
     fold_halvings : int
         How many times the LP was solved again with the input-change limit halved because
         its prediction folded back on that path (0: it did not fold); ``du_limit`` is the
@@ -341,6 +346,10 @@ class ILCUpdate:
     tube : TubeStep or None
         What a :class:`~flexilc.core.TubeILC` did in this update (None without one, or
         before its start lap).
+    regrid_fallback : str
+        Why the re-gridded reference was not handed on (it broke a row the LP kept, named
+        with its value; ``parameterization`` is then 'predicted'), or '' (it was, or none
+        was asked for).
     """
 
     reference: Reference
@@ -364,6 +373,7 @@ class ILCUpdate:
     du_weight: NDArray[np.float64] | None = None
     inner: InnerResult | None = None
     tube: Any = None
+    regrid_fallback: str = ""
 
     @property
     def total_ms(self) -> float:
@@ -467,6 +477,11 @@ class FlexibleTimeILC:
     qp_fallbacks : int
         Proximal solves that HiGHS's QP solver failed on a feasible problem, taken as box
         steps of the same rms length instead (:meth:`_solve_step`).
+    regrid_fallbacks : int
+        Updates whose re-gridded next reference (``path_parameterization`` 'previous' or
+        'nominal') broke what the LP kept (:meth:`_regrid_breaks`): the prediction was
+        handed on in its own parameterisation instead (``ILCUpdate.parameterization`` is
+        then 'predicted', and ``ILCUpdate.regrid_fallback`` says why).
     step : StepController
         The step rule's state between updates (:mod:`flexilc.core.step_rule`).
     end_weight : ndarray, shape (n,), or None
@@ -548,9 +563,12 @@ class FlexibleTimeILC:
                 f"(this problem has {self.lp.n_node_rows}: a corridor, node constraints or an "
                 "input rate)")
         self._row_shift: NDArray[np.float64] | None = None  # this update's row_shift
+        # this update's x^k and u^k: what the re-gridding moves by the LP's change
+        self._regrid_base: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
         self.end_weight: NDArray[np.float64] | None = None
         self.qp_fallbacks = 0  # proximal solves HiGHS failed, taken as box steps instead
+        self.regrid_fallbacks = 0  # re-gridded references that broke an LP row: not used
         # pay for loading compiled kernels now, not at the end of the first lap (~40 ms)
         # (with an empty numba cache they compile in a second process meanwhile)
         self._warm_up = UpdateWarmUp(plant.n_states, plant.n_inputs)
@@ -726,6 +744,7 @@ class FlexibleTimeILC:
         # this update (the inner iterations' too)
         self._row_shift = (self.lp.closest_pass_shift(x_nodes, plant.position_indices)
                            if settings.waypoint_rows == "closest_pass" else None)
+        self._regrid_base = (x_nodes, u_steps)
         step_bounds: dict[str, NDArray] = {}
         if one_sided is not None:
             # what the plant received: a command past the saturation is the bound itself
@@ -849,6 +868,16 @@ class FlexibleTimeILC:
                 f"{_FOLD_HALVINGS} halvings): the next reference cannot be parameterised on "
                 f"its normals (path_parameterization 'predicted' does not need them; "
                 f"run.on_update_error = 'keep_feedforward' flies the last feedforward again)")
+        regrid_broke = ""
+        if parameterization != "predicted":
+            regrid_broke = self._regrid_breaks(
+                predicted if free is None else predicted + free, u_next, u_steps, lp.du,
+                raw_predicted)
+            if regrid_broke:  # hand on what the LP allowed: its own parameterisation
+                self.regrid_fallbacks += 1
+                parameterization = "predicted"
+                u_next = raw_u_next
+                predicted = raw_predicted if free is None else raw_predicted - free
         timings["lp_solve"] = lp.solve_ms
         lap_time("lp_total")
         timings["lp_total"] -= regrid_s * 1e3
@@ -881,7 +910,7 @@ class FlexibleTimeILC:
                                     else float(end_weight @ lp.dx[-1]))),
             timings_ms=timings, parameterization=parameterization, fold_halvings=halvings,
             du_limit=du_limit if limit is None else np.asarray(limit, dtype=float),
-            start_effect=start_effect,
+            start_effect=start_effect, regrid_fallback=regrid_broke,
             end_value=0.0 if end_weight is None else float(end_weight @ lp.dx[-1]),
             end_weight=end_weight, du_weight=weight, inner=inner,
         )
@@ -1003,8 +1032,13 @@ class FlexibleTimeILC:
         """Re-grid the prediction so that its point at s_q lies on ``path``'s normal at s_q.
 
         Each predicted position is projected onto ``path`` (its path variable phi_q, close
-        to s_q); states and inputs are then interpolated from phi to the grid, and the
-        tangential remainder of each position offset is removed. None when the prediction
+        to s_q); the LP's changes ``dx = predicted - x^k`` and ``du = u_next - u^k`` (this
+        update's lap) are interpolated from phi to the grid without extrapolation and
+        added to ``x^k`` and ``u^k``, the end nodes keep ``dx_0`` and ``dx_N``, the
+        tangential remainder of each position offset is removed, and the inputs are held
+        inside the problem's input bounds (:func:`~flexilc.core.kernels.regrid_on_normals`).
+        So ``|u_next - u^k|`` stays within the largest ``|du|``, and inside the bounds (a
+        clip moves towards ``u^k``, or as far as the LP had to). None when the prediction
         folds back on ``path``: its projections do not increase at some node, so the next
         reference cannot be parameterised on ``path``'s normals.
         """
@@ -1014,11 +1048,63 @@ class FlexibleTimeILC:
             raise FlexILCError(f"the predicted next lap is NaN or inf (first at node {q}, "
                                f"s={self.s_nodes[q]:.4f}): the recorded lap or its linearised "
                                f"model contains NaN there")
+        if self._regrid_base is None:
+            raise FlexILCError("the prediction is re-gridded within an update only")
+        x_base, u_base = self._regrid_base
         kind, params, coef = path.kernel_spec()
         bad, on_grid, u_grid = regrid_on_normals(
             kind, np.ascontiguousarray(params, dtype=float), np.ascontiguousarray(coef),
-            np.ascontiguousarray(predicted), np.ascontiguousarray(u_next), self.s_nodes,
-            np.asarray(pos, dtype=np.intp), _REGRID_WINDOW)
+            np.ascontiguousarray(predicted), np.ascontiguousarray(u_next),
+            np.ascontiguousarray(x_base, dtype=float), np.ascontiguousarray(u_base, dtype=float),
+            self.settings.path_parameterization != "nominal",  # else the lap's path
+            self.s_nodes, np.asarray(pos, dtype=np.intp), _REGRID_WINDOW)
         if bad >= 0:
             return None
+        lower, upper = self.problem.input_lower, self.problem.input_upper
+        if lower is not None or upper is not None:
+            u_grid = np.clip(u_grid, -np.inf if lower is None else lower,
+                             np.inf if upper is None else upper)
         return on_grid, u_grid
+
+    def _regrid_breaks(self, predicted: NDArray, u_next: NDArray, u_steps: NDArray,
+                       du: NDArray, lp_predicted: NDArray) -> str:
+        """What the re-gridded next reference (``predicted``, ``u_next``) breaks of what
+        this update's LP kept, or '' (it keeps it all); ``u_steps`` is ``u^k``, ``du``
+        and ``lp_predicted`` the LP's step and prediction (``x^k + dx``).
+
+        Checked: each input within the LP's largest change ``max |du|`` of ``u^k`` and
+        inside the input bounds, and every region row on states other than positions (a
+        terminal window, eq. 32) no further outside its window than the LP's own
+        prediction ``x^k + dx`` (a soft row may be outside); to 1e-9 (relative; the
+        re-gridding keeps them by construction up to rounding, this guards its cases).
+        Positions are not checked: the re-gridding moves them onto the normals by design,
+        and the feedback holds the lap at the boxes.
+        """
+        tol = 1e-9
+        change = np.abs(u_next - u_steps) - np.max(np.abs(du), axis=0)
+        worst = np.unravel_index(int(np.argmax(change)), change.shape)
+        if change[worst] > tol * (1.0 + abs(u_steps[worst])):
+            return (f"moved input {worst[1]} at step {worst[0]} by {change[worst]:.3g} more "
+                    f"than the LP's largest change")
+        for name, bound, sign in (("input_lower", self.problem.input_lower, -1.0),
+                                  ("input_upper", self.problem.input_upper, 1.0)):
+            if bound is None:
+                continue
+            over = sign * (u_next - np.asarray(bound, dtype=float))
+            worst = np.unravel_index(int(np.argmax(over)), over.shape)
+            if over[worst] > tol * (1.0 + abs(u_next[worst])):
+                return f"put input {worst[1]} at step {worst[0]} past {name} by {over[worst]:.3g}"
+        positions = set(self.plant.position_indices)
+        for con in self.problem.constraints:
+            if not isinstance(con, RegionConstraint) or positions & set(con.states):
+                continue
+            q = int(round(con.s / self.settings.ds))
+            for state, lo, hi in zip(con.states, con.lower, con.upper, strict=True):
+                def outside(x, q=q, state=state, lo=lo, hi=hi):
+                    return max(lo - x[q, state], x[q, state] - hi, 0.0)
+                allowed = outside(lp_predicted)
+                value = predicted[q, state]
+                if outside(predicted) > allowed + tol * (1.0 + abs(value)):
+                    return (f"put state {state} at s={con.s:.4f} at {value:.6g}, outside "
+                            f"the {con.name or 'region'} [{lo:.6g}, {hi:.6g}] the LP kept")
+        return ""

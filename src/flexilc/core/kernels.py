@@ -26,6 +26,7 @@ __all__ = [
     "evaluate_path_points",
     "interpolation_indices",
     "interpolate_rows",
+    "clamped_weights",
     "regrid_on_normals",
     "golden_on_path",
     "locate_on_path",
@@ -556,16 +557,55 @@ def interpolate_rows(values, i, w):  # pragma: no cover - compiled
     return out
 
 
+@kernel
+def clamped_weights(s, s_query):  # pragma: no cover - compiled
+    """:func:`interpolation_indices` without extrapolation: a query outside
+    ``[s[0], s[-1]]`` takes the end sample's value (``w`` clipped to ``[0, 1]``).
+
+    Parameters
+    ----------
+    s : ndarray, shape (M,)
+        Sample positions, M >= 2; must be strictly increasing.
+    s_query : ndarray, shape (Q,)
+        Positions to interpolate at, in any order.
+
+    Returns
+    -------
+    bad : int
+        As :func:`interpolation_indices`.
+    i : ndarray of intp, shape (Q,)
+        Segment start of each query.
+    w : ndarray, shape (Q,)
+        Weight of ``v[i + 1]``, in ``[0, 1]``: every value is a convex combination of two
+        neighbouring samples.
+    """
+    bad, i, w = interpolation_indices(s, s_query)
+    if bad < 0:
+        for q in range(w.shape[0]):
+            w[q] = min(max(w[q], 0.0), 1.0)
+    return bad, i, w
+
+
 @kernel(error_model="numpy")  # a path without tangent gives NaN, not an exception
-def regrid_on_normals(kind, params, coef, predicted, u_next, s_nodes, pos,  # pragma: no cover
-                      window):
+def regrid_on_normals(kind, params, coef, predicted, u_next, x_base, u_base, base_on_path,
+                      s_nodes, pos, window):  # pragma: no cover - compiled
     """The re-gridding of ``FlexibleTimeILC._to_path_coordinates``, in one pass.
 
-    Projects each predicted position near its grid node (``phi_q``), interpolates the
-    states from ``phi`` to the nodes and the inputs from the step midpoints of ``phi`` to
-    those of the grid, and removes the tangential part of each position offset from the
-    path. Returns ``(bad, on_grid, u_grid)``; ``bad`` is the first node where ``phi`` does
-    not increase (-1 when it increases throughout; the outputs are then valid).
+    Projects each predicted position near its grid node (``phi_q``) and re-grids the
+    LP's *changes* ``dx = predicted - x_base`` and ``du = u_next - u_base``: ``dx`` from
+    ``phi`` to the nodes, ``du`` from the step midpoints of ``phi`` to those of the grid,
+    each without extrapolation (a convex combination of two neighbouring changes). They
+    are added to ``x_base`` and ``u_base`` re-gridded from their own path positions
+    (``psi``; ``psi = s`` when ``x_base`` was flown on this path: the base is kept as it
+    is). The end nodes keep the LP's own ``dx_0`` and ``dx_N`` (a terminal window acts
+    on ``dx_N``). Finally the tangential part of each position offset is removed.
+
+    Why the changes and not the values: the LP's prediction lies up to ~0.6 path steps
+    off its grid along the path (its linear model does not keep the tangential position
+    exactly, and a box lets it use that), so interpolating ``u^k + du`` over the shift
+    moved a ramping input by its slope times the shift (0.13 rad against a 0.01 rad limit
+    on a car), and extrapolating past ``phi_N < 1`` broke the input bound and the terminal
+    window. A convex combination of the LP's changes stays inside its limit.
 
     Parameters
     ----------
@@ -575,6 +615,13 @@ def regrid_on_normals(kind, params, coef, predicted, u_next, s_nodes, pos,  # pr
         Predicted states of the next lap at the grid nodes (finite values).
     u_next : ndarray, shape (N, m)
         Predicted inputs of the next lap, one per path step ``[s_q, s_q+1)``.
+    x_base : ndarray, shape (N + 1, n)
+        The states the prediction changes (``x^k`` at the nodes; finite).
+    u_base : ndarray, shape (N, m)
+        The inputs it changes (``u^k`` on the steps).
+    base_on_path : bool
+        True when ``x_base`` lies on this path's normals at ``s_nodes`` (the lap was flown
+        on it): ``psi = s_nodes``, no projection.
     s_nodes : ndarray, shape (N + 1,)
         Increasing grid nodes ``s_q`` (path variable), N >= 2; also the projection
         guesses, and the states are interpolated to them.
@@ -587,33 +634,52 @@ def regrid_on_normals(kind, params, coef, predicted, u_next, s_nodes, pos,  # pr
     Returns
     -------
     bad : int
-        First node ``q`` with ``not phi[q + 1] > phi[q]``, or -1. When ``bad >= 0``,
-        ``on_grid`` and ``u_grid`` are uninitialised.
+        First node ``q`` with ``not phi[q + 1] > phi[q]`` (or the same of ``psi``), or
+        -1. When ``bad >= 0``, ``on_grid`` and ``u_grid`` are uninitialised.
     on_grid : ndarray, shape (N + 1, n)
         States at ``s_nodes``, with each position on the path's normal at its node (the
         offset from ``p(s_q)`` has no component along the unit tangent). A node where the
         path's tangent vanishes gives NaN positions.
     u_grid : ndarray, shape (N, m)
-        Inputs at the step midpoints of ``s_nodes``.
+        Inputs at the step midpoints of ``s_nodes``: the re-gridded ``u_base`` plus a
+        convex combination of two neighbouring ``du``.
     """
     N1, n = predicted.shape
+    m = u_next.shape[1]
     d = pos.shape[0]
     positions = np.empty((N1, d))
+    base_positions = np.empty((N1, d))
     for q in range(N1):
         for e in range(d):
             positions[q, e] = predicted[q, pos[e]]
+            base_positions[q, e] = x_base[q, pos[e]]
     phi = project_points_on_path(kind, params, coef, positions, s_nodes, window)
-    bad, i, w = interpolation_indices(phi, s_nodes)
-    if bad >= 0:
-        return bad, np.empty((N1, n)), np.empty((N1 - 1, u_next.shape[1]))
-    on_grid = interpolate_rows(predicted, i, w)
-    phi_steps = np.empty(N1 - 1)
+    if base_on_path:
+        psi = s_nodes.copy()
+    else:
+        psi = project_points_on_path(kind, params, coef, base_positions, s_nodes, window)
     s_steps = np.empty(N1 - 1)
+    phi_steps = np.empty(N1 - 1)
+    psi_steps = np.empty(N1 - 1)
     for q in range(N1 - 1):
-        phi_steps[q] = 0.5 * (phi[q] + phi[q + 1])
         s_steps[q] = 0.5 * (s_nodes[q] + s_nodes[q + 1])
-    i, w = interpolation_indices(phi_steps, s_steps)[1:]  # increasing, as phi is
-    u_grid = interpolate_rows(u_next, i, w)
+        phi_steps[q] = 0.5 * (phi[q] + phi[q + 1])
+        psi_steps[q] = 0.5 * (psi[q] + psi[q + 1])
+    bad, i, w = clamped_weights(phi, s_nodes)
+    if bad < 0:
+        bad = clamped_weights(psi, s_nodes)[0]
+    if bad >= 0:
+        return bad, np.empty((N1, n)), np.empty((N1 - 1, m))
+    ib, wb = clamped_weights(psi, s_nodes)[1:]
+    base = interpolate_rows(x_base, ib, wb)
+    dx = predicted - x_base
+    on_grid = base + interpolate_rows(dx, i, w)
+    for j in range(n):  # the ends keep the LP's own change
+        on_grid[0, j] = base[0, j] + dx[0, j]
+        on_grid[N1 - 1, j] = base[N1 - 1, j] + dx[N1 - 1, j]
+    i, w = clamped_weights(phi_steps, s_steps)[1:]  # increasing, as phi is
+    ib, wb = clamped_weights(psi_steps, s_steps)[1:]
+    u_grid = interpolate_rows(u_base, ib, wb) + interpolate_rows(u_next - u_base, i, w)
     p = np.empty(d)
     d1 = np.empty(d)
     d2 = np.empty(d)
