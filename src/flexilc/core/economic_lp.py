@@ -179,10 +179,22 @@ def waypoint_box(
     Raises
     ------
     ConfigurationError
-        If a tolerance is negative.
+        If a tolerance is negative, or ``center`` (or ``tolerance``) has not one value per
+        position index.
     """
-    center = np.asarray(center, dtype=float)
-    tol = np.broadcast_to(np.asarray(tolerance, dtype=float), center.shape)
+    center = np.atleast_1d(np.asarray(center, dtype=float))
+    label = name or f"waypoint s={s:g}"
+    if center.ndim != 1 or len(center) != len(position_indices):
+        raise ConfigurationError(
+            f"{label}: the centre has {center.size} values, {list(center.ravel())}, but "
+            f"there are {len(position_indices)} position indices {tuple(position_indices)}: "
+            f"one value per position state")
+    tol = np.asarray(tolerance, dtype=float)
+    if tol.ndim and tol.shape != center.shape:
+        raise ConfigurationError(f"{label}: the tolerance has {tol.size} values but there "
+                                 f"are {len(position_indices)} position indices "
+                                 f"{tuple(position_indices)}")
+    tol = np.broadcast_to(tol, center.shape)
     if np.any(tol < 0):
         raise ConfigurationError(f"waypoint tolerance must be non-negative, got {tol}")
     return RegionConstraint(
@@ -190,12 +202,19 @@ def waypoint_box(
         states=tuple(int(i) for i in position_indices),
         lower=tuple(center - tol),
         upper=tuple(center + tol),
-        name=name or f"waypoint s={s:g}",
+        name=label,
     )
 
 
 def terminal_window(state: int, lower: float, upper: float, name: str = "") -> RegionConstraint:
     """A window on one state at the end of the iteration, s = 1 (eq. 32).
+
+    On a declared angle state (``Plant(angle_states=...)``) the LP sees the angle
+    *unwrapped* along the lap: after one lap around a closed path the heading at s = 1 is
+    ``theta(0) + 2 pi`` (once per turn the path makes), not ``theta(0)``. Give the window
+    about that value, e.g. ``terminal_window(3, theta0 + 2 pi - 0.2, theta0 + 2 pi + 0.2)``;
+    a window that misses it by about a multiple of 2 pi makes the LP infeasible at once
+    (its error says so).
 
     Parameters
     ----------

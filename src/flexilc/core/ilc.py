@@ -706,8 +706,12 @@ class FlexibleTimeILC:
             update = self._solve(lap, reference, next_initial_state, x_nodes, x_steps, u_steps,
                                  du_limit, objective, timings, lap_time, step_times,
                                  end_starts_next)
-        except BaseException:
+        except BaseException as err:
             self.step.record(nominal_objective, nominal_objective, None)
+            hint = (self._infeasibility_hints(x_nodes, next_initial_state, end_starts_next)
+                    if isinstance(err, InfeasibleUpdateError) else "")
+            if hint:
+                raise InfeasibleUpdateError(f"{err} {hint}", err.result) from err
             raise
         update.nominal_objective = nominal_objective
         if update.fold_halvings and self.step.rule is not None:
@@ -914,6 +918,47 @@ class FlexibleTimeILC:
             end_value=0.0 if end_weight is None else float(end_weight @ lp.dx[-1]),
             end_weight=end_weight, du_weight=weight, inner=inner,
         )
+
+    def _infeasibility_hints(self, x_nodes: NDArray, next_initial_state: NDArray | None,
+                             end_starts_next: bool) -> str:
+        """What to try when the LP about ``x_nodes`` is infeasible, where it applies: a
+        start deviation propagated open loop in continuous operation (``end_starts_next``),
+        and a window on a declared angle state about a multiple of 2 pi from the lap's
+        unwrapped value; '' when neither applies."""
+        settings, plant = self.settings, self.plant
+        hints = []
+        if (end_starts_next and next_initial_state is not None
+                and settings.use_start_deviation
+                and settings.start_deviation_model == "open_loop"):
+            dx0 = plant.state_difference(next_initial_state, x_nodes[0])
+            if np.any(dx0 != 0.0):
+                hints.append(
+                    f"The next lap's start deviation (largest |dx_0| {np.max(np.abs(dx0)):.3g})"
+                    f" is propagated open loop (start_deviation_model = 'open_loop'), "
+                    f"through A(s) alone, where the feedback that flies the lap makes it "
+                    f"decay: start_deviation_model = 'closed_loop' (with "
+                    f"path_parameterization = 'predicted') propagates it through the "
+                    f"closed loop A + B K.")
+        for con in self.problem.constraints:
+            if not isinstance(con, RegionConstraint):
+                continue
+            q = int(round(con.s / settings.ds))
+            for state, lo, hi in zip(con.states, con.lower, con.upper, strict=True):
+                if state not in plant.angle_states or not (math.isfinite(lo)
+                                                           and math.isfinite(hi)):
+                    continue
+                value = float(x_nodes[q, state])
+                turns = round((value - 0.5 * (lo + hi)) / (2 * math.pi))
+                shifted = value - 2 * math.pi * turns
+                if turns and not lo <= value <= hi and abs(shifted - 0.5 * (lo + hi)) < (
+                        abs(value - 0.5 * (lo + hi)) - math.pi):
+                    hints.append(
+                        f"The {con.name or 'region'} on angle state {state} "
+                        f"[{lo:.6g}, {hi:.6g}] at s={con.s:g} is {turns:+d} x 2 pi from the "
+                        f"lap's {value:.6g} there: the LP sees the angle unwrapped along the "
+                        f"lap (theta(0) + 2 pi after one turn at s = 1); give the window "
+                        f"about [{lo + 2 * math.pi * turns:.6g}, {hi + 2 * math.pi * turns:.6g}].")
+        return " ".join(hints)
 
     def _inner(self, lap, path, x_nodes, x_steps, u_steps, first, dx0, objective,
                u_feedforward, limit, weight, step_times, end_weight=None) -> InnerResult:

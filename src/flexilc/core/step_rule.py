@@ -146,7 +146,9 @@ class TrustRegion:
     Parameters
     ----------
     scale_min, scale_max : float
-        Bounds on the scale (``0 < scale_min <= scale_initial <= scale_max``).
+        Bounds on the scale (``0 < scale_min <= scale_initial <= scale_max``; default 1
+        and 8, the AWE config's ``step_du_min_deg`` and ``step_du_max_deg`` over its 1 deg
+        limit).
     scale_initial : float
         Scale of the first update (1: the problem's ``du_limit``).
     grow : float
@@ -155,8 +157,8 @@ class TrustRegion:
         Smallest factor by which it shrinks in one lap (in (0, 1)).
     position_tolerance : float
         Largest distance (the plant's position units) between a lap's positions on the
-        path grid and the ones predicted for it before the limit shrinks; ``inf`` (default)
-        for none.
+        path grid and the ones predicted for it before the limit shrinks (default 0.05,
+        the AWE config's ``step_position_tol_m`` in m); ``inf`` for none.
     shape : {'box', 'proximal'}
         'box' (default): the limit ``|du| <= scale du_limit`` at every step. 'proximal':
         the QP with the weight ``h_ref / scale`` on ``|du / du_limit|^2 / 2`` and the box
@@ -171,12 +173,15 @@ class TrustRegion:
         ``scale_floor``; needed (finite, positive) with ``scale_floor``.
     """
 
-    scale_min: float = 0.25
-    scale_max: float = 16.0
+    # the defaults are the AWE config's (AWEParameters takes them from here): a floor of
+    # 0.25 and a cap of 16 (the old defaults) let the EAR fall and broke a box there, and
+    # grew a car's limit to 16 by lap 6, where its update failed (docs/learning.md)
+    scale_min: float = 1.0
+    scale_max: float = 8.0
     scale_initial: float = 1.0
     grow: float = 2.0
     shrink: float = 0.25
-    position_tolerance: float = math.inf
+    position_tolerance: float = 0.05
     shape: str = "box"
     scale_floor: float | None = None
     floor_tolerance: float = math.inf

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from flexilc.core import STEP_RULES, ConfigurationError
+from flexilc.core import STEP_RULES, ConfigurationError, TrustRegion
 
 __all__ = ["AWEParameters"]
 
@@ -216,11 +216,12 @@ class AWEParameters:
     speed_min_mps: float = 0.0
     box_slack_penalty: float = 0.0
     step_rule: str = "fixed"
-    step_du_min_deg: float = 1.0
-    step_du_max_deg: float = 8.0
-    step_grow: float = 2.0
-    step_shrink: float = 0.25
-    step_position_tol_m: float = 0.05
+    # one definition of the trust region's defaults: TrustRegion's, at du_lim_deg's 1 deg
+    step_du_min_deg: float = TrustRegion.scale_min * 1.0
+    step_du_max_deg: float = TrustRegion.scale_max * 1.0
+    step_grow: float = TrustRegion.grow
+    step_shrink: float = TrustRegion.shrink
+    step_position_tol_m: float = TrustRegion.position_tolerance
     turn_rate_margin_rad_s: float = 0.1
     heading_rate_max_deg_s: float = 0.0
     model_heading_rate_max_deg_s: float = 0.0
