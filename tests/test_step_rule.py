@@ -88,7 +88,7 @@ def test_next_scale_stays_within_its_bounds():
 
 
 def test_controller_measures_each_lap_against_the_last_prediction():
-    rule = TrustRegion(grow=2.0, shrink=0.25, position_tolerance=0.1)
+    rule = TrustRegion(scale_min=0.25, grow=2.0, shrink=0.25, position_tolerance=0.1)
     step = StepController(rule, "maximize", (0, 1))
     x = np.zeros((5, 3))
     first = step.decide(10.0, x)
