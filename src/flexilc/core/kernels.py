@@ -655,7 +655,7 @@ def regrid_on_normals(kind, params, coef, predicted, u_next, x_base, u_base, bas
             base_positions[q, e] = x_base[q, pos[e]]
     phi = project_points_on_path(kind, params, coef, positions, s_nodes, window)
     if base_on_path:
-        psi = s_nodes.copy()
+        psi = s_nodes
     else:
         psi = project_points_on_path(kind, params, coef, base_positions, s_nodes, window)
     s_steps = np.empty(N1 - 1)
@@ -666,20 +666,27 @@ def regrid_on_normals(kind, params, coef, predicted, u_next, x_base, u_base, bas
         phi_steps[q] = 0.5 * (phi[q] + phi[q + 1])
         psi_steps[q] = 0.5 * (psi[q] + psi[q + 1])
     bad, i, w = clamped_weights(phi, s_nodes)
-    if bad < 0:
+    if bad < 0 and not base_on_path:
         bad = clamped_weights(psi, s_nodes)[0]
     if bad >= 0:
         return bad, np.empty((N1, n)), np.empty((N1 - 1, m))
-    ib, wb = clamped_weights(psi, s_nodes)[1:]
-    base = interpolate_rows(x_base, ib, wb)
+    if base_on_path:  # psi = s: the base is its own re-gridding
+        base = x_base.copy()
+    else:
+        ib, wb = clamped_weights(psi, s_nodes)[1:]
+        base = interpolate_rows(x_base, ib, wb)
     dx = predicted - x_base
     on_grid = base + interpolate_rows(dx, i, w)
     for j in range(n):  # the ends keep the LP's own change
         on_grid[0, j] = base[0, j] + dx[0, j]
         on_grid[N1 - 1, j] = base[N1 - 1, j] + dx[N1 - 1, j]
     i, w = clamped_weights(phi_steps, s_steps)[1:]  # increasing, as phi is
-    ib, wb = clamped_weights(psi_steps, s_steps)[1:]
-    u_grid = interpolate_rows(u_base, ib, wb) + interpolate_rows(u_next - u_base, i, w)
+    u_grid = interpolate_rows(u_next - u_base, i, w)
+    if base_on_path:
+        u_grid += u_base
+    else:
+        ib, wb = clamped_weights(psi_steps, s_steps)[1:]
+        u_grid += interpolate_rows(u_base, ib, wb)
     p = np.empty(d)
     d1 = np.empty(d)
     d2 = np.empty(d)
