@@ -140,7 +140,7 @@ def test_a_prediction_shifted_along_the_path_keeps_the_limits_where_the_input_ra
     u_base[-4:, 1] = [0.2, 0.3, 0.4, 0.495]
     du = np.zeros_like(u_base)
     du[-4:, 1] = [0.01, 0.01, 0.01, 0.005]  # the last step at the bound 0.5
-    ilc._regrid_base = (up.state_nominal, u_base)
+    ilc._regrid_base = (up.state_nominal, u_base, *ilc._input_window(u_base, None))
     predicted = up.state_nominal.copy()
     predicted[:, :2] = ref.path.evaluate(s - 0.6 * ds)
     on_grid, u_grid = ilc._to_path_coordinates(ref.path, predicted, u_base + du)
@@ -190,3 +190,25 @@ def test_the_awe_default_hands_on_every_feedforward_within_the_du_limit_of_u_k()
         assert np.all(np.abs(ff - up.input_nominal) <= up.du_limit + TOL)
         lp_end = (up.state_nominal + up.lp.dx)[-1]
         assert up.state_predicted[-1, 2:] == pytest.approx(lp_end[2:], abs=TOL)
+
+
+def test_the_car_keeps_its_feedforward_change_limit():
+    # |(u^k + du) - u_ff^k| <= feedforward_change_limit is a row of the LP at every step:
+    # the re-gridded feedforward keeps it too (a clip into the LP's window at each step)
+    ilc, sim, ref, x0 = build(du_limit=(0.1, 0.05))
+    limit = np.array([0.2, 0.04])
+    problem = ilc.problem
+    limited = EconomicProblem(problem.objective, problem.constraints,
+                              du_limit=problem.du_limit, input_upper=U_UPPER,
+                              input_lower=U_LOWER, feedforward_change_limit=limit)
+    ilc = FlexibleTimeILC(ilc.plant, limited, ilc.settings, feedback=feedback)
+    res = run_laps(sim, ilc, ref, x0, 4, "discrete")
+    assert res.error is None, res.error
+    for lap in res.laps:
+        up = lap.update
+        flown_ff = lap.reference.feedforward(ilc.s_steps)
+        lp_input = up.input_nominal + up.lp.du
+        assert np.all(np.abs(lp_input - flown_ff) <= limit + 1e-7)  # the LP's row
+        ff = up.reference.feedforward.values
+        assert np.all(np.abs(ff - flown_ff) <= limit + TOL), np.max(np.abs(ff - flown_ff) - limit)
+        assert np.all(np.abs(ff - up.input_nominal) <= up.du_limit + TOL)

@@ -564,7 +564,7 @@ class FlexibleTimeILC:
                 "input rate)")
         self._row_shift: NDArray[np.float64] | None = None  # this update's row_shift
         # this update's x^k and u^k: what the re-gridding moves by the LP's change
-        self._regrid_base: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._regrid_base: tuple[NDArray[np.float64], ...] | None = None
         self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
         self.end_weight: NDArray[np.float64] | None = None
         self.qp_fallbacks = 0  # proximal solves HiGHS failed, taken as box steps instead
@@ -748,7 +748,6 @@ class FlexibleTimeILC:
         # this update (the inner iterations' too)
         self._row_shift = (self.lp.closest_pass_shift(x_nodes, plant.position_indices)
                            if settings.waypoint_rows == "closest_pass" else None)
-        self._regrid_base = (x_nodes, u_steps)
         step_bounds: dict[str, NDArray] = {}
         if one_sided is not None:
             # what the plant received: a command past the saturation is the bound itself
@@ -777,6 +776,7 @@ class FlexibleTimeILC:
                 dx0 = _along_the_lap(offset0, rate, x_nodes[1, pos] - x_nodes[0, pos], pos)
         u_feedforward = (reference.feedforward(self.s_steps)
                          if self.problem.feedforward_change_limit is not None else None)
+        self._regrid_base = (x_nodes, u_steps, *self._input_window(u_steps, u_feedforward))
         Ad_free = None
         if dx0 is not None and settings.start_deviation_model == "closed_loop":
             # the feedback pulls a lap that starts off its reference back onto it: dx0
@@ -1081,9 +1081,11 @@ class FlexibleTimeILC:
         update's lap) are interpolated from phi to the grid without extrapolation and
         added to ``x^k`` and ``u^k``, the end nodes keep ``dx_0`` and ``dx_N``, the
         tangential remainder of each position offset is removed, and the inputs are held
-        inside the problem's input bounds (:func:`~flexilc.core.kernels.regrid_on_normals`).
-        So ``|u_next - u^k|`` stays within the largest ``|du|``, and inside the bounds (a
-        clip moves towards ``u^k``, or as far as the LP had to). None when the prediction
+        inside the LP's other bounds on ``u^k + du`` at each step, the input bounds and
+        the feedforward-change limit (:meth:`_input_window`;
+        :func:`~flexilc.core.kernels.regrid_on_normals`). So ``|u_next - u^k|`` stays within
+        the largest ``|du|`` and inside those bounds: the LP's ``u^k_q + du_q`` lies in both,
+        so the clip moves no further from ``u^k`` than it. None when the prediction
         folds back on ``path``: its projections do not increase at some node, so the next
         reference cannot be parameterised on ``path``'s normals.
         """
@@ -1095,7 +1097,7 @@ class FlexibleTimeILC:
                                f"model contains NaN there")
         if self._regrid_base is None:
             raise FlexILCError("the prediction is re-gridded within an update only")
-        x_base, u_base = self._regrid_base
+        x_base, u_base, lower, upper = self._regrid_base
         kind, params, coef = path.kernel_spec()
         bad, on_grid, u_grid = regrid_on_normals(
             kind, np.ascontiguousarray(params, dtype=float), np.ascontiguousarray(coef),
@@ -1105,11 +1107,25 @@ class FlexibleTimeILC:
             self.s_nodes, np.asarray(pos, dtype=np.intp), _REGRID_WINDOW)
         if bad >= 0:
             return None
-        lower, upper = self.problem.input_lower, self.problem.input_upper
-        if lower is not None or upper is not None:
-            u_grid = np.clip(u_grid, -np.inf if lower is None else lower,
-                             np.inf if upper is None else upper)
-        return on_grid, u_grid
+        return on_grid, np.clip(u_grid, lower, upper)
+
+    def _input_window(self, u_steps: NDArray, u_feedforward: NDArray | None
+                      ) -> tuple[NDArray, NDArray]:
+        """Per step, the absolute bounds the LP put on ``u^k + du`` besides ``du_limit``:
+        the input bounds and, with a ``feedforward_change_limit``, ``u_ff^k +-`` it
+        (``u_feedforward``); shapes of ``u_steps``, +-inf where there is none."""
+        problem = self.problem
+        lower = np.full_like(u_steps, -np.inf)
+        upper = np.full_like(u_steps, np.inf)
+        if problem.input_lower is not None:
+            lower = np.maximum(lower, np.asarray(problem.input_lower, dtype=float))
+        if problem.input_upper is not None:
+            upper = np.minimum(upper, np.asarray(problem.input_upper, dtype=float))
+        if u_feedforward is not None:
+            limit = np.asarray(problem.feedforward_change_limit, dtype=float)
+            lower = np.maximum(lower, u_feedforward - limit)
+            upper = np.minimum(upper, u_feedforward + limit)
+        return lower, upper
 
     def _regrid_breaks(self, predicted: NDArray, u_next: NDArray, u_steps: NDArray,
                        du: NDArray, lp_predicted: NDArray) -> str:
@@ -1118,10 +1134,11 @@ class FlexibleTimeILC:
         and ``lp_predicted`` the LP's step and prediction (``x^k + dx``).
 
         Checked: each input within the LP's largest change ``max |du|`` of ``u^k`` and
-        inside the input bounds, and every region row on states other than positions (a
-        terminal window, eq. 32) no further outside its window than the LP's own
-        prediction ``x^k + dx`` (a soft row may be outside); to 1e-9 (relative; the
-        re-gridding keeps them by construction up to rounding, this guards its cases).
+        inside the input bounds and the feedforward-change limit, and every region row on
+        states other than positions (a terminal window, eq. 32) no further outside its
+        window than the LP's own prediction ``x^k + dx`` (a soft row may be outside); to
+        1e-9 (relative; the re-gridding keeps them by construction up to rounding, this
+        guards its cases).
         Positions are not checked: the re-gridding moves them onto the normals by design,
         and the feedback holds the lap at the boxes.
         """
@@ -1131,14 +1148,13 @@ class FlexibleTimeILC:
         if change[worst] > tol * (1.0 + abs(u_steps[worst])):
             return (f"moved input {worst[1]} at step {worst[0]} by {change[worst]:.3g} more "
                     f"than the LP's largest change")
-        for name, bound, sign in (("input_lower", self.problem.input_lower, -1.0),
-                                  ("input_upper", self.problem.input_upper, 1.0)):
-            if bound is None:
-                continue
-            over = sign * (u_next - np.asarray(bound, dtype=float))
+        lower, upper = self._regrid_base[2:]
+        for name, over in (("its lower bound", lower - u_next),
+                           ("its upper bound", u_next - upper)):
             worst = np.unravel_index(int(np.argmax(over)), over.shape)
             if over[worst] > tol * (1.0 + abs(u_next[worst])):
-                return f"put input {worst[1]} at step {worst[0]} past {name} by {over[worst]:.3g}"
+                return (f"put input {worst[1]} at step {worst[0]} past {name} (input bound "
+                        f"or feedforward-change limit) by {over[worst]:.3g}")
         positions = set(self.plant.position_indices)
         for con in self.problem.constraints:
             if not isinstance(con, RegionConstraint) or positions & set(con.states):
