@@ -563,8 +563,10 @@ class FlexibleTimeILC:
                 f"(this problem has {self.lp.n_node_rows}: a corridor, node constraints or an "
                 "input rate)")
         self._row_shift: NDArray[np.float64] | None = None  # this update's row_shift
-        # this update's x^k and u^k: what the re-gridding moves by the LP's change
-        self._regrid_base: tuple[NDArray[np.float64], ...] | None = None
+        # this update's u^k, the LP's window on u^k + du, and where the lap lies along the
+        # path (x^k and its start's free response): what the re-gridding moves values by
+        self._regrid_base: tuple[Any, ...] | None = None
+        self._regrid_u_base: NDArray[np.float64] | None = None  # u^k as re-gridded
         self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
         self.end_weight: NDArray[np.float64] | None = None
         self.qp_fallbacks = 0  # proximal solves HiGHS failed, taken as box steps instead
@@ -776,7 +778,6 @@ class FlexibleTimeILC:
                 dx0 = _along_the_lap(offset0, rate, x_nodes[1, pos] - x_nodes[0, pos], pos)
         u_feedforward = (reference.feedforward(self.s_steps)
                          if self.problem.feedforward_change_limit is not None else None)
-        self._regrid_base = (x_nodes, u_steps, *self._input_window(u_steps, u_feedforward))
         Ad_free = None
         if dx0 is not None and settings.start_deviation_model == "closed_loop":
             # the feedback pulls a lap that starts off its reference back onto it: dx0
@@ -785,6 +786,16 @@ class FlexibleTimeILC:
                       else (x_nodes[:-1], self.s_nodes[:-1]))
             K = feedback_jacobians(self.feedback, xs, ss, reference.path, plant.n_inputs)
             Ad_free = zoh_discretize(A + B @ K, B, settings.ds)[0]
+        carrier, on_grid = x_nodes, settings.path_parameterization != "nominal"
+        if dx0 is not None and Ad_free is None:
+            # an open-loop start deviation moves the lap along the path by its free
+            # response (measured: re-gridding by it predicted issue 9's actuator lap to
+            # 0.11 m, by the start's tangential offset alone to 0.48 m): the shift the
+            # re-gridding undoes; the forced response's is the linear model's error
+            carrier = x_nodes + propagate(Ad, Bd, np.zeros_like(u_steps), dx0)
+            on_grid = False
+        self._regrid_base = (u_steps, *self._input_window(u_steps, u_feedforward), carrier,
+                             on_grid)
         weights = None if objective is None else (objective.state_weights,
                                                   objective.input_weights)
         end_weight = start_weight = None
@@ -1076,18 +1087,21 @@ class FlexibleTimeILC:
                              ) -> tuple[NDArray, NDArray] | None:
         """Re-grid the prediction so that its point at s_q lies on ``path``'s normal at s_q.
 
-        Each predicted position is projected onto ``path`` (its path variable phi_q, close
-        to s_q); the LP's changes ``dx = predicted - x^k`` and ``du = u_next - u^k`` (this
-        update's lap) are interpolated from phi to the grid without extrapolation and
-        added to ``x^k`` and ``u^k``, the end nodes keep ``dx_0`` and ``dx_N``, the
-        tangential remainder of each position offset is removed, and the inputs are held
-        inside the LP's other bounds on ``u^k + du`` at each step, the input bounds and
-        the feedforward-change limit (:meth:`_input_window`;
-        :func:`~flexilc.core.kernels.regrid_on_normals`). So ``|u_next - u^k|`` stays within
-        the largest ``|du|`` and inside those bounds: the LP's ``u^k_q + du_q`` lies in both,
-        so the clip moves no further from ``u^k`` than it. None when the prediction
-        folds back on ``path``: its projections do not increase at some node, so the next
-        reference cannot be parameterised on ``path``'s normals.
+        Each predicted position is projected onto ``path`` (phi_q, to detect a fold). The
+        states and inputs are moved along the path only by the shift of the lap itself:
+        from the path positions of ``x^k`` plus the free response of an open-loop start
+        deviation, without extrapolation, the end nodes kept (without a start deviation,
+        or with a closed-loop one, on 'previous' they stay as the LP gave them): what the
+        forced response adds along the path is the linear model's error, not a
+        shift (:func:`~flexilc.core.kernels.regrid_on_normals`). The tangential remainder
+        of each position offset is then removed, and the inputs are held inside the LP's
+        other bounds on ``u^k + du`` at each step, the input bounds and the
+        feedforward-change limit (:meth:`_input_window`). So ``|u_next - u^k|`` (``u^k``
+        moved as ``u_next`` is) stays within the largest ``|du|`` and inside those bounds:
+        the LP's ``u^k_q + du_q`` lies in both, so the clip moves no further from ``u^k``
+        than it. None when the prediction folds back on ``path``: its projections do not
+        increase at some node, so the next reference cannot be parameterised on
+        ``path``'s normals.
         """
         pos = list(self.plant.position_indices)
         if not np.isfinite(predicted).all() or not np.isfinite(u_next).all():
@@ -1097,16 +1111,16 @@ class FlexibleTimeILC:
                                f"model contains NaN there")
         if self._regrid_base is None:
             raise FlexILCError("the prediction is re-gridded within an update only")
-        x_base, u_base, lower, upper = self._regrid_base
+        u_base, lower, upper, carrier, carrier_on_grid = self._regrid_base
         kind, params, coef = path.kernel_spec()
-        bad, on_grid, u_grid = regrid_on_normals(
+        bad, on_grid, u_grid, u_base_grid = regrid_on_normals(
             kind, np.ascontiguousarray(params, dtype=float), np.ascontiguousarray(coef),
             np.ascontiguousarray(predicted), np.ascontiguousarray(u_next),
-            np.ascontiguousarray(x_base, dtype=float), np.ascontiguousarray(u_base, dtype=float),
-            self.settings.path_parameterization != "nominal",  # else the lap's path
-            self.s_nodes, np.asarray(pos, dtype=np.intp), _REGRID_WINDOW)
+            np.ascontiguousarray(u_base, dtype=float), np.ascontiguousarray(carrier),
+            carrier_on_grid, self.s_nodes, np.asarray(pos, dtype=np.intp), _REGRID_WINDOW)
         if bad >= 0:
             return None
+        self._regrid_u_base = u_base_grid
         return on_grid, np.clip(u_grid, lower, upper)
 
     def _input_window(self, u_steps: NDArray, u_feedforward: NDArray | None
@@ -1130,8 +1144,9 @@ class FlexibleTimeILC:
     def _regrid_breaks(self, predicted: NDArray, u_next: NDArray, u_steps: NDArray,
                        du: NDArray, lp_predicted: NDArray) -> str:
         """What the re-gridded next reference (``predicted``, ``u_next``) breaks of what
-        this update's LP kept, or '' (it keeps it all); ``u_steps`` is ``u^k``, ``du``
-        and ``lp_predicted`` the LP's step and prediction (``x^k + dx``).
+        this update's LP kept, or '' (it keeps it all); ``u_steps`` is ``u^k`` (compared
+        as the re-gridding moved it), ``du`` and ``lp_predicted`` the LP's step and
+        prediction (``x^k + dx``).
 
         Checked: each input within the LP's largest change ``max |du|`` of ``u^k`` and
         inside the input bounds and the feedforward-change limit, and every region row on
@@ -1143,12 +1158,13 @@ class FlexibleTimeILC:
         and the feedback holds the lap at the boxes.
         """
         tol = 1e-9
-        change = np.abs(u_next - u_steps) - np.max(np.abs(du), axis=0)
+        base = u_steps if self._regrid_u_base is None else self._regrid_u_base
+        change = np.abs(u_next - base) - np.max(np.abs(du), axis=0)
         worst = np.unravel_index(int(np.argmax(change)), change.shape)
         if change[worst] > tol * (1.0 + abs(u_steps[worst])):
             return (f"moved input {worst[1]} at step {worst[0]} by {change[worst]:.3g} more "
                     f"than the LP's largest change")
-        lower, upper = self._regrid_base[2:]
+        lower, upper = self._regrid_base[1:3]
         for name, over in (("its lower bound", lower - u_next),
                            ("its upper bound", u_next - upper)):
             worst = np.unravel_index(int(np.argmax(over)), over.shape)

@@ -587,25 +587,25 @@ def clamped_weights(s, s_query):  # pragma: no cover - compiled
 
 
 @kernel(error_model="numpy")  # a path without tangent gives NaN, not an exception
-def regrid_on_normals(kind, params, coef, predicted, u_next, x_base, u_base, base_on_path,
+def regrid_on_normals(kind, params, coef, predicted, u_next, u_base, carrier, carrier_on_grid,
                       s_nodes, pos, window):  # pragma: no cover - compiled
     """The re-gridding of ``FlexibleTimeILC._to_path_coordinates``, in one pass.
 
-    Projects each predicted position near its grid node (``phi_q``) and re-grids the
-    LP's *changes* ``dx = predicted - x_base`` and ``du = u_next - u_base``: ``dx`` from
-    ``phi`` to the nodes, ``du`` from the step midpoints of ``phi`` to those of the grid,
-    each without extrapolation (a convex combination of two neighbouring changes). They
-    are added to ``x_base`` and ``u_base`` re-gridded from their own path positions
-    (``psi``; ``psi = s`` when ``x_base`` was flown on this path: the base is kept as it
-    is). The end nodes keep the LP's own ``dx_0`` and ``dx_N`` (a terminal window acts
-    on ``dx_N``). Finally the tangential part of each position offset is removed.
+    Projects each predicted position near its grid node (``phi_q``: a fold when it does
+    not increase). The states and inputs are then moved from the path positions of the
+    ``carrier`` (``psi_q``: where the lap the prediction changes lies, ``x^k`` plus the
+    free response of its start deviation) to the grid, each without extrapolation (a
+    convex combination of two neighbouring values); the end nodes keep their own values.
+    With ``carrier_on_grid`` (``psi = s``) states and inputs are kept as they are. Finally
+    the tangential part of each position offset from the path is removed.
 
-    Why the changes and not the values: the LP's prediction lies up to ~0.6 path steps
-    off its grid along the path (its linear model does not keep the tangential position
-    exactly, and a box lets it use that), so interpolating ``u^k + du`` over the shift
-    moved a ramping input by its slope times the shift (0.13 rad against a 0.01 rad limit
-    on a car), and extrapolating past ``phi_N < 1`` broke the input bound and the terminal
-    window. A convex combination of the LP's changes stays inside its limit.
+    Why ``psi`` and not ``phi``: with exact path-domain dynamics the tangential position
+    offset is constant along a lap (the start's, a shift of s); what the forced response
+    adds to it is the linear model's error (a ZOH over steps where a car's steering lag
+    turns its heading: up to 0.6 path steps by s = 1, where a box let the LP put the node
+    0.23 m back along the path). Moving the values by ``phi`` moved a ramping input by its
+    slope times that error (0.13 rad against a 0.01 rad limit) and extrapolated past
+    ``phi_N < 1`` through the input bound and the terminal window.
 
     Parameters
     ----------
@@ -615,13 +615,13 @@ def regrid_on_normals(kind, params, coef, predicted, u_next, x_base, u_base, bas
         Predicted states of the next lap at the grid nodes (finite values).
     u_next : ndarray, shape (N, m)
         Predicted inputs of the next lap, one per path step ``[s_q, s_q+1)``.
-    x_base : ndarray, shape (N + 1, n)
-        The states the prediction changes (``x^k`` at the nodes; finite).
     u_base : ndarray, shape (N, m)
-        The inputs it changes (``u^k`` on the steps).
-    base_on_path : bool
-        True when ``x_base`` lies on this path's normals at ``s_nodes`` (the lap was flown
-        on it): ``psi = s_nodes``, no projection.
+        The inputs the prediction changes (``u^k``), moved as ``u_next`` is.
+    carrier : ndarray, shape (N + 1, n)
+        States whose positions say where each node lies along the path (finite).
+    carrier_on_grid : bool
+        True when ``carrier`` lies on this path's normals at ``s_nodes`` (``x^k`` flown on
+        it, no start deviation): ``psi = s_nodes``, no projection.
     s_nodes : ndarray, shape (N + 1,)
         Increasing grid nodes ``s_q`` (path variable), N >= 2; also the projection
         guesses, and the states are interpolated to them.
@@ -635,58 +635,48 @@ def regrid_on_normals(kind, params, coef, predicted, u_next, x_base, u_base, bas
     -------
     bad : int
         First node ``q`` with ``not phi[q + 1] > phi[q]`` (or the same of ``psi``), or
-        -1. When ``bad >= 0``, ``on_grid`` and ``u_grid`` are uninitialised.
+        -1. When ``bad >= 0``, the other outputs are uninitialised.
     on_grid : ndarray, shape (N + 1, n)
         States at ``s_nodes``, with each position on the path's normal at its node (the
         offset from ``p(s_q)`` has no component along the unit tangent). A node where the
         path's tangent vanishes gives NaN positions.
-    u_grid : ndarray, shape (N, m)
-        Inputs at the step midpoints of ``s_nodes``: the re-gridded ``u_base`` plus a
-        convex combination of two neighbouring ``du``.
+    u_grid, u_base_grid : ndarray, shape (N, m)
+        ``u_next`` and ``u_base`` at the step midpoints of ``s_nodes``.
     """
     N1, n = predicted.shape
     m = u_next.shape[1]
     d = pos.shape[0]
     positions = np.empty((N1, d))
-    base_positions = np.empty((N1, d))
     for q in range(N1):
         for e in range(d):
             positions[q, e] = predicted[q, pos[e]]
-            base_positions[q, e] = x_base[q, pos[e]]
     phi = project_points_on_path(kind, params, coef, positions, s_nodes, window)
-    if base_on_path:
-        psi = s_nodes
-    else:
-        psi = project_points_on_path(kind, params, coef, base_positions, s_nodes, window)
-    s_steps = np.empty(N1 - 1)
-    phi_steps = np.empty(N1 - 1)
-    psi_steps = np.empty(N1 - 1)
-    for q in range(N1 - 1):
-        s_steps[q] = 0.5 * (s_nodes[q] + s_nodes[q + 1])
-        phi_steps[q] = 0.5 * (phi[q] + phi[q + 1])
-        psi_steps[q] = 0.5 * (psi[q] + psi[q + 1])
-    bad, i, w = clamped_weights(phi, s_nodes)
-    if bad < 0 and not base_on_path:
-        bad = clamped_weights(psi, s_nodes)[0]
+    bad = interpolation_indices(phi, s_nodes)[0]
+    if bad < 0 and not carrier_on_grid:
+        for q in range(N1):
+            for e in range(d):
+                positions[q, e] = carrier[q, pos[e]]
+        psi = project_points_on_path(kind, params, coef, positions, s_nodes, window)
+        bad, i, w = clamped_weights(psi, s_nodes)
     if bad >= 0:
-        return bad, np.empty((N1, n)), np.empty((N1 - 1, m))
-    if base_on_path:  # psi = s: the base is its own re-gridding
-        base = x_base.copy()
+        return bad, np.empty((N1, n)), np.empty((N1 - 1, m)), np.empty((N1 - 1, m))
+    if carrier_on_grid:
+        on_grid = predicted.copy()
+        u_grid = u_next.copy()
+        u_base_grid = u_base.copy()
     else:
-        ib, wb = clamped_weights(psi, s_nodes)[1:]
-        base = interpolate_rows(x_base, ib, wb)
-    dx = predicted - x_base
-    on_grid = base + interpolate_rows(dx, i, w)
-    for j in range(n):  # the ends keep the LP's own change
-        on_grid[0, j] = base[0, j] + dx[0, j]
-        on_grid[N1 - 1, j] = base[N1 - 1, j] + dx[N1 - 1, j]
-    i, w = clamped_weights(phi_steps, s_steps)[1:]  # increasing, as phi is
-    u_grid = interpolate_rows(u_next - u_base, i, w)
-    if base_on_path:
-        u_grid += u_base
-    else:
-        ib, wb = clamped_weights(psi_steps, s_steps)[1:]
-        u_grid += interpolate_rows(u_base, ib, wb)
+        on_grid = interpolate_rows(predicted, i, w)
+        for j in range(n):  # the ends keep their own values (a terminal window's node)
+            on_grid[0, j] = predicted[0, j]
+            on_grid[N1 - 1, j] = predicted[N1 - 1, j]
+        s_steps = np.empty(N1 - 1)
+        psi_steps = np.empty(N1 - 1)
+        for q in range(N1 - 1):
+            s_steps[q] = 0.5 * (s_nodes[q] + s_nodes[q + 1])
+            psi_steps[q] = 0.5 * (psi[q] + psi[q + 1])
+        i, w = clamped_weights(psi_steps, s_steps)[1:]  # increasing, as psi is
+        u_grid = interpolate_rows(u_next, i, w)
+        u_base_grid = interpolate_rows(u_base, i, w)
     p = np.empty(d)
     d1 = np.empty(d)
     d2 = np.empty(d)
@@ -701,4 +691,4 @@ def regrid_on_normals(kind, params, coef, predicted, u_next, x_base, u_base, bas
             along += (on_grid[q, pos[e]] - p[e]) * (d1[e] / norm)
         for e in range(d):
             on_grid[q, pos[e]] = p[e] + (on_grid[q, pos[e]] - p[e]) - along * (d1[e] / norm)
-    return -1, on_grid, u_grid
+    return -1, on_grid, u_grid, u_base_grid

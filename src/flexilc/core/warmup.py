@@ -64,7 +64,7 @@ def warm_up_update_kernels(n_states: int = 2, n_inputs: int = 1) -> None:
     kind, params, coef = path.kernel_spec()
     states = np.zeros((N + 1, n))
     states[:, :2] = path.evaluate(s)
-    regrid_on_normals(kind, params, coef, states, np.zeros((N, m)), states, np.zeros((N, m)),
+    regrid_on_normals(kind, params, coef, states, np.zeros((N, m)), np.zeros((N, m)), states,
                       True, s, np.arange(2, dtype=np.intp), 0.02)
 
 
