@@ -289,10 +289,10 @@ class ILCUpdate:
         The applied input on the path steps, ``u^k``.
     state_predicted : ndarray, shape (N+1, n)
         The linear model's prediction of the next lap on the grid: ``x^k + dx`` with
-        ``parameterization`` 'predicted'; re-gridded onto the normals of the path
-        otherwise, ``x^k + dx`` moved by a fraction of a path step (the LP's ``dx``
-        interpolated between neighbouring nodes, ``dx_0`` and ``dx_N`` kept), its
-        positions then on the normals.
+        ``parameterization`` 'predicted'. Re-gridded otherwise: ``x^k + dx`` moved along
+        the path by the lap's own shift (an open-loop start deviation's free response:
+        micrometres in discrete operation, none with a closed-loop one), the end nodes
+        kept, and its positions then put on the path's normals.
     nominal_objective, predicted_objective : float
         ``Psi_x x + Psi_u u`` of this lap and predicted for the next; for a
         :class:`LapObjective`, its value on this lap and that value plus the LP's
