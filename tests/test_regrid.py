@@ -93,10 +93,7 @@ def handed_on(update):
 # the re-gridding keeps the bounds by construction (a convex combination of the LP's
 # values, then a clip into its window at each step): 1e-12 is rounding on values of ~1
 TOL = 1e-12
-# ... and the du limit of u^k as re-gridded; against u^k at the same s the lap's start
-# deviation (micrometres in discrete operation) moves it by its free response along the
-# path: measured 1.8e-5 (car, of 0.05) and 1.6e-5 rad (AWE, of 0.017); allowed 0.1 %
-SHIFT = 1e-3
+# and in discrete operation the du limit of u^k itself: the LP's u^k + du is handed on
 
 
 def test_the_car_hands_on_a_feedforward_within_the_du_limit_and_the_input_bounds():
@@ -111,7 +108,7 @@ def test_the_car_hands_on_a_feedforward_within_the_du_limit_and_the_input_bounds
         assert up.parameterization == "previous"
         assert np.all(np.abs(lp_input - up.input_nominal) <= up.du_limit + 1e-9)  # the LP's
         # the handed-on one: within the LP's limit of the applied input u^k too
-        assert np.all(np.abs(ff - up.input_nominal) <= up.du_limit * (1 + SHIFT)), \
+        assert np.all(np.abs(ff - up.input_nominal) <= up.du_limit + TOL), \
             np.max(np.abs(ff - up.input_nominal) - up.du_limit)
         assert np.all(ff <= U_UPPER + TOL) and np.all(ff >= U_LOWER - TOL)
 
@@ -156,19 +153,24 @@ def test_a_prediction_shifted_along_the_path_keeps_the_limits_where_the_input_ra
 
 
 def test_a_regrid_that_breaks_a_window_the_lp_kept_falls_back_and_says_so():
-    # a cap on the speed at mid-lap (a region row on a non-position state): the LP puts
-    # that node at the cap and its neighbours above it, so the re-gridded node (between
-    # neighbours) lies above the cap: the prediction's own parameterisation is handed on
+    # continuous operation (the next lap starts where this one ended, 0.1 m along the
+    # path): the open-loop start deviation shifts the lap along the path, and the values
+    # move with it. A cap on the speed at mid-lap (a region row on a non-position state):
+    # the LP puts that node at the cap and its neighbours above it, so the moved node
+    # (between neighbours) lies above the cap: the prediction's own parameterisation is
+    # handed on instead
     from flexilc.core import RegionConstraint
     ilc, sim, ref, x0 = build()
     lap = sim.simulate_lap(x0, ref)
+    start = x0.copy()
+    start[:2] += 0.1 * np.array([1.0, 0.0])  # the path runs along +x at s = 0
     cap = RegionConstraint(0.5, (2,), (-np.inf,), (3.05,), name="v cap")
     problem = ilc.problem
     capped = EconomicProblem(problem.objective, [*problem.constraints, cap],
                              du_limit=problem.du_limit, input_upper=U_UPPER,
                              input_lower=U_LOWER)
     ilc = FlexibleTimeILC(ilc.plant, capped, ilc.settings, feedback=feedback)
-    up = ilc.update(lap, ref, x0)
+    up = ilc.update(lap, ref, start, end_starts_next=True)
     q = int(round(0.5 / ilc.settings.ds))
     lp_state = up.state_nominal + up.lp.dx
     assert lp_state[q, 2] <= 3.05 + 1e-7 < lp_state[q + 1, 2]  # the cap binds
@@ -176,12 +178,16 @@ def test_a_regrid_that_breaks_a_window_the_lp_kept_falls_back_and_says_so():
     assert "v cap" in up.regrid_fallback and "state 2" in up.regrid_fallback
     np.testing.assert_array_equal(up.state_predicted, lp_state)
     np.testing.assert_array_equal(up.reference.feedforward.values, up.input_nominal + up.lp.du)
+    # discrete operation: no shift, the LP's values are handed on and the cap holds
+    ilc = FlexibleTimeILC(ilc.plant, capped, ilc.settings, feedback=feedback)
+    up = ilc.update(lap, ref, x0)
+    assert up.parameterization == "previous" and up.state_predicted[q, 2] <= 3.05 + 1e-7
 
 
 def test_the_awe_default_hands_on_every_feedforward_within_the_du_limit_of_u_k():
     # 25 discrete laps of the paper's case: the old re-gridding moved the feedforward up
-    # to 0.072 deg from u^k + du (against a 1 deg limit); now 0.0016 deg, within the limit
-    # of u^k to 0.1 % (SHIFT), and the final-heading window's end is the LP's own
+    # to 0.072 deg from u^k + du (against a 1 deg limit); now it is u^k + du, and the
+    # final-heading window's end is the LP's own
     from flexilc.cases.awe import AWEParameters, build_awe_case
     case = build_awe_case(AWEParameters())
     res = run_laps(case.simulator, case.ilc, case.initial_reference, case.initial_state, 25,
@@ -191,7 +197,7 @@ def test_the_awe_default_hands_on_every_feedforward_within_the_du_limit_of_u_k()
         up = lap.update
         ff = up.reference.feedforward.values
         assert up.parameterization == "previous"
-        assert np.all(np.abs(ff - up.input_nominal) <= up.du_limit * (1 + SHIFT))
+        assert np.all(np.abs(ff - up.input_nominal) <= up.du_limit + TOL)
         lp_end = (up.state_nominal + up.lp.dx)[-1]
         assert up.state_predicted[-1, 2:] == pytest.approx(lp_end[2:], abs=TOL)
 
@@ -215,4 +221,4 @@ def test_the_car_keeps_its_feedforward_change_limit():
         assert np.all(np.abs(lp_input - flown_ff) <= limit + 1e-7)  # the LP's row
         ff = up.reference.feedforward.values
         assert np.all(np.abs(ff - flown_ff) <= limit + TOL), np.max(np.abs(ff - flown_ff) - limit)
-        assert np.all(np.abs(ff - up.input_nominal) <= up.du_limit * (1 + SHIFT))
+        assert np.all(np.abs(ff - up.input_nominal) <= up.du_limit + TOL)

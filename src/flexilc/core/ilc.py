@@ -290,9 +290,9 @@ class ILCUpdate:
     state_predicted : ndarray, shape (N+1, n)
         The linear model's prediction of the next lap on the grid: ``x^k + dx`` with
         ``parameterization`` 'predicted'. Re-gridded otherwise: ``x^k + dx`` moved along
-        the path by the lap's own shift (an open-loop start deviation's free response:
-        micrometres in discrete operation, none with a closed-loop one), the end nodes
-        kept, and its positions then put on the path's normals.
+        the path by the lap's own shift (an open-loop start deviation's free response in
+        continuous operation; none in discrete operation or with a closed-loop one), the
+        end nodes kept, and its positions then put on the path's normals.
     nominal_objective, predicted_objective : float
         ``Psi_x x + Psi_u u`` of this lap and predicted for the next; for a
         :class:`LapObjective`, its value on this lap and that value plus the LP's
@@ -787,11 +787,13 @@ class FlexibleTimeILC:
             K = feedback_jacobians(self.feedback, xs, ss, reference.path, plant.n_inputs)
             Ad_free = zoh_discretize(A + B @ K, B, settings.ds)[0]
         carrier, on_grid = x_nodes, settings.path_parameterization != "nominal"
-        if dx0 is not None and Ad_free is None:
-            # an open-loop start deviation moves the lap along the path by its free
-            # response (measured: re-gridding by it predicted issue 9's actuator lap to
-            # 0.11 m, by the start's tangential offset alone to 0.48 m): the shift the
-            # re-gridding undoes; the forced response's is the linear model's error
+        if dx0 is not None and Ad_free is None and end_starts_next:
+            # an open-loop start deviation (continuous: the next lap starts where this one
+            # ended) moves the lap along the path by its free response (measured: moving
+            # by it predicted issue 9's actuator lap to 0.11 m, by the start's tangential
+            # offset alone 0.48 m): the shift the re-gridding undoes; the forced
+            # response's is the linear model's error. Discrete: the fixed start is
+            # micrometres from the lap's first sample, no shift
             carrier = x_nodes + propagate(Ad, Bd, np.zeros_like(u_steps), dx0)
             on_grid = False
         self._regrid_base = (u_steps, *self._input_window(u_steps, u_feedforward), carrier,
@@ -1090,8 +1092,8 @@ class FlexibleTimeILC:
         Each predicted position is projected onto ``path`` (phi_q, to detect a fold). The
         states and inputs are moved along the path only by the shift of the lap itself:
         from the path positions of ``x^k`` plus the free response of an open-loop start
-        deviation, without extrapolation, the end nodes kept (without a start deviation,
-        or with a closed-loop one, on 'previous' they stay as the LP gave them): what the
+        deviation in continuous operation, without extrapolation, the end nodes kept
+        (otherwise, on 'previous', they stay as the LP gave them): what the
         forced response adds along the path is the linear model's error, not a
         shift (:func:`~flexilc.core.kernels.regrid_on_normals`). The tangential remainder
         of each position offset is then removed, and the inputs are held inside the LP's
