@@ -3,9 +3,13 @@
 The default discrete AWE run used to stop at lap 1533 (every prediction folded on the
 reference path's normals): re-gridding on normals let the grid creep along the path until a
 path step at s = 0.925 was 0.11 m between steps of 0.6-0.8 m, and the spline through those
-points bent into a 0.37 m hook (docs/long_runs.md). ``tests/data/awe_lap1500_checkpoint.npz``
-is that run's checkpoint after lap 1500 (written by ``flexilc run --laps 1500``, before the
-fix), so these tests fly 40 laps from there instead of 1533 from the start.
+points bent into a 0.37 m hook (docs/long_runs.md). Since the re-grid keeps the LP's own
+inputs (docs/own_plant.md) the creep ends earlier and otherwise: without respacing the update
+of lap 490 finds the lap running backwards at s = 0.7625 (ds/dt < 0, a PathSpeedError), and
+every update after it fails the same way. ``tests/data/awe_lap460_checkpoint.npz`` is the
+checkpoint after lap 460 of ``flexilc run --laps 460 --set ilc.path_respacing_ratio=0``
+(2026-12-15, main after the re-grid merge), so these tests fly 40 laps from there instead of
+490 from the start.
 """
 
 from __future__ import annotations
@@ -33,15 +37,16 @@ from flexilc.core import (
 from flexilc.results import LAPS_COLUMNS, restore_checkpoint
 from flexilc.runner import run_to_folder
 
-CHECKPOINT = Path(__file__).parent / "data" / "awe_lap1500_checkpoint.npz"
+CHECKPOINT = Path(__file__).parent / "data" / "awe_lap460_checkpoint.npz"
+LAP = 460
 
 
 def _resumed(settings: ILCSettings):
-    """The default case with the lap-1500 checkpoint restored, as ``--resume`` does."""
+    """The default case with the lap-460 checkpoint restored, as ``--resume`` does."""
     case = build_awe_case(AWEParameters(), settings=settings)
     with np.load(CHECKPOINT) as data:
         state = {key: data[key] for key in data.files}
-    assert int(state["lap"]) == 1500
+    assert int(state["lap"]) == LAP
     reference, start = restore_checkpoint(case, state)
     case.ilc.nominal_path = case.path
     return case, reference, start
@@ -49,7 +54,7 @@ def _resumed(settings: ILCSettings):
 
 def _fly(case, reference, start, laps):
     return run_laps(case.simulator, case.ilc, reference, case.initial_state, laps,
-                    first_lap=1501, start=start)
+                    first_lap=LAP + 1, start=start)
 
 
 def _nominal_lengths(case, n):
@@ -57,20 +62,27 @@ def _nominal_lengths(case, n):
     return np.linalg.norm(np.diff(p, axis=0), axis=1)
 
 
-def test_without_respacing_the_run_stops_at_lap_1533():
-    """The defect as the 3000-lap run met it: resumed at lap 1500, lap 1533's update folds at
-    every input-change limit (so the test below can fail)."""
+def test_without_respacing_the_learning_stops_at_lap_490():
+    """The defect as the 3000-lap run meets it now: resumed at lap 460 without respacing, the
+    update of lap 490 finds the lap running backwards at s = 0.7625, and so does every one
+    after it (the same reference flown again): the run goes on, the learning does not (so
+    the test below can fail)."""
     case, reference, start = _resumed(ILCSettings(path_respacing_ratio=0.0))
-    result = _fly(case, reference, start, 40)
-    assert result.n_laps == 33
-    assert "folds back" in str(result.error)
+    laps = []
+    result = run_laps(case.simulator, case.ilc, reference, case.initial_state, 40,
+                      first_lap=LAP + 1, start=start, on_lap=laps.append)
+    assert result.completed and result.n_laps == 40
+    failed = [lap.index for lap in laps if lap.update is None]
+    assert failed == list(range(490, LAP + 41))
+    assert all(type(lap.update_error).__name__ == "PathSpeedError"
+               and "s=0.7625" in str(lap.update_error) for lap in laps if lap.update is None)
 
 
-def test_respacing_flies_on_past_lap_1533():
+def test_respacing_flies_on_past_lap_490():
     """With the default respacing the same laps fly on: every update succeeds, the first one
-    respaces (the grid at s = 0.925 is already 4x too fine at lap 1500), every next
+    respaces (the grid at s = 0.76 is already 3.2x too fine at lap 460), every next
     reference's steps stay within the trigger of the nominal's spacing, every waypoint node
-    stays in its box, and the EAR holds the run's 18.48 of lap 1500."""
+    stays in its box, and the EAR holds the run's 18.59 of lap 460."""
     settings = ILCSettings()
     assert settings.path_respacing_ratio == 3.0
     case, reference, start = _resumed(settings)
@@ -78,10 +90,10 @@ def test_respacing_flies_on_past_lap_1533():
     nominal = _nominal_lengths(case, n)
     anchors = respacing_anchors(case.ilc.problem.constraints, n)
     before = spacing_ratios(reference.path.evaluate(np.arange(n + 1) / n), nominal, anchors)
-    assert before.min() < 1 / 4  # the creep the checkpoint holds
+    assert before.min() < 1 / 3  # the creep the checkpoint holds (measured 0.308, s = 0.76)
     laps = []
     result = run_laps(case.simulator, case.ilc, reference, case.initial_state, 40,
-                      first_lap=1501, start=start, on_lap=laps.append)
+                      first_lap=LAP + 1, start=start, on_lap=laps.append)
     assert result.completed and result.n_laps == 40
     assert all(lap.update is not None for lap in laps)
     assert laps[0].update.respaced
@@ -97,9 +109,9 @@ def test_respacing_flies_on_past_lap_1533():
     assert metrics[0].path_respaced == 1
     assert {m.path_respaced for m in metrics} == {0, 1}
     ears = np.array([m.ear for m in metrics])
-    # lap 1500 flew 18.4761; the respaced laps keep it (measured 18.474-18.514): none loses
+    # lap 460 flew 18.5908; the respaced laps keep it (measured 18.580-18.591): none loses
     # more than 0.1 % (the lap-to-lap wobble of the converged run is ~0.01 %)
-    assert np.all(ears >= 0.999 * 18.4761) and np.all(ears <= 1.005 * 18.4761), ears
+    assert np.all(ears >= 0.999 * 18.5908) and np.all(ears <= 1.005 * 18.5908), ears
 
 
 def test_respaced_nodes_against_an_independent_polyline():

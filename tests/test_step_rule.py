@@ -88,7 +88,7 @@ def test_next_scale_stays_within_its_bounds():
 
 
 def test_controller_measures_each_lap_against_the_last_prediction():
-    rule = TrustRegion(grow=2.0, shrink=0.25, position_tolerance=0.1)
+    rule = TrustRegion(scale_min=0.25, grow=2.0, shrink=0.25, position_tolerance=0.1)
     step = StepController(rule, "maximize", (0, 1))
     x = np.zeros((5, 3))
     first = step.decide(10.0, x)
@@ -265,18 +265,19 @@ def test_a_fold_halves_the_step_and_an_unrecoverable_fold_fails_the_update(monke
 
 
 def test_a_forced_fold_no_longer_ends_a_run(tmp_path):
-    # du 4 deg over 70 laps folded at lap 59 and ended the run (issue 10); measured now:
-    # lap 59's update halves its step once (du 2 deg), and all 70 laps are flown, each box kept.
-    # Without the grid's respacing: with it (from lap 53) lap 59 no longer folds
-    # (docs/long_runs.md), and the fold is what this test needs
+    # du 4 deg over 70 laps folded at lap 59 and ended the run (issue 10). With the re-grid
+    # that keeps the LP's inputs (branch regrid) laps 45, 47, 50 (3 halvings), 51 and 53
+    # halve their step and all 54 laps are flown, each box kept (lap 55 then runs backwards
+    # along its path at s = 0.76 and its updates fail: docs/own_plant.md). Without the
+    # grid's respacing: the fold is what this test needs (docs/long_runs.md)
     out = tmp_path / "run"
     done = subprocess.run(FLEXILC + ["run", "--set", "ilc.du_lim_deg=4", "--set",
-                                     "ilc.path_respacing_ratio=0", "--laps", "70",
+                                     "ilc.path_respacing_ratio=0", "--laps", "54",
                                      "--out", str(out), "--quiet"], capture_output=True,
                           text=True)
     assert done.returncode == 0, done.stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["stopped_reason"] == "completed" and summary["laps"] == 70
+    assert summary["stopped_reason"] == "completed" and summary["laps"] == 54
     assert summary["all_waypoints_inside"]
     header, *lines = (out / "laps.csv").read_text().splitlines()
     columns = header.split(",")

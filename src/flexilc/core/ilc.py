@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .discretization import zoh_discretize
-from .economic_lp import EconomicLP, EconomicProblem, LPResult
+from .economic_lp import EconomicLP, EconomicProblem, LPResult, RegionConstraint
 from .errors import ConfigurationError, FlexILCError, InfeasibleUpdateError, PathSpeedError
 from .inner_iteration import (
     InnerResult,
@@ -305,7 +305,11 @@ class ILCUpdate:
     input_nominal : ndarray, shape (N, m)
         The applied input on the path steps, ``u^k``.
     state_predicted : ndarray, shape (N+1, n)
-        ``x^k + dx``: the linear model's prediction of the next lap on the grid.
+        The linear model's prediction of the next lap on the grid: ``x^k + dx`` with
+        ``parameterization`` 'predicted'. Re-gridded otherwise: ``x^k + dx`` moved along
+        the path by the lap's own shift (an open-loop start deviation's free response in
+        continuous operation; none in discrete operation or with a closed-loop one), the
+        end nodes kept, and its positions then put on the path's normals.
     nominal_objective, predicted_objective : float
         ``Psi_x x + Psi_u u`` of this lap and predicted for the next; for a
         :class:`LapObjective`, its value on this lap and that value plus the LP's
@@ -327,7 +331,8 @@ class ILCUpdate:
     parameterization : str
         How the next reference path was parameterised: ``settings.path_parameterization``
         (a prediction that still folds after every halving of the step, see
-        ``fold_halvings``, fails the update instead).
+        ``fold_halvings``, fails the update instead), or 'predicted' when the re-gridded
+        reference broke a row the LP kept (``regrid_fallback``).
     fold_halvings : int
         How many times the LP was solved again with the input-change limit halved because
         its prediction folded back on that path (0: it did not fold); ``du_limit`` is the
@@ -362,6 +367,10 @@ class ILCUpdate:
         True when the next reference's nodes were moved along the path because its grid
         had become uneven (``settings.path_respacing_ratio``); ``state_predicted`` and the
         next feedforward are then on the moved nodes.
+    regrid_fallback : str
+        Why the re-gridded reference was not handed on (it broke a row the LP kept, named
+        with its value; ``parameterization`` is then 'predicted'), or '' (it was, or none
+        was asked for).
     """
 
     reference: Reference
@@ -386,6 +395,7 @@ class ILCUpdate:
     inner: InnerResult | None = None
     tube: Any = None
     respaced: bool = False
+    regrid_fallback: str = ""
 
     @property
     def total_ms(self) -> float:
@@ -489,6 +499,11 @@ class FlexibleTimeILC:
     qp_fallbacks : int
         Proximal solves that HiGHS's QP solver failed on a feasible problem, taken as box
         steps of the same rms length instead (:meth:`_solve_step`).
+    regrid_fallbacks : int
+        Updates whose re-gridded next reference (``path_parameterization`` 'previous' or
+        'nominal') broke what the LP kept (:meth:`_regrid_breaks`): the prediction was
+        handed on in its own parameterisation instead (``ILCUpdate.parameterization`` is
+        then 'predicted', and ``ILCUpdate.regrid_fallback`` says why).
     step : StepController
         The step rule's state between updates (:mod:`flexilc.core.step_rule`).
     end_weight : ndarray, shape (n,), or None
@@ -574,9 +589,14 @@ class FlexibleTimeILC:
         # lengths it measures the grid against (for the nominal path they were taken from)
         self._anchors = respacing_anchors(problem.constraints, N)
         self._nominal_lengths: tuple[Path, NDArray[np.float64]] | None = None
+        # this update's u^k, the LP's window on u^k + du, and where the lap lies along the
+        # path (x^k and its start's free response): what the re-gridding moves values by
+        self._regrid_base: tuple[Any, ...] | None = None
+        self._regrid_u_base: NDArray[np.float64] | None = None  # u^k as re-gridded
         self.step = StepController(step_rule, problem.objective.sense, plant.position_indices)
         self.end_weight: NDArray[np.float64] | None = None
         self.qp_fallbacks = 0  # proximal solves HiGHS failed, taken as box steps instead
+        self.regrid_fallbacks = 0  # re-gridded references that broke an LP row: not used
         # pay for loading compiled kernels now, not at the end of the first lap (~40 ms)
         # (with an empty numba cache they compile in a second process meanwhile)
         self._warm_up = UpdateWarmUp(plant.n_states, plant.n_inputs)
@@ -714,8 +734,12 @@ class FlexibleTimeILC:
             update = self._solve(lap, reference, next_initial_state, x_nodes, x_steps, u_steps,
                                  du_limit, objective, timings, lap_time, step_times,
                                  end_starts_next)
-        except BaseException:
+        except BaseException as err:
             self.step.record(nominal_objective, nominal_objective, None)
+            hint = (self._infeasibility_hints(x_nodes, next_initial_state, end_starts_next)
+                    if isinstance(err, InfeasibleUpdateError) else "")
+            if hint:
+                raise InfeasibleUpdateError(f"{err} {hint}", err.result) from err
             raise
         update.nominal_objective = nominal_objective
         if update.fold_halvings and self.step.rule is not None:
@@ -788,6 +812,18 @@ class FlexibleTimeILC:
                       else (x_nodes[:-1], self.s_nodes[:-1]))
             K = feedback_jacobians(self.feedback, xs, ss, reference.path, plant.n_inputs)
             Ad_free = zoh_discretize(A + B @ K, B, settings.ds)[0]
+        carrier, on_grid = x_nodes, settings.path_parameterization != "nominal"
+        if dx0 is not None and Ad_free is None and end_starts_next:
+            # an open-loop start deviation (continuous: the next lap starts where this one
+            # ended) moves the lap along the path by its free response (measured: moving
+            # by it predicted issue 9's actuator lap to 0.11 m, by the start's tangential
+            # offset alone 0.48 m): the shift the re-gridding undoes; the forced
+            # response's is the linear model's error. Discrete: the fixed start is
+            # micrometres from the lap's first sample, no shift
+            carrier = x_nodes + propagate(Ad, Bd, np.zeros_like(u_steps), dx0)
+            on_grid = False
+        self._regrid_base = (u_steps, *self._input_window(u_steps, u_feedforward), carrier,
+                             on_grid)
         weights = None if objective is None else (objective.state_weights,
                                                   objective.input_weights)
         end_weight = start_weight = None
@@ -875,6 +911,16 @@ class FlexibleTimeILC:
                 f"{_FOLD_HALVINGS} halvings): the next reference cannot be parameterised on "
                 f"its normals (path_parameterization 'predicted' does not need them; "
                 f"run.on_update_error = 'keep_feedforward' flies the last feedforward again)")
+        regrid_broke = ""
+        if parameterization != "predicted":
+            regrid_broke = self._regrid_breaks(
+                predicted if free is None else predicted + free, u_next, u_steps, lp.du,
+                raw_predicted)
+            if regrid_broke:  # hand on what the LP allowed: its own parameterisation
+                self.regrid_fallbacks += 1
+                parameterization = "predicted"
+                u_next = raw_u_next
+                predicted = raw_predicted if free is None else raw_predicted - free
         timings["lp_solve"] = lp.solve_ms
         lap_time("lp_total")
         timings["lp_total"] -= regrid_s * 1e3
@@ -914,10 +960,51 @@ class FlexibleTimeILC:
                                     else float(end_weight @ lp.dx[-1]))),
             timings_ms=timings, parameterization=parameterization, fold_halvings=halvings,
             du_limit=du_limit if limit is None else np.asarray(limit, dtype=float),
-            start_effect=start_effect,
+            start_effect=start_effect, regrid_fallback=regrid_broke,
             end_value=0.0 if end_weight is None else float(end_weight @ lp.dx[-1]),
             end_weight=end_weight, du_weight=weight, inner=inner, respaced=respaced,
         )
+
+    def _infeasibility_hints(self, x_nodes: NDArray, next_initial_state: NDArray | None,
+                             end_starts_next: bool) -> str:
+        """What to try when the LP about ``x_nodes`` is infeasible, where it applies: a
+        start deviation propagated open loop in continuous operation (``end_starts_next``),
+        and a window on a declared angle state about a multiple of 2 pi from the lap's
+        unwrapped value; '' when neither applies."""
+        settings, plant = self.settings, self.plant
+        hints = []
+        if (end_starts_next and next_initial_state is not None
+                and settings.use_start_deviation
+                and settings.start_deviation_model == "open_loop"):
+            dx0 = plant.state_difference(next_initial_state, x_nodes[0])
+            if np.any(dx0 != 0.0):
+                hints.append(
+                    f"The next lap's start deviation (largest |dx_0| {np.max(np.abs(dx0)):.3g})"
+                    f" is propagated open loop (start_deviation_model = 'open_loop'), "
+                    f"through A(s) alone, where the feedback that flies the lap makes it "
+                    f"decay: start_deviation_model = 'closed_loop' (with "
+                    f"path_parameterization = 'predicted') propagates it through the "
+                    f"closed loop A + B K.")
+        for con in self.problem.constraints:
+            if not isinstance(con, RegionConstraint):
+                continue
+            q = int(round(con.s / settings.ds))
+            for state, lo, hi in zip(con.states, con.lower, con.upper, strict=True):
+                if state not in plant.angle_states or not (math.isfinite(lo)
+                                                           and math.isfinite(hi)):
+                    continue
+                value = float(x_nodes[q, state])
+                turns = round((value - 0.5 * (lo + hi)) / (2 * math.pi))
+                shifted = value - 2 * math.pi * turns
+                if turns and not lo <= value <= hi and abs(shifted - 0.5 * (lo + hi)) < (
+                        abs(value - 0.5 * (lo + hi)) - math.pi):
+                    hints.append(
+                        f"The {con.name or 'region'} on angle state {state} "
+                        f"[{lo:.6g}, {hi:.6g}] at s={con.s:g} is {turns:+d} x 2 pi from the "
+                        f"lap's {value:.6g} there: the LP sees the angle unwrapped along the "
+                        f"lap (theta(0) + 2 pi after one turn at s = 1); give the window "
+                        f"about [{lo + 2 * math.pi * turns:.6g}, {hi + 2 * math.pi * turns:.6g}].")
+        return " ".join(hints)
 
     def _inner(self, lap, path, x_nodes, x_steps, u_steps, first, dx0, objective,
                u_feedforward, limit, weight, step_times, end_weight=None) -> InnerResult:
@@ -1056,11 +1143,21 @@ class FlexibleTimeILC:
                              ) -> tuple[NDArray, NDArray] | None:
         """Re-grid the prediction so that its point at s_q lies on ``path``'s normal at s_q.
 
-        Each predicted position is projected onto ``path`` (its path variable phi_q, close
-        to s_q); states and inputs are then interpolated from phi to the grid, and the
-        tangential remainder of each position offset is removed. None when the prediction
-        folds back on ``path``: its projections do not increase at some node, so the next
-        reference cannot be parameterised on ``path``'s normals.
+        Each predicted position is projected onto ``path`` (phi_q, to detect a fold). The
+        states and inputs are moved along the path only by the shift of the lap itself:
+        from the path positions of ``x^k`` plus the free response of an open-loop start
+        deviation in continuous operation, without extrapolation, the end nodes kept
+        (otherwise, on 'previous', they stay as the LP gave them): what the
+        forced response adds along the path is the linear model's error, not a
+        shift (:func:`~flexilc.core.kernels.regrid_on_normals`). The tangential remainder
+        of each position offset is then removed, and the inputs are held inside the LP's
+        other bounds on ``u^k + du`` at each step, the input bounds and the
+        feedforward-change limit (:meth:`_input_window`). So ``|u_next - u^k|`` (``u^k``
+        moved as ``u_next`` is) stays within the largest ``|du|`` and inside those bounds:
+        the LP's ``u^k_q + du_q`` lies in both, so the clip moves no further from ``u^k``
+        than it. None when the prediction folds back on ``path``: its projections do not
+        increase at some node, so the next reference cannot be parameterised on
+        ``path``'s normals.
         """
         pos = list(self.plant.position_indices)
         if not np.isfinite(predicted).all() or not np.isfinite(u_next).all():
@@ -1068,11 +1165,79 @@ class FlexibleTimeILC:
             raise FlexILCError(f"the predicted next lap is NaN or inf (first at node {q}, "
                                f"s={self.s_nodes[q]:.4f}): the recorded lap or its linearised "
                                f"model contains NaN there")
+        if self._regrid_base is None:
+            raise FlexILCError("the prediction is re-gridded within an update only")
+        u_base, lower, upper, carrier, carrier_on_grid = self._regrid_base
         kind, params, coef = path.kernel_spec()
-        bad, on_grid, u_grid = regrid_on_normals(
+        bad, on_grid, u_grid, u_base_grid = regrid_on_normals(
             kind, np.ascontiguousarray(params, dtype=float), np.ascontiguousarray(coef),
-            np.ascontiguousarray(predicted), np.ascontiguousarray(u_next), self.s_nodes,
-            np.asarray(pos, dtype=np.intp), _REGRID_WINDOW)
+            np.ascontiguousarray(predicted), np.ascontiguousarray(u_next),
+            np.ascontiguousarray(u_base, dtype=float), np.ascontiguousarray(carrier),
+            carrier_on_grid, self.s_nodes, np.asarray(pos, dtype=np.intp), _REGRID_WINDOW)
         if bad >= 0:
             return None
-        return on_grid, u_grid
+        self._regrid_u_base = u_base_grid
+        return on_grid, np.clip(u_grid, lower, upper)
+
+    def _input_window(self, u_steps: NDArray, u_feedforward: NDArray | None
+                      ) -> tuple[NDArray, NDArray]:
+        """Per step, the absolute bounds the LP put on ``u^k + du`` besides ``du_limit``:
+        the input bounds and, with a ``feedforward_change_limit``, ``u_ff^k +-`` it
+        (``u_feedforward``); shapes of ``u_steps``, +-inf where there is none."""
+        problem = self.problem
+        lower = np.full_like(u_steps, -np.inf)
+        upper = np.full_like(u_steps, np.inf)
+        if problem.input_lower is not None:
+            lower = np.maximum(lower, np.asarray(problem.input_lower, dtype=float))
+        if problem.input_upper is not None:
+            upper = np.minimum(upper, np.asarray(problem.input_upper, dtype=float))
+        if u_feedforward is not None:
+            limit = np.asarray(problem.feedforward_change_limit, dtype=float)
+            lower = np.maximum(lower, u_feedforward - limit)
+            upper = np.minimum(upper, u_feedforward + limit)
+        return lower, upper
+
+    def _regrid_breaks(self, predicted: NDArray, u_next: NDArray, u_steps: NDArray,
+                       du: NDArray, lp_predicted: NDArray) -> str:
+        """What the re-gridded next reference (``predicted``, ``u_next``) breaks of what
+        this update's LP kept, or '' (it keeps it all); ``u_steps`` is ``u^k`` (compared
+        as the re-gridding moved it), ``du`` and ``lp_predicted`` the LP's step and
+        prediction (``x^k + dx``).
+
+        Checked: each input within the LP's largest change ``max |du|`` of ``u^k`` and
+        inside the input bounds and the feedforward-change limit, and every region row on
+        states other than positions (a terminal window, eq. 32) no further outside its
+        window than the LP's own prediction ``x^k + dx`` (a soft row may be outside); to
+        1e-9 (relative; the re-gridding keeps them by construction up to rounding, this
+        guards its cases).
+        Positions are not checked: the re-gridding moves them onto the normals by design,
+        and the feedback holds the lap at the boxes.
+        """
+        tol = 1e-9
+        base = u_steps if self._regrid_u_base is None else self._regrid_u_base
+        change = np.abs(u_next - base) - np.max(np.abs(du), axis=0)
+        worst = np.unravel_index(int(np.argmax(change)), change.shape)
+        if change[worst] > tol * (1.0 + abs(u_steps[worst])):
+            return (f"moved input {worst[1]} at step {worst[0]} by {change[worst]:.3g} more "
+                    f"than the LP's largest change")
+        lower, upper = self._regrid_base[1:3]
+        for name, over in (("its lower bound", lower - u_next),
+                           ("its upper bound", u_next - upper)):
+            worst = np.unravel_index(int(np.argmax(over)), over.shape)
+            if over[worst] > tol * (1.0 + abs(u_next[worst])):
+                return (f"put input {worst[1]} at step {worst[0]} past {name} (input bound "
+                        f"or feedforward-change limit) by {over[worst]:.3g}")
+        positions = set(self.plant.position_indices)
+        for con in self.problem.constraints:
+            if not isinstance(con, RegionConstraint) or positions & set(con.states):
+                continue
+            q = int(round(con.s / self.settings.ds))
+            for state, lo, hi in zip(con.states, con.lower, con.upper, strict=True):
+                def outside(x, q=q, state=state, lo=lo, hi=hi):
+                    return max(lo - x[q, state], x[q, state] - hi, 0.0)
+                allowed = outside(lp_predicted)
+                value = predicted[q, state]
+                if outside(predicted) > allowed + tol * (1.0 + abs(value)):
+                    return (f"put state {state} at s={con.s:.4f} at {value:.6g}, outside "
+                            f"the {con.name or 'region'} [{lo:.6g}, {hi:.6g}] the LP kept")
+        return ""
