@@ -102,23 +102,35 @@ def test_a_lap_that_steps_back_fails_its_update_with_path_speed_error(lap1):
         case.ilc.update(LapRecord(lap.time, lap.state, lap.input, s), case.initial_reference)
 
 
-def test_unicycle_run_goes_on_after_a_lap_that_runs_backwards_and_prints_its_table(capsys):
+def test_unicycle_run_goes_on_after_a_lap_that_runs_backwards_and_prints_its_table(
+        capsys, monkeypatch):
     from examples.unicycle import main as unicycle
+    from flexilc.core import FlexibleTimeILC, PathSpeedError
 
-    # measured 2026-12-15: lap 32 of 40 discrete laps starts backwards along its path; in
-    # discrete operation the next lap flies the same reference from the same state, so every
-    # lap from 32 on is the same lap and its update fails the same way
-    assert unicycle.main(["40", "discrete"]) == 0
+    # measured 2026-12-15 before the re-grid and respacing merges: lap 32 of 40 discrete laps
+    # started backwards along its path and every update after it failed; since them all 40
+    # updates succeed, so the lap that steps back is forced here (laps 5 and 6: a
+    # PathSpeedError as core/lap.py raises it), and the run must go on past it
+    update = FlexibleTimeILC.update
+    calls = []
+
+    def stepping_back(self, lap, *args, **kwargs):
+        calls.append(1)
+        if len(calls) in (5, 6):
+            raise PathSpeedError("path position is not increasing at sample 3 (forced)")
+        return update(self, lap, *args, **kwargs)
+
+    monkeypatch.setattr(FlexibleTimeILC, "update", stepping_back)
+    assert unicycle.main(["8", "discrete"]) == 0
     printed = capsys.readouterr().out.splitlines()
-    rows = [line.split() for line in printed[1:41]]
-    assert [int(r[0]) for r in rows] == list(range(1, 41))
+    rows = [line.split() for line in printed[1:9]]
+    assert [int(r[0]) for r in rows] == list(range(1, 9))
     failed = [int(r[0]) for r in rows if r[-2:] == ["not", "solved"]]
-    assert failed and failed == list(range(failed[0], 41))  # measured: from lap 32
+    assert failed == [5, 6]
     reasons = [line for line in printed if line.startswith("update of lap ")]
-    assert len(reasons) == len(failed) and all(
+    assert len(reasons) == 2 and all(
         "failed: PathSpeedError: path position is not increasing" in line for line in reasons)
-    assert printed[-1] == (f"{len(failed)} of 40 updates failed (the next lap flew the same "
-                           f"reference)")
+    assert printed[-1] == "2 of 8 updates failed (the next lap flew the same reference)"
 
 
 def test_run_laps_goes_on_after_a_lap_whose_path_position_steps_back(lap1):
