@@ -252,7 +252,10 @@ def test_a_fold_halves_the_step_and_an_unrecoverable_fold_fails_the_update(monke
         if folds > 4:
             # folded at every limit down to 2/16 deg: the update fails, naming the fold (a
             # raw-prediction fallback flew a lap 50 m off its path under disturbances)
-            with pytest.raises(FlexILCError, match=r"folds back .*down to 0\.125 deg"):
+            # (the limit in the inputs' own units: 2/16 deg is 0.002182 rad; a user review's
+            # car, with a speed input, read "5.73, 0.573 deg" for limits of 0.1 m/s, 0.01 rad)
+            message = r"folds back .*down to du_limit = \[0\.002182\] in the inputs"
+            with pytest.raises(FlexILCError, match=message):
                 case.ilc.update(lap, case.initial_reference, case.initial_state)
             assert len(calls) == 5
             continue

@@ -105,6 +105,7 @@ def test_a_lap_that_steps_back_fails_its_update_with_path_speed_error(lap1):
 def test_unicycle_run_goes_on_after_a_lap_that_runs_backwards_and_prints_its_table(
         capsys, monkeypatch):
     from examples.unicycle import main as unicycle
+
     from flexilc.core import FlexibleTimeILC, PathSpeedError
 
     # measured 2026-12-15 before the re-grid and respacing merges: lap 32 of 40 discrete laps

@@ -77,9 +77,10 @@ WAYPOINT_ROWS = ("node", "closest_pass")
 MAX_FEEDFORWARD_POINTS = 1_000_000
 
 
-def _limit_deg(limit) -> str:
-    """An input-change limit (rad, one per input) as degrees for a message."""
-    return ", ".join(f"{np.degrees(v):.3g}" for v in np.atleast_1d(limit))
+def _limit_text(limit) -> str:
+    """An input-change limit (one value per input, in the inputs' own units: the general
+    method knows no units) for a message."""
+    return "[" + ", ".join(f"{v:.4g}" for v in np.atleast_1d(limit)) + "]"
 
 @dataclass(frozen=True)
 class ILCSettings:
@@ -907,7 +908,8 @@ class FlexibleTimeILC:
             # disturbances, a lap 50 m off its reference (docs/robustness.md)
             raise FlexILCError(
                 f"the predicted path folds back on the path the lap was flown on, at every "
-                f"input-change limit tried (down to {_limit_deg(limit)} deg, "
+                f"input-change limit tried (down to du_limit = {_limit_text(limit)} in the "
+                f"inputs' own units, "
                 f"{_FOLD_HALVINGS} halvings): the next reference cannot be parameterised on "
                 f"its normals (path_parameterization 'predicted' does not need them; "
                 f"run.on_update_error = 'keep_feedforward' flies the last feedforward again)")
