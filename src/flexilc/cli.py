@@ -241,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run the AWE case end to end (results and figures)")
     run.add_argument("config", nargs="?", help="configuration TOML (every key optional)")
-    run.add_argument("--laps", type=int, help="number of laps (default 25)")
+    run.add_argument("--laps", type=int, help="number of laps (default: the config's run.laps, 25)")
     run.add_argument("--out", help="output directory (default: a new folder under runs/)")
     run.add_argument("--mode", choices=("discrete", "continuous"), help="operation mode")
     run.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
