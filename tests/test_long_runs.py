@@ -187,11 +187,10 @@ def test_respaced_update_is_the_prediction_moved_along_the_path():
     middles = (np.arange(n) + 0.5) / n
     u_plain = plain.reference.feedforward.values[:, 0]
     query = 0.5 * (phi[1:] + phi[:-1])
+    # past the end middles the end values are kept (np.interp clamps), as the re-gridding
+    # on normals does: extending the end segments took an input out of the LP's window
     u_moved = np.interp(query, middles, u_plain)
-    # past the end middles the end segments are extended, as the re-gridding on normals does
-    for end, (i, j) in ((query < middles[0], (0, 1)), (query > middles[-1], (-2, -1))):
-        slope = (u_plain[j] - u_plain[i]) / (middles[j] - middles[i])
-        u_moved[end] = u_plain[i] + slope * (query[end] - middles[i])
+    assert np.any(query < middles[0]) or np.any(query > middles[-1])  # an end moved
     np.testing.assert_allclose(respaced.reference.feedforward.values[:, 0], u_moved, rtol=0,
                                atol=1e-12)
     assert np.max(np.abs(phi - s)) * n > 1  # some node moved by more than a grid step
@@ -207,3 +206,44 @@ def test_laps_csv_and_summary_record_the_respacing(tmp_path):
         rows = list(csv.DictReader(handle))
     assert [r["path_respaced"] for r in rows] == ["0", "0", "0"]
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["path_respacings"] == 0
+
+
+def test_respacing_never_extrapolates_the_end_inputs():
+    """A review's find: the first and last moved step middles can fall outside the old
+    ones (phi_1 < 1/N, phi_(N-1) > (N-1)/N) and extrapolating there took the end input past
+    the window the re-grid held it in (3e-5 deg past a 1 deg limit). Every moved input is a
+    convex combination of two neighbouring ones now: the ends keep the end values."""
+    case = build_awe_case(AWEParameters())
+    ilc = case.ilc
+    n = ilc.settings.n_steps
+    phi = np.arange(n + 1, dtype=float) / n
+    phi[1], phi[n - 1] = 0.4 / n, (n - 0.4) / n  # first and last steps shortened
+    predicted = np.tile(np.linspace(0.0, 1.0, n + 1)[:, None], (1, case.plant.n_states))
+    u_next = np.linspace(-1.0, 1.0, n)[:, None]  # a ramp: extrapolation would pass +-1
+    _, moved, _ = ilc._respace(phi, predicted, u_next, None)
+    assert moved.min() == -1.0 and moved.max() == 1.0
+    assert moved[0, 0] == -1.0 and moved[-1, 0] == 1.0
+    middles = 0.5 * (phi[1:] + phi[:-1])
+    inside = (middles >= ilc.s_steps[0]) & (middles <= ilc.s_steps[-1])
+    np.testing.assert_allclose(moved[inside, 0], np.interp(middles[inside], ilc.s_steps,
+                                                           u_next[:, 0]), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("lengths", [[0.9, 0.1], [1.9, 0.1] * 5])
+def test_a_segment_whose_steps_all_clip_is_still_spread_within_the_bound(lengths):
+    """A review's find: when every step of a segment clips at a bound (or the rounds run
+    out after a rescale), the segment's length was left wrong and the last step took the
+    error: [0.9, 0.1] became [1.732, 0.268] x the share (0.268 < 1/3: it triggers again),
+    and [1.9, 0.1] x 5 ended with a step of zero length. Now each step is within sqrt(3)
+    of its share, the segment keeps its length, and the nodes increase strictly."""
+    steps = np.asarray(lengths, dtype=float)
+    n = len(steps)
+    x = np.concatenate([[0.0], np.cumsum(steps)])
+    positions = np.stack([x, np.zeros(n + 1)], axis=1)
+    phi = respaced_nodes(positions, np.ones(n), np.array([0, n]), 3.0)
+    assert phi is not None and phi[0] == 0.0 and phi[-1] == 1.0
+    assert np.all(np.diff(phi) > 0)
+    new = np.diff(np.interp(phi * n, np.arange(n + 1), x))  # the new steps, on the line
+    assert new.sum() == pytest.approx(steps.sum(), rel=1e-12)
+    ratio = new / new.sum() * n
+    assert np.all(ratio >= 1 / math.sqrt(3) - 1e-9) and np.all(ratio <= math.sqrt(3) + 1e-9)

@@ -44,7 +44,7 @@ from .inner_iteration import (
     received_input,
     stage_points,
 )
-from .kernels import interpolate_rows, interpolation_indices, regrid_on_normals
+from .kernels import clamped_weights, interpolate_rows, interpolation_indices, regrid_on_normals
 from .lap import LapRecord, interpolate, interpolation_weights
 from .lifting import adjoint_functionals, propagate
 from .objectives import LapObjective
@@ -1089,14 +1089,18 @@ class FlexibleTimeILC:
     def _respace(self, phi: NDArray, predicted: NDArray, u_next: NDArray,
                  free: NDArray | None) -> tuple[NDArray, NDArray, NDArray | None]:
         """The prediction moved to the nodes ``phi`` (:func:`respaced_nodes`): states
-        interpolated linearly between the nodes, the inputs between the step middles (the
-        end segments extended past the first and last middle), as the re-gridding on normals
-        does, and the start's free response (closed loop) with the states."""
+        interpolated linearly between the nodes, the inputs between the step middles, never
+        past the first and last middle (``clamped_weights``, as the re-gridding on normals
+        does), and the start's free response (closed loop) with the states. Every moved
+        input is then a convex combination of two neighbouring inputs the re-grid held in
+        the LP's window, so at the same path position it keeps the input bounds and the du
+        limit of u^k, interpolated alike (extrapolating the end segments had taken the last
+        input 3e-5 deg past a 1 deg limit)."""
         i, w = interpolation_indices(self.s_nodes, phi)[1:]
         on_nodes = interpolate_rows(np.ascontiguousarray(predicted), i, w)
         moved_free = None if free is None else interpolate_rows(np.ascontiguousarray(free),
                                                                 i, w)
-        i, w = interpolation_indices(self.s_steps, 0.5 * (phi[1:] + phi[:-1]))[1:]
+        i, w = clamped_weights(self.s_steps, 0.5 * (phi[1:] + phi[:-1]))[1:]
         return on_nodes, interpolate_rows(np.ascontiguousarray(u_next), i, w), moved_free
 
     def _one_sided_tolerance(self, actuator: ActuatorLimits | None) -> float | None:

@@ -90,6 +90,20 @@ def spacing_ratios(positions: ArrayLike, nominal_lengths: ArrayLike,
     return ratios
 
 
+def _common_factor_ratios(ratios: NDArray, share: NDArray, bound: float) -> NDArray:
+    """``clip(c ratios, 1/bound, bound)`` with the c that makes its ``share``-weighted sum 1
+    (bisection on log c: the sum is continuous and non-decreasing in c)."""
+    lo = math.log(1.0 / bound / ratios.max())  # every step at 1/bound: the sum is 1/bound
+    hi = math.log(bound / ratios.min())  # every step at bound: the sum is bound
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if np.clip(ratios * math.exp(mid), 1.0 / bound, bound) @ share < 1.0:
+            lo = mid
+        else:
+            hi = mid
+    return np.clip(ratios * math.exp(0.5 * (lo + hi)), 1.0 / bound, bound)
+
+
 def respaced_nodes(positions: ArrayLike, nominal_lengths: ArrayLike, anchors: ArrayLike,
                    trigger: float) -> NDArray[np.float64] | None:
     """Where the grid nodes should move along the path, or None while it is spread well.
@@ -136,6 +150,12 @@ def respaced_nodes(positions: ArrayLike, nominal_lengths: ArrayLike, anchors: Ar
             if abs(missing) <= 1e-12 or not free.any():
                 break
             r[free] *= 1.0 + missing / float(r[free] @ share[free])
+        r = np.clip(r, 1.0 / bound, bound)
+        if abs(1.0 - float(r @ share)) > 1e-9:
+            # every step at a bound, or out of rounds: one common factor on the ratios,
+            # clipped, that keeps the segment's length (it exists: all steps at 1/bound
+            # give 1/bound < 1 of it, all at bound give bound > 1; found by bisection)
+            r = _common_factor_ratios(ratios[a:b], share, bound)
         wanted = r * share * lengths[a:b].sum()
         old = np.concatenate([[0.0], np.cumsum(lengths[a:b])])
         new = np.concatenate([[0.0], np.cumsum(wanted)])
