@@ -115,3 +115,18 @@ def test_trim_to_lap_end_refuses_to_extrapolate_backwards():
         trim_to_lap_end(t, np.zeros((5, 2)), np.zeros(5), s)
     with pytest.raises(FlexILCError, match="no row before s = 1"):
         trim_to_lap_end(t, np.zeros((5, 2)), np.zeros(5), s + 1.0)
+
+
+def test_only_the_last_lap_is_read(case, problem, tmp_path):
+    """--init parses only the last lap's rows (a long run's trajectories.csv is hundreds of
+    MB; flexilc.trajectory_file indexes it in one pass): a value that is not a number in an
+    earlier lap does not stop it (it used to load and parse the whole file), and the guess
+    is the one from the last lap alone."""
+    s = np.linspace(0.0, 1.0, 2001)[:-1]
+    t, X, u, _ = _lap_on_path(case, s)
+    alone = _run_guess(problem, case, _write_run(tmp_path / "alone", t, X, u, s))
+    folder = _write_run(tmp_path / "run", t, X, u, s)
+    text = (folder / "trajectories.csv").read_text().splitlines()
+    earlier = [",".join(["1", "0.0", "0.5", "nan?", "0", "8", "0", "0"])] * 5
+    (folder / "trajectories.csv").write_text("\n".join([text[0], *earlier, *text[1:]]) + "\n")
+    _same_guess(_run_guess(problem, case, folder), alone, atol=0.0)

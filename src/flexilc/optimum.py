@@ -53,6 +53,7 @@ from .core import (
     trim_to_lap_end,
 )
 from .outputs import json_text
+from .trajectory_file import index_trajectories
 
 __all__ = ["OptimumResult", "best_lap", "write_optimum", "replay_optimal_lap",
            "optimal_lap_ear", "last_run_lap", "OPTIMUM_FILES"]
@@ -267,6 +268,10 @@ def _run_guess(problem, case: AWECase, run_dir: Path):
     return lap_guess(problem, case, *last_run_lap(case, run_dir))
 
 
+# the columns of trajectories.csv that --init reads, in the order flexilc run writes them
+_TRAJECTORY_FIELDS = ("lap", "t_s", "s", "rx_m", "ry_m", "v_mps", "psi_rad", "u_rad")
+
+
 def last_run_lap(case: AWECase, run_dir: Path) -> tuple[np.ndarray, ...]:
     """The last lap of a run folder's trajectories.csv, cut at s = 1.
 
@@ -293,15 +298,18 @@ def last_run_lap(case: AWECase, run_dir: Path) -> tuple[np.ndarray, ...]:
         folder, the lap and the cause (``--init``).
     """
     name = run_dir / "trajectories.csv"
+    # only the last lap's rows are parsed (the file of a long run is hundreds of MB; its
+    # index is one streaming pass, flexilc.trajectory_file, as the figures read it)
     try:
-        data = np.loadtxt(name, delimiter=",", skiprows=1, ndmin=2)
-    except ValueError as error:
+        index = index_trajectories(name, _TRAJECTORY_FIELDS)
+        rows = index.rows([int(index.laps[-1])], _TRAJECTORY_FIELDS)
+    except ConfigurationError as error:
         raise ConfigurationError(f"--init {run_dir}: trajectories.csv cannot be read: "
                                  f"{error}") from None
-    if data.shape[1] < 8 or not len(data):
+    last = np.column_stack([rows[column] for column in _TRAJECTORY_FIELDS])
+    if not len(last):
         raise ConfigurationError(f"--init {run_dir}: trajectories.csv holds no lap rows "
                                  f"(lap, t_s, s, rx_m, ry_m, v_mps, psi_rad, u_rad)")
-    last = data[data[:, 0] == data[-1, 0]]
     t, X, u = last[:, 1] - last[0, 1], last[:, 3:7], last[:, 7]
     sigma = track_path_positions(case.path, X[:, :2], float(last[0, 2]))
     lap = f"its last lap (lap {last[0, 0]:g})"
