@@ -53,6 +53,7 @@ from .core import (
     trim_to_lap_end,
 )
 from .outputs import json_text
+from .results import TRAJECTORY_COLUMNS
 from .trajectory_file import index_trajectories
 
 __all__ = ["OptimumResult", "best_lap", "write_optimum", "replay_optimal_lap",
@@ -268,10 +269,6 @@ def _run_guess(problem, case: AWECase, run_dir: Path):
     return lap_guess(problem, case, *last_run_lap(case, run_dir))
 
 
-# the columns of trajectories.csv that --init reads, in the order flexilc run writes them
-_TRAJECTORY_FIELDS = ("lap", "t_s", "s", "rx_m", "ry_m", "v_mps", "psi_rad", "u_rad")
-
-
 def last_run_lap(case: AWECase, run_dir: Path) -> tuple[np.ndarray, ...]:
     """The last lap of a run folder's trajectories.csv, cut at s = 1.
 
@@ -301,12 +298,12 @@ def last_run_lap(case: AWECase, run_dir: Path) -> tuple[np.ndarray, ...]:
     # only the last lap's rows are parsed (the file of a long run is hundreds of MB; its
     # index is one streaming pass, flexilc.trajectory_file, as the figures read it)
     try:
-        index = index_trajectories(name, _TRAJECTORY_FIELDS)
-        rows = index.rows([int(index.laps[-1])], _TRAJECTORY_FIELDS)
+        index = index_trajectories(name, TRAJECTORY_COLUMNS)
+        rows = index.rows([int(index.laps[-1])], TRAJECTORY_COLUMNS)
     except ConfigurationError as error:
         raise ConfigurationError(f"--init {run_dir}: trajectories.csv cannot be read: "
                                  f"{error}") from None
-    last = np.column_stack([rows[column] for column in _TRAJECTORY_FIELDS])
+    last = np.column_stack([rows[column] for column in TRAJECTORY_COLUMNS])
     if not len(last):
         raise ConfigurationError(f"--init {run_dir}: trajectories.csv holds no lap rows "
                                  f"(lap, t_s, s, rx_m, ry_m, v_mps, psi_rad, u_rad)")
